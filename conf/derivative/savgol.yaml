@@ -1,0 +1,3 @@
+name: savgol
+window: null   # null: chosen per trajectory by generalised cross-validation
+order: 3

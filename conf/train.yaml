@@ -1,0 +1,30 @@
+# lsindy-train: simulate a system, identify L and D, compare with the truth.
+# Overrides: system=<name> noise.sigma=<s> seed=<k> mode=active optimizer=fista ...
+defaults:
+  - system: double_pendulum
+  - data: paper
+  - library: paper
+  - noise: gaussian
+  - derivative: savgol
+  - optimizer: apgd
+  - _self_
+
+seed: 0
+# passive: no input, the scale of L is fixed by `anchor`; active: a known multisine torque
+# on every coordinate fixes it (Eqs. 13 and 14 of the paper).
+mode: passive
+# auto: the first kinetic term of the true L, at its true value; or {term name: value}; null
+anchor: auto
+# partial prior knowledge (Eq. 15): {term name: known coefficient}, moved to the right side
+known: {}
+device: cpu
+dtype: float64
+
+hydra:
+  run:
+    dir: outputs/train/${system.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    chdir: false

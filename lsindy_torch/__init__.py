@@ -1,0 +1,8 @@
+"""lsindy_torch: sparse identification of Lagrangians and Rayleigh dissipation functions.
+
+Public API::
+
+    from lsindy_torch import (make_system, simulate, PolynomialTrigLibrary, RayleighLibrary,
+                              fit, FitConfig, LagrangianModel, identify)
+"""
+__version__ = "0.1.0"

@@ -1,0 +1,1 @@
+"""Thin Hydra entry points (the only modules that import Hydra)."""

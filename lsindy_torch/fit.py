@@ -1,0 +1,349 @@
+"""The staged identification: validate → clean → build → scale → sparse phase → support →
+refit → unscale.
+
+Problem (paper Eqs. 13–15). With Θ = [EL(φ_k) | P_j] ``(N·n, m)``, known terms K with
+coefficients c_K moved to the right-hand side, and free terms F::
+
+    y = τ − Θ_K c_K,      min_x  ½ ‖Θ_F x − y‖² / R  +  λ ‖W x‖₁          (R = N·n rows)
+
+The data enter only through G = Θᵀ Θ / R, b = Θᵀ τ / R and τᵀτ / R (accumulated in chunks),
+so the solver works on an m×m matrix whatever the number of samples.
+
+* **Scaling.** Columns are normalised to unit RMS, s_k = ‖Θ_k‖ / √R, x̃ = s ⊙ x, so the L1
+  weight treats all terms alike and |x̃_k| is the RMS generalised force term k contributes.
+* **Phase 1 (support).** APGD on the scaled lasso, λ chosen from the data by the scaled lasso
+  of Sun & Zhang (2012): alternate λ = σ̂ λ₀ (λ₀ = √(2 log m / R)) and σ̂ = RMS residual, with a
+  floor λ ≥ ``lambda_floor`` · λ_max so exact data still give a sparse answer. Terms whose
+  contribution |x̃_k| is below ``support_threshold`` · RMS(y) are dropped.
+* **Phase 2 (refit).** Least squares on the support (optionally a light ridge), in physical
+  units, with sequential thresholding on the same rule until the support is stable.
+* **Unscale.** x = x̃ / s, known coefficients put back.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Mapping
+
+import numpy as np
+import torch
+from torch import nn
+
+from .data import Trajectories
+from .euler_lagrange import accumulate_normal_equations
+from .library.base import Library
+from .library.hygiene import HygieneReport, clean_library
+from .model import LagrangianModel
+from .optim import OPTIMIZERS, SolveInfo, lipschitz_constant, minimize
+
+__all__ = ["FitConfig", "FitResult", "fit", "resolve_known_terms"]
+
+
+@dataclass
+class FitConfig:
+    """Settings of :func:`fit`; none of them is tuned per system."""
+
+    optimizer: str = "apgd"
+    max_iter: int = 5000
+    tol: float = 1e-8
+    penalty: str = "path"  # "path" (λ grid + BIC), "scaled_lasso", or "fixed" (λ = ``lam``)
+    lam: float | None = None
+    lambda_floor: float = 1e-4
+    scaled_lasso_iters: int = 8
+    path_length: int = 16
+    support_threshold: float = 1e-3
+    refit_ridge: float = 0.0
+    max_refit_passes: int = 10
+    hygiene: bool = True
+    hygiene_states: int = 256
+    chunk_size: int = 100_000
+    device: str = "cpu"
+    dtype: str = "float64"
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer.name must be one of {sorted(OPTIMIZERS)}, got "
+                             f"{self.optimizer!r}")
+        if self.penalty not in ("path", "scaled_lasso", "fixed"):
+            raise ValueError(f"optimizer.penalty must be 'path', 'scaled_lasso' or 'fixed', got "
+                             f"{self.penalty!r}")
+        if self.penalty == "fixed" and (self.lam is None or self.lam < 0):
+            raise ValueError("optimizer.lam must be a non-negative number when penalty='fixed'")
+        for key in ("support_threshold", "refit_ridge", "lambda_floor"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"optimizer.{key} must be non-negative, got {getattr(self, key)}")
+        if self.max_iter < 1:
+            raise ValueError(f"optimizer.max_iter must be at least 1, got {self.max_iter}")
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit`: the model, the cleaned libraries' report, and diagnostics."""
+
+    model: LagrangianModel
+    hygiene: HygieneReport | None
+    known: dict[str, float]
+    lam: float
+    sigma_hat: float
+    residual_rms: float
+    phase1: SolveInfo | None
+    support: list[str]
+    timings: dict[str, float] = field(default_factory=dict)
+    history: list[dict] = field(default_factory=list)
+    candidates: list[dict] = field(default_factory=list)
+
+
+def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
+                        rayleigh: Library | None) -> dict[int, float]:
+    """Map {term name: coefficient} to column indices of [Lagrangian | Rayleigh]."""
+    out: dict[int, float] = {}
+    for name, value in known.items():
+        try:
+            out[lagrangian.index(name)] = float(value)
+            continue
+        except ValueError:
+            pass
+        try:
+            if rayleigh is None:
+                raise ValueError
+            out[len(lagrangian) + rayleigh.index(name)] = float(value)
+        except ValueError:
+            raise ValueError(
+                f"known/anchor term {name!r} is not in the library (after hygiene); "
+                f"Lagrangian terms: {', '.join(lagrangian.names)}") from None
+    return out
+
+
+def _validate(data: Trajectories, n_columns: int) -> None:
+    if data.qd is None or data.qdd is None:
+        raise ValueError("fit needs velocities and accelerations: estimate them first "
+                         "(Trajectories.qd / .qdd are None)")
+    rows = data.n_trajectories * data.n_samples * data.n_dof
+    if rows < n_columns:
+        raise ValueError(f"fewer samples than candidate terms: {rows} equation rows "
+                         f"(trajectories × samples × coordinates) for {n_columns} terms")
+
+
+@dataclass
+class _Scaled:
+    """The column-scaled problem ½xᵀGx − bᵀx + ½c (c = RMS(y)²) and its bookkeeping."""
+
+    G: torch.Tensor
+    b: torch.Tensor
+    c: float
+    weights: torch.Tensor  # per-term L1 weight (0: unpenalised)
+    excited: torch.Tensor  # terms with a nonzero column on the data
+    L: float               # Lipschitz constant of the gradient, λ_max(G)
+    rows: int
+    rms_y: float
+
+    def sigma(self, x: torch.Tensor) -> float:
+        """RMS residual ‖Θx − y‖/√R."""
+        return math.sqrt(max(float(x @ (self.G @ x) - 2 * self.b @ x + self.c), 0.0))
+
+    def bic(self, x: torch.Tensor) -> float:
+        """Bayesian information criterion R log(RSS/R) + k log R of a refit.
+
+        The RSS is floored at (1e-10 · RMS(y))²: below that it is rounding, and every support
+        that fits exactly should tie on the fit, so that the criterion picks the smallest.
+        """
+        floor = (1e-10 * self.rms_y) ** 2
+        rss = max(self.sigma(x) ** 2, floor, 1e-300)
+        return self.rows * math.log(rss) + int((x != 0).sum()) * math.log(self.rows)
+
+    @property
+    def lam_max(self) -> float:
+        """Smallest λ for which x = 0 solves the lasso."""
+        w = torch.where(self.weights > 0, self.weights, torch.ones_like(self.weights))
+        return float((self.b.abs() / w).max())
+
+
+def _lasso(problem: _Scaled, lam: float, x0: torch.Tensor, config: FitConfig,
+           callback: Callable | None) -> tuple[torch.Tensor, SolveInfo]:
+    """A proximal method (APGD by default) on ½xᵀGx − bᵀx + ½c + λ Σ w_i |x_i|, step 1/L."""
+    G, b, c = problem.G, problem.b, problem.c
+    x = nn.Parameter(x0.clone())
+    opt = OPTIMIZERS[config.optimizer]([{"params": [x], "l1": lam * problem.weights}],
+                                       lr=1.0 / problem.L)
+
+    def closure():
+        # The gradient of the quadratic is written out (one matvec) rather than taken by
+        # autograd: the closure runs thousands of times and autograd would dominate.
+        with torch.no_grad():
+            Gx = G @ x
+            x.grad = Gx - b
+            return 0.5 * (x @ Gx) - b @ x + 0.5 * c
+
+    info = minimize(opt, closure, max_iter=config.max_iter, tol=config.tol,
+                    callback=(lambda k, o: callback(1, k, x.detach(), o)) if callback else None)
+    return x.detach().clone(), info
+
+
+def _phase1(problem: _Scaled, config: FitConfig, callback) -> tuple[list[dict], list[dict]]:
+    """Candidate supports from the sparse phase, each ``{"support", "lam", "info"}``."""
+    n = problem.b.shape[0]
+    x = torch.zeros(n, dtype=problem.b.dtype, device=problem.b.device)
+    candidates, history = [], []
+    lam_max = problem.lam_max
+    floor = config.lambda_floor * lam_max
+    if config.penalty == "fixed":
+        x, info = _lasso(problem, float(config.lam), x, config, callback)
+        candidates.append({"support": x != 0, "lam": float(config.lam), "info": info})
+    elif config.penalty == "scaled_lasso":
+        lam0 = math.sqrt(2 * math.log(max(n, 2)) / problem.rows)
+        lam = max(problem.rms_y * lam0, floor)
+        for _ in range(config.scaled_lasso_iters):
+            x, info = _lasso(problem, lam, x, config, callback)
+            sigma = problem.sigma(x)
+            history.append({"lam": lam, "sigma": sigma, "iterations": info.iterations})
+            lam_new = max(sigma * lam0, floor)
+            done = abs(lam_new - lam) <= 1e-3 * lam
+            lam = lam_new
+            if done:
+                break
+        candidates.append({"support": x != 0, "lam": history[-1]["lam"], "info": info})
+    else:  # "path": a geometric λ grid from λ_max down to the floor, warm-started
+        n_lam = max(2, config.path_length)
+        for lam in np.geomspace(lam_max, max(floor, 1e-300), n_lam)[1:]:
+            x, info = _lasso(problem, float(lam), x, config, callback)
+            history.append({"lam": float(lam), "sigma": problem.sigma(x),
+                            "iterations": info.iterations, "active": int((x != 0).sum())})
+            candidates.append({"support": x != 0, "lam": float(lam), "info": info})
+        # The λ = 0 end of the path: least squares on every excited term, then pruned.
+        candidates.append({"support": problem.excited.clone(), "lam": 0.0, "info": None})
+    return candidates, history
+
+
+def _refit(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float) -> torch.Tensor:
+    """Least squares on ``support`` (bool mask) of the scaled normal equations."""
+    x = torch.zeros_like(b)
+    idx = torch.nonzero(support).flatten()
+    if idx.numel() == 0:
+        return x
+    A = G[idx][:, idx] + ridge * torch.eye(idx.numel(), dtype=G.dtype, device=G.device)
+    try:
+        sol = torch.linalg.solve(A, b[idx])
+    except RuntimeError:  # singular on the support: minimum-norm least squares instead
+        sol = torch.linalg.lstsq(A, b[idx].unsqueeze(-1), driver="gelsd").solution.squeeze(-1)
+    x[idx] = sol
+    return x
+
+
+def _prune_refit(problem: _Scaled, support: torch.Tensor, config: FitConfig) -> torch.Tensor:
+    """Phase 2: least squares on the support, then drop terms contributing less than
+    ``support_threshold`` · RMS(y) and refit, until the support is stable."""
+    threshold = config.support_threshold * problem.rms_y
+    support = support & problem.excited
+    x = torch.zeros_like(problem.b)
+    for _ in range(config.max_refit_passes):
+        x = _refit(problem.G, problem.b, support, config.refit_ridge)
+        new_support = (x.abs() > threshold) & support
+        if bool((new_support == support).all()):
+            break
+        support = new_support
+    return torch.where(support, x, torch.zeros_like(x))
+
+
+def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None,
+        known: Mapping[str, float] | None = None, config: FitConfig | None = None,
+        unpenalized: tuple[str, ...] = (), callback: Callable | None = None) -> FitResult:
+    """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
+
+    Args:
+        data: trajectories with ``qd`` and ``qdd``; ``tau`` (known generalised forces) makes
+            the problem active (Eq. 14), otherwise it is passive (Eq. 13) and ``known`` must
+            anchor the scale.
+        lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is off).
+        known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
+            the passive anchor, or any partial prior knowledge.
+        unpenalized: free terms that the L1 penalty must not shrink.
+        callback: ``callback(phase, iteration, x_scaled, optimizer)`` during phase 1.
+    """
+    config = config or FitConfig()
+    config.validate()
+    known = dict(known or {})
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+    dtype = getattr(torch, config.dtype)
+    device = torch.device(config.device)
+
+    t0 = time.perf_counter()
+    report = None
+    if config.hygiene:
+        lagrangian, rayleigh, report = clean_library(lagrangian, rayleigh,
+                                                     n_states=config.hygiene_states,
+                                                     seed=config.seed)
+    timings["library"] = time.perf_counter() - t0
+    p = len(lagrangian)
+    h = len(rayleigh) if rayleigh is not None else 0
+    m = p + h
+    _validate(data, m)
+    if data.tau is None and not known:
+        raise ValueError("passive data fix L only up to a scale: anchor it with a known term "
+                         "(known={'theta_dot**2': 0.5}, say) or give a known input tau")
+    known_idx = resolve_known_terms(known, lagrangian, rayleigh)
+    free = torch.tensor([k not in known_idx for k in range(m)], device=device)
+    unpen = resolve_known_terms({n: 0.0 for n in unpenalized}, lagrangian, rayleigh)
+
+    t0 = time.perf_counter()
+    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+    ne = accumulate_normal_equations(
+        lagrangian, rayleigh, as_t(data.flat("q")), as_t(data.flat("qd")),
+        as_t(data.flat("qdd")), as_t(data.flat("tau")) if data.tau is not None else None,
+        chunk_size=config.chunk_size)
+    timings["theta"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    R = ne.n_rows
+    G_all, b_all, yy = ne.gram / R, ne.rhs / R, ne.yy / R
+    c_known = torch.zeros(m, dtype=dtype, device=device)
+    for k, v in known_idx.items():
+        c_known[k] = v
+    # Moving known terms to the right: y = τ − Θ_K c_K, expressed through the Gram blocks.
+    b_free = (b_all - G_all @ c_known)[free]
+    yy_free = yy - 2 * b_all @ c_known + c_known @ (G_all @ c_known)
+    G = G_all[free][:, free]
+    scale = torch.sqrt(torch.clamp(torch.diagonal(G), min=0.0))
+    excited = scale > 1e-12 * max(float(scale.max()), 1e-300)
+    scale = torch.where(excited, scale, torch.ones_like(scale))
+    Gs = G / torch.outer(scale, scale)
+    bs = b_free / scale
+    rms_y = math.sqrt(max(float(yy_free), 0.0))
+    free_idx = torch.nonzero(free).flatten().tolist()
+    weights = torch.ones(len(free_idx), dtype=dtype, device=device)
+    for k in unpen:
+        if k in free_idx:
+            weights[free_idx.index(k)] = 0.0
+    weights = torch.where(excited, weights, torch.ones_like(weights))
+
+    L = lipschitz_constant(Gs)
+    problem = _Scaled(Gs, bs, float(yy_free), weights, excited, L, R, rms_y)
+    candidates, history = _phase1(problem, config, callback)
+    timings["solve"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    best = None
+    for cand in candidates:
+        x_c = _prune_refit(problem, cand["support"], config)
+        score = problem.bic(x_c)
+        cand.update(n_terms=int((x_c != 0).sum()), bic=score)
+        if best is None or score < best[0] - 1e-9 * abs(best[0]):
+            best = (score, x_c, cand)
+    _, x, chosen = best
+    for cand in candidates:
+        cand.pop("support")
+    lam, sigma, info = chosen["lam"], problem.sigma(x), chosen.get("info")
+    timings["refit"] = time.perf_counter() - t0
+
+    coef = c_known.clone()
+    coef[free_idx] = x / scale
+    model = LagrangianModel(lagrangian, rayleigh, coef[:p].cpu(), coef[p:].cpu(), dtype=dtype)
+    resid = float(coef @ (G_all @ coef) - 2 * b_all @ coef + yy)
+    names = lagrangian.names + (rayleigh.names if rayleigh is not None else [])
+    timings["total"] = time.perf_counter() - t_start
+    return FitResult(model=model, hygiene=report, known=known, lam=lam, sigma_hat=sigma,
+                     residual_rms=math.sqrt(max(resid, 0.0)), phase1=info,
+                     support=[names[k] for k in range(m) if coef[k] != 0],
+                     timings=timings, history=history, candidates=candidates)

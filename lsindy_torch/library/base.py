@@ -1,0 +1,133 @@
+"""Candidate libraries: named terms with a sympy expression and a batched torch function.
+
+A library maps a batch of states to the values of its ``p`` terms::
+
+    library(q, qd) -> (N, p)        q, qd: (N, n)
+
+Each term is evaluated independently per sample, which is what lets the Euler–Lagrange
+columns be taken with forward-mode ``torch.func.jvp`` over the whole batch at once (the
+Jacobian of a sample-wise map is block diagonal, so one jvp with a per-sample tangent gives
+every sample's directional derivative).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import sympy as sp
+import torch
+
+from ..symbols import coordinate_symbols, to_latex
+
+__all__ = ["Library", "ExpressionLibrary", "sympy_to_torch"]
+
+_TORCH_FUNCS = {
+    "sin": torch.sin, "cos": torch.cos, "tan": torch.tan, "exp": torch.exp, "log": torch.log,
+    "sqrt": torch.sqrt, "Abs": torch.abs, "sign": torch.sign, "tanh": torch.tanh,
+    "sinh": torch.sinh, "cosh": torch.cosh, "atan": torch.atan, "pi": torch.pi,
+}
+
+
+def sympy_to_torch(
+    exprs: Sequence[sp.Expr], coordinates: Sequence[str], extra: Sequence[sp.Symbol] = ()
+) -> Callable[..., torch.Tensor]:
+    """Compile sympy expressions in the coordinate symbols into a batched torch function.
+
+    Returns ``f(q, qd, *extra) -> (N, len(exprs))`` for ``q, qd: (N, n)`` and each extra
+    argument ``(N,)``. Constant expressions broadcast to the batch.
+    """
+    q_sym, qd_sym = coordinate_symbols(coordinates)
+    args = [*q_sym, *qd_sym, *extra]
+    fns = [sp.lambdify(args, e, modules=[_TORCH_FUNCS, "math"]) for e in exprs]
+
+    def f(q: torch.Tensor, qd: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:
+        cols = [*q.unbind(-1), *qd.unbind(-1), *rest]
+        out = []
+        for fn in fns:
+            v = fn(*cols)
+            if not isinstance(v, torch.Tensor) or v.shape != q.shape[:-1]:
+                v = torch.as_tensor(v, dtype=q.dtype, device=q.device) + torch.zeros_like(q[..., 0])
+            out.append(v)
+        return torch.stack(out, dim=-1)
+
+    return f
+
+
+@dataclass
+class Library:
+    """Base class: ``p`` named terms over coordinates ``coordinates``.
+
+    Subclasses implement :meth:`evaluate` and :meth:`subset`, and keep ``exprs`` (sympy) in
+    step with the columns they compute.
+    """
+
+    coordinates: tuple[str, ...]
+    exprs: tuple[sp.Expr, ...]
+
+    @property
+    def names(self) -> list[str]:
+        """Readable, unique term names: the sympy string of each term."""
+        return [str(e) for e in self.exprs]
+
+    @property
+    def n_dof(self) -> int:
+        return len(self.coordinates)
+
+    def __len__(self) -> int:
+        return len(self.exprs)
+
+    def latex(self) -> list[str]:
+        return [to_latex(e, self.coordinates) for e in self.exprs]
+
+    def index(self, name: str) -> int:
+        """Position of the term called ``name`` (also accepts an equivalent sympy string)."""
+        names = self.names
+        if name in names:
+            return names.index(name)
+        q, qd = coordinate_symbols(self.coordinates)
+        try:
+            target = sp.sympify(name, locals={str(s): s for s in (*q, *qd)})
+        except (sp.SympifyError, SyntaxError, TypeError) as exc:
+            raise ValueError(f"term {name!r} is not in the library and does not parse: {exc}")
+        for i, e in enumerate(self.exprs):
+            if sp.simplify(e - target) == 0:
+                return i
+        raise ValueError(f"term {name!r} is not in the library; it has: {', '.join(names)}")
+
+    def evaluate(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+    def __call__(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        return self.evaluate(q, qd)
+
+    def subset(self, keep: Sequence[int]) -> "Library":  # pragma: no cover
+        raise NotImplementedError
+
+    def to_spec(self) -> dict:  # pragma: no cover
+        """A plain dict (JSON/torch.save friendly) that :func:`library_from_spec` rebuilds."""
+        raise NotImplementedError
+
+
+class ExpressionLibrary(Library):
+    """Terms given as arbitrary sympy expressions (a user's own candidates, or a truth).
+
+    Evaluated through :func:`sympy_to_torch`; slower than the structured
+    :class:`~lsindy_torch.library.lagrangian.PolynomialTrigLibrary` but fully general.
+    """
+
+    def __init__(self, coordinates: Sequence[str], exprs: Sequence[sp.Expr | str]):
+        q, qd = coordinate_symbols(coordinates)
+        local = {str(s): s for s in (*q, *qd)}
+        parsed = tuple(sp.sympify(e, locals=local) for e in exprs)
+        super().__init__(tuple(coordinates), parsed)
+        self._fn = sympy_to_torch(parsed, coordinates)
+
+    def evaluate(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        return self._fn(q, qd)
+
+    def subset(self, keep: Sequence[int]) -> "ExpressionLibrary":
+        return ExpressionLibrary(self.coordinates, [self.exprs[i] for i in keep])
+
+    def to_spec(self) -> dict:
+        return {"kind": "expression", "coordinates": list(self.coordinates),
+                "exprs": [str(e) for e in self.exprs]}

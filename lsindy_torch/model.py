@@ -1,0 +1,144 @@
+"""The learned model: L = Σ c_k φ_k, D = Σ e_j ψ_j, and the forward dynamics they imply.
+
+Forward dynamics (EL form d/dt ∂L/∂q̇ − ∂L/∂q + ∂D/∂q̇ = τ)::
+
+    q̈ = M(q, q̇)⁻¹ (τ + ∂L/∂q − N(q, q̇) q̇ − ∂D/∂q̇),   M = ∂²L/∂q̇²,  N = ∂²L/∂q̇∂q
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import sympy as sp
+import torch
+from torch import nn
+from torch.func import grad, jvp
+
+from .library.base import Library
+from .symbols import to_latex
+
+__all__ = ["LagrangianModel", "SingularMassMatrixError"]
+
+
+class SingularMassMatrixError(ValueError):
+    """The learned mass matrix ∂²L/∂q̇² is singular or indefinite at some state."""
+
+
+def _round_expr(expr: sp.Expr, digits: int | None) -> sp.Expr:
+    if digits is None:
+        return expr
+    return expr.xreplace({n: sp.Float(float(n), digits) for n in expr.atoms(sp.Number)
+                          if not n.is_Integer})
+
+
+class LagrangianModel(nn.Module):
+    """Coefficients ``C`` ``(p,)`` and ``E`` ``(h,)`` as ``nn.Parameter``s over two libraries.
+
+    ``forward(q, qd, tau=None) -> qdd`` with ``q, qd, tau: (N, n)``.
+    """
+
+    def __init__(self, lagrangian: Library, rayleigh: Library | None = None,
+                 C: torch.Tensor | Sequence[float] | None = None,
+                 E: torch.Tensor | Sequence[float] | None = None, dtype=torch.float64):
+        super().__init__()
+        self.lagrangian_library = lagrangian
+        self.rayleigh_library = rayleigh
+        h = len(rayleigh) if rayleigh is not None else 0
+        C = torch.zeros(len(lagrangian), dtype=dtype) if C is None else torch.as_tensor(C, dtype=dtype)
+        E = torch.zeros(h, dtype=dtype) if E is None else torch.as_tensor(E, dtype=dtype)
+        if C.shape != (len(lagrangian),) or E.shape != (h,):
+            raise ValueError(f"LagrangianModel: C has shape {tuple(C.shape)} and E "
+                             f"{tuple(E.shape)}, libraries have {len(lagrangian)} and {h} terms")
+        self.C = nn.Parameter(C.clone())
+        self.E = nn.Parameter(E.clone())
+
+    # ---- names and symbolic views -------------------------------------------------------
+    @property
+    def coordinates(self) -> tuple[str, ...]:
+        return self.lagrangian_library.coordinates
+
+    @property
+    def lagrangian_names(self) -> list[str]:
+        return self.lagrangian_library.names
+
+    @property
+    def dissipation_names(self) -> list[str]:
+        return self.rayleigh_library.names if self.rayleigh_library is not None else []
+
+    def lagrangian_terms(self, tol: float = 0.0) -> dict[str, float]:
+        """{term name: coefficient} of the nonzero (|c| > tol) Lagrangian terms."""
+        return {n: float(c) for n, c in zip(self.lagrangian_names, self.C.detach()) if abs(c) > tol}
+
+    def dissipation_terms(self, tol: float = 0.0) -> dict[str, float]:
+        return {n: float(c) for n, c in zip(self.dissipation_names, self.E.detach()) if abs(c) > tol}
+
+    def lagrangian_expr(self, digits: int | None = 4) -> sp.Expr:
+        """Learned L as a sympy expression, coefficients rounded to ``digits`` significant."""
+        return _round_expr(sp.Add(*[sp.Float(float(c)) * e for c, e in zip(
+            self.C.detach(), self.lagrangian_library.exprs) if c != 0]), digits)
+
+    def dissipation_expr(self, digits: int | None = 4) -> sp.Expr:
+        if self.rayleigh_library is None:
+            return sp.Integer(0)
+        return _round_expr(sp.Add(*[sp.Float(float(c)) * e for c, e in zip(
+            self.E.detach(), self.rayleigh_library.exprs) if c != 0]), digits)
+
+    def latex(self, digits: int = 4) -> dict[str, str]:
+        return {"lagrangian": to_latex(self.lagrangian_expr(digits), self.coordinates),
+                "dissipation": to_latex(self.dissipation_expr(digits), self.coordinates)}
+
+    # ---- dynamics -----------------------------------------------------------------------
+    def lagrangian(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` values of L."""
+        return self.lagrangian_library(q, qd) @ self.C
+
+    def dissipation(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        if self.rayleigh_library is None or not len(self.rayleigh_library):
+            return torch.zeros_like(qd[..., 0])
+        return self.rayleigh_library(q, qd) @ self.E
+
+    def _parts(self, q: torch.Tensor, qd: torch.Tensor):
+        """M ``(N, n, n)``, and the force ``∂L/∂q − N q̇ − ∂D/∂q̇`` ``(N, n)``."""
+        L_sum = lambda q_, qd_: self.lagrangian(q_, qd_).sum()
+        D_sum = lambda q_, qd_: self.dissipation(q_, qd_).sum()
+        p_of = grad(L_sum, argnums=1)  # ∂L/∂q̇, (N, n); sample-wise, so the sum is harmless
+        n = q.shape[-1]
+        cols = []
+        for j in range(n):
+            e = torch.zeros_like(qd)
+            e[..., j] = 1.0
+            cols.append(jvp(lambda v: p_of(q, v), (qd,), (e,))[1])
+        M = torch.stack(cols, dim=-1)
+        Nqd = jvp(lambda u: p_of(u, qd), (q,), (qd,))[1]
+        force = grad(L_sum, argnums=0)(q, qd) - Nqd - grad(D_sum, argnums=1)(q, qd)
+        return M, force
+
+    def mass_matrix(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``(N, n, n)`` learned mass matrix ∂²L/∂q̇²."""
+        return self._parts(q, qd)[0]
+
+    def check_mass_matrix(self, q: torch.Tensor, qd: torch.Tensor, rtol: float = 1e-10) -> None:
+        """Raise :class:`SingularMassMatrixError` unless M is positive definite at every state."""
+        M = self.mass_matrix(q, qd).detach()
+        self._check(M, q, rtol)
+
+    @staticmethod
+    def _check(M: torch.Tensor, q: torch.Tensor, rtol: float = 1e-10) -> None:
+        eig = torch.linalg.eigvalsh(0.5 * (M + M.transpose(-1, -2)))
+        scale = eig.abs().amax().clamp_min(torch.finfo(M.dtype).tiny)
+        bad = eig[..., 0] <= rtol * scale
+        if bool(bad.any()):
+            i = int(torch.nonzero(bad)[0])
+            kind = "singular" if eig[i, 0].abs() <= rtol * scale else "indefinite"
+            raise SingularMassMatrixError(
+                f"learned mass matrix ∂²L/∂q̇² is {kind} at sample {i} (q = "
+                f"{q[i].tolist()}): eigenvalues {eig[i].tolist()}; the learned Lagrangian "
+                f"does not define a forward dynamics there")
+
+    def forward(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor | None = None,
+                check: bool = True) -> torch.Tensor:
+        M, force = self._parts(q, qd)
+        if tau is not None:
+            force = force + tau
+        if check:
+            self._check(M.detach(), q)
+        return torch.linalg.solve(M, force.unsqueeze(-1)).squeeze(-1)

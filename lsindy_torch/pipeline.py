@@ -1,0 +1,291 @@
+"""One identification run from a plain config mapping: simulate (or load) → noise →
+derivatives → libraries → fit → compare with the truth → outputs.
+
+The config is a nested mapping (what Hydra composes from ``conf/``, turned into plain
+containers by the entry point; this module never imports Hydra)::
+
+    system:     {name, params, initial_conditions, library: {poly_order, trig_order}}
+    data:       {n_trajectories, duration, rate, forcing}
+    mode:       passive | active
+    anchor:     auto | {term: coefficient} | null
+    known:      {term: coefficient}          (partial prior knowledge, Eq. 15)
+    library:    {poly_order, trig_order, total_order, include_positions, include_constant,
+                 rayleigh: {powers, rates}}
+    noise:      {sigma, on}
+    derivative: {name, window, order}
+    optimizer:  {name, ...FitConfig fields}
+    seed, device, dtype
+"""
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import sympy as sp
+import torch
+
+from . import __version__
+from .checkpoint import atomic_write_bytes, save_checkpoint
+from .data import Trajectories
+from .differentiation import DIFFERENTIATORS, estimate_derivatives
+from .fit import FitConfig, FitResult, fit
+from .forcing import Multisine
+from .library import PolynomialTrigLibrary, RayleighLibrary
+from .library.hygiene import clean_library
+from .metrics import TruthInLibrary, coefficient_errors, express_in_library, support_metrics
+from .noise import add_noise
+from .simulate import simulate
+from .systems import MechanicalSystem, make_system
+
+__all__ = ["identify", "RunResult", "build_system", "build_libraries", "write_outputs",
+           "format_comparison", "fit_config_from"]
+
+
+@dataclass
+class RunResult:
+    """Everything one run produced; :meth:`to_json` is the ``result.json`` payload."""
+
+    config: dict
+    system: MechanicalSystem
+    data: Trajectories
+    fit: FitResult
+    truth: TruthInLibrary | None
+    known: dict[str, float]
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def metrics(self) -> dict[str, Any]:
+        learned = {**self.fit.model.lagrangian_terms(), **self.fit.model.dissipation_terms()}
+        if self.truth is None:
+            return {}
+        truth = {**self.truth.lagrangian, **self.truth.dissipation}
+        errs = coefficient_errors(learned, truth)
+        return {**support_metrics(learned, truth),
+                "max_rel_coef_error": max(errs.values()) if errs else 0.0,
+                "median_rel_coef_error": float(np.median(list(errs.values()))) if errs else 0.0,
+                "rel_coef_errors": errs,
+                "exact_support": set(k for k, v in learned.items() if v) == set(truth)}
+
+    def to_json(self) -> dict[str, Any]:
+        m = self.fit.model
+        out = {
+            "system": self.config["system"]["name"],
+            "mode": self.config.get("mode", "passive"),
+            "noise_sigma": float(self.config.get("noise", {}).get("sigma", 0.0)),
+            "noise_on": self.config.get("noise", {}).get("on", "q_qd"),
+            "seed": int(self.config.get("seed", 0)),
+            "lagrangian": m.lagrangian_terms(),
+            "dissipation": m.dissipation_terms(),
+            "lagrangian_expr": str(m.lagrangian_expr(4)),
+            "dissipation_expr": str(m.dissipation_expr(4)),
+            "latex": m.latex(4),
+            "known": self.known,
+        }
+        if self.truth is not None:
+            out["true_lagrangian"] = self.truth.lagrangian
+            out["true_dissipation"] = self.truth.dissipation
+            out["truth_in_library_residual"] = self.truth.relative_residual
+        out.update(self.metrics())
+        out.update({
+            "residual_rms": self.fit.residual_rms,
+            "lambda": self.fit.lam,
+            "sigma_hat": self.fit.sigma_hat,
+            "hygiene": self.fit.hygiene.to_dict() if self.fit.hygiene else None,
+            "library_size": {"lagrangian": len(m.lagrangian_library),
+                             "rayleigh": len(m.rayleigh_library) if m.rayleigh_library else 0},
+            "candidates": [{k: v for k, v in c.items() if k != "info"}
+                           for c in self.fit.candidates],
+            "timings": self.timings,
+            "versions": {"lsindy_torch": __version__, "torch": torch.__version__,
+                         "numpy": np.__version__, "sympy": sp.__version__,
+                         "python": platform.python_version()},
+        })
+        return out
+
+
+def build_system(cfg: Mapping) -> MechanicalSystem:
+    s = cfg["system"]
+    params = dict(s.get("params") or {})
+    if s.get("initial_conditions"):
+        params["initial_conditions"] = s["initial_conditions"]
+    return make_system(s["name"], **params)
+
+
+def _library_setting(cfg: Mapping, key: str, default):
+    """``library.<key>`` when set, else the system's suggestion, else ``default``."""
+    value = (cfg.get("library") or {}).get(key)
+    if value is None:
+        value = ((cfg["system"].get("library") or {}).get(key))
+    return default if value is None else value
+
+
+def build_libraries(cfg: Mapping, system: MechanicalSystem):
+    lib_cfg = cfg.get("library") or {}
+    lagrangian = PolynomialTrigLibrary(
+        system.coordinates, system.angles,
+        poly_order=int(_library_setting(cfg, "poly_order", 2)),
+        trig_order=int(_library_setting(cfg, "trig_order", 2)),
+        total_order=_library_setting(cfg, "total_order", None),
+        include_positions=bool(_library_setting(cfg, "include_positions", True)),
+        include_constant=bool(_library_setting(cfg, "include_constant", False)))
+    ray_cfg = lib_cfg.get("rayleigh") or {}
+    rayleigh = RayleighLibrary(system.coordinates, powers=tuple(ray_cfg.get("powers", (0, 1, 2, 3))),
+                               rates=ray_cfg.get("rates", "absolute"))
+    return lagrangian, rayleigh
+
+
+def fit_config_from(cfg: Mapping) -> FitConfig:
+    opt = dict(cfg.get("optimizer") or {})
+    name = opt.pop("name", "apgd")
+    fields = FitConfig.__dataclass_fields__
+    unknown = sorted(set(opt) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown optimizer option(s) {unknown}; known: {sorted(fields)}")
+    return FitConfig(optimizer=name, seed=int(cfg.get("seed", 0)),
+                     device=cfg.get("device", "cpu"), dtype=cfg.get("dtype", "float64"), **opt)
+
+
+def _kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) -> dict[str, float]:
+    """The first library term that is quadratic in velocities and in the true L."""
+    n_pos = len(lagrangian._pos_idx)
+    n_vel = lagrangian.n_dof
+    for name, row in zip(lagrangian.names, lagrangian.exponents):
+        if name in truth.lagrangian and row[n_pos:n_pos + n_vel].sum() == 2:
+            return {name: truth.lagrangian[name]}
+    raise ValueError("anchor=auto found no kinetic term of the true Lagrangian in the library; "
+                     "give anchor={term: value}")
+
+
+def _seeds(seed: int) -> dict[str, int]:
+    """Independent child seeds per random stage, all derived from the run's ``seed``."""
+    children = np.random.SeedSequence(int(seed)).spawn(3)
+    return {k: int(c.generate_state(1)[0]) for k, c in zip(("simulate", "noise", "validate"),
+                                                            children)}
+
+
+def identify(cfg: Mapping) -> RunResult:
+    """Run one identification as configured (see the module docstring)."""
+    timings: dict[str, float] = {}
+    t_all = time.perf_counter()
+    seeds = _seeds(int(cfg.get("seed", 0)))
+    mode = cfg.get("mode", "passive")
+    if mode not in ("passive", "active"):
+        raise ValueError(f"mode must be 'passive' or 'active', got {mode!r}")
+
+    t0 = time.perf_counter()
+    system = build_system(cfg)
+    d = cfg.get("data") or {}
+    forcing = None
+    if mode == "active":
+        f = dict(d.get("forcing") or {"kind": "multisine"})
+        kind = f.pop("kind", "multisine")
+        if kind != "multisine":
+            raise ValueError(f"data.forcing.kind must be 'multisine', got {kind!r}")
+        forcing = Multisine(**f)
+    data = simulate(system, n_trajectories=int(d.get("n_trajectories", 20)),
+                    duration=float(d.get("duration", 5.0)), rate=float(d.get("rate", 50.0)),
+                    seed=seeds["simulate"], forcing=forcing)
+    noise = cfg.get("noise") or {}
+    data = add_noise(data, float(noise.get("sigma", 0.0)), noise.get("on", "q_qd"),
+                     seed=seeds["noise"])
+    timings["data"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    if data.qdd is None:
+        dcfg = dict(cfg.get("derivative") or {"name": "savgol"})
+        name = dcfg.pop("name", "savgol")
+        if name not in DIFFERENTIATORS:
+            raise ValueError(f"derivative.name must be one of {sorted(DIFFERENTIATORS)}, got {name!r}")
+        data = estimate_derivatives(data, DIFFERENTIATORS[name](**dcfg))
+    timings["derivatives"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    config = fit_config_from(cfg)
+    lagrangian, rayleigh = build_libraries(cfg, system)
+    # Hygiene runs here (not inside fit) so the truth and the anchor refer to the same terms.
+    report = None
+    if config.hygiene:
+        lagrangian, rayleigh, report = clean_library(lagrangian, rayleigh,
+                                                     n_states=config.hygiene_states,
+                                                     seed=config.seed)
+    truth = express_in_library(system.lagrangian, system.dissipation, lagrangian, rayleigh,
+                               system.angles)
+    known = dict(cfg.get("known") or {})
+    anchor = cfg.get("anchor", "auto")
+    if mode == "passive" and anchor == "auto":
+        known.update(_kinetic_anchor(truth, lagrangian))
+    elif isinstance(anchor, Mapping):
+        known.update({str(k): float(v) for k, v in anchor.items()})
+    timings["library"] = time.perf_counter() - t0
+
+    config.hygiene = False
+    result = fit(data, lagrangian, rayleigh, known=known, config=config)
+    result.hygiene = report
+    for key in ("theta", "solve", "refit"):
+        timings[key] = result.timings[key]
+    timings["total"] = time.perf_counter() - t_all
+    return RunResult(config=dict(cfg), system=system, data=data, fit=result, truth=truth,
+                     known=known, timings=timings)
+
+
+def _fmt(terms: Mapping[str, float]) -> str:
+    if not terms:
+        return "0"
+    return " + ".join(f"{v:.4g}*{k}" for k, v in terms.items()).replace("+ -", "- ")
+
+
+def format_comparison(run: RunResult) -> str:
+    """A plain-text report: learned L and D next to the truth, support and errors."""
+    m = run.fit.model
+    lines = [f"system: {run.config['system']['name']}   mode: {run.config.get('mode', 'passive')}"
+             f"   noise sigma: {run.config.get('noise', {}).get('sigma', 0.0)}"
+             f"   seed: {run.config.get('seed', 0)}"]
+    if run.known:
+        lines.append(f"anchor / known terms: {_fmt(run.known)}")
+    if run.fit.hygiene is not None:
+        h = run.fit.hygiene
+        lines.append(f"library: {h.size_before['lagrangian']} + {h.size_before['rayleigh']} "
+                     f"candidates, {h.size_after['lagrangian']} + {h.size_after['rayleigh']} "
+                     f"after hygiene ({len(h.removed)} removed)")
+    lines.append(f"learned L = {_fmt(m.lagrangian_terms())}")
+    if run.truth is not None:
+        lines.append(f"true    L = {_fmt(run.truth.lagrangian)}")
+    lines.append(f"learned D = {_fmt(m.dissipation_terms())}")
+    if run.truth is not None:
+        lines.append(f"true    D = {_fmt(run.truth.dissipation)}")
+        met = run.metrics()
+        lines.append(f"support: {met['true_positives']} true positives, "
+                     f"{met['false_positives']} false positives, {met['false_negatives']} false "
+                     f"negatives; max relative coefficient error {met['max_rel_coef_error']:.3g}")
+    lines.append("timings [s]: " + ", ".join(f"{k} {v:.3f}" for k, v in run.timings.items()))
+    return "\n".join(lines)
+
+
+def write_outputs(run: RunResult, run_dir: str | Path) -> dict[str, Path]:
+    """Write ``model.pt`` and ``result.json`` into ``run_dir`` (atomically)."""
+    run_dir = Path(run_dir)
+    paths = {"model": run_dir / "model.pt", "result": run_dir / "result.json"}
+    truth = None
+    if run.truth is not None:
+        truth = {"lagrangian": run.truth.lagrangian, "dissipation": run.truth.dissipation}
+    save_checkpoint(paths["model"], run.fit.model, run.system.angles, run.known,
+                    config=run.config, extra={"system": run.config["system"]["name"],
+                                              "truth": truth})
+    payload = json.dumps(run.to_json(), indent=2, sort_keys=False, default=_json_default)
+    atomic_write_bytes(paths["result"], lambda fh: fh.write(payload.encode()))
+    return paths
+
+
+def _json_default(obj):
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, (set, tuple)):
+        return list(obj)
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    return str(obj)

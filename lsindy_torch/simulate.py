@@ -1,0 +1,248 @@
+"""Simulated trajectories of a :class:`~lsindy_torch.systems.MechanicalSystem`.
+
+Each trajectory integrates ``ẏ = (q̇, q̈)`` with ``q̈`` from the system's generic
+(sympy-derived) equations of motion ``M q̈ = τ + f(q, q̇, t)`` using
+``scipy.integrate.solve_ivp``, sampled at ``t_k = k / rate``, ``k = 0..S-1``,
+``S = round(duration · rate)``.
+
+Coulomb friction (terms ``b|a·q̇|`` in D, force ``b sign(a·q̇) a``) makes the right-hand
+side jump where a rate crosses zero. Integrating through the jumps would make an adaptive
+solver shrink its step to nothing (chattering), so the integration is split into smooth
+segments with frozen friction signs, ended by events:
+
+* slip → a rate ``r_j = a_j·q̇`` reaches zero: the stick test below decides the new mode;
+* stick (``r_j ≡ 0``): the friction force ``−μ_j a_j`` is whatever keeps ``a_j·q̈ = 0``,
+  from ``[[M, A_Sᵀ], [A_S, 0]] [q̈, μ] = [f, 0]``; it sticks while ``|μ_j| ≤ b_j`` and
+  slips in direction ``sign μ_j`` when ``|μ_j|`` reaches ``b_j`` (Filippov sliding mode).
+
+``qdd`` is ``system.acceleration(q, qd, tau, t)`` at the samples, except where a Coulomb rate
+is exactly zero (stuck, or starting to slip from rest, e.g. at t = 0): there it is the
+one-sided acceleration the integration used, since the generic formula's ``sign(0) = 0``
+drops the friction force acting on a body at rest.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .data import Trajectories
+from .forcing import make_forcing
+from .systems.base import MechanicalSystem
+
+__all__ = ["simulate"]
+
+_ZERO_RATE = 1e-12       # |a·q̇| at or below this counts as zero (at rest) when choosing a mode
+_EVENT_OFFSET = 1e-13   # a slip ends when s·r reaches −δ: just past zero (δ < _ZERO_RATE)
+_MAX_SWITCHES = 100_000  # friction mode changes per trajectory before giving up (Zeno guard)
+_MAX_STALLED = 50        # consecutive mode changes without time advancing before giving up
+
+
+class IntegrationError(RuntimeError):
+    """Integration of one trajectory failed (names the trajectory and the time reached)."""
+
+
+class _Budget(Exception):
+    pass
+
+
+class _Trajectory:
+    """Piecewise-smooth integration of one trajectory (see the module docstring)."""
+
+    def __init__(self, system: MechanicalSystem, tau_fn, max_evaluations: int) -> None:
+        self.system, self.tau_fn, self.n = system, tau_fn, system.n_dof
+        terms = system.coulomb_terms()
+        self.b = np.array([b for b, _ in terms], dtype=np.float64)
+        self.A = np.array([a for _, a in terms], dtype=np.float64).reshape(len(terms), self.n)
+        self.signs = np.zeros(len(terms))       # friction sign of slipping rates
+        self.stuck = np.zeros(len(terms), bool)  # rates held at zero
+        self.evaluations, self.max_evaluations, self.t_last = 0, max_evaluations, 0.0
+
+    # -- dynamics in the current mode --------------------------------------------------
+    def solve(self, t: float, y: np.ndarray, stuck: np.ndarray | None = None):
+        """``(q̈ (n,), μ of the stuck rates)`` in the current mode (or with ``stuck`` given)."""
+        stuck = self.stuck if stuck is None else stuck
+        n, q, qd = self.n, y[: self.n], y[self.n:]
+        M, f = self.system.mass_and_force(q, qd, t, smooth=True)
+        if self.tau_fn is not None:
+            f = f + self.tau_fn(t)
+        slip = ~stuck
+        if slip.any():
+            f = f - self.A[slip].T @ (self.b[slip] * self.signs[slip])
+        if not stuck.any():
+            return np.linalg.solve(M, f), np.zeros(0)
+        As = self.A[stuck]
+        k = As.shape[0]
+        K = np.block([[M, As.T], [As, np.zeros((k, k))]])
+        x = np.linalg.solve(K, np.concatenate([f, np.zeros(k)]))
+        return x[:n], x[n:]
+
+    def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
+        self.evaluations += 1
+        self.t_last = t
+        if self.evaluations > self.max_evaluations:
+            raise _Budget()
+        return np.concatenate([y[self.n:], self.solve(t, y)[0]])
+
+    def events(self) -> list:
+        """Terminal events of the current mode, each tagged ``(kind, j)``."""
+        out = []
+        stuck_index = np.flatnonzero(self.stuck)
+        for j in range(len(self.b)):
+            if not self.stuck[j]:
+                # s_j r_j falls through −δ: zero is crossed from the slip side. The offset keeps
+                # a rate that starts at zero (just released) from "crossing" at the start itself,
+                # where the root finder would return t0 again and again.
+                s = self.signs[j]
+                ev = lambda t, y, j=j, s=s: s * (self.A[j] @ y[self.n:]) + _EVENT_OFFSET
+                ev.direction = -1.0
+                ev.tag = ("zero", j, 0.0)
+                out.append(ev)
+            else:
+                pos = int(np.searchsorted(stuck_index, j))
+                for s in (1.0, -1.0):
+                    ev = lambda t, y, pos=pos, s=s, j=j: self.solve(t, y)[1][pos] - s * self.b[j]
+                    ev.direction = s
+                    ev.tag = ("break", j, s)
+                    out.append(ev)
+        for ev in out:
+            ev.terminal = True
+        return out
+
+    # -- mode selection ---------------------------------------------------------------
+    def settle(self, t: float, y: np.ndarray, zero=(), release=None) -> np.ndarray:
+        """Choose signs / stuck set at ``(t, y)``; returns ``y`` with stuck rates projected to 0.
+
+        ``zero``: rates that just reached zero; ``release``: ``(j, sign)`` forced to slip
+        (a break-away event), so a root found a hair early cannot re-stick it forever.
+        """
+        if len(self.b) == 0:
+            return y
+        y = y.copy()
+        r = self.A @ y[self.n:]
+        cand = self.stuck | (np.abs(r) <= _ZERO_RATE)
+        cand[list(zero)] = True
+        self.signs = np.where(cand, self.signs, np.sign(r))
+        if release is not None:
+            cand[release[0]] = False
+            self.signs[release[0]] = release[1]
+        while True:
+            if cand.any():  # put q̇ exactly on the constraint A_S q̇ = 0 (minimal change)
+                As = self.A[cand]
+                qd = y[self.n:]
+                y[self.n:] = qd - As.T @ np.linalg.solve(As @ As.T, As @ qd)
+            if not cand.any():
+                break
+            _, mu = self.solve(t, y, cand)
+            ratio = np.abs(mu) / self.b[cand]
+            worst = int(np.argmax(ratio))
+            if ratio[worst] <= 1.0 + 1e-12:
+                break
+            j = np.flatnonzero(cand)[worst]  # static friction cannot hold it: slip that way
+            cand[j] = False
+            self.signs[j] = np.sign(mu[worst])
+        self.stuck = cand
+        return y
+
+    # -- the whole trajectory ---------------------------------------------------------
+    def run(self, y0, t_samples, method, rtol, atol, max_step):
+        S = len(t_samples)
+        states = np.empty((S, 2 * self.n))
+        stuck_qdd = np.full((S, self.n), np.nan)  # constrained q̈ at samples in stick phases
+        t0, y, filled = float(t_samples[0]), self.settle(float(t_samples[0]), y0), 0
+        t_end, switches, stalled = float(t_samples[-1]), 0, 0
+        while True:
+            if t0 >= t_end:  # only the last sample (or a single-sample trajectory) remains
+                states[filled:] = y
+                k = range(filled, S)
+                filled = S
+            else:
+                events = self.events()
+                sol = solve_ivp(self.rhs, (t0, t_end), y, method=method, t_eval=t_samples[filled:],
+                                events=events or None, rtol=rtol, atol=atol, max_step=max_step)
+                if sol.status == -1:
+                    raise IntegrationError(sol.message)
+                m = np.size(sol.t)  # (a list, not an array, when no sample fell in the segment)
+                if m:
+                    states[filled:filled + m] = np.asarray(sol.y).T
+                k = range(filled, filled + m)
+                filled += m
+            for i in k:  # at rest (stuck, or starting to slip): the one-sided q̈ actually used
+                if self.stuck.any() or (np.abs(self.A @ states[i, self.n:]) <= _ZERO_RATE).any():
+                    stuck_qdd[i] = self.solve(float(t_samples[i]), states[i])[0]
+            if filled >= S:
+                return states, stuck_qdd
+            fired = [(te[0], ev.tag, ye[0]) for te, ye, ev in
+                     zip(sol.t_events, sol.y_events, events) if te.size]
+            t_event, (kind, j, s), y_event = min(fired, key=lambda e: e[0])
+            switches += 1
+            stalled = stalled + 1 if t_event <= t0 + 1e-12 else 0
+            if switches > _MAX_SWITCHES or stalled > _MAX_STALLED:
+                raise IntegrationError(f"friction mode switching did not settle ({switches} switches, "
+                                       f"{stalled} without progress) at t = {t_event:.6g} s")
+            if kind == "zero":
+                y = self.settle(t_event, y_event, zero=[j])
+            else:
+                y = self.settle(t_event, y_event, release=(j, s))
+            t0 = float(t_event)
+
+
+def simulate(
+    system: MechanicalSystem,
+    n_trajectories: int = 20,
+    duration: float = 5.0,
+    rate: float = 50.0,
+    seed: int = 0,
+    forcing=None,
+    method: str = "DOP853",
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    max_step: float | None = None,
+    max_evaluations: int = 2_000_000,
+) -> Trajectories:
+    """``n_trajectories`` trajectories ``(T, S, n)`` of ``system`` sampled at ``t_k = k/rate``.
+
+    Initial states come from ``system.sample_initial_state``; ``forcing`` (None, a spec
+    such as :class:`~lsindy_torch.forcing.Multisine`, or a dict ``{"kind": ...}``) is drawn
+    once per trajectory after its initial state, all from ``np.random.default_rng(seed)``.
+    ``max_step`` (default ``1/rate``) bounds the solver step so no friction switch or
+    forcing period is stepped over; ``max_evaluations`` bounds the right-hand-side calls
+    per trajectory. Returns exact ``q``, ``qd``, ``qdd`` and (if forced) ``tau``.
+    Raises :class:`IntegrationError` (a RuntimeError) naming the trajectory and time reached.
+    """
+    S = int(round(duration * rate))
+    if S < 1 or rate <= 0 or n_trajectories < 1:
+        raise ValueError(f"need n_trajectories >= 1 and duration * rate >= 1, got "
+                         f"n_trajectories={n_trajectories}, duration={duration}, rate={rate}")
+    t = np.arange(S, dtype=np.float64) / rate
+    max_step = 1.0 / rate if max_step is None else float(max_step)
+    forcing = make_forcing(forcing)
+    rng = np.random.default_rng(seed)
+    n = system.n_dof
+    q = np.empty((n_trajectories, S, n))
+    qd = np.empty_like(q)
+    tau = None if forcing is None else np.empty_like(q)
+    stuck_qdd = np.full_like(q, np.nan)
+    for i in range(n_trajectories):
+        q0, qd0 = system.sample_initial_state(rng)
+        tau_fn = None if forcing is None else forcing.draw(rng, n)
+        run = _Trajectory(system, tau_fn, max_evaluations)
+        try:
+            states, stuck_qdd[i] = run.run(np.concatenate([q0, qd0]), t, method, rtol, atol, max_step)
+        except _Budget:
+            raise IntegrationError(
+                f"{system.name}: trajectory {i} needed more than {max_evaluations} right-hand-side "
+                f"evaluations (stiff or chattering dynamics?); reached t = {run.t_last:.6g} s") from None
+        except (IntegrationError, np.linalg.LinAlgError, FloatingPointError) as err:
+            raise IntegrationError(f"{system.name}: integration of trajectory {i} failed, reached "
+                                   f"t = {run.t_last:.6g} s of {t[-1]:.6g} s: {err}") from err
+        if not np.isfinite(states).all():
+            raise IntegrationError(f"{system.name}: trajectory {i} became non-finite "
+                                   f"(reached t = {run.t_last:.6g} s)")
+        q[i], qd[i] = states[:, :n], states[:, n:]
+        if tau_fn is not None:
+            tau[i] = tau_fn(t)
+    tt = np.broadcast_to(t, (n_trajectories, S))
+    qdd = system.acceleration(q, qd, tau, tt)
+    stuck = ~np.isnan(stuck_qdd[..., 0])
+    qdd[stuck] = stuck_qdd[stuck]
+    return Trajectories(t=tt.copy(), q=q, qd=qd, qdd=qdd, tau=tau, coordinates=system.coordinates)

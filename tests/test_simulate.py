@@ -1,0 +1,185 @@
+"""Simulation: shapes, reproducibility, conservation laws, exact solutions, parameter
+effects, Coulomb stick–slip, forcing and failure reporting."""
+import numpy as np
+import pytest
+from scipy.interpolate import CubicHermiteSpline
+
+from lsindy_torch.forcing import Multisine, make_forcing
+from lsindy_torch.simulate import simulate
+from lsindy_torch.systems import (
+    CartPendulum, DoublePendulum, SinglePendulum, SphericalPendulum, SympySystem,
+)
+
+
+def _undamped():
+    return [SinglePendulum(damping=0.0), CartPendulum(damping=0.0),
+            DoublePendulum(damping=0.0), SphericalPendulum(damping=0.0)]
+
+
+def test_shapes_times_and_initial_states():
+    system = DoublePendulum()
+    tr = simulate(system, n_trajectories=3, duration=1.0, rate=50.0, seed=4)
+    assert tr.t.shape == (3, 50) and tr.q.shape == tr.qd.shape == tr.qdd.shape == (3, 50, 2)
+    assert tr.tau is None and tr.coordinates == ("theta1", "theta2")
+    np.testing.assert_array_equal(tr.t[1], np.arange(50) / 50.0)
+    rng = np.random.default_rng(4)  # the same stream drives the initial states
+    for i in range(3):
+        q0, qd0 = system.sample_initial_state(rng)
+        np.testing.assert_array_equal(tr.q[i, 0], q0)
+        np.testing.assert_array_equal(tr.qd[i, 0], qd0)
+    assert simulate(SinglePendulum(), n_trajectories=1, duration=0.5, rate=10.0).q.shape == (1, 5, 1)
+    np.testing.assert_array_equal(tr.qdd, system.acceleration(tr.q, tr.qd))
+
+
+def test_seeded_reproducibility():
+    system = CartPendulum()
+    a = simulate(system, n_trajectories=2, duration=1.0, seed=11)
+    b = simulate(system, n_trajectories=2, duration=1.0, seed=11)
+    c = simulate(system, n_trajectories=2, duration=1.0, seed=12)
+    for name in ("q", "qd", "qdd"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert not np.allclose(a.q, c.q)
+
+
+@pytest.mark.parametrize("system", _undamped(), ids=lambda s: s.name)
+def test_energy_conserved_without_damping(system):
+    tr = simulate(system, n_trajectories=2, duration=5.0, seed=1)
+    E = system.energy(tr.q, tr.qd)
+    scale = np.maximum(np.abs(E[:, :1]), 1.0)
+    assert np.abs(E - E[:, :1]).max() / scale.min() < 1e-7
+
+
+@pytest.mark.parametrize("kind", ["viscous", "coulomb", "quadratic"])
+@pytest.mark.parametrize("cls", [SinglePendulum, CartPendulum, DoublePendulum, SphericalPendulum])
+def test_energy_non_increasing_with_damping(cls, kind):
+    system = cls(damping_kind=kind)
+    # (2 s: damping of φ̇ itself, not of the bob's velocity l sinθ φ̇, is singular at the pole,
+    # which a spherical pendulum losing its angular momentum approaches)
+    tr = simulate(system, n_trajectories=2, duration=2.0, seed=2)
+    E = system.energy(tr.q, tr.qd)
+    assert np.diff(E, axis=1).max() <= 1e-9
+    assert (E[:, -1] < E[:, 0] - 1e-3).all()
+
+
+def test_spherical_angular_momentum_conserved_without_phi_damping():
+    system = SphericalPendulum(damping=(0.1, 0.0))
+    tr = simulate(system, n_trajectories=3, duration=5.0, seed=3)
+    p = system.angular_momentum(tr.q, tr.qd)
+    np.testing.assert_allclose(p, p[:, :1] * np.ones_like(p), rtol=1e-8)
+    # with φ damping it decays
+    damped = SphericalPendulum()
+    tr = simulate(damped, n_trajectories=1, duration=5.0, seed=3)
+    p = damped.angular_momentum(tr.q, tr.qd)
+    assert p[0, -1] < 0.8 * p[0, 0]
+
+
+def test_sympy_spring_matches_exact_solution():
+    m, k, A = 2.0, 8.0, 0.7  # ω = 2
+    spring = SympySystem("spring", ["x"], f"{m}/2*x_dot**2 - {k}/2*x**2",
+                         initial_conditions={"q": [[A, A]], "qd": [[0.0, 0.0]]})
+    tr = simulate(spring, n_trajectories=1, duration=4.0, rate=50.0)
+    t = tr.t[0]
+    np.testing.assert_allclose(tr.q[0, :, 0], A * np.cos(2 * t), atol=1e-9)
+    np.testing.assert_allclose(tr.qd[0, :, 0], -2 * A * np.sin(2 * t), atol=1e-9)
+    np.testing.assert_allclose(tr.qdd[0, :, 0], -4 * A * np.cos(2 * t), atol=1e-9)
+
+
+def _period(tr):
+    """Mean period between downward zero crossings of θ, located on the cubic Hermite
+    interpolant of the samples (θ, θ̇): O(h⁴) accurate."""
+    spline = CubicHermiteSpline(tr.t[0], tr.q[0, :, 0], tr.qd[0, :, 0])
+    roots = spline.roots(extrapolate=False)
+    down = roots[spline(roots, 1) < 0]
+    return (down[-1] - down[0]) / (len(down) - 1)
+
+
+def test_length_changes_period_by_sqrt2():
+    ic = {"q": [[0.2, 0.2]], "qd": [[0.0, 0.0]]}
+    short = simulate(SinglePendulum(damping=0.0, initial_conditions=ic), 1, duration=12.0)
+    long = simulate(SinglePendulum(l=2.0, damping=0.0, initial_conditions=ic), 1, duration=12.0)
+    # T = 2π √(l/g) f(θ0): at equal amplitude the ratio is exactly √2
+    assert _period(long) / _period(short) == pytest.approx(np.sqrt(2.0), rel=1e-6)
+    assert _period(short) == pytest.approx(2 * np.pi / np.sqrt(9.81), rel=5e-3)  # small angle
+
+
+def test_coulomb_sticks_at_rest():
+    b = 2.0
+    system = SinglePendulum(damping=b, damping_kind="coulomb")
+    tr = simulate(system, n_trajectories=3, duration=8.0, seed=5)
+    final_q, final_qd = tr.q[:, -1, 0], tr.qd[:, -1, 0]
+    np.testing.assert_array_equal(final_qd, 0.0)  # held exactly at rest by static friction
+    assert (np.abs(9.81 * np.sin(final_q)) <= b + 1e-9).all()
+    rest = tr.qd[..., 0] == 0.0
+    stuck = rest & np.roll(rest, -1, axis=1)  # at rest now and at the next sample
+    assert stuck.sum() > 100
+    np.testing.assert_array_equal(tr.qdd[..., 0][stuck], 0.0)  # held: not accelerating
+    moving = ~rest
+    np.testing.assert_allclose(tr.qdd[moving], system.acceleration(tr.q, tr.qd)[moving], rtol=1e-12)
+    # released from rest at t = 0: friction already opposes the motion that starts
+    slipping = ~stuck[:, 0]
+    direction = np.sign(tr.qd[slipping, 1])
+    expected = system.closed_form_acceleration(tr.q[slipping, 0], 1e-300 * direction)
+    np.testing.assert_allclose(tr.qdd[slipping, 0], expected, rtol=1e-12)
+    assert np.diff(system.energy(tr.q, tr.qd), axis=1).max() <= 1e-9
+
+
+def test_coulomb_joint_friction_with_forcing_completes():
+    system = DoublePendulum(damping=(1.0, 1.0), damping_kind="coulomb", damping_rates="relative")
+    tr = simulate(system, n_trajectories=2, duration=5.0, seed=6,
+                  forcing=Multisine(amplitude=[3.0, 0.0]))
+    relative = tr.qd[..., 1] - tr.qd[..., 0]
+    assert (np.abs(relative) < 1e-12).sum() > 10  # the joint locks for a while
+    assert np.isfinite(tr.qdd).all()
+
+
+def test_multisine_draw():
+    spec = Multisine(amplitude=[2.0, 0.5, 0.0], n_components=4, f_min=0.2, f_max=1.5)
+    f = spec.draw(np.random.default_rng(0), 3)
+    g = spec.draw(np.random.default_rng(0), 3)
+    h = spec.draw(np.random.default_rng(1), 3)
+    t = np.linspace(0.0, 20.0, 4001)
+    np.testing.assert_array_equal(f(t), g(t))
+    assert not np.allclose(f(t), h(t))
+    assert f(t).shape == (4001, 3) and f(0.3).shape == (3,) and f(np.zeros((2, 5))).shape == (2, 5, 3)
+    peak = np.abs(f(t)).max(axis=0)
+    assert (peak <= np.array([2.0, 0.5, 0.0]) + 1e-12).all() and peak[0] > 0.5
+    assert (f.frequencies >= 0.2).all() and (f.frequencies <= 1.5).all()
+    with pytest.raises(ValueError, match="coordinates"):
+        spec.draw(np.random.default_rng(0), 2)
+    assert make_forcing({"kind": "multisine", "amplitude": 0.5}) == Multisine(amplitude=0.5)
+    assert make_forcing(None) is None
+
+
+def test_simulate_with_forcing():
+    system = CartPendulum()
+    spec = Multisine(amplitude=[2.0, 1.0])
+    tr = simulate(system, n_trajectories=2, duration=2.0, rate=200.0, seed=8, forcing=spec)
+    assert tr.tau.shape == tr.q.shape
+    rng = np.random.default_rng(8)  # initial state, then that trajectory's own forcing draw
+    for i in range(2):
+        system.sample_initial_state(rng)
+        np.testing.assert_array_equal(tr.tau[i], spec.draw(rng, 2)(tr.t[i]))
+    assert not np.allclose(tr.tau[0], tr.tau[1])
+    np.testing.assert_array_equal(tr.qdd, system.acceleration(tr.q, tr.qd, tr.tau))
+    # qdd agrees with the integrated velocities (4th-order central differences, O(h⁴))
+    v, h = tr.qd, 1.0 / 200.0
+    fd = (-v[:, 4:] + 8 * v[:, 3:-1] - 8 * v[:, 1:-3] + v[:, :-4]) / (12 * h)
+    np.testing.assert_allclose(fd, tr.qdd[:, 2:-2], atol=1e-5 * np.abs(tr.qdd).max())
+    # and the forcing really acts: passive and forced runs differ
+    assert not np.allclose(simulate(system, 2, duration=2.0, rate=200.0, seed=8).q, tr.q)
+
+
+def test_time_dependent_external_force():
+    # ẍ = −x + cos(t) with x(0) = ẋ(0) = 0 (resonance): x = t sin(t) / 2
+    drive = SympySystem("driven", ["x"], "x_dot**2/2 - x**2/2", external_force=["cos(t)"],
+                        initial_conditions={"q": [0.0], "qd": [0.0]})
+    tr = simulate(drive, n_trajectories=1, duration=3.0)
+    t = tr.t[0]
+    np.testing.assert_allclose(tr.q[0, :, 0], t * np.sin(t) / 2, atol=1e-9)
+
+
+def test_integration_failure_names_trajectory():
+    blowup = SympySystem("blowup", ["x"], "x_dot**2/2 + x**4",  # ẍ = 4x³: finite-time blow-up
+                         initial_conditions={"q": [[1.0, 1.0]], "qd": [[0.0, 0.0]]})
+    with pytest.raises(RuntimeError, match=r"trajectory 0.*t = 0\.\d+"):
+        simulate(blowup, n_trajectories=2, duration=2.0)
