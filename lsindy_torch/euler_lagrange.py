@@ -21,7 +21,7 @@ from torch.func import jvp
 
 from .library.base import Library
 
-__all__ = ["lagrangian_columns", "rayleigh_columns", "regression_matrix", "NormalEquations",
+__all__ = ["lagrangian_columns", "generic_lagrangian_columns", "rayleigh_columns", "regression_matrix", "NormalEquations",
            "accumulate_normal_equations"]
 
 
@@ -35,8 +35,19 @@ def lagrangian_columns(library: Library, q: torch.Tensor, qd: torch.Tensor,
                        qdd: torch.Tensor) -> torch.Tensor:
     """Euler–Lagrange columns ``(N, n, p)``: ``d/dt ∂φ_k/∂q̇_i − ∂φ_k/∂q_i``.
 
-    ``q, qd, qdd``: ``(N, n)``.
+    ``q, qd, qdd``: ``(N, n)``. A library may provide a faster ``euler_lagrange_columns``
+    of its own (structured libraries do); :func:`generic_lagrangian_columns` is the
+    reference for any library.
     """
+    fast = getattr(library, "euler_lagrange_columns", None)
+    if fast is not None:
+        return fast(q, qd, qdd)
+    return generic_lagrangian_columns(library, q, qd, qdd)
+
+
+def generic_lagrangian_columns(library: Library, q: torch.Tensor, qd: torch.Tensor,
+                               qdd: torch.Tensor) -> torch.Tensor:
+    """Euler–Lagrange columns ``(N, n, p)`` of any sample-wise library by nested jvps."""
     n = q.shape[-1]
     cols = []
     for i in range(n):

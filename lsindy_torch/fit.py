@@ -11,19 +11,24 @@ so the solver works on an m×m matrix whatever the number of samples.
 
 * **Scaling.** Columns are normalised to unit RMS, s_k = ‖Θ_k‖ / √R, x̃ = s ⊙ x, so the L1
   weight treats all terms alike and |x̃_k| is the RMS generalised force term k contributes.
-* **Phase 1 (support).** APGD on the scaled lasso, λ chosen from the data by the scaled lasso
-  of Sun & Zhang (2012): alternate λ = σ̂ λ₀ (λ₀ = √(2 log m / R)) and σ̂ = RMS residual, with a
-  floor λ ≥ ``lambda_floor`` · λ_max so exact data still give a sparse answer. Terms whose
-  contribution |x̃_k| is below ``support_threshold`` · RMS(y) are dropped.
-* **Phase 2 (refit).** Least squares on the support (optionally a light ridge), in physical
-  units, with sequential thresholding on the same rule until the support is stable.
+* **Phase 1 (support).** APGD on the scaled lasso gives candidate supports; the L1 weight
+  is chosen from the data, never tuned per system. ``penalty="path"`` (default): a geometric
+  λ grid from λ_max down to ``lambda_floor``·λ_max, warm-started, plus the λ = 0 end (least
+  squares on every term). ``penalty="scaled_lasso"``: the scaled lasso of Sun & Zhang (2012),
+  alternating λ = σ̂ λ₀ (λ₀ = √(2 log m / R)) and σ̂ = RMS residual. ``penalty="fixed"``.
+* **Phase 2 (refit, selection).** On each candidate support: least squares in physical
+  units (optionally a light ridge), dropping terms whose contribution |x̃_k| is below
+  ``support_threshold``·RMS(y) until the support is stable. The refit with the lowest BIC,
+  R log(RSS/R) + k log R, wins. (A path rather than one λ because data can have directions
+  along which the lasso trades a tiny misfit for a smaller L1 norm: on exact data only the
+  least-squares end of the path lands on the true support for some systems.)
 * **Unscale.** x = x̃ / s, known coefficients put back.
 """
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
 import numpy as np
@@ -127,8 +132,15 @@ def _validate(data: Trajectories, n_columns: int) -> None:
 
 
 @dataclass
-class _Scaled:
-    """The column-scaled problem ½xᵀGx − bᵀx + ½c (c = RMS(y)²) and its bookkeeping."""
+class ScaledProblem:
+    """The column-scaled problem ½xᵀGx − bᵀx + ½c over the free terms (c = RMS(y)²), and
+    what it takes to map a scaled solution back to physical coefficients.
+
+    ``G`` ``(f, f)``, ``b`` ``(f,)``: scaled Gram matrix and right-hand side of the free terms;
+    ``scale`` ``(f,)``: column RMS s_k (x_phys = x / s); ``free_idx``: positions of the free
+    terms in [Lagrangian | Rayleigh]; ``c_known`` ``(m,)``: known coefficients (0 elsewhere);
+    ``G_all``, ``b_all``, ``yy``: unscaled statistics of all m columns, for residuals.
+    """
 
     G: torch.Tensor
     b: torch.Tensor
@@ -138,6 +150,29 @@ class _Scaled:
     L: float               # Lipschitz constant of the gradient, λ_max(G)
     rows: int
     rms_y: float
+    scale: torch.Tensor
+    free_idx: list[int]
+    c_known: torch.Tensor
+    G_all: torch.Tensor
+    b_all: torch.Tensor
+    yy: float
+    lagrangian: Library
+    rayleigh: Library | None
+
+    @property
+    def names(self) -> list[str]:
+        return self.lagrangian.names + (self.rayleigh.names if self.rayleigh is not None else [])
+
+    def coefficients(self, x: torch.Tensor) -> torch.Tensor:
+        """Physical coefficients ``(m,)`` of all terms from a scaled free solution ``x``."""
+        coef = self.c_known.clone()
+        coef[self.free_idx] = x / self.scale
+        return coef
+
+    def residual_rms(self, coef: torch.Tensor) -> float:
+        """RMS of Θc − τ over all rows, for physical coefficients ``coef`` ``(m,)``."""
+        r = float(coef @ (self.G_all @ coef) - 2 * self.b_all @ coef + self.yy)
+        return math.sqrt(max(r, 0.0))
 
     def sigma(self, x: torch.Tensor) -> float:
         """RMS residual ‖Θx − y‖/√R."""
@@ -160,7 +195,7 @@ class _Scaled:
         return float((self.b.abs() / w).max())
 
 
-def _lasso(problem: _Scaled, lam: float, x0: torch.Tensor, config: FitConfig,
+def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConfig,
            callback: Callable | None) -> tuple[torch.Tensor, SolveInfo]:
     """A proximal method (APGD by default) on ½xᵀGx − bᵀx + ½c + λ Σ w_i |x_i|, step 1/L."""
     G, b, c = problem.G, problem.b, problem.c
@@ -181,7 +216,7 @@ def _lasso(problem: _Scaled, lam: float, x0: torch.Tensor, config: FitConfig,
     return x.detach().clone(), info
 
 
-def _phase1(problem: _Scaled, config: FitConfig, callback) -> tuple[list[dict], list[dict]]:
+def _phase1(problem: ScaledProblem, config: FitConfig, callback) -> tuple[list[dict], list[dict]]:
     """Candidate supports from the sparse phase, each ``{"support", "lam", "info"}``."""
     n = problem.b.shape[0]
     x = torch.zeros(n, dtype=problem.b.dtype, device=problem.b.device)
@@ -231,7 +266,7 @@ def _refit(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float
     return x
 
 
-def _prune_refit(problem: _Scaled, support: torch.Tensor, config: FitConfig) -> torch.Tensor:
+def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig) -> torch.Tensor:
     """Phase 2: least squares on the support, then drop terms contributing less than
     ``support_threshold`` · RMS(y) and refit, until the support is stable."""
     threshold = config.support_threshold * problem.rms_y
@@ -246,36 +281,27 @@ def _prune_refit(problem: _Scaled, support: torch.Tensor, config: FitConfig) -> 
     return torch.where(support, x, torch.zeros_like(x))
 
 
-def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None,
-        known: Mapping[str, float] | None = None, config: FitConfig | None = None,
-        unpenalized: tuple[str, ...] = (), callback: Callable | None = None) -> FitResult:
-    """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
+def _select(problem: ScaledProblem, candidates: list[dict], config: FitConfig
+            ) -> tuple[torch.Tensor, dict]:
+    """Phase 2 on every candidate support; the refit with the lowest BIC wins (ties go to
+    the earlier, sparser end of the path)."""
+    best = None
+    for cand in candidates:
+        x_c = _prune_refit(problem, cand.pop("support"), config)
+        score = problem.bic(x_c)
+        cand.update(n_terms=int((x_c != 0).sum()), bic=score)
+        if best is None or score < best[0] - 1e-9 * abs(best[0]):
+            best = (score, x_c, cand)
+    return best[1], best[2]
 
-    Args:
-        data: trajectories with ``qd`` and ``qdd``; ``tau`` (known generalised forces) makes
-            the problem active (Eq. 14), otherwise it is passive (Eq. 13) and ``known`` must
-            anchor the scale.
-        lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is off).
-        known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
-            the passive anchor, or any partial prior knowledge.
-        unpenalized: free terms that the L1 penalty must not shrink.
-        callback: ``callback(phase, iteration, x_scaled, optimizer)`` during phase 1.
-    """
-    config = config or FitConfig()
-    config.validate()
-    known = dict(known or {})
-    timings: dict[str, float] = {}
-    t_start = time.perf_counter()
+
+def build_problem(data: Trajectories, lagrangian: Library, rayleigh: Library | None,
+                  known: Mapping[str, float], config: FitConfig,
+                  unpenalized: tuple[str, ...] = (), timings: dict | None = None) -> ScaledProblem:
+    """Stages validate → build Θ (as normal equations) → move known terms right → scale."""
+    timings = {} if timings is None else timings
     dtype = getattr(torch, config.dtype)
     device = torch.device(config.device)
-
-    t0 = time.perf_counter()
-    report = None
-    if config.hygiene:
-        lagrangian, rayleigh, report = clean_library(lagrangian, rayleigh,
-                                                     n_states=config.hygiene_states,
-                                                     seed=config.seed)
-    timings["library"] = time.perf_counter() - t0
     p = len(lagrangian)
     h = len(rayleigh) if rayleigh is not None else 0
     m = p + h
@@ -295,7 +321,6 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
         chunk_size=config.chunk_size)
     timings["theta"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
     R = ne.n_rows
     G_all, b_all, yy = ne.gram / R, ne.rhs / R, ne.yy / R
     c_known = torch.zeros(m, dtype=dtype, device=device)
@@ -319,31 +344,54 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
     weights = torch.where(excited, weights, torch.ones_like(weights))
 
     L = lipschitz_constant(Gs)
-    problem = _Scaled(Gs, bs, float(yy_free), weights, excited, L, R, rms_y)
+    return ScaledProblem(Gs, bs, float(yy_free), weights, excited, L, R, rms_y, scale,
+                         free_idx, c_known, G_all, b_all, float(yy), lagrangian, rayleigh)
+
+
+def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None,
+        known: Mapping[str, float] | None = None, config: FitConfig | None = None,
+        unpenalized: tuple[str, ...] = (), callback: Callable | None = None) -> FitResult:
+    """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
+
+    Args:
+        data: trajectories with ``qd`` and ``qdd``; ``tau`` (known generalised forces) makes
+            the problem active (Eq. 14), otherwise it is passive (Eq. 13) and ``known`` must
+            anchor the scale.
+        lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is off).
+        known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
+            the passive anchor, or any partial prior knowledge.
+        unpenalized: free terms that the L1 penalty must not shrink.
+        callback: ``callback(phase, iteration, x_scaled, optimizer)`` during phase 1.
+    """
+    config = config or FitConfig()
+    config.validate()
+    known = dict(known or {})
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+    t0 = t_start
+    report = None
+    if config.hygiene:
+        lagrangian, rayleigh, report = clean_library(lagrangian, rayleigh,
+                                                     n_states=config.hygiene_states,
+                                                     seed=config.seed)
+    timings["library"] = time.perf_counter() - t0
+    problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings)
+    t0 = time.perf_counter()
     candidates, history = _phase1(problem, config, callback)
     timings["solve"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    best = None
-    for cand in candidates:
-        x_c = _prune_refit(problem, cand["support"], config)
-        score = problem.bic(x_c)
-        cand.update(n_terms=int((x_c != 0).sum()), bic=score)
-        if best is None or score < best[0] - 1e-9 * abs(best[0]):
-            best = (score, x_c, cand)
-    _, x, chosen = best
-    for cand in candidates:
-        cand.pop("support")
+    x, chosen = _select(problem, candidates, config)
     lam, sigma, info = chosen["lam"], problem.sigma(x), chosen.get("info")
     timings["refit"] = time.perf_counter() - t0
 
-    coef = c_known.clone()
-    coef[free_idx] = x / scale
-    model = LagrangianModel(lagrangian, rayleigh, coef[:p].cpu(), coef[p:].cpu(), dtype=dtype)
-    resid = float(coef @ (G_all @ coef) - 2 * b_all @ coef + yy)
-    names = lagrangian.names + (rayleigh.names if rayleigh is not None else [])
+    coef = problem.coefficients(x)
+    p = len(problem.lagrangian)
+    model = LagrangianModel(problem.lagrangian, problem.rayleigh, coef[:p].cpu(),
+                            coef[p:].cpu(), dtype=coef.dtype)
+    names = problem.names
     timings["total"] = time.perf_counter() - t_start
     return FitResult(model=model, hygiene=report, known=known, lam=lam, sigma_hat=sigma,
-                     residual_rms=math.sqrt(max(resid, 0.0)), phase1=info,
-                     support=[names[k] for k in range(m) if coef[k] != 0],
+                     residual_rms=problem.residual_rms(coef), phase1=info,
+                     support=[names[k] for k in range(len(names)) if coef[k] != 0],
                      timings=timings, history=history, candidates=candidates)

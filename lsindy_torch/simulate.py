@@ -23,6 +23,7 @@ drops the friction force acting on a body at rest.
 from __future__ import annotations
 
 import numpy as np
+import sympy as sp
 from scipy.integrate import solve_ivp
 
 from .data import Trajectories
@@ -186,6 +187,13 @@ class _Trajectory:
             t0 = float(t_event)
 
 
+def _nonsmooth_hint(system: MechanicalSystem) -> str:
+    if system.smooth_dissipation.has(sp.Abs, sp.sign):
+        return ("; its dissipation has Abs terms that the stick-slip handling does not "
+                "recognise (only b*|a.q_dot| with constant b > 0 and constant a) and so chatter")
+    return ""
+
+
 def simulate(
     system: MechanicalSystem,
     n_trajectories: int = 20,
@@ -197,7 +205,7 @@ def simulate(
     rtol: float = 1e-10,
     atol: float = 1e-10,
     max_step: float | None = None,
-    max_evaluations: int = 2_000_000,
+    max_evaluations: int | None = None,
 ) -> Trajectories:
     """``n_trajectories`` trajectories ``(T, S, n)`` of ``system`` sampled at ``t_k = k/rate``.
 
@@ -206,7 +214,8 @@ def simulate(
     once per trajectory after its initial state, all from ``np.random.default_rng(seed)``.
     ``max_step`` (default ``1/rate``) bounds the solver step so no friction switch or
     forcing period is stepped over; ``max_evaluations`` bounds the right-hand-side calls
-    per trajectory. Returns exact ``q``, ``qd``, ``qdd`` and (if forced) ``tau``.
+    per trajectory (default: 20× what steps of ``max_step`` would take, plus 10⁵), so stiff
+    or chattering dynamics fail in seconds instead of hanging. Returns exact ``q``, ``qd``, ``qdd`` and (if forced) ``tau``.
     Raises :class:`IntegrationError` (a RuntimeError) naming the trajectory and time reached.
     """
     S = int(round(duration * rate))
@@ -215,6 +224,8 @@ def simulate(
                          f"n_trajectories={n_trajectories}, duration={duration}, rate={rate}")
     t = np.arange(S, dtype=np.float64) / rate
     max_step = 1.0 / rate if max_step is None else float(max_step)
+    if max_evaluations is None:  # DOP853: 12 evaluations per step
+        max_evaluations = int(20 * 12 * t[-1] / max_step) + 100_000
     forcing = make_forcing(forcing)
     rng = np.random.default_rng(seed)
     n = system.n_dof
@@ -231,7 +242,8 @@ def simulate(
         except _Budget:
             raise IntegrationError(
                 f"{system.name}: trajectory {i} needed more than {max_evaluations} right-hand-side "
-                f"evaluations (stiff or chattering dynamics?); reached t = {run.t_last:.6g} s") from None
+                f"evaluations (stiff or chattering dynamics?); reached t = {run.t_last:.6g} s"
+                + _nonsmooth_hint(system)) from None
         except (IntegrationError, np.linalg.LinAlgError, FloatingPointError) as err:
             raise IntegrationError(f"{system.name}: integration of trajectory {i} failed, reached "
                                    f"t = {run.t_last:.6g} s of {t[-1]:.6g} s: {err}") from err

@@ -372,7 +372,7 @@ def test_l1_edit_between_steps_updates_the_objective():
     opt.param_groups[0]["l1"] = 0.0
     F0 = opt.evaluate(closure)
     assert opt.last_step_evals == 0  # f unchanged, only the penalty is recomputed
-    assert F1 - F0 == pytest.approx(0.05 * float(x.abs().sum()), rel=1e-12)
+    assert F1 - F0 == pytest.approx(0.05 * float(x.detach().abs().sum()), rel=1e-12)
 
 
 def test_callback_every_iteration_and_early_stop():
@@ -437,3 +437,47 @@ def test_registry_and_base_class():
     assert OPTIMIZERS == {"pgd": PGD, "pgd_ls": PGDLineSearch, "fista": FISTA, "apgd": APGD}
     for cls in OPTIMIZERS.values():
         assert issubclass(cls, ProximalOptimizer) and issubclass(cls, torch.optim.Optimizer)
+
+
+def test_apgd_delta_skips_the_monitor_step():
+    G, b = lasso_problem(0, cond=1e3)
+    lam = 1e-3 * lipschitz_constant(G)
+    x1, info1, _ = solve(APGD, G, b, lam, tol=1e-10)
+    x2, info2, _ = solve(APGD, G, b, lam, tol=1e-10, delta=0.0)
+    assert info1.converged and info2.converged
+    assert kkt_violation(x2, G, b, lam) < 1e-6 and torch.allclose(x1, x2, atol=1e-7, rtol=0)
+    assert info2.evals_per_iteration < info1.evals_per_iteration
+    h = torch.tensor(info2.history, dtype=DT)
+    assert torch.all(h[1:] - h[:-1] <= 1e3 * torch.finfo(DT).eps * h.abs().clamp_min(1.0)[:-1])
+
+
+def test_fista_function_restart():
+    G, b = lasso_problem(0, cond=1e3)
+    lam = 1e-3 * lipschitz_constant(G)
+    _, plain, _ = solve(FISTA, G, b, lam, tol=1e-10, max_iter=100000)
+    x, restarted, _ = solve(FISTA, G, b, lam, tol=1e-10, max_iter=100000, restart=True)
+    assert restarted.converged and kkt_violation(x, G, b, lam) < 1e-6
+    assert restarted.iterations < plain.iterations
+
+
+def test_step_called_under_no_grad_still_gets_gradients():
+    G, b = lasso_problem(0)
+    x = nn.Parameter(torch.zeros(30, dtype=DT))
+    opt = APGD([x], lr=1.0 / lipschitz_constant(G), l1=0.05)
+    closure = quadratic_closure(opt, [x], G, b)
+    with torch.no_grad():
+        for _ in range(3):
+            opt.step(closure)
+    assert opt.objective < 0.0 and bool((x != 0).any())
+
+
+def test_minimize_warm_continuation():
+    G, b = lasso_problem(0)
+    x = nn.Parameter(torch.zeros(30, dtype=DT))
+    opt = APGD([x], lr=1.0 / lipschitz_constant(G), l1=0.05)
+    closure = quadratic_closure(opt, [x], G, b)
+    first = minimize(opt, closure, max_iter=5)
+    second = minimize(opt, closure, tol=1e-12, reset=False)
+    assert not first.converged and second.converged
+    assert second.history[0] == first.history[-1]
+    assert kkt_violation(x, G, b, 0.05) < 1e-6

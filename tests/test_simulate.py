@@ -183,3 +183,13 @@ def test_integration_failure_names_trajectory():
                          initial_conditions={"q": [[1.0, 1.0]], "qd": [[0.0, 0.0]]})
     with pytest.raises(RuntimeError, match=r"trajectory 0.*t = 0\.\d+"):
         simulate(blowup, n_trajectories=2, duration=2.0)
+
+
+def test_unhandled_chattering_fails_fast():
+    # a configuration-dependent Coulomb coefficient is not recognised as a stick-slip term:
+    # the solver would chatter at rest; the evaluation budget turns that into an error
+    odd = SympySystem("odd", ["x"], "x_dot**2/2 - x**2/2", dissipation="Abs(x_dot)*(2 + cos(x))/2",
+                      initial_conditions={"q": [1.0], "qd": [0.0]})
+    assert odd.coulomb_terms() == []
+    with pytest.raises(RuntimeError, match=r"trajectory 0 needed more than 5000 .*recognise"):
+        simulate(odd, n_trajectories=1, duration=1.0, max_evaluations=5000)

@@ -168,8 +168,10 @@ def test_initial_conditions():
         assert np.pi / 3 <= q0[0] <= np.pi / 2 and q0[1] == 0.0
         assert qd0[0] == 0.0 and qd0[1] == np.pi
     cart = CartPendulum()
-    qs = np.array([cart.sample_initial_state(rng)[0] for _ in range(200)])
+    qs, vs = map(np.array, zip(*[cart.sample_initial_state(rng) for _ in range(200)]))
     assert (qs[:, 0] == 0).all() and np.abs(qs[:, 1]).max() <= np.pi and qs[:, 1].std() > 1.0
+    # cart velocity random (breaks the p_x + b x = 0 identity of rest starts), θ̇ = 0
+    assert np.abs(vs[:, 0]).max() <= 1.0 and vs[:, 0].std() > 0.3 and (vs[:, 1] == 0).all()
     custom = SinglePendulum(initial_conditions={"q": [[0.1, 0.2]], "qd": [0.5]})
     q0, qd0 = custom.sample_initial_state(rng)
     assert 0.1 <= q0[0] <= 0.2 and qd0[0] == 0.5

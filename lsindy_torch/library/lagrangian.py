@@ -118,14 +118,6 @@ class PolynomialTrigLibrary(Library):
             rows.insert(0, np.zeros(n_base, dtype=np.int64))
         return np.stack(rows) if rows else np.zeros((0, n_base), dtype=np.int64)
 
-    def base_values(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-        """``(N, n_base)`` values of the base functions."""
-        parts = [q[..., self._pos_idx], qd]
-        if self._ang_idx:
-            qa = q[..., self._ang_idx]
-            parts += [torch.sin(qa), torch.cos(qa)]
-        return torch.cat(parts, dim=-1)
-
     def _make_plan(self):
         """Evaluation plan: the distinct polynomial and trig monomials, each built from a
         lower-degree parent times one variable, and every term as a (poly, trig) pair.
@@ -178,18 +170,56 @@ class PolynomialTrigLibrary(Library):
     def _monomial_values(B: torch.Tensor, level_ops) -> torch.Tensor:
         """``(N, m)`` monomials of one variable block ``B`` ``(N, v)``, degree by degree:
         each new column is a lower-degree column times one variable."""
-        vals = torch.ones_like(B[..., :1])
+        vals = torch.ones(B.shape[:-1] + (1,), dtype=B.dtype, device=B.device)
         for parent_sel, var_sel in level_ops:
             new = (vals @ parent_sel.to(B)) * (B @ var_sel.to(B))
             vals = torch.cat([vals, new], dim=-1)
         return vals
 
+    def _blocks(self, q: torch.Tensor, qd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Polynomial monomials ``(N, m_p)`` (of q_pos, q̇) and trig monomials ``(N, m_t)``."""
+        ((poly_ops, _), (trig_ops, _)), _ = self._plan
+        P = self._monomial_values(torch.cat([q[..., self._pos_idx], qd], dim=-1), poly_ops)
+        qa = q[..., self._ang_idx]
+        T = self._monomial_values(torch.cat([torch.sin(qa), torch.cos(qa)], dim=-1), trig_ops)
+        return P, T
+
     def evaluate(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-        ((poly_ops, _), (trig_ops, lo)), (poly_sel, trig_sel) = self._plan
-        B = self.base_values(q, qd)  # (N, n_base)
-        P = self._monomial_values(B[..., :lo], poly_ops)
-        T = self._monomial_values(B[..., lo:], trig_ops)
-        return (P @ poly_sel.to(B)) * (T @ trig_sel.to(B))
+        _, (poly_sel, trig_sel) = self._plan
+        P, T = self._blocks(q, qd)
+        return (P @ poly_sel.to(P)) * (T @ trig_sel.to(T))
+
+    def euler_lagrange_columns(self, q: torch.Tensor, qd: torch.Tensor,
+                               qdd: torch.Tensor) -> torch.Tensor:
+        """``(N, n, p)`` Euler–Lagrange columns by the product rule over the two blocks.
+
+        With φ_k = P_a(q_pos, q̇) · T_b(q_ang) and T independent of q̇::
+
+            EL_i(φ_k) = (d/dt ∂P_a/∂q̇_i − ∂P_a/∂q_i) T_b + ∂P_a/∂q̇_i · dT_b/dt − P_a ∂T_b/∂q_i
+
+        Every derivative is a ``torch.func.jvp`` of a small block (m_p or m_t columns), so the
+        p-column products are formed only once per coordinate: several times cheaper than
+        nested jvps through the whole library, and equal to them to rounding.
+        """
+        from torch.func import jvp
+
+        _, (poly_sel, trig_sel) = self._plan
+        Sp, St = poly_sel.to(q), trig_sel.to(q)
+        poly = lambda q_, qd_: self._blocks(q_, qd_)[0]
+        trig = lambda q_: self._blocks(q_, qd)[1]
+        P = poly(q, qd)
+        T, dT = jvp(trig, (q,), (qd,))
+        TS, dTS = T @ St, dT @ St
+        cols = []
+        for i in range(q.shape[-1]):
+            e = torch.zeros_like(q)
+            e[..., i] = 1.0
+            dP_dqd = lambda q_, qd_, e=e: jvp(lambda v: poly(q_, v), (qd_,), (e,))[1]
+            Pv, dPv = jvp(dP_dqd, (q, qd), (qd, qdd))
+            Pq = jvp(lambda u: poly(u, qd), (q,), (e,))[1]
+            Tq = jvp(trig, (q,), (e,))[1]
+            cols.append(((dPv - Pq) @ Sp) * TS + (Pv @ Sp) * dTS - (P @ Sp) * (Tq @ St))
+        return torch.stack(cols, dim=1)
 
     def subset(self, keep: Sequence[int]) -> "PolynomialTrigLibrary":
         return PolynomialTrigLibrary(

@@ -65,7 +65,8 @@ class APGD(ProximalOptimizer):
         self.restart, self.delta, self.max_backtracks = restart, delta, int(max_backtracks)
         super().__init__(params, lr=lr, l1=l1)
 
-    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor], F: float) -> None:
+    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
+              F: float) -> None:
         params = self._params
         gs = self._gstate
         s = gs.get("scale", 1.0)
@@ -84,11 +85,10 @@ class APGD(ProximalOptimizer):
             ys = []
             for p, x in zip(params, xs):
                 st = self.state[p]
-                y = x
-                if c1 != 0.0:
-                    y = y + c1 * (st["z"] - x)
+                # x + c1 (z − x) is lerp(x, z, c1): one kernel instead of three.
+                y = torch.lerp(x, st["z"], c1) if c1 != 0.0 else x
                 if c2 != 0.0:
-                    y = y + c2 * (x - st["x_prev"])
+                    y = torch.add(y, x - st["x_prev"], alpha=c2)
                 ys.append(y)
             self._set_params(ys)
             _, gy = self._evaluate_at(closure)
@@ -119,7 +119,11 @@ class APGD(ProximalOptimizer):
         slack = self._slack(F)
         backtracks = 0
         while not chosen[1] + chosen[3] <= F + slack:
-            if backtracks == self.max_backtracks:
+            # Give up after max_backtracks halvings, or once the step is so short that v
+            # rounds to x (accepting that would fake convergence).
+            if backtracks == self.max_backtracks or (
+                backtracks > 0 and all(torch.equal(v, x) for v, x in zip(chosen[0], xs))
+            ):
                 self._set_params(xs)  # give up: stay at x_k (its cache is still valid)
                 gs["scale"] = s
                 self.stalled = True
@@ -136,8 +140,9 @@ class APGD(ProximalOptimizer):
         x_new, f_new, g_new, P_new = chosen
         restart = self.restart is not None and took_v
         if self.restart == "gradient" and not took_v and not y_is_x:
-            # Extrapolation overshoots when the step back from y to z points along the
-            # progress z − x_k: the momentum is then pushing the wrong way.
+            # O'Donoghue–Candès gradient test with the generalised gradient (y − z)/α at
+            # y: a positive component along the step z − x_k means the momentum is
+            # carrying the iterate uphill.
             restart = _dot([y - z for y, z in zip(ys, zs)], [z - x for z, x in zip(zs, xs)]) > 0.0
         self._accept(x_new, f_new, g_new, penalty=P_new)
         if restart:

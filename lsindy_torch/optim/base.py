@@ -26,7 +26,8 @@ scalars: ``objective`` F(x_k), ``f``, ``scale``, ...) and under each parameter (
 ``x`` the current iterate, ``grad`` ∇f at it, and whatever the solver keeps). The
 optimizer caches f and ∇f at the current iterate so the next step does not recompute
 them; if the parameters are changed from outside between steps the cache is detected as
-stale and refreshed. If the *closure* changes (new data), call :meth:`reset`.
+stale and refreshed. If the *closure* changes (new data), call :meth:`reset`
+(:func:`minimize` does so by default).
 """
 from __future__ import annotations
 
@@ -37,7 +38,6 @@ import torch
 from torch import Tensor
 from torch.optim import Optimizer
 
-from .prox import l1_norm, soft_threshold
 
 __all__ = ["ProximalOptimizer", "Closure"]
 
@@ -102,10 +102,13 @@ class ProximalOptimizer(Optimizer):
             group["l1"] = float(w)
         # A new group makes the cached f, ∇f, F incomplete.
         self.reset()
+        self._plan_key = None
+        self._refresh_plan()
 
     @property
     def _params(self) -> List[Tensor]:
-        return [p for g in self.param_groups for p in g["params"]]
+        """All parameters, group by group (cached by :meth:`_refresh_plan`)."""
+        return self._params_cache
 
     @property
     def _gstate(self) -> dict:
@@ -116,6 +119,14 @@ class ProximalOptimizer(Optimizer):
     def objective(self) -> Optional[float]:
         """F at the current iterate (f + weighted L1), or None before the first evaluation."""
         return self._gstate.get("objective")
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        """Load as torch does, keeping momentum but re-evaluating f at the next step (the
+        cached f, ∇f belong to whatever closure the saved optimizer ran)."""
+        super().load_state_dict(state_dict)
+        self._cache_ok = False
+        self._plan_key = None
+        self._refresh_plan()
 
     def reset(self) -> None:
         """Forget cached values and momentum (call when the closure's function changes)."""
@@ -155,44 +166,77 @@ class ProximalOptimizer(Optimizer):
         ]
         return f, grads
 
+    def _refresh_plan(self) -> None:
+        """Per-parameter (lr, w) in ``_params`` order, rebuilt only when a group's lr or
+        l1 changed. w is None (unpenalised), a float, or a tensor expanded to the
+        parameter's shape, so the hot loops below do no broadcasting or type tests."""
+        # The l1 objects themselves are compared (by identity, plus the in-place version
+        # of tensors), and kept referenced by the key so their ids cannot be recycled.
+        old = getattr(self, "_plan_key", None)
+        groups = self.param_groups
+        if old is not None and len(old) == len(groups):
+            for (w, version, lr, n), g in zip(old, groups):
+                gw = g["l1"]
+                if not (gw is w and g["lr"] == lr and len(g["params"]) == n
+                        and (not isinstance(gw, Tensor) or gw._version == version)):
+                    break
+            else:
+                return
+        key = [(g["l1"], g["l1"]._version if isinstance(g["l1"], Tensor) else 0, g["lr"],
+                len(g["params"])) for g in groups]
+        plan = []
+        for group in self.param_groups:
+            w = group["l1"]
+            for p in group["params"]:
+                if isinstance(w, Tensor):
+                    we = w.to(dtype=p.dtype, device=p.device).expand_as(p).contiguous()
+                    plan.append([group["lr"], we, None, None])  # [lr, w, step, (−sw, sw)]
+                else:
+                    plan.append([group["lr"], float(w) if w != 0 else None, None, None])
+        self._plan, self._plan_key = plan, key
+        # A new plan may change g(x): cached penalties carry the generation they used.
+        self._plan_gen = getattr(self, "_plan_gen", 0) + 1
+        self._params_cache = [p for g in self.param_groups for p in g["params"]]
+
     def _penalty(self, xs: List[Tensor]) -> float:
         """g(x) = Σ_p Σ_i w_{p,i}|x_{p,i}| for parameter values ``xs`` (in _params order)."""
         total = 0.0
-        i = 0
-        for group in self.param_groups:
-            w = group["l1"]
-            for _ in group["params"]:
-                if isinstance(w, Tensor) or w != 0.0:
-                    total += float(l1_norm(xs[i], w))
-                i += 1
+        for (_, w, _, _), x in zip(self._plan, xs):
+            if w is None:
+                continue
+            if isinstance(w, Tensor):
+                if x.dim() == 1:  # the common case: skip two reshapes
+                    total += float(torch.dot(w, x.abs()))
+                else:
+                    total += float(torch.dot(w.reshape(-1), x.abs().reshape(-1)))
+            else:
+                total += w * float(torch.linalg.vector_norm(x, 1))
         return total
 
     def _prox_grad(self, xs: List[Tensor], grads: List[Tensor], scale: float = 1.0) -> List[Tensor]:
         """T(x) = soft_threshold(x − sα∇f, sα w), per parameter, as new tensors."""
         out = []
-        i = 0
-        for group in self.param_groups:
-            step = scale * group["lr"]
-            w = group["l1"]
-            for _ in group["params"]:
-                u = xs[i] - step * grads[i]
-                if isinstance(w, Tensor) or w != 0.0:
-                    u = soft_threshold(u, step * w)
+        for entry, x, g in zip(self._plan, xs, grads):
+            lr, w = entry[0], entry[1]
+            step = scale * lr
+            u = torch.add(x, g, alpha=-step)
+            if w is None:
                 out.append(u)
-                i += 1
+            elif isinstance(w, Tensor):
+                # soft_threshold(u, t) = u − clamp(u, −t, t); the bounds are cached per
+                # step value (constant for PGD/FISTA/APGD, so computed once).
+                if entry[2] != step:
+                    t = step * w
+                    entry[2], entry[3] = step, (-t, t)
+                lo, hi = entry[3]
+                out.append(u - torch.clamp(u, lo, hi))
+            else:
+                out.append(torch.nn.functional.softshrink(u, step * w))
         return out
 
     def _set_params(self, xs: List[Tensor]) -> None:
         for p, x in zip(self._params, xs):
             p.copy_(x)
-
-    def _l1_key(self) -> tuple:
-        """Identity (and in-place version) of every group's l1 weight: a changed key means
-        the cached penalty g(x) must be recomputed."""
-        return tuple(
-            (id(g["l1"]), g["l1"]._version if isinstance(g["l1"], Tensor) else 0)
-            for g in self.param_groups
-        )
 
     def _current(self, closure: Closure) -> Tuple[List[Tensor], float, List[Tensor], float]:
         """(x, f(x), ∇f(x), F(x)) at the current parameters, from cache when valid.
@@ -206,9 +250,9 @@ class ProximalOptimizer(Optimizer):
             xs = [self.state[p]["x"] for p in params]
             if all(torch.equal(p, x) for p, x in zip(params, xs)):
                 grads = [self.state[p]["grad"] for p in params]
-                if gs.get("l1_key") != self._l1_key():
+                if gs.get("plan_gen") != self._plan_gen:
                     # The l1 weights were edited between steps: F changes, f does not.
-                    gs["penalty"], gs["l1_key"] = self._penalty(xs), self._l1_key()
+                    gs["penalty"], gs["plan_gen"] = self._penalty(xs), self._plan_gen
                     gs["objective"] = gs["f"] + gs["penalty"]
                 return xs, gs["f"], grads, gs["objective"]
             # Parameters moved under us: momentum built on the old iterate is meaningless.
@@ -232,7 +276,7 @@ class ProximalOptimizer(Optimizer):
         gs = self._gstate
         if penalty is None:
             penalty = self._penalty(xs)
-        gs["f"], gs["penalty"], gs["l1_key"] = f, penalty, self._l1_key()
+        gs["f"], gs["penalty"], gs["plan_gen"] = f, penalty, self._plan_gen
         F = f + penalty
         gs["objective"] = F
         self._cache_ok = True
@@ -244,6 +288,7 @@ class ProximalOptimizer(Optimizer):
         """F at the current parameters (uses the cache when valid)."""
         self.last_step_evals = 0
         self.nonfinite = False
+        self._refresh_plan()
         return self._current(closure)[3]
 
     def step(self, closure: Closure) -> float:  # type: ignore[override]
@@ -254,19 +299,26 @@ class ProximalOptimizer(Optimizer):
         """
         return self.iterate(closure)
 
-    @torch.no_grad()
     def iterate(self, closure: Closure) -> float:
         """The body of :meth:`step`, without torch's step wrapper."""
+        if torch.is_grad_enabled():
+            with torch.no_grad():
+                return self._iterate(closure)
+        return self._iterate(closure)
+
+    def _iterate(self, closure: Closure) -> float:
         if closure is None:
             raise ValueError(f"{type(self).__name__}.step requires a closure")
         self.last_step_evals = 0
         self.stalled = self.nonfinite = False
+        self._refresh_plan()
         xs, f, grads, F = self._current(closure)
         self._step(closure, xs, f, grads, F)
         gs = self._gstate
         gs["step"] = gs.get("step", 0) + 1
         return gs["objective"]
 
-    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor], F: float) -> None:
+    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
+              F: float) -> None:
         """Advance from iterate ``xs`` (with f, ∇f, F there) and :meth:`_accept` the next."""
         raise NotImplementedError

@@ -39,7 +39,8 @@ class FISTA(ProximalOptimizer):
         self.restart = bool(restart)
         super().__init__(params, lr=lr, l1=l1)
 
-    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor], F: float) -> None:
+    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
+              F: float) -> None:
         params = self._params
         gs = self._gstate
         t = gs.get("t", 1.0)

@@ -6,18 +6,21 @@ condition holds:
 
     f(x⁺) ≤ f(x) + ∇f(x)ᵀ(x⁺ − x) + Σ_g ‖x⁺_g − x_g‖² / (2 α_g),
 
-otherwise s ← shrink·s and retry. When f(x⁺) − f(x) is within rounding of zero the
-test is evaluated in its gradient form ½(∇f(x⁺) − ∇f(x))ᵀ(x⁺ − x) ≤ Σ_g ‖x⁺_g − x_g‖²/(2α_g)
-(identical for quadratic f, free of the cancellation). After an accepted step s ← grow·s, so the step adapts
-upward to the local curvature instead of staying at the smallest value ever needed (in
-the spirit of the adaptive methods of Latafat et al. 2024, ref. [29] of the paper).
+otherwise s ← shrink·s and retry. When f(x⁺) − f(x) is too small to be resolved in
+floating point, the test is evaluated in its gradient form
+
+    ½ (∇f(x⁺) − ∇f(x))ᵀ(x⁺ − x) ≤ Σ_g ‖x⁺_g − x_g‖² / (2 α_g)
+
+(identical for quadratic f, and free of the cancellation). After an accepted step
+s ← grow·s, so the step adapts upward to the local curvature instead of staying at the
+smallest value ever needed (in the spirit of the adaptive methods of Latafat et al.
+2024, ref. [29] of the paper).
 Cost per step: 1 closure call plus one per rejected trial.
 """
 from __future__ import annotations
 
-from typing import List
-
 import math
+from typing import List
 
 import torch
 from torch import Tensor
@@ -53,7 +56,8 @@ class PGDLineSearch(ProximalOptimizer):
         self.approx_rtol = float(approx_rtol)
         super().__init__(params, lr=lr, l1=l1)
 
-    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor], F: float) -> None:
+    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
+              F: float) -> None:
         gs = self._gstate
         s = gs.get("scale", 1.0)
         lrs = [g["lr"] for g in self.param_groups for _ in g["params"]]
@@ -85,7 +89,8 @@ class PGDLineSearch(ProximalOptimizer):
                 ok = 0.5 * sum(float(torch.dot((gn - g).reshape(-1), di.reshape(-1)))
                                for gn, g, di in zip(g_new, grads, d)) <= quad
             else:
-                lin = sum(float(torch.dot(g.reshape(-1), di.reshape(-1))) for g, di in zip(grads, d))
+                lin = sum(float(torch.dot(g.reshape(-1), di.reshape(-1)))
+                          for g, di in zip(grads, d))
                 ok = f_new <= f + lin + quad
             if ok:
                 self._accept(x_new, f_new, g_new, set_params=False)

@@ -29,7 +29,8 @@ class PGD(ProximalOptimizer):
     def __init__(self, params, lr: float = 1.0, l1=0.0) -> None:
         super().__init__(params, lr=lr, l1=l1)
 
-    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor], F: float) -> None:
+    def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
+              F: float) -> None:
         x_new = self._prox_grad(xs, grads)
         self._set_params(x_new)
         f_new, g_new = self._evaluate_at(closure)

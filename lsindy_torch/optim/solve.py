@@ -60,6 +60,7 @@ def minimize(
     tol: float = 1e-10,
     ftol: Optional[float] = None,
     callback: Optional[Callback] = None,
+    reset: bool = True,
 ) -> SolveInfo:
     """Run ``optimizer`` on ``closure`` until convergence or ``max_iter`` steps.
 
@@ -71,11 +72,16 @@ def minimize(
         ftol: optional relative tolerance on the change of F.
         callback: ``callback(iteration, optimizer)`` after every kept step (iteration
             counts from 1); return True to stop early.
+        reset: start from fresh solver state (momentum, adapted step, cached f), so a
+            closure whose function changed since the optimizer last ran is safe; False
+            continues where the previous steps left off (same function only).
 
     Returns:
         :class:`SolveInfo`; the parameters hold the returned iterate.
     """
     params = [p for g in optimizer.param_groups for p in g["params"]]
+    if reset:
+        optimizer.reset()
     t0 = time.perf_counter()
     evals0 = optimizer.n_evals
     # Last accepted iterate, kept in preallocated buffers (copy_, no allocation per step):
@@ -102,56 +108,60 @@ def minimize(
         F = optimizer.evaluate(closure)
     except Exception as exc:  # noqa: BLE001 -- reported, not raised (see module doc)
         restore()
-        return finish(0, False, f"closure raised {type(exc).__name__} at the initial point: {exc}", [])
+        return finish(0, False,
+                      f"closure raised {type(exc).__name__} at the initial point: {exc}", [])
     if not (math.isfinite(F) and all(bool(torch.isfinite(x).all()) for x in good)):
         restore()
-        return finish(0, False, f"non-finite objective or parameters at the initial point (F={F})", [])
+        return finish(0, False,
+                      f"non-finite objective or parameters at the initial point (F={F})", [])
     history = [F]
-    x_norm = _norm(good)
     # torch's step wrapper (profiler record + hook dispatch) costs about a quarter of a
     # small problem's iteration; skip it unless someone registered a step hook.
     step = optimizer.step if _has_step_hooks(optimizer) else optimizer.iterate
 
-    for k in range(1, max_iter + 1):
-        try:
-            F_new = step(closure)
-        except KeyboardInterrupt:
-            restore()  # a trial point may be loaded: hand back the last good iterate
-            raise
-        except Exception as exc:  # noqa: BLE001
-            restore()
-            return finish(k - 1, False,
-                          f"step raised {type(exc).__name__} at iteration {k}: {exc}; "
-                          f"parameters of iteration {k - 1} restored", history)
-        if optimizer.stalled:
-            # The step left the parameters at x_{k-1}; nothing to restore but the cache.
-            restore()
-            why = ("the closure returned non-finite values" if optimizer.nonfinite
-                   else "no trial step decreased the objective (step too large, or rounding)")
-            return finish(k - 1, False, f"{type(optimizer).__name__} made no progress at iteration "
-                                        f"{k}: {why}; parameters of iteration {k - 1} kept", history)
-        with torch.no_grad():
+    # The loop runs without autograd recording (the optimizer re-enables it around each
+    # closure call): one context here instead of several per iteration.
+    with torch.no_grad():
+        for k in range(1, max_iter + 1):
+            try:
+                F_new = step(closure)
+            except KeyboardInterrupt:
+                restore()  # a trial point may be loaded: hand back the last good iterate
+                raise
+            except Exception as exc:  # noqa: BLE001
+                restore()
+                return finish(k - 1, False,
+                              f"step raised {type(exc).__name__} at iteration {k}: {exc}; "
+                              f"parameters of iteration {k - 1} restored", history)
+            if optimizer.stalled:
+                # The step left the parameters at x_{k-1}; nothing to restore but the cache.
+                restore()
+                why = ("the closure returned non-finite values" if optimizer.nonfinite else
+                       "no trial step decreased the objective (step too large, or rounding)")
+                return finish(k - 1, False,
+                              f"{type(optimizer).__name__} made no progress at iteration {k}: "
+                              f"{why}; parameters of iteration {k - 1} kept", history)
             dx = _dist(params, good)
-        # dx is NaN/inf exactly when a parameter is (the previous iterate is finite).
-        if not (math.isfinite(F_new) and math.isfinite(dx)):
-            restore()
-            return finish(k - 1, False,
-                          f"non-finite objective or parameters at iteration {k} (F={F_new}); "
-                          f"parameters of iteration {k - 1} restored", history)
-        history.append(F_new)
-        with torch.no_grad():
+            # dx is NaN/inf exactly when a parameter is (the previous iterate is finite).
+            if not (math.isfinite(F_new) and math.isfinite(dx)):
+                restore()
+                return finish(k - 1, False,
+                              f"non-finite objective or parameters at iteration {k} (F={F_new}); "
+                              f"parameters of iteration {k - 1} restored", history)
+            history.append(F_new)
+            # ‖x_k‖ is needed only when dx exceeds the absolute threshold tol.
+            small_step = dx <= tol or (tol > 0 and dx <= tol * _norm(good))
             for p, x in zip(params, good):
                 x.copy_(p)
-        x_norm_old, x_norm = x_norm, _norm(good)
 
-        if callback is not None and callback(k, optimizer):
-            return finish(k, False, f"stopped by callback at iteration {k}", history)
-        if dx <= tol * max(1.0, x_norm_old):
-            return finish(k, True, f"parameter change below tol at iteration {k}", history)
-        if ftol is not None and abs(F_new - F) <= ftol * max(1.0, abs(F)):
-            return finish(k, True, f"objective change below ftol at iteration {k}", history)
-        F = F_new
-    return finish(max_iter, False, f"max_iter={max_iter} reached without convergence", history)
+            if callback is not None and callback(k, optimizer):
+                return finish(k, False, f"stopped by callback at iteration {k}", history)
+            if small_step:
+                return finish(k, True, f"parameter change below tol at iteration {k}", history)
+            if ftol is not None and abs(F_new - F) <= ftol * max(1.0, abs(F)):
+                return finish(k, True, f"objective change below ftol at iteration {k}", history)
+            F = F_new
+        return finish(max_iter, False, f"max_iter={max_iter} reached without convergence", history)
 
 
 def _norm(xs: List[Tensor]) -> float:
@@ -179,7 +189,8 @@ def _has_step_hooks(optimizer: ProximalOptimizer) -> bool:
     )
 
 
-def lipschitz_constant(G: Tensor, method: str = "auto", max_iter: int = 500, tol: float = 1e-10) -> float:
+def lipschitz_constant(G: Tensor, method: str = "auto", max_iter: int = 500,
+                       tol: float = 1e-10) -> float:
     """Largest eigenvalue of a symmetric PSD matrix, L = λ_max(G).
 
     For f(x) = ½xᵀGx − bᵀx, ∇f is L-Lipschitz with this L, so the step is α = 1/L.

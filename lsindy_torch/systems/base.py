@@ -239,6 +239,12 @@ class MechanicalSystem:
             self._coulomb = (terms, sp.Add(*rest))
         return list(self._coulomb[0])
 
+    @property
+    def smooth_dissipation(self) -> sp.Expr:
+        """``D`` without the Coulomb terms of :meth:`coulomb_terms`."""
+        self.coulomb_terms()
+        return self._coulomb[1]
+
     def _compile(self, key: str):
         """Lambdified ``[M entries (row-major)..., rhs entries...]`` or ``[E]`` (cached)."""
         if key in self._compiled:
@@ -247,11 +253,7 @@ class MechanicalSystem:
         if key == "energy":
             exprs = [sum(v * sp.diff(L, v) for v in qd) - L]
         else:
-            if key == "smooth":
-                self.coulomb_terms()
-                D = self._coulomb[1]
-            else:
-                D = self._dissipation
+            D = self.smooth_dissipation if key == "smooth" else self._dissipation
             p = [sp.diff(L, v) for v in qd]  # ∂L/∂q̇
             M = [sp.diff(pi, v) for pi in p for v in qd]
             F = self._external_force or [0] * len(q)

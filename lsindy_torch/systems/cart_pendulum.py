@@ -48,7 +48,15 @@ class CartPendulum(MechanicalSystem):
         )
 
     def default_initial_conditions(self) -> dict:
-        return {"q": [[0.0, 0.0], [-np.pi, np.pi]], "qd": [[0.0, 0.0], [0.0, 0.0]]}
+        """x = 0, θ ~ U[−π, π], ẋ ~ U[−1, 1], θ̇ = 0.
+
+        The paper starts the cart at rest (ẋ = 0). But ``d/dt ∂L/∂ẋ = −b_x ẋ`` makes
+        ``p_x + b_x x`` (``p_x = (M+m)ẋ + m l θ̇ cos θ``) constant, and zero on EVERY
+        trajectory started at rest at x = 0: the data then satisfy an extra identity and
+        the sparse regression finds a different, equally exact model. A random initial cart
+        velocity breaks it; pass ``initial_conditions`` for the paper's protocol.
+        """
+        return {"q": [[0.0, 0.0], [-np.pi, np.pi]], "qd": [[-1.0, 1.0], [0.0, 0.0]]}
 
     def closed_form_acceleration(self, q, qd, tau=None) -> np.ndarray:
         """Solve the 2×2 equations of motion by Cramer's rule; ``(..., 2)``."""

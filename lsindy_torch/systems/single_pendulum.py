@@ -37,7 +37,7 @@ class SinglePendulum(MechanicalSystem):
         dissipation = rayleigh_dissipation([thd], self._b, self._n)
         super().__init__(
             "single_pendulum", ("theta",), lagrangian, dissipation, angles=(True,),
-            params={"m": self.m, "l": self.l, "g": self.g, "damping": self._b,
+            params={"m": self.m, "l": self.l, "g": self.g, "damping": self._b[0],
                     "damping_kind": damping_kind},
             initial_conditions=initial_conditions,
         )

@@ -1,0 +1,51 @@
+"""Exact simulated data (default protocol): each of the paper's four systems is identified
+with the exact support of Table 1 and every coefficient within 1 %, passive and active.
+
+The oracle is the system's own sympy L and D, expressed on the cleaned library
+(metrics.express_in_library) — independent of the fit.
+"""
+import pytest
+
+from lsindy_torch.pipeline import identify
+
+from helpers import SYSTEM_NAMES, run_config
+
+# Table 1 of the paper, as {term: coefficient} on our library (D written as e·q̇²/2).
+TABLE1 = {
+    "single_pendulum": ({"theta_dot**2": 0.5, "cos(theta)": 9.81}, {"theta_dot**2/2": 0.18}),
+    "cart_pendulum": ({"x_dot**2": 0.75, "theta_dot*x_dot*cos(theta)": 0.5,
+                       "theta_dot**2": 0.25, "cos(theta)": 4.905},
+                      {"x_dot**2/2": 0.5, "theta_dot**2/2": 0.5}),
+    "double_pendulum": ({"theta1_dot**2": 1.0, "theta2_dot**2": 0.5, "cos(theta1)": 19.62,
+                         "cos(theta2)": 9.81, "theta1_dot*theta2_dot*sin(theta1)*sin(theta2)": 1.0,
+                         "theta1_dot*theta2_dot*cos(theta1)*cos(theta2)": 1.0},
+                        {"theta1_dot**2/2": 0.5, "theta2_dot**2/2": 0.5}),
+    "spherical_pendulum": ({"theta_dot**2": 0.5, "phi_dot**2*sin(theta)**2": 0.5,
+                            "cos(theta)": 9.81},
+                           {"theta_dot**2/2": 0.1, "phi_dot**2/2": 0.1}),
+}
+
+
+@pytest.mark.parametrize("mode", ["passive", "active"])
+@pytest.mark.parametrize("system", SYSTEM_NAMES)
+def test_exact_data_recovers_table1(system, mode):
+    run = identify(run_config(system, mode=mode))
+    true_L, true_D = TABLE1[system]
+    # The oracle agrees with Table 1 (the truth is in the library, on these very terms).
+    assert run.truth.representable
+    assert run.truth.lagrangian == pytest.approx(true_L, rel=1e-9)
+    assert run.truth.dissipation == pytest.approx(true_D, rel=1e-9)
+    learned_L = run.fit.model.lagrangian_terms()
+    learned_D = run.fit.model.dissipation_terms()
+    assert set(learned_L) == set(true_L), (learned_L, true_L)
+    assert set(learned_D) == set(true_D), (learned_D, true_D)
+    for learned, truth in ((learned_L, true_L), (learned_D, true_D)):
+        for name, value in truth.items():
+            assert learned[name] == pytest.approx(value, rel=1e-2), name
+    if mode == "active":
+        assert run.known == {}  # the known torque alone fixes the scale
+    else:
+        assert len(run.known) == 1
+    m = run.metrics()
+    assert m["false_positives"] == 0 and m["false_negatives"] == 0
+    assert m["max_rel_coef_error"] < 1e-2
