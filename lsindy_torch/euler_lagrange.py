@@ -21,7 +21,7 @@ from torch.func import jvp
 
 from .library.base import Library
 
-__all__ = ["lagrangian_columns", "generic_lagrangian_columns", "rayleigh_columns", "regression_matrix", "NormalEquations",
+__all__ = ["lagrangian_columns", "generic_lagrangian_columns", "euler_lagrange_parts", "rayleigh_columns", "regression_matrix", "NormalEquations",
            "accumulate_normal_equations"]
 
 
@@ -45,21 +45,27 @@ def lagrangian_columns(library: Library, q: torch.Tensor, qd: torch.Tensor,
     return generic_lagrangian_columns(library, q, qd, qdd)
 
 
-def generic_lagrangian_columns(library: Library, q: torch.Tensor, qd: torch.Tensor,
-                               qdd: torch.Tensor) -> torch.Tensor:
-    """Euler–Lagrange columns ``(N, n, p)`` of any sample-wise library by nested jvps."""
-    n = q.shape[-1]
-    cols = []
-    for i in range(n):
+def euler_lagrange_parts(library: Library, q: torch.Tensor, qd: torch.Tensor,
+                         qdd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The two parts of every Euler–Lagrange column, each ``(N, n, p)``:
+    ``d/dt ∂φ_k/∂q̇_i`` and ``∂φ_k/∂q_i``, by nested jvps (any sample-wise library)."""
+    ddts, dqs = [], []
+    for i in range(q.shape[-1]):
         e = _unit(qd, i)
 
         def dphi_dqd_i(q_, qd_, e=e):
             return jvp(lambda v: library(q_, v), (qd_,), (e,))[1]
 
-        _, ddt = jvp(dphi_dqd_i, (q, qd), (qd, qdd))
-        _, dphi_dq = jvp(lambda u: library(u, qd), (q,), (_unit(q, i),))
-        cols.append(ddt - dphi_dq)
-    return torch.stack(cols, dim=1)
+        ddts.append(jvp(dphi_dqd_i, (q, qd), (qd, qdd))[1])
+        dqs.append(jvp(lambda u: library(u, qd), (q,), (_unit(q, i),))[1])
+    return torch.stack(ddts, dim=1), torch.stack(dqs, dim=1)
+
+
+def generic_lagrangian_columns(library: Library, q: torch.Tensor, qd: torch.Tensor,
+                               qdd: torch.Tensor) -> torch.Tensor:
+    """Euler–Lagrange columns ``(N, n, p)`` of any sample-wise library by nested jvps."""
+    ddt, dq = euler_lagrange_parts(library, q, qd, qdd)
+    return ddt - dq
 
 
 def rayleigh_columns(library: Library, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:

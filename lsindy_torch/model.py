@@ -26,8 +26,10 @@ class SingularMassMatrixError(ValueError):
 def _round_expr(expr: sp.Expr, digits: int | None) -> sp.Expr:
     if digits is None:
         return expr
-    return expr.xreplace({n: sp.Float(float(n), digits) for n in expr.atoms(sp.Number)
-                          if not n.is_Integer})
+    # Round the value (to `digits` significant decimal digits), keep full binary precision:
+    # a low-precision Float would print rounded but evaluate to something else.
+    return expr.xreplace({n: sp.Float(float(f"{float(n):.{digits}g}"))
+                          for n in expr.atoms(sp.Number) if not n.is_Integer})
 
 
 class LagrangianModel(nn.Module):

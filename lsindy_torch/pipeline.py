@@ -81,8 +81,8 @@ class RunResult:
             "seed": int(self.config.get("seed", 0)),
             "lagrangian": m.lagrangian_terms(),
             "dissipation": m.dissipation_terms(),
-            "lagrangian_expr": str(m.lagrangian_expr(4)),
-            "dissipation_expr": str(m.dissipation_expr(4)),
+            "lagrangian_expr": sp.sstr(m.lagrangian_expr(4), full_prec=False),
+            "dissipation_expr": sp.sstr(m.dissipation_expr(4), full_prec=False),
             "latex": m.latex(4),
             "known": self.known,
         }

@@ -154,6 +154,24 @@ def test_planted_total_derivative_and_dependence(states):
     assert str(report).splitlines()[0].startswith("library hygiene: lagrangian 8 -> 5")
 
 
+def test_all_null_library_is_emptied():
+    lib = ExpressionLibrary(("x",), ["x_dot*sin(x)**2",      # d/dt (x/2 − sin 2x / 4)
+                                     "x*x_dot*exp(x)"])      # d/dt ((x − 1) eˣ)
+    clean, _, report = clean_library(lib)
+    assert {r.name: r.reason for r in report.removed} == {
+        "x_dot*sin(x)**2": "el_null", "x*x_dot*exp(x)": "el_null"}
+    assert len(clean) == 0
+
+
+def test_same_null_terms_found_next_to_a_real_term():
+    """Control: with one identifiable term present, both total derivatives are EL-null too."""
+    lib = ExpressionLibrary(("x",), ["x_dot*sin(x)**2", "x*x_dot*exp(x)", "x_dot**2"])
+    clean, _, report = clean_library(lib)
+    assert {r.name: r.reason for r in report.removed} == {
+        "x_dot*sin(x)**2": "el_null", "x*x_dot*exp(x)": "el_null"}
+    assert clean.names == ["x_dot**2"]
+
+
 def test_report_sizes():
     lib = PolynomialTrigLibrary(("x", "theta"), (False, True), 2, 2)
     ray = RayleighLibrary(("x", "theta"), rates="both")

@@ -18,7 +18,8 @@ from lsindy_torch.library import (ConcatLibrary, ExpressionLibrary, PolynomialTr
                                   RayleighLibrary, library_from_spec)
 from lsindy_torch.symbols import coordinate_symbols
 
-PAPER = {  # coordinates, angles, Lagrangian terms (poly 2, trig 2)
+PAPER = {  # coordinates, angles, Lagrangian terms (poly 2, trig 2); cart: our count, not the
+    # paper's (its cart library is "up to fourth order", 61 incl. Rayleigh)
     "single_pendulum": (("theta",), (True,), 17),
     "double_pendulum": (("theta1", "theta2"), (True, True), 89),
     "spherical_pendulum": (("theta", "phi"), (True, False), 59),
@@ -286,6 +287,15 @@ def test_rayleigh_rates_and_values(rates, weights, states):
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
 
 
+def test_rayleigh_explicit_weights_exprs_match_values(states):
+    coords = ("a", "b")
+    lib = RayleighLibrary(coords, powers=(1, 2), rates=[[1.7320508, 1.0], [0.70710678, -1.0]])
+    assert "sqrt" not in " ".join(lib.names)
+    q, qd, _ = states((False, False), 50, seed=7)
+    np.testing.assert_allclose(lib(_t(q), _t(qd)).numpy(),
+                               _lambdified_values(lib.exprs, coords, q, qd), rtol=1e-12)
+
+
 def test_rayleigh_single_dof_both_is_absolute():
     assert RayleighLibrary(("theta",), rates="both").names == RayleighLibrary(("theta",)).names
 
@@ -367,10 +377,6 @@ def test_library_index_by_name_and_equivalent_expression():
         lib.index("theta_dot**3")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "sympy_to_torch lists sign -> torch.sign, but lambdify's Python printer inlines sign(x) "
-    "as `(0.0 if x == 0 else copysign(1, x))`, so the torch mapping is never used and a "
-    "batch raises 'Boolean value of Tensor with more than one value is ambiguous'"))
 def test_expression_library_sign(states):
     lib = ExpressionLibrary(("x",), ["x_dot*sign(x_dot)"])
     q, qd, _ = states((False,), 20)

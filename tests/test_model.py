@@ -244,11 +244,6 @@ def test_expression_rounding_and_terms():
     assert LagrangianModel(lib, None, C).dissipation_expr() == 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "model._round_expr builds sp.Float(float(n), digits): a Float of `digits` decimal "
-    "digits of *binary* precision, whose value is not the rounded number (1.23456789 at 3 "
-    "digits prints 1.23 but is 1.234619140625; -16.4808 prints -16.5 but is -16.48046875), "
-    "so float(), nsimplify and lambdify of the 'rounded' expression disagree with its printout"))
 def test_rounded_coefficients_have_the_rounded_value():
     *_, model = _rounding_model()
     th, thd = (s[0] for s in coordinate_symbols(("theta",)))

@@ -24,8 +24,12 @@ __all__ = ["Library", "ExpressionLibrary", "sympy_to_torch"]
 _TORCH_FUNCS = {
     "sin": torch.sin, "cos": torch.cos, "tan": torch.tan, "exp": torch.exp, "log": torch.log,
     "sqrt": torch.sqrt, "Abs": torch.abs, "sign": torch.sign, "tanh": torch.tanh,
-    "sinh": torch.sinh, "cosh": torch.cosh, "atan": torch.atan, "pi": torch.pi,
+    "sinh": torch.sinh, "cosh": torch.cosh, "atan": torch.atan, "asin": torch.asin,
+    "acos": torch.acos, "atan2": torch.atan2, "pi": torch.pi, "torch_sign": torch.sign,
 }
+# sympy's printer writes sign(x) out as a Python conditional, which a batch cannot take;
+# routing it through an opaque function keeps it a tensor op.
+_TORCH_SIGN = sp.Function("torch_sign")
 
 
 def sympy_to_torch(
@@ -38,6 +42,7 @@ def sympy_to_torch(
     """
     q_sym, qd_sym = coordinate_symbols(coordinates)
     args = [*q_sym, *qd_sym, *extra]
+    exprs = [sp.sympify(e).replace(sp.sign, _TORCH_SIGN) for e in exprs]
     fns = [sp.lambdify(args, e, modules=[_TORCH_FUNCS, "math"]) for e in exprs]
 
     def f(q: torch.Tensor, qd: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..euler_lagrange import lagrangian_columns, rayleigh_columns
+from ..euler_lagrange import euler_lagrange_parts, rayleigh_columns
 from .base import Library
 
 __all__ = ["Removal", "HygieneReport", "clean_library", "random_states"]
@@ -102,25 +102,34 @@ def clean_library(lagrangian: Library, rayleigh: Library | None = None, n_states
     # At least three rows per candidate, so that rank decisions are well posed.
     n_states = max(n_states, 3 * n_terms // lagrangian.n_dof + 16)
     q, qd, qdd = random_states(lagrangian.coordinates, angles, n_states, seed)
-    blocks = [lagrangian_columns(lagrangian, q, qd, qdd)]
+    ddt, dq = euler_lagrange_parts(lagrangian, q, qd, qdd)
+    blocks = [ddt - dq]
+    # A column is EL-null when its two parts cancel: judged against the parts' own size,
+    # not against other columns, so a library of nothing but total derivatives is emptied.
+    part_norms = [np.linalg.norm(ddt.reshape(-1, len(lagrangian)).numpy(), axis=0)
+                  + np.linalg.norm(dq.reshape(-1, len(lagrangian)).numpy(), axis=0)]
     owners = [("lagrangian", i) for i in range(len(lagrangian))]
     order_key = [(0, c, i) for i, c in enumerate(_complexity(lagrangian))]
     if rayleigh is not None and len(rayleigh):
-        blocks.append(rayleigh_columns(rayleigh, q, qd))
+        P = rayleigh_columns(rayleigh, q, qd)
+        blocks.append(P)
+        psi = rayleigh(q, qd).numpy()
+        # ∂ψ/∂q̇ vanishes only for a constant ψ; compare with ψ's own size.
+        part_norms.append(np.linalg.norm(psi, axis=0))
         owners += [("rayleigh", i) for i in range(len(rayleigh))]
         order_key += [(1, c, i) for i, c in enumerate(_complexity(rayleigh))]
     theta = torch.cat(blocks, dim=-1).reshape(-1, len(owners)).numpy()
     names = {"lagrangian": lagrangian.names, "rayleigh": rayleigh.names if rayleigh else []}
 
     norms = np.linalg.norm(theta, axis=0)
-    scale = norms.max() if norms.size and norms.max() > 0 else 1.0
+    own_size = np.concatenate(part_norms)
     removed: list[Removal] = []
     kept: list[int] = []
     basis = np.zeros((theta.shape[0], 0))
     for col in sorted(range(len(owners)), key=lambda k: order_key[k]):
         lib, idx = owners[col]
         name = names[lib][idx]
-        if norms[col] <= null_tol * scale:
+        if norms[col] <= null_tol * own_size[col]:
             removed.append(Removal(name, lib, "el_null"))
             continue
         v = theta[:, col] / norms[col]

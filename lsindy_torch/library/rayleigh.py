@@ -38,6 +38,12 @@ def _rate_weights(n_dof: int, rates: str | Sequence[Sequence[float]]) -> np.ndar
     return w
 
 
+def _weight(c: float) -> sp.Number:
+    """A rate weight as an exact sympy rational of its decimal value (0.5 -> 1/2), so the
+    expression computes what :meth:`RayleighLibrary.evaluate` does with the float."""
+    return sp.nsimplify(float(c), rational=True)
+
+
 class RayleighLibrary(Library):
     """``h`` dissipation terms; ``evaluate(q, qd) -> (N, h)`` (``q`` is ignored).
 
@@ -60,7 +66,7 @@ class RayleighLibrary(Library):
         _, qd = coordinate_symbols(coordinates)
         exprs = []
         for w, n in zip(self.weights, self.powers):
-            r = sp.Add(*[sp.nsimplify(c) * v for c, v in zip(w, qd) if c != 0])
+            r = sp.Add(*[_weight(c) * v for c, v in zip(w, qd) if c != 0])
             base = r if (n + 1) % 2 == 0 else sp.Abs(r)
             exprs.append(base ** (n + 1) / (n + 1))
         super().__init__(coordinates, tuple(exprs))
