@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import torch
-from torch.func import jvp
+from torch.func import jvp, vmap
 
 from .library.base import Library
 
@@ -69,9 +69,12 @@ def generic_lagrangian_columns(library: Library, q: torch.Tensor, qd: torch.Tens
 
 
 def rayleigh_columns(library: Library, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
-    """Dissipation columns ``(N, n, h)``: ``(P_j)_i = ∂ψ_j/∂q̇_i``."""
-    cols = [jvp(lambda v: library(q, v), (qd,), (_unit(qd, i),))[1] for i in range(qd.shape[-1])]
-    return torch.stack(cols, dim=1)
+    """Dissipation columns ``(N, n, h)``: ``(P_j)_i = ∂ψ_j/∂q̇_i`` (one jvp, vmapped over the n
+    unit directions)."""
+    n = qd.shape[-1]
+    units = torch.eye(n, dtype=qd.dtype, device=qd.device)[:, None, :].expand(n, *qd.shape)
+    cols = vmap(lambda e: jvp(lambda v: library(q, v), (qd,), (e,))[1])(units)  # (n, N, h)
+    return cols.transpose(0, 1)
 
 
 def regression_matrix(lagrangian: Library, rayleigh: Library | None, q: torch.Tensor,

@@ -178,14 +178,20 @@ class ScaledProblem:
         """RMS residual ‖Θx − y‖/√R."""
         return math.sqrt(max(float(x @ (self.G @ x) - 2 * self.b @ x + self.c), 0.0))
 
+    @property
+    def exact_rms(self) -> float:
+        """Residual RMS below which a fit is exact to rounding: 1e-7 · RMS(y). (The residual
+        is computed from the Gram form c − 2bᵀx + xᵀGx, whose cancellation limits it to about
+        √ε · RMS(y) ≈ 1e-8 · RMS(y) in float64.)"""
+        return 1e-7 * self.rms_y
+
     def bic(self, x: torch.Tensor) -> float:
         """Bayesian information criterion R log(RSS/R) + k log R of a refit.
 
-        The RSS is floored at (1e-10 · RMS(y))²: below that it is rounding, and every support
+        The RSS is floored at ``exact_rms``²: below that it is rounding, and every support
         that fits exactly should tie on the fit, so that the criterion picks the smallest.
         """
-        floor = (1e-10 * self.rms_y) ** 2
-        rss = max(self.sigma(x) ** 2, floor, 1e-300)
+        rss = max(self.sigma(x) ** 2, self.exact_rms ** 2, 1e-300)
         return self.rows * math.log(rss) + int((x != 0).sum()) * math.log(self.rows)
 
     @property
@@ -216,39 +222,41 @@ def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConf
     return x.detach().clone(), info
 
 
-def _phase1(problem: ScaledProblem, config: FitConfig, callback) -> tuple[list[dict], list[dict]]:
-    """Candidate supports from the sparse phase, each ``{"support", "lam", "info"}``."""
+def _phase1(problem: ScaledProblem, config: FitConfig, callback, history: list[dict]):
+    """Candidate supports from the sparse phase, yielded as ``{"support", "lam", "info"}``
+    (a generator, so that selection can stop the path early); appends to ``history``."""
     n = problem.b.shape[0]
     x = torch.zeros(n, dtype=problem.b.dtype, device=problem.b.device)
-    candidates, history = [], []
     lam_max = problem.lam_max
     floor = config.lambda_floor * lam_max
     if config.penalty == "fixed":
         x, info = _lasso(problem, float(config.lam), x, config, callback)
-        candidates.append({"support": x != 0, "lam": float(config.lam), "info": info})
+        history.append({"lam": float(config.lam), "sigma": problem.sigma(x),
+                        "iterations": info.iterations, "active": int((x != 0).sum())})
+        yield {"support": x != 0, "lam": float(config.lam), "info": info}
     elif config.penalty == "scaled_lasso":
         lam0 = math.sqrt(2 * math.log(max(n, 2)) / problem.rows)
         lam = max(problem.rms_y * lam0, floor)
         for _ in range(config.scaled_lasso_iters):
             x, info = _lasso(problem, lam, x, config, callback)
             sigma = problem.sigma(x)
-            history.append({"lam": lam, "sigma": sigma, "iterations": info.iterations})
+            history.append({"lam": lam, "sigma": sigma, "iterations": info.iterations,
+                            "active": int((x != 0).sum())})
             lam_new = max(sigma * lam0, floor)
             done = abs(lam_new - lam) <= 1e-3 * lam
             lam = lam_new
             if done:
                 break
-        candidates.append({"support": x != 0, "lam": history[-1]["lam"], "info": info})
+        yield {"support": x != 0, "lam": history[-1]["lam"], "info": info}
     else:  # "path": a geometric λ grid from λ_max down to the floor, warm-started
         n_lam = max(2, config.path_length)
         for lam in np.geomspace(lam_max, max(floor, 1e-300), n_lam)[1:]:
             x, info = _lasso(problem, float(lam), x, config, callback)
             history.append({"lam": float(lam), "sigma": problem.sigma(x),
                             "iterations": info.iterations, "active": int((x != 0).sum())})
-            candidates.append({"support": x != 0, "lam": float(lam), "info": info})
+            yield {"support": x != 0, "lam": float(lam), "info": info}
         # The λ = 0 end of the path: least squares on every excited term, then pruned.
-        candidates.append({"support": problem.excited.clone(), "lam": 0.0, "info": None})
-    return candidates, history
+        yield {"support": problem.excited.clone(), "lam": 0.0, "info": None}
 
 
 def _refit(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float) -> torch.Tensor:
@@ -281,18 +289,24 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
     return torch.where(support, x, torch.zeros_like(x))
 
 
-def _select(problem: ScaledProblem, candidates: list[dict], config: FitConfig
-            ) -> tuple[torch.Tensor, dict]:
+def _select(problem: ScaledProblem, candidates, config: FitConfig
+            ) -> tuple[torch.Tensor, dict, list[dict]]:
     """Phase 2 on every candidate support; the refit with the lowest BIC wins (ties go to
-    the earlier, sparser end of the path)."""
-    best = None
+    the earlier, sparser end of the path). A refit that fits exactly (to rounding) ends the
+    path: every later, larger support can only tie."""
+    best, seen = None, []
     for cand in candidates:
+        t0 = time.perf_counter()
         x_c = _prune_refit(problem, cand.pop("support"), config)
+        cand["refit_s"] = time.perf_counter() - t0
         score = problem.bic(x_c)
         cand.update(n_terms=int((x_c != 0).sum()), bic=score)
+        seen.append(cand)
         if best is None or score < best[0] - 1e-9 * abs(best[0]):
             best = (score, x_c, cand)
-    return best[1], best[2]
+        if problem.sigma(x_c) <= problem.exact_rms:
+            break
+    return best[1], best[2], seen
 
 
 def build_problem(data: Trajectories, lagrangian: Library, rayleigh: Library | None,
@@ -377,13 +391,13 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
     timings["library"] = time.perf_counter() - t0
     problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings)
     t0 = time.perf_counter()
-    candidates, history = _phase1(problem, config, callback)
-    timings["solve"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    x, chosen = _select(problem, candidates, config)
+    history: list[dict] = []
+    x, chosen, candidates = _select(problem, _phase1(problem, config, callback, history), config)
     lam, sigma, info = chosen["lam"], problem.sigma(x), chosen.get("info")
-    timings["refit"] = time.perf_counter() - t0
+    # The sparse phase and the refits interleave (the path stops at an exact refit); the
+    # refits are timed inside _prune_refit.
+    timings["refit"] = sum(c.pop("refit_s") for c in candidates)
+    timings["solve"] = time.perf_counter() - t0 - timings["refit"]
 
     coef = problem.coefficients(x)
     p = len(problem.lagrangian)

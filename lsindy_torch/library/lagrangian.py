@@ -176,17 +176,20 @@ class PolynomialTrigLibrary(Library):
             vals = torch.cat([vals, new], dim=-1)
         return vals
 
-    def _blocks(self, q: torch.Tensor, qd: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Polynomial monomials ``(N, m_p)`` (of q_pos, q̇) and trig monomials ``(N, m_t)``."""
-        ((poly_ops, _), (trig_ops, _)), _ = self._plan
-        P = self._monomial_values(torch.cat([q[..., self._pos_idx], qd], dim=-1), poly_ops)
+    def _poly_block(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        """``(N, m_p)`` polynomial monomials of the non-angle positions and velocities."""
+        ((poly_ops, _), _), _ = self._plan
+        return self._monomial_values(torch.cat([q[..., self._pos_idx], qd], dim=-1), poly_ops)
+
+    def _trig_block(self, q: torch.Tensor) -> torch.Tensor:
+        """``(N, m_t)`` monomials of sin and cos of the angles."""
+        (_, (trig_ops, _)), _ = self._plan
         qa = q[..., self._ang_idx]
-        T = self._monomial_values(torch.cat([torch.sin(qa), torch.cos(qa)], dim=-1), trig_ops)
-        return P, T
+        return self._monomial_values(torch.cat([torch.sin(qa), torch.cos(qa)], dim=-1), trig_ops)
 
     def evaluate(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         _, (poly_sel, trig_sel) = self._plan
-        P, T = self._blocks(q, qd)
+        P, T = self._poly_block(q, qd), self._trig_block(q)
         return (P @ poly_sel.to(P)) * (T @ trig_sel.to(T))
 
     def euler_lagrange_columns(self, q: torch.Tensor, qd: torch.Tensor,
@@ -201,25 +204,25 @@ class PolynomialTrigLibrary(Library):
         p-column products are formed only once per coordinate: several times cheaper than
         nested jvps through the whole library, and equal to them to rounding.
         """
-        from torch.func import jvp
+        from torch.func import jvp, vmap
 
         _, (poly_sel, trig_sel) = self._plan
         Sp, St = poly_sel.to(q), trig_sel.to(q)
-        poly = lambda q_, qd_: self._blocks(q_, qd_)[0]
-        trig = lambda q_: self._blocks(q_, qd)[1]
+        poly, trig = self._poly_block, self._trig_block
+        n = q.shape[-1]
+        # All n unit directions at once (vmap over the tangent), shape (n, N, n).
+        units = torch.eye(n, dtype=q.dtype, device=q.device)[:, None, :].expand(n, *q.shape)
+        along = lambda f, x: vmap(lambda e: jvp(f, (x,), (e,))[1])(units)
         P = poly(q, qd)
         T, dT = jvp(trig, (q,), (qd,))
-        TS, dTS = T @ St, dT @ St
-        cols = []
-        for i in range(q.shape[-1]):
-            e = torch.zeros_like(q)
-            e[..., i] = 1.0
-            dP_dqd = lambda q_, qd_, e=e: jvp(lambda v: poly(q_, v), (qd_,), (e,))[1]
-            Pv, dPv = jvp(dP_dqd, (q, qd), (qd, qdd))
-            Pq = jvp(lambda u: poly(u, qd), (q,), (e,))[1]
-            Tq = jvp(trig, (q,), (e,))[1]
-            cols.append(((dPv - Pq) @ Sp) * TS + (Pv @ Sp) * dTS - (P @ Sp) * (Tq @ St))
-        return torch.stack(cols, dim=1)
+        Pv, dPv = jvp(lambda q_, qd_: along(lambda v: poly(q_, v), qd_), (q, qd), (qd, qdd))
+        first = dPv
+        if self._pos_idx:  # P depends on q only through the non-angle positions
+            first = first - along(lambda u: poly(u, qd), q)
+        cols = (first @ Sp) * (T @ St) + (Pv @ Sp) * (dT @ St)
+        if self._ang_idx:
+            cols = cols - (P @ Sp) * (along(trig, q) @ St)
+        return cols.transpose(0, 1)  # (N, n, p)
 
     def subset(self, keep: Sequence[int]) -> "PolynomialTrigLibrary":
         return PolynomialTrigLibrary(
