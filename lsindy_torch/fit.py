@@ -217,8 +217,18 @@ def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConf
             x.grad = Gx - b
             return 0.5 * (x @ Gx) - b @ x + 0.5 * c
 
-    info = minimize(opt, closure, max_iter=config.max_iter, tol=config.tol,
-                    callback=(lambda k, o: callback(1, k, x.detach(), o)) if callback else None)
+    hook = None
+    if callback is not None:
+        def hook(k, o):
+            with torch.no_grad():
+                xs = x.detach()
+                data_loss = float(0.5 * (xs @ (G @ xs)) - b @ xs + 0.5 * c)
+                penalty = float(lam * (problem.weights * xs.abs()).sum())
+                callback(1, {"iteration": k, "lam": lam, "lr": float(o.param_groups[0]["lr"]),
+                             "data_loss": data_loss, "penalty": penalty,
+                             "objective": data_loss + penalty, "active": int((xs != 0).sum()),
+                             "coefficients": problem.coefficients(xs), "names": problem.names})
+    info = minimize(opt, closure, max_iter=config.max_iter, tol=config.tol, callback=hook)
     return x.detach().clone(), info
 
 
@@ -289,7 +299,7 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
     return torch.where(support, x, torch.zeros_like(x))
 
 
-def _select(problem: ScaledProblem, candidates, config: FitConfig
+def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
             ) -> tuple[torch.Tensor, dict, list[dict]]:
     """Phase 2 on every candidate support; the refit with the lowest BIC wins (ties go to
     the earlier, sparser end of the path). A refit that fits exactly (to rounding) ends the
@@ -302,6 +312,11 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig
         score = problem.bic(x_c)
         cand.update(n_terms=int((x_c != 0).sum()), bic=score)
         seen.append(cand)
+        if callback is not None:
+            callback(2, {"candidate": len(seen) - 1, "lam": cand["lam"],
+                         "data_loss": 0.5 * problem.sigma(x_c) ** 2, "active": cand["n_terms"],
+                         "bic": score, "coefficients": problem.coefficients(x_c),
+                         "names": problem.names})
         if best is None or score < best[0] - 1e-9 * abs(best[0]):
             best = (score, x_c, cand)
         if problem.sigma(x_c) <= problem.exact_rms:
@@ -375,7 +390,10 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
         known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
             the passive anchor, or any partial prior knowledge.
         unpenalized: free terms that the L1 penalty must not shrink.
-        callback: ``callback(phase, iteration, x_scaled, optimizer)`` during phase 1.
+        callback: ``callback(phase, info)``, for monitoring. Phase 1 calls it after every
+            solver iteration with ``info`` = {iteration, lam, lr, data_loss, penalty, objective,
+            active, coefficients (physical, all terms, ``(m,)``), names}; phase 2 after each
+            candidate refit with {candidate, lam, data_loss, active, bic, coefficients, names}.
     """
     config = config or FitConfig()
     config.validate()
@@ -392,7 +410,8 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
     problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings)
     t0 = time.perf_counter()
     history: list[dict] = []
-    x, chosen, candidates = _select(problem, _phase1(problem, config, callback, history), config)
+    x, chosen, candidates = _select(problem, _phase1(problem, config, callback, history), config,
+                                    callback)
     lam, sigma, info = chosen["lam"], problem.sigma(x), chosen.get("info")
     # The sparse phase and the refits interleave (the path stops at an exact refit); the
     # refits are timed inside _prune_refit.
