@@ -19,7 +19,8 @@ from .euler_lagrange import lagrangian_columns, rayleigh_columns
 from .library.base import ExpressionLibrary, Library
 from .library.hygiene import random_states
 
-__all__ = ["TruthInLibrary", "express_in_library", "support_metrics", "coefficient_errors"]
+__all__ = ["TruthInLibrary", "express_in_library", "support_metrics", "coefficient_errors",
+           "coefficient_accuracy"]
 
 
 @dataclass
@@ -77,3 +78,17 @@ def support_metrics(learned: dict[str, float], truth: dict[str, float]) -> dict[
 def coefficient_errors(learned: dict[str, float], truth: dict[str, float]) -> dict[str, float]:
     """Relative error |ĉ − c| / |c| of every true term (a missing term counts as 1.0)."""
     return {k: abs(learned.get(k, 0.0) - v) / abs(v) for k, v in truth.items() if v != 0}
+
+
+def coefficient_accuracy(learned: dict[str, float], truth: dict[str, float]) -> float:
+    """The paper's Table 2/3 accuracy, made precise: 1 − ‖ĉ − c‖₂ / ‖c‖₂, clipped at 0.
+
+    ĉ and c run over the union of learned and true terms (L and D together, a term absent
+    from one side counts as 0), so it is the root of the coefficients' mean square error
+    relative to that of the true coefficients; 1 means exact, 0 an error as large as the
+    model itself.
+    """
+    keys = set(learned) | set(truth)
+    err = sum((learned.get(k, 0.0) - truth.get(k, 0.0)) ** 2 for k in keys)
+    ref = sum(v ** 2 for v in truth.values())
+    return max(0.0, 1.0 - (err / ref) ** 0.5) if ref > 0 else float("nan")

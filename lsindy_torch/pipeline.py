@@ -38,7 +38,8 @@ from .fit import FitConfig, FitResult, fit
 from .forcing import Multisine
 from .library import PolynomialTrigLibrary, RayleighLibrary
 from .library.hygiene import clean_library
-from .metrics import TruthInLibrary, coefficient_errors, express_in_library, support_metrics
+from .metrics import (TruthInLibrary, coefficient_accuracy, coefficient_errors,
+                      express_in_library, support_metrics)
 from .noise import add_noise
 from .simulate import simulate
 from .systems import MechanicalSystem, make_system
@@ -69,6 +70,7 @@ class RunResult:
                 "max_rel_coef_error": max(errs.values()) if errs else 0.0,
                 "median_rel_coef_error": float(np.median(list(errs.values()))) if errs else 0.0,
                 "rel_coef_errors": errs,
+                "coefficient_accuracy": coefficient_accuracy(learned, truth),
                 "exact_support": set(k for k, v in learned.items() if v) == set(truth)}
 
     def to_json(self) -> dict[str, Any]:
@@ -100,6 +102,9 @@ class RunResult:
                              "rayleigh": len(m.rayleigh_library) if m.rayleigh_library else 0},
             "candidates": [{k: v for k, v in c.items() if k != "info"}
                            for c in self.fit.candidates],
+            "solver": {"name": self.config.get("optimizer", {}).get("name", "apgd"),
+                       "iterations": sum(h["iterations"] for h in self.fit.history),
+                       "path": self.fit.history},
             "timings": self.timings,
             "versions": {"lsindy_torch": __version__, "torch": torch.__version__,
                          "numpy": np.__version__, "sympy": sp.__version__,

@@ -1,7 +1,8 @@
 """Derivative estimation for noisy measurements."""
 from .base import Differentiator, estimate_derivatives
 from .savgol import SavitzkyGolay
+from .spline import SmoothingSpline
 
-DIFFERENTIATORS = {"savgol": SavitzkyGolay}
+DIFFERENTIATORS = {"savgol": SavitzkyGolay, "spline": SmoothingSpline}
 
-__all__ = ["Differentiator", "SavitzkyGolay", "estimate_derivatives", "DIFFERENTIATORS"]
+__all__ = ["Differentiator", "SavitzkyGolay", "SmoothingSpline", "estimate_derivatives", "DIFFERENTIATORS"]

@@ -1,0 +1,16 @@
+# @package _global_
+# Paper Fig. 3: the four proximal solvers on one problem (double pendulum, sigma = 1e-3).
+# Each run's result.json holds the sparse phase's iterations and solve time; the curves
+# against iterations and time come from scripts/fig3_optimizers.py.
+#   lsindy-train -m +experiment=paper_fig3
+defaults:
+  - override /system: double_pendulum
+
+noise: {sigma: 1.0e-3}
+
+hydra:
+  sweep:
+    dir: outputs/multirun/paper_fig3/${now:%Y-%m-%d_%H-%M-%S}
+  sweeper:
+    params:
+      optimizer: apgd,fista,pgd,pgd_ls

@@ -1,0 +1,12 @@
+# @package _global_
+# Paper Table 1: the four systems at the paper's noise levels, three seeds.
+#   lsindy-train -m +experiment=paper_table1
+#   lsindy-summary outputs/multirun/<time>
+hydra:
+  sweep:
+    dir: outputs/multirun/paper_table1/${now:%Y-%m-%d_%H-%M-%S}
+  sweeper:
+    params:
+      system: single_pendulum,cart_pendulum,double_pendulum,spherical_pendulum
+      noise.sigma: 0,1e-4,1e-3,2e-2,6e-2,1e-1
+      seed: 0,1,2

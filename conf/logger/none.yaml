@@ -1,0 +1,2 @@
+# No TensorBoard logging.
+name: none
