@@ -7,6 +7,7 @@ defaults:
   - noise: gaussian
   - derivative: savgol
   - optimizer: apgd
+  - logger: tensorboard
   - _self_
 
 seed: 0

@@ -219,6 +219,8 @@ def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConf
 
     hook = None
     if callback is not None:
+        names = problem.names
+
         def hook(k, o):
             with torch.no_grad():
                 xs = x.detach()
@@ -227,7 +229,7 @@ def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConf
                 callback(1, {"iteration": k, "lam": lam, "lr": float(o.param_groups[0]["lr"]),
                              "data_loss": data_loss, "penalty": penalty,
                              "objective": data_loss + penalty, "active": int((xs != 0).sum()),
-                             "coefficients": problem.coefficients(xs), "names": problem.names})
+                             "coefficients": problem.coefficients(xs), "names": names})
     info = minimize(opt, closure, max_iter=config.max_iter, tol=config.tol, callback=hook)
     return x.detach().clone(), info
 

@@ -173,8 +173,12 @@ def _seeds(seed: int) -> dict[str, int]:
                                                             children)}
 
 
-def identify(cfg: Mapping) -> RunResult:
-    """Run one identification as configured (see the module docstring)."""
+def identify(cfg: Mapping, callback=None) -> RunResult:
+    """Run one identification as configured (see the module docstring).
+
+    ``callback(phase, info)`` is passed to :func:`~lsindy_torch.fit.fit` for monitoring
+    (a :class:`~lsindy_torch.tensorboard_logger.TensorBoardLogger`, say).
+    """
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     seeds = _seeds(int(cfg.get("seed", 0)))
@@ -229,7 +233,7 @@ def identify(cfg: Mapping) -> RunResult:
     timings["library"] = time.perf_counter() - t0
 
     config.hygiene = False
-    result = fit(data, lagrangian, rayleigh, known=known, config=config)
+    result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=callback)
     result.hygiene = report
     for key in ("theta", "solve", "refit"):
         timings[key] = result.timings[key]

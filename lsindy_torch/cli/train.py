@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..checkpoint import atomic_write_bytes
 from ..pipeline import format_comparison, identify, write_outputs
+from ..tensorboard_logger import make_logger
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -34,16 +35,24 @@ def write_error(run_dir: Path, exc: BaseException, overrides: list[str]) -> Path
 def main(cfg: DictConfig) -> float | None:
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
+    container = OmegaConf.to_container(cfg, resolve=True)
+    logger = None
     try:
-        run = identify(OmegaConf.to_container(cfg, resolve=True))
+        logger = make_logger(container.get("logger"), run_dir)
+        run = identify(container, callback=logger)
         print(format_comparison(run))
         paths = write_outputs(run, run_dir)
+        if logger is not None:
+            logger.log_run(run)
     except Exception as exc:  # noqa: BLE001 -- recorded for the sweep summary
         path = write_error(run_dir, exc, list(hc.overrides.task))
         if hc.mode != RunMode.MULTIRUN:
             raise
         print(f"run failed ({type(exc).__name__}: {exc}); details in {path}")
         return None
+    finally:
+        if logger is not None:
+            logger.close()
     print(f"wrote {paths['model']} and {paths['result']}")
     return run.fit.residual_rms
 

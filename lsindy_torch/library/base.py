@@ -71,8 +71,11 @@ class Library:
 
     @property
     def names(self) -> list[str]:
-        """Readable, unique term names: the sympy string of each term."""
-        return [str(e) for e in self.exprs]
+        """Readable, unique term names: the sympy string of each term (printed once)."""
+        cached = self.__dict__.get("_names")
+        if cached is None or len(cached) != len(self.exprs):
+            cached = self.__dict__["_names"] = [str(e) for e in self.exprs]
+        return list(cached)
 
     @property
     def n_dof(self) -> int:

@@ -1,0 +1,48 @@
+"""``lsindy-summary <sweep dir> [--out DIR]``: tabulate and plot a sweep's runs.
+
+Writes summary.md, summary.csv, support_recovery.png and coefficient_error.png (into the
+sweep directory unless ``--out`` is given) and prints the Markdown table. Exit status 0 even
+when some runs failed (they are listed: a sweep with failures is still worth reading); 1 when
+the directory is missing or holds no run at all. Plain argparse: no Hydra composition is
+needed to read finished runs.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..summary import NoRunsError, format_failures, format_table, write_summary
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lsindy-summary",
+        description="Gather every result.json under a sweep directory (lsindy-train -m) "
+                    "into summary.md, summary.csv and plots; list the failed runs.")
+    parser.add_argument("sweep_dir", help="the sweep directory (hydra.sweep.dir), searched "
+                                          "recursively")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="where to write the files (default: the sweep directory)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        summary = write_summary(args.sweep_dir, args.out)
+    except (NoRunsError, NotADirectoryError) as exc:
+        print(f"lsindy-summary: {exc}", file=sys.stderr)
+        return 1
+    n_failed = len(summary.failures)
+    print(f"{len(summary.rows)} finished runs, {n_failed} failed or incomplete "
+          f"under {summary.sweep_dir}\n")
+    print(format_table(summary.groups) if summary.groups else "(no finished runs)")
+    if n_failed:
+        print(f"\nFailed runs ({n_failed}):")
+        print(format_failures(summary.failures))
+    print("\nwrote " + ", ".join(str(p) for p in summary.paths.values()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
