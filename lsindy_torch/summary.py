@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Any, Iterable
 
 __all__ = ["RUN_FIELDS", "GROUP_KEYS", "NoRunsError", "SweepSummary", "collect", "summarize",
-           "format_table", "format_failures", "format_markdown", "write_csv", "plot_support_recovery", "plot_coefficient_error",
-           "write_summary"]
+           "format_table", "format_failures", "format_markdown", "write_csv",
+           "plot_support_recovery", "plot_coefficient_error", "write_summary"]
 
 # One CSV row per run, in this column order.
 RUN_FIELDS = ("system", "mode", "noise_on", "noise_sigma", "seed", "exact_support",
@@ -290,11 +290,23 @@ def _new_figure():
     return fig, fig.add_subplot()
 
 
+# Systems often coincide (every one at rate 1 on clean data): distinct markers of decreasing
+# size keep the lines underneath visible.
+_MARKERS = (("o", 9), ("s", 7), ("^", 6), ("D", 4.5), ("v", 4), ("P", 3.5))
+
+
+def _style(i: int) -> dict:
+    marker, size = _MARKERS[i % len(_MARKERS)]
+    return {"marker": marker, "markersize": size, "color": f"C{i % 10}"}
+
+
 def _sigma_axis(ax, positions, log_axis) -> None:
     if log_axis:
         ax.set_xscale("log")
     ax.set_xticks(sorted(positions.values()))
-    ax.set_xticklabels([f"{s:g}" for s in sorted(positions, key=positions.get)])
+    # slanted labels: close σ values (0.06, 0.1) would otherwise run into each other
+    ax.set_xticklabels([f"{s:g}" for s in sorted(positions, key=positions.get)],
+                       rotation=30, ha="right")
     ax.minorticks_off()  # minor log ticks would suggest σ values that were not run
     note = " (0 drawn one decade below the smallest σ > 0)" if 0.0 in positions and log_axis \
         else ""
@@ -310,11 +322,11 @@ def plot_support_recovery(groups, path: str | Path) -> Path:
     """Exact-support rate against σ, one line per system."""
     fig, ax = _new_figure()
     positions, log_axis = _sigma_positions(g["noise_sigma"] for g in groups)
-    for label, points in _series(groups).items():
+    for i, (label, points) in enumerate(_series(groups).items()):
         pts = [(positions[s], g["exact_support_rate"]) for s, g in points
                if g["exact_support_rate"] is not None]
         if pts:
-            ax.plot(*zip(*pts), marker="o", label=label)
+            ax.plot(*zip(*pts), label=label, **_style(i))
     if groups:
         _sigma_axis(ax, positions, log_axis)
         ax.legend(fontsize="small")
@@ -336,29 +348,32 @@ def plot_coefficient_error(groups, path: str | Path) -> Path:
     each run's median error (solid) and of each run's largest error (dashed)."""
     fig, ax = _new_figure()
     positions, log_axis = _sigma_positions(g["noise_sigma"] for g in groups)
-    drawn = False
-    for label, points in _series(groups).items():
-        line = None
-        for key, style in (("median_median_rel_coef_error", "-"),
-                           ("median_max_rel_coef_error", "--")):
-            pts = [(positions[s], max(g[key], ERROR_FLOOR)) for s, g in points
-                   if g[key] is not None and math.isfinite(g[key])]
-            if not pts:
+    drawn = clipped = False
+    for i, (label, points) in enumerate(_series(groups).items()):
+        for key, linestyle in (("median_median_rel_coef_error", "-"),
+                               ("median_max_rel_coef_error", "--")):
+            values = [(positions[s], g[key]) for s, g in points
+                      if g[key] is not None and math.isfinite(g[key])]
+            if not values:
                 continue
-            color = None if line is None else line.get_color()
-            (line,) = ax.plot(*zip(*pts), style, marker="o", color=color,
-                              label=label if style == "-" else None)
+            clipped |= any(v < ERROR_FLOOR for _, v in values)
+            x, y = zip(*((p, max(v, ERROR_FLOOR)) for p, v in values))
+            ax.plot(x, y, linestyle=linestyle, label=label if linestyle == "-" else None,
+                    **_style(i))
             drawn = True
     if groups:
         _sigma_axis(ax, positions, log_axis)
     if drawn:
         ax.set_yscale("log")
+        if clipped:
+            ax.set_ylabel(f"relative coefficient error (0 drawn at {ERROR_FLOOR:g})")
         ax.plot([], [], "k-", label="median error (median over runs)")
         ax.plot([], [], "k--", label="max error (median over runs)")
         ax.legend(fontsize="small")
     else:
         _empty(ax)
-    ax.set_ylabel("relative coefficient error")
+    if not clipped:
+        ax.set_ylabel("relative coefficient error")
     ax.set_title("Coefficient error")
     fig.savefig(path, dpi=120)
     return Path(path)

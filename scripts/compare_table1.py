@@ -16,7 +16,7 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
-from lsindy_torch.paper import TABLE1, paper_median_error
+from lsindy_torch.paper import TABLE1, paper_relative_errors
 
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)
 
@@ -34,9 +34,9 @@ def main() -> None:
     for path in sorted(Path(args.sweep_dir).rglob("result.json")):
         r = json.loads(path.read_text())
         runs[(r["system"], r.get("noise_on", "q_qd"), float(r["noise_sigma"]))].append(r)
-    lines = ["| system | noise on | σ | exact support (seeds) | our median rel. error | "
-             "our worst rel. error | paper median rel. error | verdict |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| system | noise on | σ | exact support (seeds) | ours: median / worst rel. error"
+             " | paper: median / worst rel. error | verdict |",
+             "|---|---|---|---|---|---|---|"]
     models = ["", "| system | σ | ours (seed 0): L ; D | paper: L ; D |", "|---|---|---|---|"]
     for system in TABLE1:
         for (sysname, on, sigma), rs in sorted(runs.items()):
@@ -46,17 +46,21 @@ def main() -> None:
             exact = sum(bool(r["exact_support"]) for r in rs)
             med = statistics.median(r["median_rel_coef_error"] for r in rs)
             worst = max(r["max_rel_coef_error"] for r in rs)
-            paper = paper_median_error(system, sigma)
-            if paper is None:
-                verdict = "paper: no result"
-            elif exact < len(rs):
-                verdict = f"short: support missed in {len(rs) - exact}/{len(rs)}"
-            elif med <= paper:
-                verdict = "beat" if med < paper else "tie"
+            perr = paper_relative_errors(system, sigma)
+            if perr is None:
+                paper, pworst, verdict = None, None, "paper: no result"
             else:
-                verdict = f"short: error ×{med / max(paper, 1e-12):.1f}"
-            lines.append(f"| {system} | {on} | {sigma:g} | {exact}/{len(rs)} | {med:.2e} | "
-                         f"{worst:.2e} | {'—' if paper is None else f'{paper:.2e}'} | {verdict} |")
+                paper, pworst = statistics.median(perr.values()), max(perr.values())
+                tol = 1e-6  # the paper prints 3-4 digits: differences below are ties
+                if exact < len(rs):
+                    verdict = f"short: support missed in {len(rs) - exact}/{len(rs)} seeds"
+                elif worst <= pworst + tol:
+                    verdict = "beat" if worst < pworst - tol else "tie"
+                else:
+                    verdict = f"short: worst error {worst:.2g} vs {pworst:.2g}"
+            ptxt = "—" if paper is None else f"{paper:.2e} / {pworst:.2e}"
+            lines.append(f"| {system} | {on} | {sigma:g} | {exact}/{len(rs)} | {med:.2e} / "
+                         f"{worst:.2e} | {ptxt} | {verdict} |")
             r0 = rs[0]
             prow = TABLE1[system].get(sigma)
             ours = f"{fmt_terms(r0['lagrangian'])} ; {fmt_terms(r0['dissipation'])}"

@@ -188,30 +188,31 @@ def _script(name: str, module: str) -> list[str]:
 TINY = ["data.n_trajectories=2", "data.duration=1.0"]
 
 
-def test_real_sweep_with_a_failing_run(tmp_path):
-    """A 2 × 2 sweep, then a failing run in a second sweep under the same parent directory;
-    the failure does not stop its sweep, and lsindy-summary lists it and exits 0."""
-    train = _script("lsindy-train", "lsindy_torch.cli.train")
-    sweeps = {"main": ["system=single_pendulum,double_pendulum", "noise.sigma=0,1e-3"],
-              "failing": ["system=single_pendulum", "+system.params.mass=1"]}
-    for name, overrides in sweeps.items():
-        out = subprocess.run([*train, "-m", *overrides, *TINY,
-                              f"hydra.sweep.dir={tmp_path / name}"],
-                             capture_output=True, text=True, timeout=240, cwd=tmp_path)
-        assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    assert len(list((tmp_path / "main").glob("*/result.json"))) == 4
-    (error_json,) = (tmp_path / "failing").glob("*/error.json")
-    assert "mass" in json.loads(error_json.read_text())["error"]
+def test_real_sweep_with_failing_runs(tmp_path):
+    """The 2 × 2 sweep plus σ = -1, which fails (after simulating) for both systems: the
+    failures do not stop the sweep (the double pendulum's runs come after the single
+    pendulum's failure), and lsindy-summary lists them and exits 0."""
+    sweep = tmp_path / "sweep"
+    out = subprocess.run([*_script("lsindy-train", "lsindy_torch.cli.train"), "-m",
+                          "system=single_pendulum,double_pendulum", "noise.sigma=0,1e-3,-1",
+                          *TINY, f"hydra.sweep.dir={sweep}"],
+                         capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert len(list(sweep.glob("*/result.json"))) == 4
+    errors = [json.loads(p.read_text()) for p in sweep.glob("*/error.json")]
+    assert len(errors) == 2 and all("noise.sigma must be" in e["error"] for e in errors)
 
-    out = subprocess.run([*_script("lsindy-summary", "lsindy_torch.cli.summary"), str(tmp_path)],
+    out = subprocess.run([*_script("lsindy-summary", "lsindy_torch.cli.summary"), str(sweep)],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert "4 finished runs, 1 failed" in out.stdout
-    assert "unknown parameter(s) 'mass'" in out.stdout and "+system.params.mass=1" in out.stdout
-    with (tmp_path / "summary.csv").open() as fh:
+    assert "4 finished runs, 2 failed" in out.stdout
+    assert "ValueError: noise.sigma must be a finite non-negative number" in out.stdout
+    assert "noise.sigma=-1" in out.stdout  # the failed run's overrides
+    with (sweep / "summary.csv").open() as fh:
         rows = list(csv.DictReader(fh))
     assert sorted((r["system"], float(r["noise_sigma"])) for r in rows) == [
         ("double_pendulum", 0.0), ("double_pendulum", 1e-3),
         ("single_pendulum", 0.0), ("single_pendulum", 1e-3)]
     assert all(r["true_positives"] and r["max_rel_coef_error"] for r in rows)
-    assert (tmp_path / "coefficient_error.png").read_bytes().startswith(PNG_MAGIC)
+    assert "## Failed runs (2)" in (sweep / "summary.md").read_text()
+    assert (sweep / "coefficient_error.png").read_bytes().startswith(PNG_MAGIC)

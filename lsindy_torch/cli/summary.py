@@ -9,6 +9,7 @@ needed to read finished runs.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from ..summary import NoRunsError, format_failures, format_table, write_summary
@@ -33,6 +34,15 @@ def main(argv: list[str] | None = None) -> int:
     except (NoRunsError, NotADirectoryError) as exc:
         print(f"lsindy-summary: {exc}", file=sys.stderr)
         return 1
+    try:
+        _report(summary)
+    except BrokenPipeError:  # `lsindy-summary DIR | head`: the files are written, stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # as the Python docs advise
+    return 0
+
+
+def _report(summary) -> None:
+    """The Markdown table, the failed runs and where the files went, on stdout."""
     n_failed = len(summary.failures)
     print(f"{len(summary.rows)} finished runs, {n_failed} failed or incomplete "
           f"under {summary.sweep_dir}\n")
@@ -41,7 +51,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nFailed runs ({n_failed}):")
         print(format_failures(summary.failures))
     print("\nwrote " + ", ".join(str(p) for p in summary.paths.values()))
-    return 0
 
 
 if __name__ == "__main__":
