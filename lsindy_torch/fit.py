@@ -41,6 +41,7 @@ from .library.base import Library
 from .library.hygiene import HygieneReport, clean_library
 from .model import LagrangianModel
 from .optim import OPTIMIZERS, SolveInfo, lipschitz_constant, minimize
+from .weak_form import WeakForm, accumulate_weak_normal_equations
 
 __all__ = ["FitConfig", "FitResult", "fit", "resolve_known_terms"]
 
@@ -58,9 +59,18 @@ class FitConfig:
     scaled_lasso_iters: int = 8
     path_length: int = 16
     support_threshold: float = 1e-3
+    # Backward elimination on the refit: drop the least significant term while its
+    # t-statistic |x̂_k| / se_k is below t_min (None: off). See _prune_refit.
+    t_min: float | None = 10.0
     refit_ridge: float = 0.0
     max_refit_passes: int = 10
     hygiene: bool = True
+    # "strong": Θ from (q, q̇, q̈) sample by sample; "weak": integrated against test functions
+    # over windows (q̈ never used; see weak_form.py)
+    formulation: str = "weak"
+    weak_window: float = 0.6
+    weak_stride: float | None = None
+    weak_power: int = 4
     hygiene_states: int = 256
     chunk_size: int = 100_000
     device: str = "cpu"
@@ -79,6 +89,9 @@ class FitConfig:
         for key in ("support_threshold", "refit_ridge", "lambda_floor"):
             if getattr(self, key) < 0:
                 raise ValueError(f"optimizer.{key} must be non-negative, got {getattr(self, key)}")
+        if self.formulation not in ("strong", "weak"):
+            raise ValueError(f"optimizer.formulation must be 'strong' or 'weak', got "
+                             f"{self.formulation!r}")
         if self.max_iter < 1:
             raise ValueError(f"optimizer.max_iter must be at least 1, got {self.max_iter}")
 
@@ -121,8 +134,8 @@ def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
     return out
 
 
-def _validate(data: Trajectories, n_columns: int) -> None:
-    if data.qd is None or data.qdd is None:
+def _validate(data: Trajectories, n_columns: int, weak: bool = False) -> None:
+    if data.qd is None or (data.qdd is None and not weak):
         raise ValueError("fit needs velocities and accelerations: estimate them first "
                          "(Trajectories.qd / .qdd are None)")
     rows = data.n_trajectories * data.n_samples * data.n_dof
@@ -286,9 +299,22 @@ def _refit(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float
     return x
 
 
+def _t_statistics(problem: ScaledProblem, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """t-statistics x̂_k / se_k of a least-squares refit on ``idx``, se² = σ̂² (G⁻¹)_kk / R
+    with σ̂² the residual variance on R − k degrees of freedom. (Rows are not independent
+    — windows overlap, derivative errors are smooth — so these are optimistic; t_min is a
+    threshold on them, not a p-value.)"""
+    G = problem.G[idx][:, idx]
+    k = idx.numel()
+    s2 = problem.sigma(x) ** 2 * problem.rows / max(problem.rows - k, 1)
+    var = torch.diagonal(torch.linalg.pinv(G)).clamp_min(0.0) * s2 / problem.rows
+    return x[idx] / torch.sqrt(var).clamp_min(torch.finfo(x.dtype).tiny)
+
+
 def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig) -> torch.Tensor:
     """Phase 2: least squares on the support, then drop terms contributing less than
-    ``support_threshold`` · RMS(y) and refit, until the support is stable."""
+    ``support_threshold`` · RMS(y) and refit, until the support is stable; then, if
+    ``t_min`` is set, drop the least significant term while its |t| < t_min."""
     threshold = config.support_threshold * problem.rms_y
     support = support & problem.excited
     x = torch.zeros_like(problem.b)
@@ -298,6 +324,16 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
         if bool((new_support == support).all()):
             break
         support = new_support
+    if config.t_min is not None:
+        while bool(support.any()):
+            x = _refit(problem.G, problem.b, support, config.refit_ridge)
+            idx = torch.nonzero(support).flatten()
+            t = _t_statistics(problem, x, idx).abs()
+            j = int(torch.argmin(t))
+            if float(t[j]) >= config.t_min or problem.sigma(x) <= problem.exact_rms:
+                break
+            support[idx[j]] = False
+        x = _refit(problem.G, problem.b, support, config.refit_ridge)
     return torch.where(support, x, torch.zeros_like(x))
 
 
@@ -336,7 +372,8 @@ def build_problem(data: Trajectories, lagrangian: Library, rayleigh: Library | N
     p = len(lagrangian)
     h = len(rayleigh) if rayleigh is not None else 0
     m = p + h
-    _validate(data, m)
+    weak = config.formulation == "weak"
+    _validate(data, m, weak)
     if data.tau is None and not known:
         raise ValueError("passive data fix L only up to a scale: anchor it with a known term "
                          "(known={'theta_dot**2': 0.5}, say) or give a known input tau")
@@ -345,11 +382,18 @@ def build_problem(data: Trajectories, lagrangian: Library, rayleigh: Library | N
     unpen = resolve_known_terms({n: 0.0 for n in unpenalized}, lagrangian, rayleigh)
 
     t0 = time.perf_counter()
-    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
-    ne = accumulate_normal_equations(
-        lagrangian, rayleigh, as_t(data.flat("q")), as_t(data.flat("qd")),
-        as_t(data.flat("qdd")), as_t(data.flat("tau")) if data.tau is not None else None,
-        chunk_size=config.chunk_size)
+    if weak:
+        form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+        ne = accumulate_weak_normal_equations(lagrangian, rayleigh, data, form, dtype, device)
+        if ne.n_rows < m:
+            raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
+                             f"(windows × coordinates) for {m} terms; shorten weak_window")
+    else:
+        as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+        ne = accumulate_normal_equations(
+            lagrangian, rayleigh, as_t(data.flat("q")), as_t(data.flat("qd")),
+            as_t(data.flat("qdd")), as_t(data.flat("tau")) if data.tau is not None else None,
+            chunk_size=config.chunk_size)
     timings["theta"] = time.perf_counter() - t0
 
     R = ne.n_rows

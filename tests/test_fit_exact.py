@@ -26,10 +26,12 @@ TABLE1 = {
 }
 
 
+@pytest.mark.parametrize("formulation", ["weak", "strong"])
 @pytest.mark.parametrize("mode", ["passive", "active"])
 @pytest.mark.parametrize("system", SYSTEM_NAMES)
-def test_exact_data_recovers_table1(system, mode):
-    run = identify(run_config(system, mode=mode))
+def test_exact_data_recovers_table1(system, mode, formulation):
+    run = identify(run_config(system, mode=mode,
+                              optimizer={"name": "apgd", "formulation": formulation}))
     true_L, true_D = TABLE1[system]
     # The oracle agrees with Table 1 (the truth is in the library, on these very terms).
     assert run.truth.representable
@@ -55,7 +57,8 @@ def test_partial_prior_knowledge_moves_known_terms_right():
     """Eq. 15: known terms with known coefficients go to the right-hand side; the rest is
     identified around them (here gravity and the anchor known, passive double pendulum)."""
     known = {"theta1_dot**2": 1.0, "cos(theta1)": 19.62, "cos(theta2)": 9.81}
-    run = identify(run_config("double_pendulum", anchor=None, known=known))
+    run = identify(run_config("double_pendulum", anchor=None, known=known,
+                              optimizer={"name": "apgd", "formulation": "strong"}))
     true_L, true_D = TABLE1["double_pendulum"]
     assert run.known == known
     assert run.fit.model.lagrangian_terms() == pytest.approx(true_L, rel=1e-6)
@@ -64,9 +67,10 @@ def test_partial_prior_knowledge_moves_known_terms_right():
 
 def test_wrong_prior_knowledge_shows_in_the_residual():
     """A wrong known coefficient cannot be absorbed: the fit residual is no longer ~0."""
-    good = identify(run_config("single_pendulum", anchor=None, known={"theta_dot**2": 0.5,
-                                                                       "cos(theta)": 9.81}))
-    bad = identify(run_config("single_pendulum", anchor=None, known={"theta_dot**2": 0.5,
-                                                                      "cos(theta)": 5.0}))
+    strong = {"name": "apgd", "formulation": "strong"}
+    good = identify(run_config("single_pendulum", anchor=None, optimizer=strong,
+                               known={"theta_dot**2": 0.5, "cos(theta)": 9.81}))
+    bad = identify(run_config("single_pendulum", anchor=None, optimizer=strong,
+                              known={"theta_dot**2": 0.5, "cos(theta)": 5.0}))
     assert good.fit.residual_rms < 1e-8
     assert bad.fit.residual_rms > 1e-2

@@ -5,6 +5,11 @@ lam: null                # λ on the column-scaled problem when penalty=fixed
 path_length: 16
 lambda_floor: 1.0e-4
 support_threshold: 1.0e-3
+t_min: 10.0              # backward elimination of refit terms with |t| < t_min (null: off)
+formulation: weak        # weak: integrated over test-function windows (no q̈); strong: per sample
+weak_window: 0.6         # [s] window of the test functions (1 - s²)^weak_power
+weak_stride: null        # [s] between windows; null: half a window
+weak_power: 4
 refit_ridge: 0.0
 max_iter: 5000
 tol: 1.0e-8

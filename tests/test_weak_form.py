@@ -1,0 +1,71 @@
+"""The weak form: test functions, exactness on exact data, and robustness where the strong
+form fails. Oracles: closed-form integrals, the true model's residual, the true support."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lsindy_torch.metrics import express_in_library
+from lsindy_torch.pipeline import identify
+from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
+from lsindy_torch.library.hygiene import clean_library
+from lsindy_torch.simulate import simulate
+from lsindy_torch.systems import make_system
+from lsindy_torch.weak_form import WeakForm, accumulate_weak_normal_equations, window_weights
+
+from helpers import run_config
+
+
+def test_window_weights_integrate_polynomials_and_vanish_at_the_ends():
+    t = np.linspace(0.0, 2.0, 2001)
+    V, dV = window_weights(t, WeakForm(window=0.5, stride=0.25, power=4))
+    assert V.shape == dV.shape and V.shape[0] == 7  # starts 0, .25, ..., 1.5
+    # ∫ ψ = h ∫_{-1}^{1} (1 - s²)^4 ds = h · 256/315
+    np.testing.assert_allclose(V.sum(axis=1), 0.25 * 256 / 315, rtol=1e-6)
+    # ∫ ψ' = 0 (ψ vanishes at both ends), and ∫ ψ' t dt = −∫ ψ dt (by parts)
+    np.testing.assert_allclose(dV.sum(axis=1), 0.0, atol=1e-9)
+    np.testing.assert_allclose(dV @ t, -V.sum(axis=1), rtol=1e-6)
+    assert np.all(V[:, 0] == 0) and np.all(V[:, -1] == 0)
+
+
+def test_non_uniform_time_stamps():
+    rng = np.random.default_rng(0)
+    t = np.sort(np.concatenate([[0.0, 2.0], rng.uniform(0, 2, 3000)]))
+    V, dV = window_weights(t, WeakForm(window=0.5))
+    np.testing.assert_allclose(V.sum(axis=1), 0.25 * 256 / 315, rtol=1e-4)
+    np.testing.assert_allclose(dV @ np.sin(t), -(V @ np.cos(t)), rtol=0, atol=1e-4)
+
+
+def test_bad_settings():
+    with pytest.raises(ValueError, match="weak.window"):
+        window_weights(np.linspace(0, 1, 11), WeakForm(window=2.0))
+    with pytest.raises(ValueError, match="weak.power"):
+        WeakForm(power=1).validate()
+
+
+@pytest.mark.parametrize("system_name", ["double_pendulum", "cart_pendulum"])
+def test_true_model_has_a_small_weak_residual(system_name):
+    """Θ_weak c_true = y_weak up to quadrature error, with a known input τ."""
+    from lsindy_torch.forcing import Multisine
+    system = make_system(system_name)
+    data = simulate(system, n_trajectories=3, duration=3.0, seed=1, forcing=Multisine())
+    lag, ray, _ = clean_library(PolynomialTrigLibrary(system.coordinates, system.angles),
+                                RayleighLibrary(system.coordinates))
+    truth = express_in_library(system.lagrangian, system.dissipation, lag, ray, system.angles)
+    c = torch.tensor([truth.lagrangian.get(n, 0.0) for n in lag.names]
+                     + [truth.dissipation.get(n, 0.0) for n in ray.names], dtype=torch.float64)
+    ne = accumulate_weak_normal_equations(lag, ray, data, WeakForm())
+    rss = float(c @ ne.gram @ c - 2 * ne.rhs @ c + ne.yy)
+    assert math.sqrt(max(rss, 0) / ne.yy) < 1e-3
+
+
+def test_weak_form_keeps_the_support_where_the_strong_form_fails():
+    """Double pendulum, σ = 2e-2 on q and q̇: weak form exact support, strong form not."""
+    weak = identify(run_config("double_pendulum", noise={"sigma": 2e-2, "on": "q_qd"},
+                               optimizer={"name": "apgd", "formulation": "weak"}))
+    strong = identify(run_config("double_pendulum", noise={"sigma": 2e-2, "on": "q_qd"},
+                                 optimizer={"name": "apgd", "formulation": "strong"}))
+    assert weak.metrics()["exact_support"]
+    assert weak.metrics()["max_rel_coef_error"] < 0.05
+    assert not strong.metrics()["exact_support"]
