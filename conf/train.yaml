@@ -8,6 +8,7 @@ defaults:
   - derivative: savgol
   - optimizer: apgd
   - logger: tensorboard
+  - rollout: default
   - _self_
 
 seed: 0
@@ -20,6 +21,10 @@ anchor: auto
 known: {}
 device: cpu
 dtype: float64
+# after the fit: roll the learned model out on the training window and from a new initial
+# condition (as lsindy-rollout does); writes rollout.json/png, adds the figure to TensorBoard
+# and the validation RMSE to result.json
+rollout_after_train: true
 
 hydra:
   run:

@@ -13,10 +13,10 @@ import torch
 from torch import nn
 from torch.func import grad, jvp
 
-from .library.base import Library
-from .symbols import to_latex
+from .library.base import Library, sympy_to_torch
+from .symbols import coordinate_symbols, to_latex
 
-__all__ = ["LagrangianModel", "SingularMassMatrixError"]
+__all__ = ["LagrangianModel", "SingularMassMatrixError", "CompiledDynamics"]
 
 
 class SingularMassMatrixError(ValueError):
@@ -136,6 +136,14 @@ class LagrangianModel(nn.Module):
                 f"{q[i].tolist()}): eigenvalues {eig[i].tolist()}; the learned Lagrangian "
                 f"does not define a forward dynamics there")
 
+    def compile(self) -> "CompiledDynamics":
+        """The forward dynamics of the current coefficients as a few torch ops: M and the
+        force are derived once with sympy from the (sparse) learned L and D. For rollouts,
+        where the model is evaluated thousands of times on small batches; it does not follow
+        later changes of C and E."""
+        return CompiledDynamics(self.lagrangian_expr(None), self.dissipation_expr(None),
+                                self.coordinates)
+
     def forward(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor | None = None,
                 check: bool = True) -> torch.Tensor:
         M, force = self._parts(q, qd)
@@ -143,4 +151,40 @@ class LagrangianModel(nn.Module):
             force = force + tau
         if check:
             self._check(M.detach(), q)
+        return torch.linalg.solve(M, force.unsqueeze(-1)).squeeze(-1)
+
+
+class CompiledDynamics:
+    """q̈ = M⁻¹(τ + ∂L/∂q − N q̇ − ∂D/∂q̇) from sympy L and D, compiled to torch once.
+
+    Same call as :meth:`LagrangianModel.forward`: ``(q, qd, tau=None, check=True) -> qdd``,
+    all ``(N, n)``; ``mass_matrix(q, qd) -> (N, n, n)``.
+    """
+
+    def __init__(self, lagrangian: sp.Expr, dissipation: sp.Expr, coordinates):
+        self.coordinates = tuple(coordinates)
+        q, qd = coordinate_symbols(self.coordinates)
+        n = len(q)
+        M = [sp.diff(lagrangian, qd[i], qd[j]) for i in range(n) for j in range(n)]
+        force = [sp.diff(lagrangian, q[i])
+                 - sum(sp.diff(lagrangian, qd[i], q[j]) * qd[j] for j in range(n))
+                 - sp.diff(dissipation, qd[i]) for i in range(n)]
+        self.n = n
+        self._M = sympy_to_torch(M, self.coordinates)
+        self._force = sympy_to_torch(force, self.coordinates)
+
+    def mass_matrix(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
+        return self._M(q, qd).reshape(*q.shape[:-1], self.n, self.n)
+
+    def check_mass_matrix(self, q: torch.Tensor, qd: torch.Tensor, rtol: float = 1e-10) -> None:
+        LagrangianModel._check(self.mass_matrix(q, qd), q, rtol)
+
+    def __call__(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor | None = None,
+                 check: bool = True) -> torch.Tensor:
+        M = self.mass_matrix(q, qd)
+        force = self._force(q, qd)
+        if tau is not None:
+            force = force + tau
+        if check:
+            LagrangianModel._check(M, q)
         return torch.linalg.solve(M, force.unsqueeze(-1)).squeeze(-1)

@@ -1,20 +1,30 @@
 """Rollout: integrate the learned dynamics from given initial states with torchdiffeq.
 
-State ``z = (q, q̇)`` ``(B, 2n)``, batched over ``B`` initial conditions in one solve::
+State ``z = (q, q̇)`` ``(B, 2n)``, batched over ``B`` initial conditions in one ``odeint``::
 
     ż = f(t, z) = (q̇, q̈),   q̈ = model(q, q̇, τ(t)) = M⁻¹(τ + ∂L/∂q − N q̇ − ∂D/∂q̇)
 
-(the mass-matrix solve is the model's batched ``torch.linalg.solve``).
+(the mass-matrix solve is the model's batched ``torch.linalg.solve`` over all ``B``).
 
-A learned model can be wrong in ways the truth never is: its mass matrix ∂²L/∂q̇² can turn
-singular or indefinite along the way, or it can blow up. The rollout therefore integrates
-one output interval at a time (one ``odeint`` call each) and stops at the first bad
-interval, returning only the samples before it — never NaN — with a status and a message
-naming the time reached. A cap on solver steps (and optionally wall-clock seconds) turns
-stiff or chattering dynamics into ``status="step_limit"`` instead of a hang.
+A learned model can fail in ways the truth never does: its mass matrix ∂²L/∂q̇² can turn
+singular or indefinite along the way, or the motion can blow up. The right-hand side checks
+every state it is called on (finite, ``|z| < max_state``, M positive definite) and stops the
+solve with an exception; a step counter (and optionally a wall-clock budget) stops stiff or
+chattering dynamics instead of hanging. The result holds only the samples before the
+failing solver step — never NaN — with a status and a message naming the time:
+
+1. one ``odeint`` over the whole grid (the solver picks its steps freely);
+2. on a stop, the samples before the failing step are recovered by solving again to the
+   last of them (the steps do not depend on the output grid; the recorded evaluations are
+   replayed, so this costs no model calls);
+3. if the failing step began more than two output intervals before the failure showed,
+   the solve is repeated from the last good sample with steps no longer than the output
+   spacing, which places the stop within one interval (or finds the alarm was a trial
+   stage of a long step that the solution never reaches).
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -28,6 +38,8 @@ __all__ = ["rollout", "RolloutResult", "ADAPTIVE_METHODS", "FIXED_METHODS"]
 
 ADAPTIVE_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 FIXED_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4", "explicit_adams", "implicit_adams")
+_MAX_RECORDED = 20_000_000  # float64 values of (z, ż) kept for replay (160 MB)
+_NEAR_SINGULAR = 1e-6       # smallest eigenvalue of M relative to its initial largest one
 
 
 @dataclass
@@ -53,53 +65,107 @@ class RolloutResult:
 
 
 class _Stop(Exception):
-    """Raised inside the right-hand side (or a step callback) to end the rollout cleanly."""
+    """Raised inside the right-hand side (or a step callback) to end the solve cleanly.
 
-    def __init__(self, status: str, what: str, t: float, where: str = "") -> None:
+    ``t``: where the problem showed; ``t_step``: start of the solver step in progress
+    (filled in by the caller), ``None`` before the first step.
+    """
+
+    def __init__(self, status: str, what: str, t, where: str = "") -> None:
         super().__init__(what)
         self.status, self.what, self.t, self.where = status, what, float(t), where
+        self.t_step: float | None = None
 
 
 def _first(mask: torch.Tensor) -> int:
     return int(torch.nonzero(mask)[0]) if bool(mask.any()) else 0
 
 
-class _Dynamics:
-    """``f(t, z)`` for torchdiffeq, with the guards; ``callback_step`` counts solver steps."""
+def _good_rows(z: torch.Tensor, max_state: float) -> torch.Tensor:
+    """``(...)`` True where a state ``(..., 2n)`` is finite and inside ``|z| < max_state``."""
+    return (torch.isfinite(z) & (z.abs() < max_state)).all(dim=-1)
 
-    def __init__(self, model: LagrangianModel, n: int, tau, max_state: float, max_steps: int,
-                 deadline: float | None) -> None:
-        self.model, self.n, self.tau = model, n, tau
+
+class _Dynamics:
+    """``f(t, z)`` for torchdiffeq, with the guards; ``callback_step`` counts solver steps
+    (torchdiffeq calls it before every attempted step, adaptive and fixed-grid alike)."""
+
+    def __init__(self, model: LagrangianModel, n: int, tau, max_state: float,
+                 max_steps: int | None, deadline: float | None, replay: list | None = None) -> None:
+        # The compiled dynamics (a few torch ops from the sympy model) are what the solver
+        # calls thousands of times; the autograd path costs ~10 ms per call on CPU.
+        self.model = model.compile() if hasattr(model, "compile") else model
+        self.n, self.tau = n, tau
         self.max_state, self.max_steps, self.deadline = max_state, max_steps, deadline
         self.n_steps = 0
-        self.last_dt: float | None = None
+        self.t_step: float | None = None
+        self.z_step: torch.Tensor | None = None
+        # Every evaluation (t, z, ż) in order, so that a second solve over a shorter grid,
+        # which asks for exactly the same evaluations, replays them instead of recomputing.
+        self.record: list | None = []
+        self._recorded = 0
+        self.replay, self._next = replay, 0
 
     def _guard_state(self, t, z: torch.Tensor) -> None:
-        finite = torch.isfinite(z).all(dim=-1)
-        if not bool(finite.all()):
-            raise _Stop("blow_up", "state became non-finite", t, f"trajectory {_first(~finite)}")
-        big = z.abs().amax(dim=-1) >= self.max_state
-        if bool(big.any()):
-            raise _Stop("blow_up", f"blow-up: state left |z| < {self.max_state:g}", t,
-                        f"trajectory {_first(big)}")
+        good = _good_rows(z, self.max_state)
+        if not bool(good.all()):
+            i = _first(~good)
+            what = ("state became non-finite" if not bool(torch.isfinite(z[i]).all())
+                    else f"blow-up: state left |z| < {self.max_state:g}")
+            raise _Stop("blow_up", what, t, f"trajectory {i}")
 
     def _mass_matrix_stop(self, t, q, qd) -> _Stop:
-        # Which trajectory, and singular or indefinite, from the eigenvalues of M there.
+        # Which trajectory, and singular or indefinite, from the eigenvalues of M there
+        # (the same test as LagrangianModel's check).
         try:
             M = self.model.mass_matrix(q, qd).detach()
             eig = torch.linalg.eigvalsh(0.5 * (M + M.transpose(-1, -2)))
             scale = eig.abs().amax().clamp_min(torch.finfo(M.dtype).tiny)
-            bad = eig[:, 0] <= 1e-10 * scale
-            i = _first(bad)
+            i = _first(eig[:, 0] <= 1e-10 * scale)
             kind = "singular" if eig[i, 0].abs() <= 1e-10 * scale else "indefinite"
-        except Exception:  # noqa: BLE001 -- the message is all we need from here
+        except Exception:  # noqa: BLE001 -- only the message depends on it
             i, kind = 0, "singular"
         return _Stop("singular_mass_matrix", f"learned mass matrix {kind}", t, f"trajectory {i}")
 
+    def solver_failure(self, err: AssertionError, z0: torch.Tensor, t0: float) -> _Stop:
+        """Name the cause when torchdiffeq gives up (typically dt underflow): a mass matrix
+        shrunk to ``_NEAR_SINGULAR`` of its initial size drives q̈ = M⁻¹ f to infinity, which
+        the step-size control chases without ever stepping past the singular point."""
+        t = self.t_step if self.t_step is not None else t0
+        if self.z_step is not None:
+            try:
+                eig = lambda z: torch.linalg.eigvalsh(self.model.mass_matrix(
+                    z[:, : self.n], z[:, self.n:]).detach())
+                lo, ref = eig(self.z_step)[:, 0], eig(z0)[:, -1]
+                ratio = lo / ref.clamp_min(torch.finfo(lo.dtype).tiny)
+                if bool((ratio <= _NEAR_SINGULAR).any()):
+                    i = _first(ratio <= _NEAR_SINGULAR)
+                    return _Stop("singular_mass_matrix", f"learned mass matrix nearly singular "
+                                 f"(smallest eigenvalue {float(ratio[i]):.2g} of its initial "
+                                 f"size; the step size underflowed)", t, f"trajectory {i}")
+            except Exception:  # noqa: BLE001 -- fall back to the solver's own message
+                pass
+        return _Stop("step_limit", f"solver failed ({err})", t)
+
     def __call__(self, t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        if self.replay is not None and self._next < len(self.replay):
+            t_r, z_r, out = self.replay[self._next]
+            if float(t) == t_r and torch.equal(z, z_r):
+                self._next += 1
+                return out
+            self.replay = None  # diverged (should not happen): compute from here on
+        out = self._evaluate(t, z)
+        if self.record is not None:
+            self._recorded += 2 * z.numel()
+            self.record.append((float(t), z, out))
+            if self._recorded > _MAX_RECORDED:
+                self.record = None  # too long to keep: a second solve recomputes
+        return out
+
+    def _evaluate(self, t: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         if self.deadline is not None and time.monotonic() > self.deadline:
             raise _Stop("step_limit", "wall-clock budget used up", t)
-        self._guard_state(t, z)  # before the model: eigvalsh of a non-finite M raises
+        self._guard_state(t, z)  # before the model: eigvalsh of a non-finite M would raise
         q, qd = z[:, : self.n], z[:, self.n:]
         tau = None if self.tau is None else torch.as_tensor(self.tau(t), dtype=z.dtype)
         try:
@@ -113,26 +179,16 @@ class _Dynamics:
         return torch.cat([qd, qdd], dim=-1)
 
     def callback_step(self, t0, y0, dt) -> None:
+        self.t_step, self.z_step = float(t0), y0
         self.n_steps += 1
-        if self.n_steps > self.max_steps:
+        if self.max_steps is not None and self.n_steps > self.max_steps:
             raise _Stop("step_limit", f"solver step limit ({self.max_steps} steps) reached", t0)
 
 
-class _AdaptiveDynamics(_Dynamics):
-    """Adaptive solvers also report accepted steps, to carry the step size over segments.
-
-    (Fixed-grid solvers only know ``callback_step``; this callback on their func would only
-    earn a torchdiffeq warning, hence the subclass.)
-    """
-
-    def callback_accept_step(self, t0, y0, dt) -> None:
-        self.last_dt = float(dt)
-
-
 def _batch_norm(x: torch.Tensor) -> torch.Tensor:
-    """Worst per-trajectory RMS: batching must not loosen any one trajectory's tolerance
-    (torchdiffeq's default RMS over the whole batch would let one trajectory's error hide
-    among the others')."""
+    """Worst per-trajectory RMS of ``(B, 2n)``: batching must not loosen any one trajectory's
+    tolerance (torchdiffeq's default, the RMS over the whole batch, would let one trajectory's
+    error hide among the others')."""
     return x.pow(2).mean(dim=-1).sqrt().amax()
 
 
@@ -143,11 +199,12 @@ def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,
     """Integrate ``model`` from ``q0, qd0`` ``(B, n)`` (or ``(n,)``) over increasing ``t`` ``(S,)``.
 
     ``tau``: None or a callable ``τ(t)`` (``t`` a 0-d tensor) -> ``(B, n)``. ``method``, ``rtol``,
-    ``atol``: torchdiffeq's (``options`` passes extra solver options, e.g. ``step_size`` for a
-    fixed-grid method). The rollout stops (status not ``"ok"``) when a state reaches
-    ``|z| >= max_state`` or turns non-finite (``"blow_up"``), the learned mass matrix is not
-    positive definite (``"singular_mass_matrix"``), or after ``max_steps`` solver steps or
-    ``max_seconds`` of wall-clock time, or a solver failure (``"step_limit"``).
+    ``atol``: torchdiffeq's; ``options`` passes further solver options (e.g. ``step_size``
+    for a fixed-grid method). The rollout stops early (status not ``"ok"``) when a state
+    reaches ``|z| >= max_state`` or turns non-finite (``"blow_up"``), the learned mass matrix
+    is not positive definite (``"singular_mass_matrix"``), or after ``max_steps`` solver steps,
+    ``max_seconds`` of wall-clock time or a solver failure such as step-size underflow
+    (``"step_limit"``). Raises ValueError for bad inputs (shapes, grid, initial state).
     """
     if method not in ADAPTIVE_METHODS + FIXED_METHODS:
         raise ValueError(f"method must be one of {ADAPTIVE_METHODS + FIXED_METHODS}, got {method!r}")
@@ -162,51 +219,44 @@ def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,
     if t.numel() < 1 or (t.numel() > 1 and not bool((t.diff() > 0).all())):
         raise ValueError("t must be a non-empty, strictly increasing 1-D time grid")
     z0 = torch.cat([q0, qd0], dim=-1)
-    if not bool(torch.isfinite(z0).all()):
-        raise ValueError("initial state holds NaN or inf")
+    if not bool(_good_rows(z0, max_state).all()):
+        raise ValueError(f"initial state must be finite with |z| < max_state = {max_state:g}")
 
     adaptive = method in ADAPTIVE_METHODS
     opts = dict(options or {})
     if adaptive:
         opts.setdefault("norm", _batch_norm)
+    setup = dict(model=model, n=n, tau=tau, max_state=float(max_state), method=method,
+                 rtol=rtol, atol=atol, z_ref=z0)
     deadline = None if max_seconds is None else time.monotonic() + float(max_seconds)
-
-    def attempt(grid: torch.Tensor):
-        f = (_AdaptiveDynamics if adaptive else _Dynamics)(model, n, tau, float(max_state),
-                                                           int(max_steps), deadline)
-        try:
-            return f, odeint(f, z0, grid, rtol=rtol, atol=atol, method=method, options=opts), None
-        except _Stop as stop:
-            return f, None, stop
-        except AssertionError as err:  # torchdiffeq's own guards: dt underflow, ...
-            return f, None, _Stop("step_limit", f"solver failed ({err})", f.t_step)
-
     with torch.no_grad():
-        f, Z, stop = attempt(t) if t.numel() > 1 else (None, z0[None], None)
-        n_steps = 0 if f is None else f.n_steps
-        if stop is not None:
-            # Every sample up to the start of the failing step came from accepted steps; the
-            # solver's steps do not depend on the output grid, so integrating again to the
-            # last of those samples retraces the same steps and stops before the bad one.
-            good = int((t <= stop.t_step).sum()) if stop.t_step is not None else 1
-            Z = z0[None] if good <= 1 else attempt(t[:good])[1]
-            if Z is None:  # (cannot happen for a deterministic solver; keep t[0] only)
-                Z = z0[None]
+        Z, stop, n_steps = _integrate(z0, t, opts, max_steps, deadline, **setup)
+        k = Z.shape[0] - 1
+        spacing = float(t.diff().min()) if t.numel() > 1 else 0.0
+        if (stop is not None and adaptive and stop.status != "step_limit"
+                and stop.t - float(t[k]) > 2 * spacing):
+            # The failing step began well before the failure showed (steps can be much
+            # longer than the output spacing, and a trial stage of a long step can even
+            # probe a state the solution never reaches): go again from the last good sample
+            # with steps no longer than the spacing, which places the stop within one
+            # output interval — or finds there is none.
+            fine = {**opts, "max_step": min(float(opts.get("max_step", math.inf)), spacing)}
+            Z2, stop, more = _integrate(Z[k], t[k:], fine, max_steps - n_steps, deadline,
+                                        **setup)
+            Z, n_steps = torch.cat([Z[:k], Z2]), n_steps + more
         Z = Z.transpose(0, 1)  # (B, S', 2n)
-        # Dense-output samples between accepted steps are checked too (never NaN out).
-        ok = (torch.isfinite(Z) & (Z.abs() < max_state)).all(dim=-1).all(dim=0)
+        # The dense-output samples themselves must be good too (never NaN out).
+        ok = _good_rows(Z, max_state).all(dim=0)
         if not bool(ok.all()):
             bad = _first(~ok)
             if stop is None:
                 stop = _Stop("blow_up", f"blow-up: state left |z| < {max_state:g}",
-                             float(t[bad]), f"trajectory {_first(~ok_rows(Z[:, bad], max_state))}")
+                             t[bad], f"trajectory {_first(~_good_rows(Z[:, bad], max_state))}")
             Z = Z[:, :bad]
-    S = Z.shape[1]
-    t_out = t[:S].clone()
+    t_out = t[: Z.shape[1]].clone()
     t_reached = float(t_out[-1])
     if stop is None:
-        status = "ok"
-        message = f"rollout reached t = {t_reached:.4g} s ({n_steps} solver steps)"
+        status, message = "ok", f"rollout reached t = {t_reached:.4g} s ({n_steps} solver steps)"
     else:
         status = stop.status
         where = f" ({stop.where})" if stop.where else ""
@@ -216,6 +266,33 @@ def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,
                          message=message, t_reached=t_reached, n_steps=n_steps)
 
 
-def ok_rows(z: torch.Tensor, max_state: float) -> torch.Tensor:
-    """``(B,)`` True where a state row ``(B, 2n)`` is finite and inside ``|z| < max_state``."""
-    return (torch.isfinite(z) & (z.abs() < max_state)).all(dim=-1)
+def _solve(z0, grid, opts, max_steps, deadline, replay, *, model, n, tau, max_state, method,
+           rtol, atol, z_ref):
+    """One ``odeint`` over ``grid``: ``(Z (S, B, 2n) or None, _Stop or None, dynamics)``."""
+    f = _Dynamics(model, n, tau, max_state, max_steps, deadline, replay)
+    try:
+        return odeint(f, z0, grid, rtol=rtol, atol=atol, method=method, options=opts), None, f
+    except _Stop as stop:
+        stop.t_step = f.t_step
+        return None, stop, f
+    except AssertionError as err:  # torchdiffeq's own guards: dt underflow, ...
+        stop = f.solver_failure(err, z_ref, float(grid[0]))
+        stop.t_step = f.t_step
+        return None, stop, f
+
+
+def _integrate(z0, grid, opts, max_steps, deadline, **setup):
+    """The good samples ``(S', B, 2n)`` of a solve from ``z0`` over ``grid``, the stop (or
+    None) and the number of solver steps."""
+    if grid.numel() < 2:
+        return z0[None], None, 0
+    Z, stop, f = _solve(z0, grid, opts, max_steps, deadline, None, **setup)
+    if stop is None:
+        return Z, None, f.n_steps
+    # Every sample up to the start of the failing step is interpolated from accepted steps,
+    # and the solver's steps do not depend on the output grid: solving again to the last
+    # such sample retraces those steps (replaying the recorded evaluations; no step or
+    # time cap) and ends before the bad one.
+    good = 1 if stop.t_step is None else int((grid <= stop.t_step).sum())
+    Z = _solve(z0, grid[:good], opts, None, None, f.record, **setup)[0] if good > 1 else None
+    return (z0[None] if Z is None else Z), stop, f.n_steps

@@ -48,6 +48,9 @@ def test_fewer_samples_than_terms(pendulum):
     tiny = Trajectories(t=tiny.t[:, :5], q=tiny.q[:, :5], qd=tiny.qd[:, :5], qdd=tiny.qdd[:, :5])
     with pytest.raises(ValueError, match="fewer samples than candidate terms: 5 equation rows"):
         fit(tiny, lib, ray, known={"theta_dot**2": 0.5})
+    short = data.select(slice(0, 1))
+    with pytest.raises(ValueError, match="fewer weak-form rows than candidate terms"):
+        fit(short, lib, ray, known={"theta_dot**2": 0.5}, config=FitConfig(weak_window=1.5))
 
 
 def test_anchor_not_in_library(pendulum):
@@ -90,4 +93,11 @@ def test_missing_derivatives(pendulum):
     _, data, lib, ray = pendulum
     no_qdd = Trajectories(t=data.t, q=data.q, qd=data.qd)
     with pytest.raises(ValueError, match="estimate them first"):
-        fit(no_qdd, lib, ray, known={"theta_dot**2": 0.5})
+        fit(no_qdd, lib, ray, known={"theta_dot**2": 0.5},
+            config=FitConfig(formulation="strong"))
+    # the weak form needs no q̈, but it does need q̇
+    fit(no_qdd, lib, ray, known={"theta_dot**2": 0.5},
+        config=FitConfig(formulation="weak", weak_window=0.2))
+    with pytest.raises(ValueError, match="estimate them first"):
+        fit(Trajectories(t=data.t, q=data.q), lib, ray, known={"theta_dot**2": 0.5},
+            config=FitConfig(formulation="weak"))

@@ -14,7 +14,7 @@ from lsindy_torch.checkpoint import CheckpointError, load_checkpoint
 from lsindy_torch.cli.train import CONF_DIR
 from lsindy_torch.pipeline import identify, write_outputs
 
-TINY = ["data.n_trajectories=3", "data.duration=2.0"]
+TINY = ["data.n_trajectories=5", "data.duration=3.0"]
 RESULT_FIELDS = {"system", "noise_sigma", "seed", "lagrangian", "dissipation", "true_lagrangian",
                  "true_dissipation", "true_positives", "false_positives", "false_negatives",
                  "max_rel_coef_error", "residual_rms", "timings"}
@@ -54,7 +54,7 @@ def test_overrides_reach_the_run():
     cfg = compose_run(["system=cart_pendulum", "noise.sigma=1e-3", "seed=3",
                        "system.params.m=0.7", "mode=active"])
     assert cfg["noise"]["sigma"] == 1e-3 and cfg["seed"] == 3 and cfg["mode"] == "active"
-    run = identify({**cfg, "data": {**cfg["data"], "n_trajectories": 3, "duration": 2.0}})
+    run = identify({**cfg, "data": {**cfg["data"], "n_trajectories": 5, "duration": 3.0}})
     assert run.system.params["m"] == 0.7
     # the physical parameter is really used: the true cos θ coefficient is m g l
     assert run.truth.lagrangian["cos(theta)"] == pytest.approx(0.7 * 9.81)
@@ -103,4 +103,9 @@ def test_console_script_default_run(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     assert "learned L =" in out.stdout and "true    L =" in out.stdout
     assert (tmp_path / "model.pt").exists() and (tmp_path / "result.json").exists()
-    assert json.loads((tmp_path / "result.json").read_text())["system"] == "double_pendulum"
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["system"] == "double_pendulum"
+    # the validation rollout after training: its summary in result.json, figure and TB log
+    assert result["rollout"]["status"] == "ok", result["rollout"]
+    assert set(result["rollout"]["rmse"]) == {"theta1", "theta2"}
+    assert (tmp_path / "rollout.png").exists() and list((tmp_path / "tb").glob("events.*"))

@@ -12,7 +12,7 @@ from omegaconf import OmegaConf
 from lsindy_torch.cli.train import CONF_DIR
 from lsindy_torch.pipeline import identify
 
-TINY = ["data.n_trajectories=3", "data.duration=2.0"]
+TINY = ["data.n_trajectories=5", "data.duration=3.0"]
 GROUPS = ("system", "data", "library", "noise", "derivative", "optimizer")
 
 

@@ -185,7 +185,8 @@ def _script(name: str, module: str) -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", module]
 
 
-TINY = ["data.n_trajectories=2", "data.duration=1.0"]
+TINY = ["data.n_trajectories=2", "data.duration=1.0", "optimizer.formulation=strong",
+        "rollout_after_train=false", "logger=none"]
 
 
 def test_real_sweep_with_failing_runs(tmp_path):

@@ -8,6 +8,8 @@ defaults:
 
 noise: {sigma: 1.0e-3}
 
+rollout_after_train: false
+
 hydra:
   sweep:
     dir: outputs/multirun/paper_fig3/${now:%Y-%m-%d_%H-%M-%S}

@@ -12,6 +12,8 @@ system:
            damping: ["${grid.b}", "${grid.b}"]}
 noise: {sigma: 1.0e-3}
 
+rollout_after_train: false
+
 hydra:
   sweep:
     dir: outputs/multirun/paper_table2/${now:%Y-%m-%d_%H-%M-%S}

@@ -10,6 +10,8 @@ system:
   params: {damping: ["${grid.b1}", "${grid.b2}"], damping_kind: viscous}
 noise: {sigma: 1.0e-3}
 
+rollout_after_train: false
+
 hydra:
   sweep:
     dir: outputs/multirun/paper_table3/${now:%Y-%m-%d_%H-%M-%S}

@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..checkpoint import atomic_write_bytes
 from ..pipeline import format_comparison, identify, write_outputs
+from .rollout import run_rollout
 from ..tensorboard_logger import make_logger
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
@@ -31,6 +32,29 @@ def write_error(run_dir: Path, exc: BaseException, overrides: list[str]) -> Path
     return path
 
 
+def rollout_after_train(container: dict, paths: dict) -> Path | None:
+    """Validation rollout of the fresh checkpoint; its summary goes into result.json.
+
+    A rollout that fails (or raises) is recorded there, not fatal: the identification itself
+    succeeded and its outputs stay."""
+    result_path = paths["result"]
+    try:
+        payload = run_rollout({"checkpoint": str(paths["model"]), "source": "validation",
+                               "rollout": container.get("rollout") or {},
+                               "output_dir": str(result_path.parent)})
+        summary = {k: payload.get(k) for k in ("status", "message", "t_reached", "rmse",
+                                                "rmse_train", "time_in_band", "energy_drift")}
+        figure = result_path.parent / "rollout.png"
+    except Exception as exc:  # noqa: BLE001
+        summary, figure = {"status": "error", "message": f"{type(exc).__name__}: {exc}"}, None
+        print(f"rollout failed: {summary['message']}")
+    result = json.loads(result_path.read_text())
+    result["rollout"] = summary
+    text = json.dumps(result, indent=2)
+    atomic_write_bytes(result_path, lambda fh: fh.write(text.encode()))
+    return figure if figure is not None and figure.exists() else None
+
+
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="train")
 def main(cfg: DictConfig) -> float | None:
     hc = HydraConfig.get()
@@ -42,8 +66,11 @@ def main(cfg: DictConfig) -> float | None:
         run = identify(container, callback=logger)
         print(format_comparison(run))
         paths = write_outputs(run, run_dir)
+        figure = None
+        if container.get("rollout_after_train", False):
+            figure = rollout_after_train(container, paths)
         if logger is not None:
-            logger.log_run(run)
+            logger.log_run(run, figure=figure)
     except Exception as exc:  # noqa: BLE001 -- recorded for the sweep summary
         path = write_error(run_dir, exc, list(hc.overrides.task))
         if hc.mode != RunMode.MULTIRUN:

@@ -1,0 +1,235 @@
+"""``lsindy-rollout checkpoint=<run dir>/model.pt``: integrate a learned model and compare it
+with the truth, as the paper's Figs. 6–9 do.
+
+Two windows, each a rollout of the learned model from the true initial state:
+
+* training window — the run's first training trajectory, re-simulated exactly as
+  ``lsindy-train`` did (same system, data settings and ``simulate`` seed);
+* validation window — ``source=validation`` (default): ``rollout.n_validation`` new initial
+  conditions of the checkpoint's true system, drawn by ``system.sample_initial_state`` from
+  the run's ``"validate"`` seed (so they differ from the training ones), ``rollout.horizon``
+  seconds at ``rollout.rate``; ``source=file``: the initial states of ``data_file`` (npz with
+  ``t``, ``q``, ``qd``, optional ``tau``), compared with the file's ``q``.
+
+Writes ``rollout.json`` and ``rollout.png`` into ``output_dir`` (default: the checkpoint's
+directory). A rollout that blows up or meets a singular learned mass matrix is reported
+(status, message naming the time reached), not raised. Only this module imports Hydra;
+:func:`run_rollout` takes a plain mapping.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from ..checkpoint import atomic_write_bytes, load_checkpoint
+from ..data import Trajectories
+from ..forcing import make_forcing
+from ..pipeline import _seeds, build_system
+from ..plots import rollout_figure
+from ..rollout import RolloutResult, rollout
+from ..rollout_metrics import energy_drift, rmse_per_coordinate, time_in_band
+from ..simulate import simulate
+
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+SOURCES = ("validation", "file")
+
+
+# ---- inputs τ(t) ------------------------------------------------------------------------
+def _forcing(run_cfg: Mapping):
+    """The run's forcing spec (None for a passive run), as ``pipeline.identify`` builds it."""
+    if run_cfg.get("mode", "passive") != "active":
+        return None
+    return make_forcing(dict((run_cfg.get("data") or {}).get("forcing") or {"kind": "multisine"}))
+
+
+def _signals(system, n_trajectories: int, seed: int, forcing) -> list | None:
+    """The input signals ``simulate(system, n_trajectories, seed=seed, forcing=forcing)``
+    drew, in its order (initial state, then forcing, per trajectory, from one Generator)."""
+    if forcing is None:
+        return None
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n_trajectories):
+        system.sample_initial_state(rng)
+        out.append(forcing.draw(rng, system.n_dof))
+    return out
+
+
+class _Batched:
+    """``τ(t)`` ``(B, n)`` from one signal per trajectory (callables ``t -> (n,)``)."""
+
+    def __init__(self, signals) -> None:
+        self.signals = signals
+
+    def __call__(self, t) -> torch.Tensor:
+        return torch.as_tensor(np.stack([s(float(t)) for s in self.signals]), dtype=torch.float64)
+
+
+class _Sampled:
+    """``τ(t)`` ``(B, n)`` linearly interpolated from samples ``tau`` ``(B, S, n)`` on ``t`` ``(S,)``
+    (held constant outside the grid)."""
+
+    def __init__(self, t: np.ndarray, tau: np.ndarray) -> None:
+        self.t = torch.as_tensor(t, dtype=torch.float64)
+        self.tau = torch.as_tensor(tau, dtype=torch.float64)
+
+    def __call__(self, t) -> torch.Tensor:
+        t = torch.as_tensor(t, dtype=torch.float64).clamp(self.t[0], self.t[-1])
+        k = int(torch.searchsorted(self.t, t).clamp(1, len(self.t) - 1))
+        w = (t - self.t[k - 1]) / (self.t[k] - self.t[k - 1])
+        return (1 - w) * self.tau[:, k - 1] + w * self.tau[:, k]
+
+
+# ---- the two windows --------------------------------------------------------------------
+def _integrate(model, data: Trajectories, t: np.ndarray, tau, settings: Mapping) -> RolloutResult:
+    return rollout(model, data.q[:, 0], data.qd[:, 0], t, tau=tau,
+                   method=str(settings.get("method", "dopri5")),
+                   rtol=float(settings.get("rtol", 1e-8)), atol=float(settings.get("atol", 1e-10)),
+                   max_state=float(settings.get("max_state", 1e6)),
+                   max_steps=int(settings.get("max_steps", 100_000)),
+                   max_seconds=settings.get("max_seconds"))
+
+
+def training_window(model, system, run_cfg: Mapping, settings: Mapping):
+    """``(truth, rollout)`` on the run's first training trajectory (noise-free)."""
+    d = run_cfg.get("data") or {}
+    seed, forcing = _seeds(int(run_cfg.get("seed", 0)))["simulate"], _forcing(run_cfg)
+    # Trajectory 0 is the first draw from the simulate seed: one trajectory reproduces it.
+    truth = simulate(system, n_trajectories=1, duration=float(d.get("duration", 5.0)),
+                     rate=float(d.get("rate", 50.0)), seed=seed, forcing=forcing)
+    signals = _signals(system, 1, seed, forcing)
+    tau = None if signals is None else _Batched(signals)
+    return truth, _integrate(model, truth, truth.t[0], tau, settings)
+
+
+def validation_window(model, system, run_cfg: Mapping, cfg: Mapping):
+    """``(truth, rollout, forced)`` on the validation initial conditions (``source``)."""
+    settings = cfg.get("rollout") or {}
+    horizon = settings.get("horizon", 5.0)
+    if cfg.get("source", "validation") == "validation":
+        seed, forcing = _seeds(int(run_cfg.get("seed", 0)))["validate"], _forcing(run_cfg)
+        n_val = int(settings.get("n_validation", 1))
+        truth = simulate(system, n_trajectories=n_val, duration=float(horizon),
+                         rate=float(settings.get("rate", 50.0)), seed=seed, forcing=forcing)
+        signals = _signals(system, n_val, seed, forcing)
+        tau = None if signals is None else _Batched(signals)
+        return truth, _integrate(model, truth, truth.t[0], tau, settings), signals is not None
+    truth = load_trajectories(cfg.get("data_file"), system.coordinates, horizon)
+    t = truth.t[0]
+    forced = truth.tau is not None and bool(np.any(truth.tau != 0))
+    tau = _Sampled(t, truth.tau) if forced else None
+    return truth, _integrate(model, truth, t, tau, settings), forced
+
+
+def load_trajectories(path, coordinates, horizon=None) -> Trajectories:
+    """Trajectories from an npz (``t`` ``(S,)`` or ``(T, S)``, ``q``, ``qd`` ``(T, S, n)`` or
+    ``(S, n)``, optional ``tau``), cut to ``t[0] + horizon``; all share one time grid."""
+    if not path:
+        raise ValueError("source=file needs data_file=<npz with t, q, qd[, tau]>")
+    with np.load(Path(path)) as f:
+        missing = {"t", "q", "qd"} - set(f.files)
+        if missing:
+            raise ValueError(f"data_file {path} lacks {sorted(missing)} (has {f.files})")
+        data = Trajectories(t=f["t"], q=f["q"], qd=f["qd"],
+                            tau=f["tau"] if "tau" in f.files else None, coordinates=coordinates)
+    if not np.allclose(data.t, data.t[:1], rtol=0, atol=1e-12):
+        raise ValueError(f"data_file {path}: the trajectories must share one time grid")
+    if horizon is not None:
+        keep = int(np.sum(data.t[0] - data.t[0, 0] <= float(horizon) + 1e-9))
+        data = Trajectories(t=data.t[:, :keep], q=data.q[:, :keep], qd=data.qd[:, :keep],
+                            tau=None if data.tau is None else data.tau[:, :keep],
+                            coordinates=coordinates)
+    return data
+
+
+# ---- the whole command ------------------------------------------------------------------
+def _conservative(system, forced: bool) -> bool:
+    """True dissipation zero and no input (known or external): then E is conserved."""
+    return system.dissipation == 0 and system.external_force is None and not forced
+
+
+def _per_coordinate(values: torch.Tensor, coordinates) -> dict[str, float]:
+    return {c: float(v) for c, v in zip(coordinates, values)}
+
+
+def run_rollout(cfg: Mapping) -> dict[str, Any]:
+    """Run the command for a plain config mapping; writes the outputs, returns the payload."""
+    if cfg.get("checkpoint") in (None, "", "???"):
+        raise ValueError("checkpoint=<run dir or model.pt> is required")
+    source = cfg.get("source", "validation")
+    if source not in SOURCES:
+        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    settings = dict(cfg.get("rollout") or {})
+    ckpt = Path(cfg["checkpoint"])
+    model, meta = load_checkpoint(ckpt)
+    run_cfg = meta["config"]
+    system = build_system(run_cfg)
+    coords, angles = list(model.coordinates), list(meta["angles"])
+
+    train_truth, train = training_window(model, system, run_cfg, settings)
+    val_truth, val, forced = validation_window(model, system, run_cfg, cfg)
+
+    t_val = torch.as_tensor(val_truth.t[0])
+    band = time_in_band(t_val, val_truth.q, val.q, settings.get("tolerance", 0.1), angles)
+    drift = None
+    if _conservative(system, forced):
+        value = float(energy_drift(model, val.q, val.qd).max())
+        drift = value if math.isfinite(value) else None
+    payload = {
+        "status": val.status, "message": val.message, "t_reached": val.t_reached,
+        "horizon": float(t_val[-1] - t_val[0]),
+        "method": settings.get("method", "dopri5"), "rtol": float(settings.get("rtol", 1e-8)),
+        "atol": float(settings.get("atol", 1e-10)), "source": source,
+        "rmse": _per_coordinate(rmse_per_coordinate(val_truth.q, val.q, angles), coords),
+        "rmse_train": _per_coordinate(rmse_per_coordinate(train_truth.q, train.q, angles), coords),
+        "time_in_band": [float(v) for v in band],
+        "tolerance": settings.get("tolerance", 0.1),
+        "energy_drift": drift,
+        "n_initial_conditions": int(val.q.shape[0]),
+        "train_status": train.status, "train_message": train.message,
+        "system": run_cfg.get("system", {}).get("name"), "coordinates": coords,
+        "checkpoint": str(ckpt), "data_file": cfg.get("data_file") if source == "file" else None,
+    }
+    out_dir = Path(cfg.get("output_dir") or (ckpt if ckpt.is_dir() else ckpt.parent))
+    paths = {"json": out_dir / "rollout.json", "figure": out_dir / "rollout.png"}
+    rollout_figure(train_truth.t[0], train_truth.q[0], train.q[0], t_val, val_truth.q[0],
+                   val.q[0], coords, paths["figure"], angles=angles,
+                   title=f"{payload['system']}: truth (solid) and learned model (dashed)")
+    text = json.dumps(payload, indent=2)
+    atomic_write_bytes(paths["json"], lambda fh: fh.write(text.encode()))
+    payload["paths"] = {k: str(v) for k, v in paths.items()}
+    return payload
+
+
+def format_summary(p: Mapping) -> str:
+    """A few lines for the terminal."""
+    fmt = lambda d: ", ".join(f"{k} {v:.3g}" for k, v in d.items())
+    drift = "n/a (truth dissipative or forced)" if p["energy_drift"] is None \
+        else f"{p['energy_drift']:.3g}"
+    return "\n".join([
+        f"rollout of {p['checkpoint']} ({p['system']}), source {p['source']}, "
+        f"{p['n_initial_conditions']} initial condition(s), {p['method']} rtol {p['rtol']:g} "
+        f"atol {p['atol']:g}",
+        f"validation [{p['status']}]: {p['message']}",
+        f"  RMSE: {fmt(p['rmse'])};  time in band ±{p['tolerance']}: "
+        + ", ".join(f"{v:.3g}" for v in p["time_in_band"]) + f" s of {p['horizon']:.3g} s",
+        f"  energy drift: {drift}",
+        f"training window [{p['train_status']}]: RMSE {fmt(p['rmse_train'])}",
+        f"wrote {p['paths']['json']} and {p['paths']['figure']}"])
+
+
+@hydra.main(version_base=None, config_path=CONF_DIR, config_name="rollout")
+def main(cfg: DictConfig) -> None:
+    payload = run_rollout(OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True))
+    print(format_summary(payload))
+
+
+if __name__ == "__main__":
+    main()
