@@ -52,12 +52,14 @@ class FitConfig:
 
     optimizer: str = "apgd"
     max_iter: int = 5000
-    tol: float = 1e-8
+    tol: float = 1e-6
     penalty: str = "path"  # "path" (λ grid + BIC), "scaled_lasso", or "fixed" (λ = ``lam``)
     lam: float | None = None
     lambda_floor: float = 1e-4
     scaled_lasso_iters: int = 8
-    path_length: int = 16
+    path_length: int = 10
+    # stop the λ path once this many consecutive candidates refit to the same support (0: off)
+    path_patience: int = 0
     support_threshold: float = 1e-3
     # Backward elimination on the refit: drop the least significant term while its
     # t-statistic |x̂_k| / se_k is below t_min (None: off). See _prune_refit.
@@ -341,8 +343,9 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
             ) -> tuple[torch.Tensor, dict, list[dict]]:
     """Phase 2 on every candidate support; the refit with the lowest BIC wins (ties go to
     the earlier, sparser end of the path). A refit that fits exactly (to rounding) ends the
-    path: every later, larger support can only tie."""
-    best, seen = None, []
+    path: every later, larger support can only tie; so do ``path_patience`` consecutive
+    candidates that refit to one support (the path has settled)."""
+    best, seen, last, repeats = None, [], None, 0
     for cand in candidates:
         t0 = time.perf_counter()
         x_c = _prune_refit(problem, cand.pop("support"), config)
@@ -358,6 +361,11 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
         if best is None or score < best[0] - 1e-9 * abs(best[0]):
             best = (score, x_c, cand)
         if problem.sigma(x_c) <= problem.exact_rms:
+            break
+        support = tuple(torch.nonzero(x_c).flatten().tolist())
+        repeats = repeats + 1 if support == last else 1
+        last = support
+        if config.path_patience and repeats >= config.path_patience:
             break
     return best[1], best[2], seen
 

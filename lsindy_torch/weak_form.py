@@ -107,10 +107,35 @@ def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: t
 def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | None, data,
                                      form: WeakForm, dtype=torch.float64,
                                      device="cpu") -> NormalEquations:
-    """ΘᵀΘ, Θᵀy, yᵀy of the weak rows of every trajectory of ``data`` (q and q̇ needed)."""
+    """ΘᵀΘ, Θᵀy, yᵀy of the weak rows of every trajectory of ``data`` (q and q̇ needed).
+
+    When all trajectories share one relative time grid (simulated data), the library
+    derivatives are taken for all samples at once and one set of test functions serves every
+    trajectory; otherwise trajectory by trajectory.
+    """
     if data.qd is None:
         raise ValueError("the weak form needs velocities: measure or estimate q̇ first")
     as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+    rel = data.t - data.t[:, :1]
+    if np.allclose(rel, rel[0], rtol=0, atol=1e-12 * max(1.0, float(np.abs(rel).max()))):
+        T, S, n = data.q.shape
+        V, dV = (as_t(a) for a in window_weights(data.t[0], form))
+        q, qd = as_t(data.flat("q")), as_t(data.flat("qd"))
+        dphi_dqd = _unit_jvps(lambda v: lagrangian(q, v), qd).reshape(n, T, S, -1)
+        dphi_dq = _unit_jvps(lambda u: lagrangian(u, qd), q).reshape(n, T, S, -1)
+        blocks = [-(torch.einsum("ms,itsp->tmip", dV, dphi_dqd)
+                    + torch.einsum("ms,itsp->tmip", V, dphi_dq))]
+        if rayleigh is not None and len(rayleigh):
+            dpsi = _unit_jvps(lambda v: rayleigh(q, v), qd).reshape(n, T, S, -1)
+            blocks.append(torch.einsum("ms,itsp->tmip", V, dpsi))
+        theta = torch.cat(blocks, dim=-1).reshape(-1, sum(b.shape[-1] for b in blocks))
+        if data.tau is not None:
+            y = torch.einsum("ms,tsi->tmi", V, as_t(data.tau)).reshape(-1)
+        else:
+            y = torch.zeros(theta.shape[0], dtype=dtype, device=device)
+        ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
+        ne.add(theta, y)
+        return ne
     ne = None
     for k in range(data.n_trajectories):
         tau = as_t(data.tau[k]) if data.tau is not None else None

@@ -40,13 +40,19 @@ def run_solver(name: str, problem, lam: float, iters: int):
             x.grad = Gx - b
             return 0.5 * (x @ Gx) - b @ x + 0.5 * c
 
-    objective = lambda: float(0.5 * x @ (G @ x) - b @ x + 0.5 * c
-                              + lam * (problem.weights * x.abs()).sum())
+    def objective() -> float:
+        with torch.no_grad():
+            return float(0.5 * x @ (G @ x) - b @ x + 0.5 * c
+                         + lam * (problem.weights * x.abs()).sum())
+
+    # Time counts the solver's steps only, not the monitoring of F between them.
     F, T, E = [objective()], [0.0], [0]
-    t0 = time.perf_counter()
+    elapsed = 0.0
     for _ in range(iters):
+        t0 = time.perf_counter()
         opt.step(closure)
-        T.append(time.perf_counter() - t0)
+        elapsed += time.perf_counter() - t0
+        T.append(elapsed)
         F.append(objective())
         E.append(opt.n_evals)
     return F, T, E
@@ -56,9 +62,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sigma", type=float, default=1e-3)
     ap.add_argument("--iters", type=int, default=20000)
-    ap.add_argument("--tol", type=float, default=1e-6)
+    ap.add_argument("--tol", type=float, nargs="+", default=[1e-6, 1e-10])
     ap.add_argument("--out", default="docs/fig3")
     args = ap.parse_args()
+    tol_text = " ".join(f"{t:g}" for t in args.tol)
     cfg = {**CFG, "noise": {**CFG["noise"], "sigma": args.sigma}}
     run = identify(cfg)
     lam = run.fit.lam if run.fit.lam > 0 else 1e-3
@@ -70,22 +77,24 @@ def main() -> None:
     rows = []
     for name, (F, T, E) in curves.items():
         gaps = [(f - f_star) / abs(f_star) for f in F]
-        k = next((i for i, g in enumerate(gaps) if g <= args.tol), None)
-        rows.append({"solver": name, "iterations": k, "closure_evals": E[k] if k is not None else None,
-                     "time_s": T[k] if k is not None else None, "final_gap": gaps[-1]})
+        for tol in args.tol:
+            k = next((i for i, g in enumerate(gaps) if g <= tol), None)
+            rows.append({"solver": name, "tolerance": tol, "iterations": k,
+                         "closure_evals": E[k] if k is not None else None,
+                         "time_s": T[k] if k is not None else None, "final_gap": gaps[-1]})
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     summary = {"problem": "double pendulum, scaled lasso at the selected λ",
                "sigma": args.sigma, "lambda": lam, "n_terms": int(problem.b.numel()),
-               "rows": problem.rows, "tolerance": args.tol, "F_star": f_star,
+               "rows": problem.rows, "tolerances": args.tol, "F_star": f_star,
                "results": rows, "command": f"python scripts/fig3_optimizers.py --sigma {args.sigma} "
-                                           f"--iters {args.iters} --out {args.out}"}
+                                           f"--iters {args.iters} --tol {tol_text} --out {args.out}"}
     out.with_suffix(".json").write_text(json.dumps(summary, indent=2))
-    lines = [f"| solver | iterations to gap {args.tol:g} | closure evaluations | time [s] |",
-             "|---|---|---|---|"]
+    lines = ["| solver | relative gap | iterations | closure evaluations | time [s] |",
+             "|---|---|---|---|---|"]
     for r in rows:
         fmt = lambda v, f: "not reached" if v is None else f.format(v)
-        lines.append(f"| {r['solver']} | {fmt(r['iterations'], '{}')} | "
+        lines.append(f"| {r['solver']} | {r['tolerance']:g} | {fmt(r['iterations'], '{}')} | "
                      f"{fmt(r['closure_evals'], '{}')} | {fmt(r['time_s'], '{:.3f}')} |")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

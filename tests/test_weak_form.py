@@ -69,3 +69,24 @@ def test_weak_form_keeps_the_support_where_the_strong_form_fails():
     assert weak.metrics()["exact_support"]
     assert weak.metrics()["max_rel_coef_error"] < 0.05
     assert not strong.metrics()["exact_support"]
+
+
+def test_batched_and_per_trajectory_paths_agree():
+    """Shared time grid (one einsum for all trajectories) vs the per-trajectory loop."""
+    from dataclasses import replace
+    system = make_system("cart_pendulum")
+    data = simulate(system, n_trajectories=3, duration=2.0, seed=2)
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles)
+    ray = RayleighLibrary(system.coordinates)
+    fast = accumulate_weak_normal_equations(lag, ray, data, WeakForm(window=0.5))
+    shifted = replace(data, t=data.t + np.array([[0.0], [1e-3], [2e-3]]) * np.arange(data.n_samples))
+    loop = None
+    from lsindy_torch.weak_form import weak_rows
+    for k in range(data.n_trajectories):
+        th, y = weak_rows(lag, ray, data.t[k], torch.as_tensor(data.q[k]), torch.as_tensor(data.qd[k]),
+                          None, WeakForm(window=0.5))
+        g = th.T @ th
+        loop = g if loop is None else loop + g
+    torch.testing.assert_close(fast.gram, loop, rtol=1e-12, atol=1e-10)
+    # a different grid per trajectory takes the loop
+    assert accumulate_weak_normal_equations(lag, ray, shifted, WeakForm(window=0.5)).n_rows > 0

@@ -2,6 +2,8 @@
 # Paper Table 1: the four systems at the paper's noise levels, three seeds.
 #   lsindy-train -m +experiment=paper_table1
 #   lsindy-summary outputs/multirun/<time>
+rollout_after_train: false
+
 hydra:
   sweep:
     dir: outputs/multirun/paper_table1/${now:%Y-%m-%d_%H-%M-%S}

@@ -2,7 +2,7 @@
 name: fista
 penalty: path            # path (λ grid + BIC on refits) | scaled_lasso | fixed
 lam: null                # λ on the column-scaled problem when penalty=fixed
-path_length: 16
+path_length: 10
 lambda_floor: 1.0e-4
 support_threshold: 1.0e-3
 t_min: 10.0              # backward elimination of refit terms with |t| < t_min (null: off)
@@ -12,5 +12,5 @@ weak_stride: null        # [s] between windows; null: half a window
 weak_power: 4
 refit_ridge: 0.0
 max_iter: 5000
-tol: 1.0e-8
+tol: 1.0e-6
 hygiene: true
