@@ -15,12 +15,28 @@ segments with frozen friction signs, ended by events:
   from ``[[M, A_Sᵀ], [A_S, 0]] [q̈, μ] = [f, 0]``; it sticks while ``|μ_j| ≤ b_j`` and
   slips in direction ``sign μ_j`` when ``|μ_j|`` reaches ``b_j`` (Filippov sliding mode).
 
+Stick test. Whenever rates are zero (all of them at t = 0 from rest, or one that just
+reached zero while others are stuck) the inertia matrix couples their decisions: releasing
+one joint changes the force needed to hold another, so deciding joint by joint can cycle
+forever. The mode is therefore chosen jointly over the set Z of zero rates: each rate in Z
+either sticks or slips from rest with a sign σ_j, and a mode is consistent when every stuck
+rate needs ``|μ_j| ≤ b_j`` and every slipping rate accelerates the way its friction opposes,
+``σ_j a_j·q̈ > 0``. For ``W = A_Z M⁻¹ A_Zᵀ`` positive definite this complementarity problem
+has exactly one solution (the rates' accelerations minimise the strictly convex
+``½ (r̈ − c)ᵀ W⁻¹ (r̈ − c) + Σ b_j |r̈_j|``), found by enumerating all ``3^|Z|`` modes
+(|Z| is at most the number of Coulomb terms, a few). On a boundary (``|μ_j| = b_j`` with
+zero acceleration) the largest stuck set wins; if, through round-off or redundant rates,
+no mode is consistent to within a relative 1e-9, the least inconsistent one is used and the
+event logic corrects it a moment later.
+
 ``qdd`` is ``system.acceleration(q, qd, tau, t)`` at the samples, except where a Coulomb rate
 is exactly zero (stuck, or starting to slip from rest, e.g. at t = 0): there it is the
 one-sided acceleration the integration used, since the generic formula's ``sign(0) = 0``
 drops the friction force acting on a body at rest.
 """
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 import sympy as sp
@@ -36,6 +52,7 @@ _ZERO_RATE = 1e-12       # |a·q̇| at or below this counts as zero (at rest) wh
 _EVENT_OFFSET = 1e-13   # a slip ends when s·r reaches −δ: just past zero (δ < _ZERO_RATE)
 _MAX_SWITCHES = 100_000  # friction mode changes per trajectory before giving up (Zeno guard)
 _MAX_STALLED = 50        # consecutive mode changes without time advancing before giving up
+_MODE_TOL = 1e-9         # relative violation of the stick / slip conditions still accepted
 
 
 class IntegrationError(RuntimeError):
@@ -59,23 +76,34 @@ class _Trajectory:
         self.evaluations, self.max_evaluations, self.t_last = 0, max_evaluations, 0.0
 
     # -- dynamics in the current mode --------------------------------------------------
-    def solve(self, t: float, y: np.ndarray, stuck: np.ndarray | None = None):
-        """``(q̈ (n,), μ of the stuck rates)`` in the current mode (or with ``stuck`` given)."""
-        stuck = self.stuck if stuck is None else stuck
-        n, q, qd = self.n, y[: self.n], y[self.n:]
-        M, f = self.system.mass_and_force(q, qd, t, smooth=True)
+    def forces(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``M`` and ``f`` (smooth part plus forcing, no Coulomb force) at ``(t, y)``."""
+        M, f = self.system.mass_and_force(y[: self.n], y[self.n:], t, smooth=True)
         if self.tau_fn is not None:
             f = f + self.tau_fn(t)
+        return M, f
+
+    def mode_solve(self, M: np.ndarray, f: np.ndarray, stuck: np.ndarray, signs: np.ndarray):
+        """``(q̈, μ of the stuck rates)`` with rates ``stuck`` held and the others slipping."""
         slip = ~stuck
         if slip.any():
-            f = f - self.A[slip].T @ (self.b[slip] * self.signs[slip])
+            f = f - self.A[slip].T @ (self.b[slip] * signs[slip])
         if not stuck.any():
             return np.linalg.solve(M, f), np.zeros(0)
         As = self.A[stuck]
         k = As.shape[0]
         K = np.block([[M, As.T], [As, np.zeros((k, k))]])
         x = np.linalg.solve(K, np.concatenate([f, np.zeros(k)]))
-        return x[:n], x[n:]
+        # remove the round-off part along A_S, so that a stuck rate stays exactly zero
+        # (for a rate that is one coordinate's q̇, its q̈ comes out exactly 0)
+        qdd = x[: self.n]
+        qdd = qdd - As.T @ np.linalg.solve(As @ As.T, As @ qdd)
+        return qdd, x[self.n:]
+
+    def solve(self, t: float, y: np.ndarray, stuck: np.ndarray | None = None):
+        """``(q̈ (n,), μ of the stuck rates)`` in the current mode (or with ``stuck`` given)."""
+        M, f = self.forces(t, y)
+        return self.mode_solve(M, f, self.stuck if stuck is None else stuck, self.signs)
 
     def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
         self.evaluations += 1
@@ -111,10 +139,11 @@ class _Trajectory:
 
     # -- mode selection ---------------------------------------------------------------
     def settle(self, t: float, y: np.ndarray, zero=(), release=None) -> np.ndarray:
-        """Choose signs / stuck set at ``(t, y)``; returns ``y`` with stuck rates projected to 0.
+        """Choose signs / stuck set at ``(t, y)``; returns ``y`` with the zero rates projected to 0.
 
         ``zero``: rates that just reached zero; ``release``: ``(j, sign)`` forced to slip
         (a break-away event), so a root found a hair early cannot re-stick it forever.
+        The zero rates' modes are chosen jointly (see the module docstring).
         """
         if len(self.b) == 0:
             return y
@@ -122,26 +151,48 @@ class _Trajectory:
         r = self.A @ y[self.n:]
         cand = self.stuck | (np.abs(r) <= _ZERO_RATE)
         cand[list(zero)] = True
-        self.signs = np.where(cand, self.signs, np.sign(r))
         if release is not None:
-            cand[release[0]] = False
-            self.signs[release[0]] = release[1]
-        while True:
-            if cand.any():  # put q̇ exactly on the constraint A_S q̇ = 0 (minimal change)
-                As = self.A[cand]
-                qd = y[self.n:]
-                y[self.n:] = qd - As.T @ np.linalg.solve(As @ As.T, As @ qd)
-            if not cand.any():
-                break
-            _, mu = self.solve(t, y, cand)
-            ratio = np.abs(mu) / self.b[cand]
-            worst = int(np.argmax(ratio))
-            if ratio[worst] <= 1.0 + 1e-12:
-                break
-            j = np.flatnonzero(cand)[worst]  # static friction cannot hold it: slip that way
-            cand[j] = False
-            self.signs[j] = np.sign(mu[worst])
-        self.stuck = cand
+            cand[release[0]] = True
+        signs = np.where(cand, 0.0, np.sign(r))  # rates away from zero keep sign(r)
+        Z = np.flatnonzero(cand)
+        if Z.size == 0:
+            self.signs, self.stuck = signs, cand
+            return y
+        # put q̇ exactly on A_Z q̇ = 0 (minimal change): stuck rates, and slips starting from rest
+        Az = self.A[Z]
+        qd = y[self.n:]
+        G = Az @ Az.T
+        if np.linalg.matrix_rank(G) == len(Z):
+            y[self.n:] = qd - Az.T @ np.linalg.solve(G, Az @ qd)
+        else:  # redundant rates (e.g. the same rate twice)
+            y[self.n:] = qd - Az.T @ np.linalg.lstsq(G, Az @ qd, rcond=None)[0]
+        M, f = self.forces(t, y)
+        Minv = np.linalg.inv(M)
+        # acceleration of rate j that its friction b_j alone would cause: the slip scale
+        scale = self.b * np.einsum("ji,ik,jk->j", self.A, Minv, self.A)
+        forced = -1 if release is None else int(release[0])
+        options = [(release[1],) if j == forced else (0.0, 1.0, -1.0) for j in Z]  # 0: stuck
+        best = None
+        for combo in itertools.product(*options):
+            combo = np.asarray(combo, dtype=np.float64)
+            stuck = np.zeros_like(cand)
+            stuck[Z] = combo == 0.0
+            if stuck.any() and np.linalg.matrix_rank(self.A[stuck]) < stuck.sum():
+                continue  # redundant constraints: their split of μ is undetermined
+            trial = signs.copy()
+            trial[Z] = combo
+            qdd, mu = self.mode_solve(M, f, stuck, trial)
+            violation = 0.0
+            if stuck.any():  # static friction must be able to hold the stuck rates
+                violation = max(violation, float(np.max(np.abs(mu) / self.b[stuck])) - 1.0)
+            for j, s in zip(Z, combo):  # slips from rest must move the way friction opposes
+                if s != 0.0 and j != forced:
+                    violation = max(violation, -s * float(self.A[j] @ qdd) / scale[j])
+            ok = violation <= _MODE_TOL
+            key = (0, -int(stuck.sum()), violation) if ok else (1, violation, -int(stuck.sum()))
+            if best is None or key < best[0]:
+                best = (key, stuck, trial)
+        _, self.stuck, self.signs = best
         return y
 
     # -- the whole trajectory ---------------------------------------------------------

@@ -193,3 +193,94 @@ def test_unhandled_chattering_fails_fast():
     assert odd.coulomb_terms() == []
     with pytest.raises(RuntimeError, match=r"trajectory 0 needed more than 5000 .*recognise"):
         simulate(odd, n_trajectories=1, duration=1.0, max_evaluations=5000)
+
+
+# -- Coulomb friction on coupled joints (double pendulum, absolute rates) -------------------
+# Seed of the pipeline's simulate stage for seed 0 (lsindy_torch.pipeline._seeds(0)["simulate"]),
+# and the parameter sets / trajectories for which joint-by-joint stick decisions cycled at t = 0.
+_PIPELINE_SIMULATE_SEED = 3757552657
+_COUPLED_RELEASE_CASES = [((0.05, 0.5), 12), ((0.5, 0.05), 0), ((0.5, 0.1), 5)]
+
+
+def _check_coulomb_double_pendulum(system, tr):
+    assert np.isfinite(tr.q).all() and np.isfinite(tr.qd).all() and np.isfinite(tr.qdd).all()
+    E = system.energy(tr.q, tr.qd)
+    assert np.diff(E, axis=1).max() <= 1e-9  # friction only dissipates
+    assert (E[:, -1] < E[:, 0] - 1e-3).all()
+    # released from rest: a joint held at t = 0 has q̈ exactly 0; each joint that starts to
+    # slip moves the way it accelerates, and where both slip, q̈(0) is that of the hand-written
+    # equations with friction already opposing the motion (sign θ̇ = direction)
+    start = tr.qdd[:, 0] != 0.0
+    assert start.any(axis=1).all()
+    np.testing.assert_array_equal(np.sign(tr.qd[:, 1])[start], np.sign(tr.qdd[:, 0])[start])
+    both = start.all(axis=1)
+    expected = system.closed_form_acceleration(tr.q[both, 0], 1e-300 * np.sign(tr.qdd[both, 0]))
+    np.testing.assert_allclose(tr.qdd[both, 0], expected, rtol=1e-10)
+
+
+@pytest.mark.parametrize("damping, index", _COUPLED_RELEASE_CASES, ids=str)
+def test_coulomb_coupled_joints_released_from_rest(damping, index):
+    # The trajectories up to the one that failed (the same initial states as in the full
+    # 20-trajectory run: without forcing each trajectory draws only its initial state).
+    system = DoublePendulum(damping=damping, damping_kind="coulomb")
+    tr = simulate(system, n_trajectories=index + 1, duration=5.0, rate=50.0,
+                  seed=_PIPELINE_SIMULATE_SEED)
+    _check_coulomb_double_pendulum(system, tr)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("damping", [c[0] for c in _COUPLED_RELEASE_CASES], ids=str)
+def test_coulomb_coupled_joints_pipeline_runs(damping):
+    system = DoublePendulum(damping=damping, damping_kind="coulomb")
+    tr = simulate(system, n_trajectories=20, duration=5.0, rate=50.0, seed=_PIPELINE_SIMULATE_SEED)
+    _check_coulomb_double_pendulum(system, tr)
+
+
+def test_coulomb_double_pendulum_held_by_static_friction():
+    # At rest with q̈ = 0 the holding forces are the gravity torques −∂V/∂θ_j:
+    # (m1 + m2) g l1 sin θ1 = 5.80 and m2 g l2 sin θ2 = 3.82 (θ1 = 0.3, θ2 = −0.4), below b.
+    ic = {"q": [[0.3, 0.3], [-0.4, -0.4]], "qd": [[0.0, 0.0], [0.0, 0.0]]}
+    system = DoublePendulum(damping=(6.0, 4.0), damping_kind="coulomb", initial_conditions=ic)
+    tr = simulate(system, n_trajectories=1, duration=2.0)
+    np.testing.assert_array_equal(tr.q, np.broadcast_to([0.3, -0.4], tr.q.shape))
+    np.testing.assert_array_equal(tr.qd, 0.0)
+    np.testing.assert_array_equal(tr.qdd, 0.0)
+    # one joint's friction just too weak (b2 = 3.7 < 3.82): that joint slips, the other holds
+    weak = DoublePendulum(damping=(6.0, 3.7), damping_kind="coulomb", initial_conditions=ic)
+    tr = simulate(weak, n_trajectories=1, duration=0.1)
+    np.testing.assert_array_equal(tr.q[0, :, 0], 0.3)
+    assert (tr.qd[0, 1:, 1] > 0).all()
+
+
+def test_coulomb_locked_shoulder_is_a_single_pendulum():
+    # Joint 1's static friction (b1 = 200) exceeds any force the swinging second link exerts,
+    # so θ1 stays put and θ2 moves as a single Coulomb pendulum on a fixed pivot
+    # (m2 l2² θ̈2 = −m2 g l2 sin θ2 − b2 sign θ̇2), until static friction holds it too.
+    ic = {"q": [[0.1, 0.1], [2.0, 2.0]], "qd": [[0.0, 0.0], [0.0, 0.0]]}
+    system = DoublePendulum(damping=(200.0, 4.0), damping_kind="coulomb", initial_conditions=ic)
+    tr = simulate(system, n_trajectories=1, duration=4.0)
+    single = SinglePendulum(damping=4.0, damping_kind="coulomb",
+                            initial_conditions={"q": [[2.0, 2.0]], "qd": [[0.0, 0.0]]})
+    ref = simulate(single, n_trajectories=1, duration=4.0)
+    np.testing.assert_array_equal(tr.q[..., 0], 0.1)
+    np.testing.assert_array_equal(tr.qd[..., 0], 0.0)
+    np.testing.assert_allclose(tr.q[..., 1], ref.q[..., 0], atol=1e-7)
+    np.testing.assert_allclose(tr.qd[..., 1], ref.qd[..., 0], atol=1e-7)
+    assert (ref.qd[0, -50:, 0] == 0.0).all()  # it has come to rest (stuck) by the end
+    assert (np.abs(ref.qd[0, :100, 0]) > 0.5).sum() > 50  # after swinging for a while
+
+
+def test_coulomb_double_pendulum_qdd_matches_finite_differences():
+    system = DoublePendulum(damping=(0.5, 0.1), damping_kind="coulomb")
+    rate = 500.0  # fast swings: the O(h⁴) truncation error needs a fine grid
+    tr = simulate(system, n_trajectories=2, duration=2.0, rate=rate, seed=_PIPELINE_SIMULATE_SEED)
+    v, h = tr.qd, 1.0 / rate
+    # intervals [t_k, t_k+1] with a friction switch: some rate at zero or changing sign
+    switch = (np.sign(v[:, 1:]) != np.sign(v[:, :-1])).any(axis=-1)
+    clean = ~(switch[:, :-3] | switch[:, 1:-2] | switch[:, 2:-1] | switch[:, 3:])  # stencil k±2
+    assert clean.mean() > 0.9
+    fd = (-v[:, 4:] + 8 * v[:, 3:-1] - 8 * v[:, 1:-3] + v[:, :-4]) / (12 * h)
+    np.testing.assert_allclose(fd[clean], tr.qdd[:, 2:-2][clean], atol=1e-5 * np.abs(tr.qdd).max())
+    # and at t = 0 (released from rest), one-sided: the acceleration the motion started with
+    fd0 = (-3 * v[:, 0] + 4 * v[:, 1] - v[:, 2]) / (2 * h)
+    np.testing.assert_allclose(fd0, tr.qdd[:, 0], atol=1e-3 * np.abs(tr.qdd).max())
