@@ -315,13 +315,19 @@ def _t_statistics(problem: ScaledProblem, x: torch.Tensor, idx: torch.Tensor) ->
 
 def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig) -> torch.Tensor:
     """Phase 2: least squares on the support, then drop terms contributing less than
-    ``support_threshold`` · RMS(y) and refit, until the support is stable; then, if
+    ``support_threshold`` · max(RMS(y), largest contribution) and refit, until the support
+    is stable; then, if
     ``t_min`` is set, drop the least significant term while its |t| < t_min."""
-    threshold = config.support_threshold * problem.rms_y
     support = support & problem.excited
     x = torch.zeros_like(problem.b)
+    threshold = None
     for _ in range(config.max_refit_passes):
         x = _refit(problem.G, problem.b, support, config.refit_ridge)
+        if threshold is None:
+            # Relative to the larger of RMS(y) and the largest term's contribution: with a
+            # known input, y = τ can be much smaller than the terms that balance each other.
+            big = float(x.abs().max()) if x.numel() else 0.0
+            threshold = config.support_threshold * max(problem.rms_y, big)
         new_support = (x.abs() > threshold) & support
         if bool((new_support == support).all()):
             break

@@ -16,6 +16,8 @@ import argparse
 import json
 from pathlib import Path
 
+from _report import emit
+
 # The paper's accuracies (%), keyed like our grid cells.
 PAPER_T2 = {  # (b, m, l): accuracy
     (0.2, 1.5, 0.5): 94.57, (0.2, 1.5, 1.0): 93.12, (0.2, 1.5, 1.5): 96.72,
@@ -67,7 +69,12 @@ def main() -> None:
         else:
             key = (cfg["system"]["params"]["damping_kind"], g["b2"], g["b1"])
         results[key] = r
-    lines = []
+    lines = [f"# Table {args.table} of the paper, reproduced", "",
+             f"Made by `lsindy-train -m +experiment=paper_table{args.table} hydra.sweep.dir=<dir>` "
+             f"and `python scripts/accuracy_grid.py <dir> --table {args.table}`. Double "
+             "pendulum, passive, σ = 1e-3 on q and q̇ (derivatives estimated), weak form, seed 0. "
+             "Accuracy = 1 − ‖ĉ − c‖₂ / ‖c‖₂ over all L and D terms, true and learned "
+             "(`coefficient_accuracy` in result.json). Each cell: ours / the paper's.", ""]
     if args.table == 2:
         for b in (0.2, 0.05):
             lines += [f"**b1 = b2 = {b}** (σ = 1e-3): ours / paper", "",
@@ -92,11 +99,7 @@ def main() -> None:
     lines.append(f"Mean accuracy: ours {100 * sum(ours) / max(len(ours), 1):.2f}% over "
                  f"{len(ours)} runs (exact support in {exact}); paper "
                  f"{sum(paper) / len(paper):.2f}%.")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
+    emit("\n".join(lines) + "\n", args.out)
 
 
 if __name__ == "__main__":

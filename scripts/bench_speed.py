@@ -7,7 +7,8 @@ call of a process loads torch's jvp decompositions, about a second, once):
   the cleaned one, 5 000 samples × 2 coordinates;
 * hygiene: removal of null and dependent terms;
 * identification: ``fit`` from exact trajectories to the model (hygiene, Θ as normal
-  equations, sparse phase on the λ path, refits, selection).
+  equations, sparse phase on the λ path, refits, selection), with the default weak form
+  and with the strong (per-sample, paper) form.
 
     python scripts/bench_speed.py [--repeat 7] [--threads 2] [--json out.json]
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -27,6 +29,16 @@ from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.library.hygiene import clean_library
 from lsindy_torch.simulate import simulate
 from lsindy_torch.systems import make_system
+
+
+def _cpu_name() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def timed(fn, repeat: int) -> float:
@@ -61,13 +73,16 @@ def main() -> None:
         "hygiene_s": timed(lambda: clean_library(lag, ray), args.repeat),
         "identification_s": timed(lambda: fit(data, lag, ray, known=known, config=FitConfig()),
                                   args.repeat),
+        "identification_strong_form_s": timed(
+            lambda: fit(data, lag, ray, known=known, config=FitConfig(formulation="strong")),
+            args.repeat),
     }
     r = fit(data, lag, ray, known=known, config=FitConfig())
     res.update({"stages_s": r.timings, "samples": int(q.shape[0]),
                 "candidates": len(lag) + len(ray),
                 "candidates_after_hygiene": len(lag_c) + len(ray_c),
                 "torch_threads": torch.get_num_threads(), "torch": torch.__version__,
-                "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+                "machine": _cpu_name(), "cpus": os.cpu_count(),
                 "python": platform.python_version()})
     print(json.dumps(res, indent=2))
     if args.json:

@@ -16,6 +16,8 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
+from _report import emit
+
 from lsindy_torch.paper import TABLE1, paper_relative_errors
 
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)
@@ -34,6 +36,14 @@ def main() -> None:
     for path in sorted(Path(args.sweep_dir).rglob("result.json")):
         r = json.loads(path.read_text())
         runs[(r["system"], r.get("noise_on", "q_qd"), float(r["noise_sigma"]))].append(r)
+    header = [f"# Table 1 of the paper, reproduced", "",
+              "Made by `lsindy-train -m +experiment=paper_table1 hydra.sweep.dir=<dir>` and "
+              f"`python scripts/compare_table1.py <dir> --out docs/paper_table1.md` "
+              f"({len(runs)} settings). Protocol: passive, the default library, noise independent "
+              "per channel and sample on q and q̇, derivatives estimated (Savitzky–Golay), weak "
+              "form, three seeds. The paper's errors come from its printed coefficients (it "
+              "read exact derivatives from the simulator). Verdict: *beat* when the support is "
+              "exact in every seed and our worst error is below the paper's worst.", ""]
     lines = ["| system | noise on | σ | exact support (seeds) | ours: median / worst rel. error"
              " | paper: median / worst rel. error | verdict |",
              "|---|---|---|---|---|---|---|"]
@@ -66,11 +76,7 @@ def main() -> None:
             ours = f"{fmt_terms(r0['lagrangian'])} ; {fmt_terms(r0['dissipation'])}"
             models.append(f"| {system} | {sigma:g} | {ours} | "
                           f"{fmt_terms(prow) if prow else 'not reported'} |")
-    text = "\n".join(lines + models) + "\n"
-    print(text)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
+    emit("\n".join(header + lines + models) + "\n", args.out)
 
 
 if __name__ == "__main__":

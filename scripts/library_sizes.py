@@ -5,7 +5,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
+
+from _report import emit
 
 from lsindy_torch.library.hygiene import clean_library
 from lsindy_torch.pipeline import build_libraries, build_system
@@ -30,11 +31,7 @@ def main() -> None:
         dep = sum(r.reason == "dependent" for r in rep.removed)
         lines.append(f"| {name} | {paper} | {len(lag)} + {len(ray)} = {len(lag) + len(ray)} | "
                      f"{len(lag2)} + {len(ray2)} = {len(lag2) + len(ray2)} | {null} | {dep} |")
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text)
+    emit("\n".join(lines) + "\n", args.out)
 
 
 if __name__ == "__main__":
