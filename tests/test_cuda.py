@@ -1,0 +1,21 @@
+"""The identification on CUDA gives the CPU's answer (runs only where a GPU is present)."""
+import pytest
+import torch
+
+from lsindy_torch.pipeline import identify
+
+from helpers import run_config
+
+cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
+
+
+@cuda
+@pytest.mark.parametrize("formulation", ["weak", "strong"])
+def test_double_pendulum_on_cuda_matches_cpu(formulation):
+    opt = {"name": "apgd", "formulation": formulation}
+    cpu = identify(run_config("double_pendulum", optimizer=opt))
+    gpu = identify({**run_config("double_pendulum", optimizer=opt), "device": "cuda"})
+    assert gpu.fit.model.lagrangian_terms() == pytest.approx(cpu.fit.model.lagrangian_terms(),
+                                                             rel=1e-8)
+    assert gpu.fit.model.dissipation_terms() == pytest.approx(
+        cpu.fit.model.dissipation_terms(), rel=1e-8)
