@@ -19,7 +19,6 @@ containers by the entry point; this module never imports Hydra)::
 from __future__ import annotations
 
 import json
-import math
 import platform
 import time
 from dataclasses import dataclass, field
@@ -157,10 +156,8 @@ def fit_config_from(cfg: Mapping) -> FitConfig:
 
 def _kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) -> dict[str, float]:
     """The first library term that is quadratic in velocities and in the true L."""
-    n_pos = len(lagrangian._pos_idx)
-    n_vel = lagrangian.n_dof
-    for name, row in zip(lagrangian.names, lagrangian.exponents):
-        if name in truth.lagrangian and row[n_pos:n_pos + n_vel].sum() == 2:
+    for name, degree in zip(lagrangian.names, lagrangian.velocity_degree()):
+        if name in truth.lagrangian and degree == 2:
             return {name: truth.lagrangian[name]}
     raise ValueError("anchor=auto found no kinetic term of the true Lagrangian in the library; "
                      "give anchor={term: value}")
@@ -291,10 +288,9 @@ def write_outputs(run: RunResult, run_dir: str | Path) -> dict[str, Path]:
 
 
 def _json_default(obj):
+    """What json cannot write itself: NumPy scalars as numbers, sets as lists, else str."""
     if isinstance(obj, (np.floating, np.integer)):
         return obj.item()
-    if isinstance(obj, (set, tuple)):
-        return list(obj)
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)
+    if isinstance(obj, set):
+        return sorted(obj)
     return str(obj)

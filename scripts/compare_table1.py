@@ -36,7 +36,7 @@ def main() -> None:
     for path in sorted(Path(args.sweep_dir).rglob("result.json")):
         r = json.loads(path.read_text())
         runs[(r["system"], r.get("noise_on", "q_qd"), float(r["noise_sigma"]))].append(r)
-    header = [f"# Table 1 of the paper, reproduced", "",
+    header = ["# Table 1 of the paper, reproduced", "",
               "Made by `lsindy-train -m +experiment=paper_table1 hydra.sweep.dir=<dir>` and "
               f"`python scripts/compare_table1.py <dir> --out docs/paper_table1.md` "
               f"({len(runs)} settings). Protocol: passive, the default library, noise independent "

@@ -9,7 +9,6 @@ Writes docs/figures/rollout_<system>_sigma<σ>.png and a table of the validation
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 from pathlib import Path
 

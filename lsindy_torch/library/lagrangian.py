@@ -118,6 +118,11 @@ class PolynomialTrigLibrary(Library):
             rows.insert(0, np.zeros(n_base, dtype=np.int64))
         return np.stack(rows) if rows else np.zeros((0, n_base), dtype=np.int64)
 
+    def velocity_degree(self) -> list[int]:
+        """Per term, its total degree in the velocities (2 for a kinetic term q̇_i q̇_j f(q))."""
+        n_pos = len(self._pos_idx)
+        return [int(v) for v in self.exponents[:, n_pos:n_pos + self.n_dof].sum(axis=1)]
+
     def _make_plan(self):
         """Evaluation plan: the distinct polynomial and trig monomials, each built from a
         lower-degree parent times one variable, and every term as a (poly, trig) pair.
