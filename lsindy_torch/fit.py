@@ -1,7 +1,9 @@
 """The staged identification: validate → clean → build → scale → sparse phase → support →
 refit → unscale.
 
-Problem (paper Eqs. 13–15). With Θ = [EL(φ_k) | P_j] ``(N·n, m)``, known terms K with
+Problem (paper Eqs. 13–15). With Θ = [EL(φ_k) | P_j] ``(N·n, m)`` (per sample, the strong
+form; or its integrals against test functions over windows, the weak form of
+:mod:`lsindy_torch.weak_form`, which needs no q̈ and is the default), known terms K with
 coefficients c_K moved to the right-hand side, and free terms F::
 
     y = τ − Θ_K c_K,      min_x  ½ ‖Θ_F x − y‖² / R  +  λ ‖W x‖₁          (R = N·n rows)
@@ -18,8 +20,9 @@ so the solver works on an m×m matrix whatever the number of samples.
   alternating λ = σ̂ λ₀ (λ₀ = √(2 log m / R)) and σ̂ = RMS residual. ``penalty="fixed"``.
 * **Phase 2 (refit, selection).** On each candidate support: least squares in physical
   units (optionally a light ridge), dropping terms whose contribution |x̃_k| is below
-  ``support_threshold``·RMS(y) until the support is stable. The refit with the lowest BIC,
-  R log(RSS/R) + k log R, wins. (A path rather than one λ because data can have directions
+  ``support_threshold``·max(RMS(y), largest contribution) until the support is stable, then
+  eliminating the least significant term while its t-statistic is below ``t_min``. The refit
+  with the lowest BIC, R log(RSS/R) + k log R, wins. (A path rather than one λ because data can have directions
   along which the lasso trades a tiny misfit for a smaller L1 norm: on exact data only the
   least-squares end of the path lands on the true support for some systems.)
 * **Unscale.** x = x̃ / s, known coefficients put back.
@@ -443,7 +446,8 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
     """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
 
     Args:
-        data: trajectories with ``qd`` and ``qdd``; ``tau`` (known generalised forces) makes
+        data: trajectories with ``qd`` (and ``qdd`` for the strong form); ``tau`` (known
+            generalised forces) makes
             the problem active (Eq. 14), otherwise it is passive (Eq. 13) and ``known`` must
             anchor the scale.
         lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is off).
@@ -474,7 +478,7 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
                                     callback)
     lam, sigma, info = chosen["lam"], problem.sigma(x), chosen.get("info")
     # The sparse phase and the refits interleave (the path stops at an exact refit); the
-    # refits are timed inside _prune_refit.
+    # refits are timed per candidate inside _select.
     timings["refit"] = sum(c.pop("refit_s") for c in candidates)
     timings["solve"] = time.perf_counter() - t0 - timings["refit"]
 
