@@ -74,3 +74,12 @@ def test_preset_multirun_end_to_end(tmp_path):
     assert len(results) == 4
     names = {json.loads(p.read_text())["solver"]["name"] for p in results}
     assert names == {"apgd", "fista", "pgd", "pgd_ls"}
+
+
+def test_noise_on_q_only_reaches_the_run():
+    """`noise.on=q` (a YAML 1.1 trap: a bare `on` key parses as True) corrupts q only."""
+    cfg = OmegaConf.to_container(compose_cfg(["noise.on=q", "noise.sigma=1e-2",
+                                              "system=single_pendulum", *TINY]), resolve=True)
+    assert cfg["noise"]["on"] == "q"
+    run = identify(cfg)
+    assert run.to_json()["noise_on"] == "q"
