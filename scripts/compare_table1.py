@@ -37,11 +37,12 @@ def main() -> None:
         r = json.loads(path.read_text())
         runs[(r["system"], r.get("noise_on", "q_qd"), float(r["noise_sigma"]))].append(r)
     header = ["# Table 1 of the paper, reproduced", "",
-              "Made by `lsindy-train -m +experiment=paper_table1 hydra.sweep.dir=<dir>` and "
-              f"`python scripts/compare_table1.py <dir> --out docs/paper_table1.md` "
+              "Made by `lsindy-train -m +experiment=paper_table1 hydra.sweep.dir=<dir>` (noise on q "
+              "and q̇), the same with `noise.on=q hydra.sweep.dir=<dir>/q_only` (noise on q only), "
+              f"and `python scripts/compare_table1.py <dir> --out docs/paper_table1.md` "
               f"({len(runs)} settings). Protocol: passive, the default library, noise independent "
-              "per channel and sample on q and q̇, derivatives estimated (Savitzky–Golay), weak "
-              "form, three seeds. The paper's errors come from its printed coefficients (it "
+              "per channel and sample, derivatives estimated (Savitzky–Golay), weak form, three "
+              "seeds. `lsindy-summary <dir>` made [table1_summary/](table1_summary/). The paper's errors come from its printed coefficients (it "
               "read exact derivatives from the simulator). Verdict: *beat* when the support is "
               "exact in every seed and our worst error is below the paper's worst.", ""]
     lines = ["| system | noise on | σ | exact support (seeds) | ours: median / worst rel. error"
