@@ -13,7 +13,7 @@ from lsindy_torch.cli.train import CONF_DIR
 from lsindy_torch.pipeline import identify
 
 TINY = ["data.n_trajectories=5", "data.duration=3.0"]
-GROUPS = ("system", "data", "library", "noise", "derivative", "optimizer")
+GROUPS = ("system", "data", "library", "noise", "derivative", "optimizer", "logger", "rollout")
 
 
 def options(group: str) -> list[str]:
