@@ -25,6 +25,9 @@ dtype: float64
 # condition (as lsindy-rollout does); writes rollout.json/png, adds the figure to TensorBoard
 # and the validation RMSE to result.json
 rollout_after_train: true
+# skip a run whose directory already holds its outputs for this same config (so a sweep
+# restarted with the same hydra.sweep.dir resumes); false reruns everything
+resume: true
 
 hydra:
   run:

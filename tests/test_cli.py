@@ -109,3 +109,21 @@ def test_console_script_default_run(tmp_path):
     assert result["rollout"]["status"] == "ok", result["rollout"]
     assert set(result["rollout"]["rmse"]) == {"theta1", "theta2"}
     assert (tmp_path / "rollout.png").exists() and list((tmp_path / "tb").glob("events.*"))
+
+
+def test_interrupted_sweep_resumes_and_skips_finished_runs(tmp_path):
+    exe = Path(sys.executable).parent / "lsindy-train"
+    cmd = [str(exe), "-m", "system=single_pendulum", "seed=0,1", *TINY, "logger=none",
+           "rollout_after_train=false", f"hydra.sweep.dir={tmp_path}"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    results = sorted(tmp_path.glob("*/result.json"))
+    assert len(results) == 2
+    # "interrupt": lose one run's outputs, then start the same sweep again
+    (results[1].parent / "result.json").unlink()
+    stamp = results[0].stat().st_mtime_ns
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert again.stdout.count("skipping") == 1
+    assert results[0].stat().st_mtime_ns == stamp  # the finished run was not redone
+    assert (results[1].parent / "result.json").exists()

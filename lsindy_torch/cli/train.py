@@ -1,7 +1,10 @@
 """``lsindy-train``: one identification run (or a sweep with ``-m``), configured by ``conf/``.
 
 In a sweep (``-m``) a failing run writes ``error.json`` (the error, its traceback and the
-run's overrides) into its run directory and the sweep goes on; a single run re-raises.
+run's overrides) into its run directory and the sweep goes on; a single run re-raises. A run
+whose directory already holds its outputs for the same config is skipped, so an interrupted
+sweep resumes when started again with the same ``hydra.sweep.dir`` (``resume=false``
+reruns everything).
 """
 from __future__ import annotations
 
@@ -21,6 +24,20 @@ from ..tensorboard_logger import make_logger
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+def finished_run(run_dir: Path, container: dict) -> bool:
+    """True when ``run_dir`` already holds this very run's outputs (same composed config),
+    so a resumed sweep (same ``hydra.sweep.dir``) can skip it."""
+    result, model = run_dir / "result.json", run_dir / "model.pt"
+    if not (result.exists() and model.exists()):
+        return False
+    try:
+        from ..checkpoint import load_checkpoint
+        _, meta = load_checkpoint(model)
+    except Exception:  # noqa: BLE001 -- an unreadable checkpoint means: run it again
+        return False
+    return meta.get("config") == container
 
 
 def write_error(run_dir: Path, exc: BaseException, overrides: list[str]) -> Path:
@@ -60,6 +77,9 @@ def main(cfg: DictConfig) -> float | None:
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     container = OmegaConf.to_container(cfg, resolve=True)
+    if container.get("resume", True) and finished_run(run_dir, container):
+        print(f"skipping {run_dir}: already finished with this config (resume=false reruns)")
+        return None
     logger = None
     try:
         logger = make_logger(container.get("logger"), run_dir)
