@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -46,7 +47,34 @@ from .model import LagrangianModel
 from .optim import OPTIMIZERS, SolveInfo, lipschitz_constant, minimize
 from .weak_form import WeakForm, accumulate_weak_normal_equations
 
-__all__ = ["FitConfig", "FitResult", "fit", "resolve_known_terms"]
+__all__ = ["FitConfig", "FitResult", "fit", "resolve_known_terms", "IllConditionedWarning",
+           "build_problem", "ScaledProblem"]
+
+
+class IllConditionedWarning(UserWarning):
+    """The data leave (nearly) null directions in the scaled regression: several term
+    combinations explain them equally well, and the selected model is one of many."""
+
+
+def _condition_check(G: torch.Tensor, names: list[str], limit: float) -> float:
+    """Condition number of the scaled Gram matrix; warns above ``limit`` and names the terms
+    of the weakest direction (the eigenvector of the smallest eigenvalue)."""
+    if G.numel() == 0:
+        return 1.0
+    evals, evecs = torch.linalg.eigh(0.5 * (G + G.T))
+    top = float(evals[-1])
+    low = float(evals[0])
+    cond = math.inf if low <= 0 else top / low
+    if cond > limit:
+        v = evecs[:, 0]
+        order = torch.argsort(v.abs(), descending=True)[:5]
+        combo = " ".join(f"{float(v[i]):+.2f}·{names[i]}" for i in order.tolist())
+        warnings.warn(IllConditionedWarning(
+            f"the regression is ill-conditioned on these data (condition number {cond:.2e}): "
+            f"the combination {combo} (scaled columns) is nearly invisible, so terms along it "
+            f"cannot be told apart; more varied data (other initial conditions, an input) fix "
+            f"this"), stacklevel=3)
+    return cond
 
 
 @dataclass
@@ -63,6 +91,8 @@ class FitConfig:
     path_length: int = 10
     # stop the λ path once this many consecutive candidates refit to the same support (0: off)
     path_patience: int = 0
+    # warn (IllConditionedWarning) when the scaled Gram matrix is worse conditioned than this
+    condition_limit: float = 1e10
     support_threshold: float = 1e-3
     # Backward elimination on the refit: drop the least significant term while its
     # t-statistic |x̂_k| / se_k is below t_min (None: off). See _prune_refit.
@@ -116,6 +146,7 @@ class FitResult:
     timings: dict[str, float] = field(default_factory=dict)
     history: list[dict] = field(default_factory=list)
     candidates: list[dict] = field(default_factory=list)
+    condition: float = 1.0
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -176,6 +207,7 @@ class ScaledProblem:
     yy: float
     lagrangian: Library
     rayleigh: Library | None
+    condition: float = 1.0  # condition number of G (see IllConditionedWarning)
 
     @property
     def names(self) -> list[str]:
@@ -436,8 +468,10 @@ def build_problem(data: Trajectories, lagrangian: Library, rayleigh: Library | N
     weights = torch.where(excited, weights, torch.ones_like(weights))
 
     L = lipschitz_constant(Gs)
+    names = lagrangian.names + (rayleigh.names if rayleigh is not None else [])
+    cond = _condition_check(Gs, [names[k] for k in free_idx], config.condition_limit)
     return ScaledProblem(Gs, bs, float(yy_free), weights, excited, L, R, rms_y, scale,
-                         free_idx, c_known, G_all, b_all, float(yy), lagrangian, rayleigh)
+                         free_idx, c_known, G_all, b_all, float(yy), lagrangian, rayleigh, cond)
 
 
 def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None,
@@ -491,4 +525,5 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
     return FitResult(model=model, hygiene=report, known=known, lam=lam, sigma_hat=sigma,
                      residual_rms=problem.residual_rms(coef), phase1=info,
                      support=[names[k] for k in range(len(names)) if coef[k] != 0],
-                     timings=timings, history=history, candidates=candidates)
+                     timings=timings, history=history, candidates=candidates,
+                     condition=problem.condition)

@@ -94,6 +94,7 @@ class RunResult:
         out.update(self.metrics())
         out.update({
             "residual_rms": self.fit.residual_rms,
+            "condition_number": self.fit.condition,
             "lambda": self.fit.lam,
             "sigma_hat": self.fit.sigma_hat,
             "hygiene": self.fit.hygiene.to_dict() if self.fit.hygiene else None,

@@ -74,3 +74,24 @@ def test_wrong_prior_knowledge_shows_in_the_residual():
                               known={"theta_dot**2": 0.5, "cos(theta)": 5.0}))
     assert good.fit.residual_rms < 1e-8
     assert bad.fit.residual_rms > 1e-2
+
+
+def test_degenerate_data_warn_with_the_condition_number():
+    """The paper's cart protocol (x = 0, at rest) makes the data degenerate: the fit warns,
+    names the invisible combination and records the condition number; varied data do not."""
+    import math
+    import warnings
+
+    from lsindy_torch.fit import IllConditionedWarning
+
+    cfg = run_config("cart_pendulum", optimizer={"name": "apgd", "formulation": "strong"})
+    cfg["system"]["initial_conditions"] = {"q": [[0, 0], [-math.pi, math.pi]],
+                                           "qd": [[0, 0], [0, 0]]}
+    with pytest.warns(IllConditionedWarning, match="condition number"):
+        bad = identify(cfg)
+    assert bad.to_json()["condition_number"] > 1e10
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", IllConditionedWarning)
+        good = identify(run_config("cart_pendulum",
+                                   optimizer={"name": "apgd", "formulation": "strong"}))
+    assert good.to_json()["condition_number"] < 1e8

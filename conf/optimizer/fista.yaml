@@ -14,3 +14,4 @@ refit_ridge: 0.0
 max_iter: 5000
 tol: 1.0e-6
 hygiene: true
+condition_limit: 1.0e10   # warn (IllConditionedWarning) above this condition number of the scaled Gram
