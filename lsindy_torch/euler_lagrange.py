@@ -21,8 +21,16 @@ from torch.func import jvp, vmap
 
 from .library.base import Library
 
-__all__ = ["lagrangian_columns", "generic_lagrangian_columns", "euler_lagrange_parts", "rayleigh_columns", "regression_matrix", "NormalEquations",
+__all__ = ["unit_jvps", "lagrangian_columns", "generic_lagrangian_columns", "euler_lagrange_parts", "rayleigh_columns", "regression_matrix", "NormalEquations",
            "accumulate_normal_equations"]
+
+
+def unit_jvps(f, x: torch.Tensor) -> torch.Tensor:
+    """Directional derivatives of a sample-wise ``f`` along every unit direction of ``x``
+    ``(N, n)``, as one jvp vmapped over the n tangents: ``(n, N, p)``."""
+    n = x.shape[-1]
+    units = torch.eye(n, dtype=x.dtype, device=x.device)[:, None, :].expand(n, *x.shape)
+    return vmap(lambda e: jvp(f, (x,), (e,))[1])(units)
 
 
 def _unit(x: torch.Tensor, i: int) -> torch.Tensor:
@@ -71,10 +79,7 @@ def generic_lagrangian_columns(library: Library, q: torch.Tensor, qd: torch.Tens
 def rayleigh_columns(library: Library, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
     """Dissipation columns ``(N, n, h)``: ``(P_j)_i = ∂ψ_j/∂q̇_i`` (one jvp, vmapped over the n
     unit directions)."""
-    n = qd.shape[-1]
-    units = torch.eye(n, dtype=qd.dtype, device=qd.device)[:, None, :].expand(n, *qd.shape)
-    cols = vmap(lambda e: jvp(lambda v: library(q, v), (qd,), (e,))[1])(units)  # (n, N, h)
-    return cols.transpose(0, 1)
+    return unit_jvps(lambda v: library(q, v), qd).transpose(0, 1)
 
 
 def regression_matrix(lagrangian: Library, rayleigh: Library | None, q: torch.Tensor,

@@ -22,9 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.func import jvp, vmap
 
-from .euler_lagrange import NormalEquations
+from .euler_lagrange import NormalEquations, unit_jvps
 from .library.base import Library
 
 __all__ = ["WeakForm", "window_weights", "weak_rows", "accumulate_weak_normal_equations"]
@@ -75,13 +74,6 @@ def window_weights(t: np.ndarray, form: WeakForm) -> tuple[np.ndarray, np.ndarra
     return V, dV
 
 
-def _unit_jvps(f, x: torch.Tensor) -> torch.Tensor:
-    """Directional derivatives of a sample-wise ``f`` along each unit direction: ``(n, N, p)``."""
-    n = x.shape[-1]
-    units = torch.eye(n, dtype=x.dtype, device=x.device)[:, None, :].expand(n, *x.shape)
-    return vmap(lambda e: jvp(f, (x,), (e,))[1])(units)
-
-
 def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: torch.Tensor,
               qd: torch.Tensor, tau: torch.Tensor | None, form: WeakForm
               ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -91,12 +83,12 @@ def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: t
     """
     V, dV = (torch.as_tensor(a, dtype=q.dtype, device=q.device)
              for a in window_weights(t, form))
-    dphi_dqd = _unit_jvps(lambda v: lagrangian(q, v), qd)  # (n, S, p)
-    dphi_dq = _unit_jvps(lambda u: lagrangian(u, qd), q)   # (n, S, p)
+    dphi_dqd = unit_jvps(lambda v: lagrangian(q, v), qd)  # (n, S, p)
+    dphi_dq = unit_jvps(lambda u: lagrangian(u, qd), q)   # (n, S, p)
     blocks = [-(torch.einsum("ms,isp->mip", dV, dphi_dqd)
                 + torch.einsum("ms,isp->mip", V, dphi_dq))]
     if rayleigh is not None and len(rayleigh):
-        dpsi = _unit_jvps(lambda v: rayleigh(q, v), qd)
+        dpsi = unit_jvps(lambda v: rayleigh(q, v), qd)
         blocks.append(torch.einsum("ms,isp->mip", V, dpsi))
     theta = torch.cat(blocks, dim=-1)  # (M, n, m)
     y = V @ tau if tau is not None else torch.zeros(theta.shape[:2], dtype=q.dtype,
@@ -121,12 +113,12 @@ def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | No
         T, S, n = data.q.shape
         V, dV = (as_t(a) for a in window_weights(data.t[0], form))
         q, qd = as_t(data.flat("q")), as_t(data.flat("qd"))
-        dphi_dqd = _unit_jvps(lambda v: lagrangian(q, v), qd).reshape(n, T, S, -1)
-        dphi_dq = _unit_jvps(lambda u: lagrangian(u, qd), q).reshape(n, T, S, -1)
+        dphi_dqd = unit_jvps(lambda v: lagrangian(q, v), qd).reshape(n, T, S, -1)
+        dphi_dq = unit_jvps(lambda u: lagrangian(u, qd), q).reshape(n, T, S, -1)
         blocks = [-(torch.einsum("ms,itsp->tmip", dV, dphi_dqd)
                     + torch.einsum("ms,itsp->tmip", V, dphi_dq))]
         if rayleigh is not None and len(rayleigh):
-            dpsi = _unit_jvps(lambda v: rayleigh(q, v), qd).reshape(n, T, S, -1)
+            dpsi = unit_jvps(lambda v: rayleigh(q, v), qd).reshape(n, T, S, -1)
             blocks.append(torch.einsum("ms,itsp->tmip", V, dpsi))
         theta = torch.cat(blocks, dim=-1).reshape(-1, sum(b.shape[-1] for b in blocks))
         if data.tau is not None:

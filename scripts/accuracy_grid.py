@@ -76,26 +76,26 @@ def main() -> None:
              "Accuracy = 1 − ‖ĉ − c‖₂ / ‖c‖₂ over all L and D terms, true and learned "
              "(`coefficient_accuracy` in result.json). Each cell: ours / the paper's.", ""]
     if args.table == 2:
-        for b in (0.2, 0.05):
-            lines += [f"**b1 = b2 = {b}** (σ = 1e-3): ours / paper", "",
-                      "| m1 = m2 \\ l1 = l2 | 0.5 | 1.0 | 1.5 |", "|---|---|---|---|"]
-            for m in (1.5, 1.0, 0.5):
-                cells = [f"{cell(results[(b, m, l)])} / {PAPER_T2[(b, m, l)]:.2f}%"
-                         if (b, m, l) in results else "missing" for l in (0.5, 1.0, 1.5)]
-                lines.append(f"| {m} | " + " | ".join(cells) + " |")
-            lines.append("")
+        blocks = [(f"**b1 = b2 = {b}**", "m1 = m2 \\ l1 = l2", (1.5, 1.0, 0.5), (0.5, 1.0, 1.5),
+                   lambda m, l, b=b: (b, m, l)) for b in (0.2, 0.05)]
+        paper_grid = PAPER_T2
     else:
-        for kind in ("viscous", "coulomb"):
-            lines += [f"**{kind} joint friction** (σ = 1e-3): ours / paper", "",
-                      "| b2 \\ b1 | 0.05 | 0.1 | 0.5 |", "|---|---|---|---|"]
-            for b2 in (0.05, 0.1, 0.5):
-                cells = [f"{cell(results[(kind, b2, b1)])} / {PAPER_T3[(kind, b2, b1)]:.2f}%"
-                         if (kind, b2, b1) in results else "missing" for b1 in (0.05, 0.1, 0.5)]
-                lines.append(f"| {b2} | " + " | ".join(cells) + " |")
-            lines.append("")
+        blocks = [(f"**{kind} joint friction**", "b2 \\ b1", (0.05, 0.1, 0.5), (0.05, 0.1, 0.5),
+                   lambda b2, b1, kind=kind: (kind, b2, b1)) for kind in ("viscous", "coulomb")]
+        paper_grid = PAPER_T3
+    for title, corner, row_values, col_values, key_of in blocks:
+        lines += [f"{title} (σ = 1e-3): ours / paper", "",
+                  f"| {corner} | " + " | ".join(f"{c}" for c in col_values) + " |",
+                  "|---|" + "---|" * len(col_values)]
+        for row in row_values:
+            keys = [key_of(row, col) for col in col_values]
+            cells = [f"{cell(results[k])} / {paper_grid[k]:.2f}%" if k in results else "missing"
+                     for k in keys]
+            lines.append(f"| {row} | " + " | ".join(cells) + " |")
+        lines.append("")
     ours = [r["coefficient_accuracy"] for r in results.values()]
     exact = sum(bool(r["exact_support"]) for r in results.values())
-    paper = list((PAPER_T2 if args.table == 2 else PAPER_T3).values())
+    paper = list(paper_grid.values())
     lines.append(f"Mean accuracy: ours {100 * sum(ours) / max(len(ours), 1):.2f}% over "
                  f"{len(ours)} runs (exact support in {exact}); paper "
                  f"{sum(paper) / len(paper):.2f}%.")

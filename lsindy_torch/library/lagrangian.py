@@ -209,24 +209,22 @@ class PolynomialTrigLibrary(Library):
         p-column products are formed only once per coordinate: several times cheaper than
         nested jvps through the whole library, and equal to them to rounding.
         """
-        from torch.func import jvp, vmap
+        from torch.func import jvp
+
+        from ..euler_lagrange import unit_jvps
 
         _, (poly_sel, trig_sel) = self._plan
         Sp, St = poly_sel.to(q), trig_sel.to(q)
         poly, trig = self._poly_block, self._trig_block
-        n = q.shape[-1]
-        # All n unit directions at once (vmap over the tangent), shape (n, N, n).
-        units = torch.eye(n, dtype=q.dtype, device=q.device)[:, None, :].expand(n, *q.shape)
-        along = lambda f, x: vmap(lambda e: jvp(f, (x,), (e,))[1])(units)
         P = poly(q, qd)
         T, dT = jvp(trig, (q,), (qd,))
-        Pv, dPv = jvp(lambda q_, qd_: along(lambda v: poly(q_, v), qd_), (q, qd), (qd, qdd))
+        Pv, dPv = jvp(lambda q_, qd_: unit_jvps(lambda v: poly(q_, v), qd_), (q, qd), (qd, qdd))
         first = dPv
         if self._pos_idx:  # P depends on q only through the non-angle positions
-            first = first - along(lambda u: poly(u, qd), q)
+            first = first - unit_jvps(lambda u: poly(u, qd), q)
         cols = (first @ Sp) * (T @ St) + (Pv @ Sp) * (dT @ St)
         if self._ang_idx:
-            cols = cols - (P @ Sp) * (along(trig, q) @ St)
+            cols = cols - (P @ Sp) * (unit_jvps(trig, q) @ St)
         return cols.transpose(0, 1)  # (N, n, p)
 
     def subset(self, keep: Sequence[int]) -> "PolynomialTrigLibrary":
