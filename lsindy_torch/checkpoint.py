@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from . import __version__
+from .library.forces import ForceLibrary
 from .library.lagrangian import library_from_spec
 from .model import LagrangianModel
 
@@ -57,6 +58,9 @@ def save_checkpoint(path: str | Path, model: LagrangianModel, angles, known: dic
         if model.rayleigh_library is not None else None,
         "C": model.C.detach().cpu().clone(),
         "E": model.E.detach().cpu().clone(),
+        "force_library": model.force_library.to_spec()
+        if model.force_library is not None else None,
+        "F": model.F.detach().cpu().clone(),
         "lagrangian_names": model.lagrangian_names,
         "dissipation_names": model.dissipation_names,
         "known": dict(known),
@@ -86,6 +90,9 @@ def load_checkpoint(path: str | Path) -> tuple[LagrangianModel, dict[str, Any]]:
             f"lsindy_torch {__version__} reads version {FORMAT_VERSION}")
     lag = library_from_spec(payload["lagrangian_library"])
     ray = library_from_spec(payload["rayleigh_library"]) if payload["rayleigh_library"] else None
-    model = LagrangianModel(lag, ray, payload["C"], payload["E"])
-    meta = {k: v for k, v in payload.items() if k not in ("C", "E")}
+    forces = payload.get("force_library")
+    forces = ForceLibrary.from_spec(forces) if forces else None
+    model = LagrangianModel(lag, ray, payload["C"], payload["E"], forces=forces,
+                            F=payload.get("F") if forces is not None else None)
+    meta = {k: v for k, v in payload.items() if k not in ("C", "E", "F")}
     return model, meta

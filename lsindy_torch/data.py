@@ -8,6 +8,9 @@ coordinates, each sampled at ``S`` instants (equal length, as the simulator prod
 * ``qd``  — ``(T, S, n)`` velocities (``None`` when only positions were measured)
 * ``qdd`` — ``(T, S, n)`` accelerations (``None`` until estimated)
 * ``tau`` — ``(T, S, n)`` known generalised forces, or ``None`` for passive data
+* ``u``   — ``(T, S, n_u)`` measured input signals (actuator commands such as a motor
+  voltage, whose force on the system has a gain still to be learned), named by ``inputs``;
+  ``None`` when there are none
 
 Arrays are NumPy float64; the regression stage converts them to torch.
 """
@@ -42,6 +45,8 @@ class Trajectories:
     qdd: np.ndarray | None = None
     tau: np.ndarray | None = None
     coordinates: Sequence[str] = field(default_factory=tuple)
+    u: np.ndarray | None = None
+    inputs: Sequence[str] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
         q = np.asarray(self.q, dtype=np.float64)
@@ -62,6 +67,22 @@ class Trajectories:
                 if value.ndim == 2:
                     value = value[None]
                 setattr(self, name, _check_array(name, value, (T, S, n)))
+        if self.u is not None:
+            u = np.asarray(self.u, dtype=np.float64)
+            if u.ndim == 2 and u.shape[0] == S:
+                u = u[None]
+            if u.ndim != 3 or u.shape[:2] != (T, S):
+                raise ValueError(f"Trajectories.u has shape {u.shape}, expected (T, S, n_u) "
+                                 f"with T, S = {T}, {S}")
+            self.u = _check_array("u", u, u.shape)
+            if not self.inputs:
+                self.inputs = tuple(f"u{i}" for i in range(u.shape[2]))
+            if len(self.inputs) != u.shape[2]:
+                raise ValueError(f"Trajectories.inputs names {len(self.inputs)} inputs, "
+                                 f"u has {u.shape[2]}")
+            self.inputs = tuple(self.inputs)
+        elif self.inputs:
+            raise ValueError("Trajectories.inputs is set but u is None")
         if S >= 2:
             dt = np.diff(self.t, axis=1)
             if (dt <= 0).any():
@@ -101,4 +122,8 @@ class Trajectories:
         """The trajectories at ``index`` (a new container)."""
         pick = lambda a: None if a is None else a[index]
         return replace(self, t=self.t[index], q=self.q[index], qd=pick(self.qd),
-                       qdd=pick(self.qdd), tau=pick(self.tau))
+                       qdd=pick(self.qdd), tau=pick(self.tau), u=pick(self.u))
+
+    def flat_inputs(self) -> np.ndarray | None:
+        """``u`` stacked over trajectories: ``(T*S, n_u)``."""
+        return None if self.u is None else self.u.reshape(-1, self.u.shape[2])

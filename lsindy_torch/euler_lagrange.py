@@ -114,6 +114,11 @@ class NormalEquations:
         self.yy += y @ y
         self.n_rows += theta.shape[0]
 
+    def merge(self, other: "NormalEquations") -> "NormalEquations":
+        """The statistics of both sets of rows together."""
+        return NormalEquations(self.gram + other.gram, self.rhs + other.rhs,
+                               self.yy + other.yy, self.n_rows + other.n_rows)
+
     @classmethod
     def zeros(cls, m: int, dtype: torch.dtype, device: torch.device | str) -> "NormalEquations":
         z = lambda *s: torch.zeros(*s, dtype=dtype, device=device)
@@ -126,13 +131,14 @@ def accumulate_normal_equations(lagrangian: Library, rayleigh: Library | None,
                                 forces=None) -> NormalEquations:
     """ΘᵀΘ, Θᵀτ and τᵀτ built chunk by chunk over samples, so memory does not grow with N.
 
-    ``forces``: optional callable ``(q, qd, qdd) -> (N, n, f)`` for extra force columns.
+    ``forces``: optional callable ``(slice) -> (N_chunk, n, f)`` giving extra force columns
+    for the samples in the slice (generalised forces with learned gains).
     """
     N = q.shape[0]
     ne = None
     for start in range(0, N, chunk_size):
         sl = slice(start, min(N, start + chunk_size))
-        extra = [forces(q[sl], qd[sl], qdd[sl])] if forces is not None else []
+        extra = [forces(sl)] if forces is not None else []
         theta = regression_matrix(lagrangian, rayleigh, q[sl], qd[sl], qdd[sl], extra)
         theta = theta.reshape(-1, theta.shape[-1])
         y = tau[sl].reshape(-1) if tau is not None else torch.zeros_like(theta[:, 0])

@@ -33,7 +33,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -42,6 +42,7 @@ from torch import nn
 from .data import Trajectories
 from .euler_lagrange import accumulate_normal_equations
 from .library.base import Library
+from .library.forces import ForceLibrary
 from .library.hygiene import HygieneReport, clean_library
 from .model import LagrangianModel
 from .optim import OPTIMIZERS, SolveInfo, lipschitz_constant, minimize
@@ -108,6 +109,9 @@ class FitConfig:
     weak_power: int = 4
     hygiene_states: int = 256
     chunk_size: int = 100_000
+    # block-bootstrap draws for the coefficient uncertainties (0: none); groups of rows
+    # are trajectories (or blocks of windows when there are fewer than 10)
+    bootstrap: int = 200
     device: str = "cpu"
     dtype: str = "float64"
     seed: int = 0
@@ -129,6 +133,8 @@ class FitConfig:
                              f"{self.formulation!r}")
         if self.max_iter < 1:
             raise ValueError(f"optimizer.max_iter must be at least 1, got {self.max_iter}")
+        if self.bootstrap < 0:
+            raise ValueError(f"optimizer.bootstrap must be >= 0, got {self.bootstrap}")
 
 
 @dataclass
@@ -147,34 +153,56 @@ class FitResult:
     history: list[dict] = field(default_factory=list)
     candidates: list[dict] = field(default_factory=list)
     condition: float = 1.0
+    coefficient_std: dict[str, float] = field(default_factory=dict)
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
-                        rayleigh: Library | None) -> dict[int, float]:
-    """Map {term name: coefficient} to column indices of [Lagrangian | Rayleigh]."""
+                        rayleigh: Library | None, forces: ForceLibrary | None = None
+                        ) -> dict[int, float]:
+    """Map {term name: coefficient} to column indices of [Lagrangian | Rayleigh | forces]."""
     out: dict[int, float] = {}
+    parts = [lib for lib in (lagrangian, rayleigh, forces) if lib is not None]
     for name, value in known.items():
-        try:
-            out[lagrangian.index(name)] = float(value)
-            continue
-        except ValueError:
-            pass
-        try:
-            if rayleigh is None:
-                raise ValueError
-            out[len(lagrangian) + rayleigh.index(name)] = float(value)
-        except ValueError:
+        offset = 0
+        for lib in parts:
+            try:
+                out[offset + lib.index(name)] = float(value)
+                break
+            except ValueError:
+                offset += len(lib)
+        else:
             raise ValueError(
                 f"known/anchor term {name!r} is not in the library (after hygiene); "
-                f"Lagrangian terms: {', '.join(lagrangian.names)}") from None
+                f"Lagrangian terms: {', '.join(lagrangian.names)}"
+                + (f"; dissipation terms: {', '.join(rayleigh.names)}" if rayleigh else "")
+                + (f"; force terms: {', '.join(forces.names)}" if forces else ""))
     return out
 
 
-def _validate(data: Trajectories, n_columns: int, weak: bool = False) -> None:
-    if data.qd is None or (data.qdd is None and not weak):
-        raise ValueError("fit needs velocities and accelerations: estimate them first "
-                         "(Trajectories.qd / .qdd are None)")
-    rows = data.n_trajectories * data.n_samples * data.n_dof
+def _segments(data: "Trajectories | Sequence[Trajectories]") -> list[Trajectories]:
+    """Measured data come as segments of different lengths; simulated as one container."""
+    segments = [data] if isinstance(data, Trajectories) else list(data)
+    if not segments:
+        raise ValueError("fit needs data: got an empty list of trajectories")
+    n = segments[0].n_dof
+    for k, seg in enumerate(segments):
+        if not isinstance(seg, Trajectories):
+            raise ValueError(f"data[{k}] is a {type(seg).__name__}, not Trajectories")
+        if seg.n_dof != n:
+            raise ValueError(f"data[{k}] has {seg.n_dof} coordinates, data[0] has {n}")
+    return segments
+
+
+def _validate(segments: list[Trajectories], n_columns: int, weak: bool = False,
+              forces: ForceLibrary | None = None) -> None:
+    for data in segments:
+        if data.qd is None or (data.qdd is None and not weak):
+            raise ValueError("fit needs velocities and accelerations: estimate them first "
+                             "(Trajectories.qd / .qdd are None)")
+        if forces is not None and forces.uses_inputs and data.u is None:
+            raise ValueError(f"force terms use inputs {list(forces.inputs)} but the data "
+                             f"have no input signals (Trajectories.u is None)")
+    rows = sum(d.n_trajectories * d.n_samples * d.n_dof for d in segments)
     if rows < n_columns:
         raise ValueError(f"fewer samples than candidate terms: {rows} equation rows "
                          f"(trajectories × samples × coordinates) for {n_columns} terms")
@@ -208,10 +236,12 @@ class ScaledProblem:
     lagrangian: Library
     rayleigh: Library | None
     condition: float = 1.0  # condition number of G (see IllConditionedWarning)
+    forces: ForceLibrary | None = None
 
     @property
     def names(self) -> list[str]:
-        return self.lagrangian.names + (self.rayleigh.names if self.rayleigh is not None else [])
+        return (self.lagrangian.names + (self.rayleigh.names if self.rayleigh is not None else [])
+                + (self.forces.names if self.forces is not None else []))
 
     def coefficients(self, x: torch.Tensor) -> torch.Tensor:
         """Physical coefficients ``(m,)`` of all terms from a scaled free solution ``x``."""
@@ -353,7 +383,10 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
     ``support_threshold`` · max(RMS(y), largest contribution) and refit, until the support
     is stable; then, if
     ``t_min`` is set, drop the least significant term while its |t| < t_min."""
-    support = support & problem.excited
+    # Unpenalised terms (a learned input gain, an effect the diagnosis added) are kept:
+    # they are in the model by decision, not by selection.
+    keep = (problem.weights == 0) & problem.excited
+    support = (support & problem.excited) | keep
     x = torch.zeros_like(problem.b)
     threshold = None
     for _ in range(config.max_refit_passes):
@@ -363,7 +396,7 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
             # known input, y = τ can be much smaller than the terms that balance each other.
             big = float(x.abs().max()) if x.numel() else 0.0
             threshold = config.support_threshold * max(problem.rms_y, big)
-        new_support = (x.abs() > threshold) & support
+        new_support = ((x.abs() > threshold) & support) | keep
         if bool((new_support == support).all()):
             break
         support = new_support
@@ -372,8 +405,10 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
             x = _refit(problem.G, problem.b, support, config.refit_ridge)
             idx = torch.nonzero(support).flatten()
             t = _t_statistics(problem, x, idx).abs()
+            t = torch.where(keep[idx], torch.full_like(t, math.inf), t)
             j = int(torch.argmin(t))
-            if float(t[j]) >= config.t_min or problem.sigma(x) <= problem.exact_rms:
+            if (float(t[j]) >= config.t_min or not math.isfinite(float(t[j]))
+                    or problem.sigma(x) <= problem.exact_rms):
                 break
             support[idx[j]] = False
         x = _refit(problem.G, problem.b, support, config.refit_ridge)
@@ -411,38 +446,63 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
     return best[1], best[2], seen
 
 
-def build_problem(data: Trajectories, lagrangian: Library, rayleigh: Library | None,
-                  known: Mapping[str, float], config: FitConfig,
-                  unpenalized: tuple[str, ...] = (), timings: dict | None = None) -> ScaledProblem:
+def normal_equations(segments: list[Trajectories], lagrangian: Library,
+                     rayleigh: Library | None, forces: ForceLibrary | None,
+                     config: FitConfig):
+    """ΘᵀΘ, Θᵀτ, τᵀτ over every segment, in the configured form (weak or strong)."""
+    dtype = getattr(torch, config.dtype)
+    device = torch.device(config.device)
+    total = None
+    for data in segments:
+        if config.formulation == "weak":
+            form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+            ne = accumulate_weak_normal_equations(lagrangian, rayleigh, data, form, dtype,
+                                                  device, forces=forces)
+        else:
+            as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+            extra = None
+            if forces is not None and len(forces):
+                u = as_t(data.flat_inputs()) if data.u is not None else None
+                t = as_t(data.flat("t"))
+                q, qd = as_t(data.flat("q")), as_t(data.flat("qd"))
+                extra = lambda sl: forces.columns(q[sl], qd[sl], None if u is None else u[sl],
+                                                  t[sl])
+            ne = accumulate_normal_equations(
+                lagrangian, rayleigh, as_t(data.flat("q")), as_t(data.flat("qd")),
+                as_t(data.flat("qdd")), as_t(data.flat("tau")) if data.tau is not None else None,
+                chunk_size=config.chunk_size, forces=extra)
+        total = ne if total is None else total.merge(ne)
+    return total
+
+
+def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
+                  rayleigh: Library | None, known: Mapping[str, float], config: FitConfig,
+                  unpenalized: tuple[str, ...] = (), timings: dict | None = None,
+                  forces: ForceLibrary | None = None) -> ScaledProblem:
     """Stages validate → build Θ (as normal equations) → move known terms right → scale."""
     timings = {} if timings is None else timings
     dtype = getattr(torch, config.dtype)
     device = torch.device(config.device)
+    segments = _segments(data)
+    forces = forces if forces is not None and len(forces) else None
     p = len(lagrangian)
     h = len(rayleigh) if rayleigh is not None else 0
-    m = p + h
+    m = p + h + (len(forces) if forces is not None else 0)
     weak = config.formulation == "weak"
-    _validate(data, m, weak)
-    if data.tau is None and not known:
+    _validate(segments, m, weak, forces)
+    if all(d.tau is None for d in segments) and not known:
         raise ValueError("passive data fix L only up to a scale: anchor it with a known term "
-                         "(known={'theta_dot**2': 0.5}, say) or give a known input tau")
-    known_idx = resolve_known_terms(known, lagrangian, rayleigh)
+                         "(known={'theta_dot**2': 0.5}, say), a known input tau, or the gain "
+                         "of a measured input (known={'u @ x': 1.0})")
+    known_idx = resolve_known_terms(known, lagrangian, rayleigh, forces)
     free = torch.tensor([k not in known_idx for k in range(m)], device=device)
-    unpen = resolve_known_terms({n: 0.0 for n in unpenalized}, lagrangian, rayleigh)
+    unpen = resolve_known_terms({n: 0.0 for n in unpenalized}, lagrangian, rayleigh, forces)
 
     t0 = time.perf_counter()
-    if weak:
-        form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
-        ne = accumulate_weak_normal_equations(lagrangian, rayleigh, data, form, dtype, device)
-        if ne.n_rows < m:
-            raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
-                             f"(windows × coordinates) for {m} terms; shorten weak_window")
-    else:
-        as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
-        ne = accumulate_normal_equations(
-            lagrangian, rayleigh, as_t(data.flat("q")), as_t(data.flat("qd")),
-            as_t(data.flat("qdd")), as_t(data.flat("tau")) if data.tau is not None else None,
-            chunk_size=config.chunk_size)
+    ne = normal_equations(segments, lagrangian, rayleigh, forces, config)
+    if weak and ne.n_rows < m:
+        raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
+                         f"(windows × coordinates) for {m} terms; shorten weak_window")
     timings["theta"] = time.perf_counter() - t0
 
     R = ne.n_rows
@@ -468,22 +528,27 @@ def build_problem(data: Trajectories, lagrangian: Library, rayleigh: Library | N
     weights = torch.where(excited, weights, torch.ones_like(weights))
 
     L = lipschitz_constant(Gs)
-    names = lagrangian.names + (rayleigh.names if rayleigh is not None else [])
+    names = (lagrangian.names + (rayleigh.names if rayleigh is not None else [])
+             + (forces.names if forces is not None else []))
     cond = _condition_check(Gs, [names[k] for k in free_idx], config.condition_limit)
     return ScaledProblem(Gs, bs, float(yy_free), weights, excited, L, R, rms_y, scale,
-                         free_idx, c_known, G_all, b_all, float(yy), lagrangian, rayleigh, cond)
+                         free_idx, c_known, G_all, b_all, float(yy), lagrangian, rayleigh, cond,
+                         forces)
 
 
-def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None,
-        known: Mapping[str, float] | None = None, config: FitConfig | None = None,
-        unpenalized: tuple[str, ...] = (), callback: Callable | None = None) -> FitResult:
+def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
+        rayleigh: Library | None = None, known: Mapping[str, float] | None = None,
+        config: FitConfig | None = None, unpenalized: tuple[str, ...] = (),
+        callback: Callable | None = None, forces: ForceLibrary | None = None) -> FitResult:
     """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
 
     Args:
-        data: trajectories with ``qd`` (and ``qdd`` for the strong form); ``tau`` (known
-            generalised forces) makes
-            the problem active (Eq. 14), otherwise it is passive (Eq. 13) and ``known`` must
-            anchor the scale.
+        data: trajectories with ``qd`` (and ``qdd`` for the strong form), or a list of them
+            (measured segments of different lengths); ``tau`` (known generalised forces)
+            makes the problem active (Eq. 14), otherwise it is passive (Eq. 13) and
+            ``known`` must anchor the scale (a known force gain does too).
+        forces: optional generalised-force candidates (inputs with unknown gain, effects
+            that are neither in L nor in D), learned as the model's ``F``.
         lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is off).
         known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
             the passive anchor, or any partial prior knowledge.
@@ -505,7 +570,8 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
                                                      n_states=config.hygiene_states,
                                                      seed=config.seed)
     timings["library"] = time.perf_counter() - t0
-    problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings)
+    problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings,
+                            forces)
     t0 = time.perf_counter()
     history: list[dict] = []
     x, chosen, candidates = _select(problem, _phase1(problem, config, callback, history), config,
@@ -518,12 +584,21 @@ def fit(data: Trajectories, lagrangian: Library, rayleigh: Library | None = None
 
     coef = problem.coefficients(x)
     p = len(problem.lagrangian)
+    h = len(problem.rayleigh) if problem.rayleigh is not None else 0
     model = LagrangianModel(problem.lagrangian, problem.rayleigh, coef[:p].cpu(),
-                            coef[p:].cpu(), dtype=coef.dtype)
+                            coef[p:p + h].cpu(), dtype=coef.dtype, forces=problem.forces,
+                            F=coef[p + h:].cpu() if problem.forces is not None else None)
     names = problem.names
+    std: dict[str, float] = {}
+    if config.bootstrap:
+        t0 = time.perf_counter()
+        from .rows import coefficient_std  # rows imports weak_form/euler_lagrange only
+        std = coefficient_std(_segments(data), model, known, config, config.bootstrap,
+                              config.seed)
+        timings["uncertainty"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     return FitResult(model=model, hygiene=report, known=known, lam=lam, sigma_hat=sigma,
                      residual_rms=problem.residual_rms(coef), phase1=info,
                      support=[names[k] for k in range(len(names)) if coef[k] != 0],
                      timings=timings, history=history, candidates=candidates,
-                     condition=problem.condition)
+                     condition=problem.condition, coefficient_std=std)

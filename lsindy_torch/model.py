@@ -1,8 +1,11 @@
 """The learned model: L = Σ c_k φ_k, D = Σ e_j ψ_j, and the forward dynamics they imply.
 
-Forward dynamics (EL form d/dt ∂L/∂q̇ − ∂L/∂q + ∂D/∂q̇ = τ)::
+Forward dynamics (EL form d/dt ∂L/∂q̇ − ∂L/∂q + ∂D/∂q̇ = τ + Q_F)::
 
-    q̈ = M(q, q̇)⁻¹ (τ + ∂L/∂q − N(q, q̇) q̇ − ∂D/∂q̇),   M = ∂²L/∂q̇²,  N = ∂²L/∂q̇∂q
+    q̈ = M(q, q̇)⁻¹ (τ + Q_F + ∂L/∂q − N(q, q̇) q̇ − ∂D/∂q̇),   M = ∂²L/∂q̇²,  N = ∂²L/∂q̇∂q
+
+with Q_F = Σ_j F_j f_j(q, q̇, u, t) the learned generalised forces of an optional
+:class:`~lsindy_torch.library.forces.ForceLibrary` (inputs with unknown gains, added effects).
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ from torch import nn
 from torch.func import grad, jvp
 
 from .library.base import Library, sympy_to_torch
+from .library.forces import TIME, ForceLibrary
 from .symbols import coordinate_symbols, to_latex
 
 __all__ = ["LagrangianModel", "SingularMassMatrixError", "CompiledDynamics"]
@@ -33,25 +37,35 @@ def _round_expr(expr: sp.Expr, digits: int | None) -> sp.Expr:
 
 
 class LagrangianModel(nn.Module):
-    """Coefficients ``C`` ``(p,)`` and ``E`` ``(h,)`` as ``nn.Parameter``s over two libraries.
+    """Coefficients ``C`` ``(p,)``, ``E`` ``(h,)`` and ``F`` ``(k,)`` as ``nn.Parameter``s
+    over a Lagrangian, a Rayleigh and an (optional) generalised-force library.
 
-    ``forward(q, qd, tau=None) -> qdd`` with ``q, qd, tau: (N, n)``.
+    ``forward(q, qd, tau=None, check=True, u=None, t=None) -> qdd`` with ``q, qd, tau:
+    (N, n)``, ``u`` ``(N, n_u)`` the input signals and ``t`` ``(N,)`` or a scalar (only
+    needed when force terms use them).
     """
 
     def __init__(self, lagrangian: Library, rayleigh: Library | None = None,
                  C: torch.Tensor | Sequence[float] | None = None,
-                 E: torch.Tensor | Sequence[float] | None = None, dtype=torch.float64):
+                 E: torch.Tensor | Sequence[float] | None = None, dtype=torch.float64,
+                 forces: ForceLibrary | None = None,
+                 F: torch.Tensor | Sequence[float] | None = None):
         super().__init__()
         self.lagrangian_library = lagrangian
         self.rayleigh_library = rayleigh
+        self.force_library = forces if forces is not None and len(forces) else None
         h = len(rayleigh) if rayleigh is not None else 0
-        C = torch.zeros(len(lagrangian), dtype=dtype) if C is None else torch.as_tensor(C, dtype=dtype)
-        E = torch.zeros(h, dtype=dtype) if E is None else torch.as_tensor(E, dtype=dtype)
-        if C.shape != (len(lagrangian),) or E.shape != (h,):
-            raise ValueError(f"LagrangianModel: C has shape {tuple(C.shape)} and E "
-                             f"{tuple(E.shape)}, libraries have {len(lagrangian)} and {h} terms")
+        k = len(self.force_library) if self.force_library is not None else 0
+        as_t = lambda v, size: (torch.zeros(size, dtype=dtype) if v is None
+                                else torch.as_tensor(v, dtype=dtype))
+        C, E, F = as_t(C, len(lagrangian)), as_t(E, h), as_t(F, k)
+        if C.shape != (len(lagrangian),) or E.shape != (h,) or F.shape != (k,):
+            raise ValueError(f"LagrangianModel: C, E, F have shapes {tuple(C.shape)}, "
+                             f"{tuple(E.shape)}, {tuple(F.shape)}; libraries have "
+                             f"{len(lagrangian)}, {h} and {k} terms")
         self.C = nn.Parameter(C.clone())
         self.E = nn.Parameter(E.clone())
+        self.F = nn.Parameter(F.clone())
 
     # ---- names and symbolic views -------------------------------------------------------
     @property
@@ -73,6 +87,21 @@ class LagrangianModel(nn.Module):
     def dissipation_terms(self, tol: float = 0.0) -> dict[str, float]:
         return {n: float(c) for n, c in zip(self.dissipation_names, self.E.detach()) if abs(c) > tol}
 
+    @property
+    def force_names(self) -> list[str]:
+        return self.force_library.names if self.force_library is not None else []
+
+    def force_terms(self, tol: float = 0.0) -> dict[str, float]:
+        """{``"<expr> @ <coordinate>"``: coefficient} of the nonzero force terms."""
+        return {n: float(c) for n, c in zip(self.force_names, self.F.detach()) if abs(c) > tol}
+
+    def force_exprs(self, digits: int | None = 4) -> list[sp.Expr]:
+        """The learned generalised force Q_F on each coordinate, as sympy."""
+        if self.force_library is None:
+            return [sp.Integer(0)] * len(self.coordinates)
+        return [_round_expr(e, digits) for e in
+                self.force_library.expressions_per_coordinate(self.F.detach().tolist())]
+
     def lagrangian_expr(self, digits: int | None = 4) -> sp.Expr:
         """Learned L as a sympy expression, coefficients rounded to ``digits`` significant."""
         return _round_expr(sp.Add(*[sp.Float(float(c)) * e for c, e in zip(
@@ -85,8 +114,11 @@ class LagrangianModel(nn.Module):
             self.E.detach(), self.rayleigh_library.exprs) if c != 0]), digits)
 
     def latex(self, digits: int = 4) -> dict[str, str]:
-        return {"lagrangian": to_latex(self.lagrangian_expr(digits), self.coordinates),
-                "dissipation": to_latex(self.dissipation_expr(digits), self.coordinates)}
+        out = {"lagrangian": to_latex(self.lagrangian_expr(digits), self.coordinates),
+               "dissipation": to_latex(self.dissipation_expr(digits), self.coordinates)}
+        if self.force_library is not None:
+            out["forces"] = [to_latex(e, self.coordinates) for e in self.force_exprs(digits)]
+        return out
 
     # ---- dynamics -----------------------------------------------------------------------
     def lagrangian(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
@@ -141,37 +173,56 @@ class LagrangianModel(nn.Module):
         force are derived once with sympy from the (sparse) learned L and D. For rollouts,
         where the model is evaluated thousands of times on small batches; it does not follow
         later changes of C and E."""
+        inputs = self.force_library.inputs if self.force_library is not None else ()
         return CompiledDynamics(self.lagrangian_expr(None), self.dissipation_expr(None),
-                                self.coordinates)
+                                self.coordinates, self.force_exprs(None), inputs)
+
+    def applied_force(self, q: torch.Tensor, qd: torch.Tensor, u: torch.Tensor | None = None,
+                      t: torch.Tensor | None = None) -> torch.Tensor | None:
+        """Q_F ``(N, n)`` of the force library, or None without one."""
+        if self.force_library is None:
+            return None
+        t = None if t is None else torch.as_tensor(t, dtype=q.dtype, device=q.device)
+        return self.force_library.generalised_force(self.F, q, qd, u, t)
 
     def forward(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor | None = None,
-                check: bool = True) -> torch.Tensor:
+                check: bool = True, u: torch.Tensor | None = None,
+                t: torch.Tensor | None = None) -> torch.Tensor:
         M, force = self._parts(q, qd)
         if tau is not None:
             force = force + tau
+        applied = self.applied_force(q, qd, u, t)
+        if applied is not None:
+            force = force + applied
         if check:
             self._check(M.detach(), q)
         return torch.linalg.solve(M, force.unsqueeze(-1)).squeeze(-1)
 
 
 class CompiledDynamics:
-    """q̈ = M⁻¹(τ + ∂L/∂q − N q̇ − ∂D/∂q̇) from sympy L and D, compiled to torch once.
+    """q̈ = M⁻¹(τ + Q_F + ∂L/∂q − N q̇ − ∂D/∂q̇) from sympy L, D and Q_F, compiled once.
 
-    Same call as :meth:`LagrangianModel.forward`: ``(q, qd, tau=None, check=True) -> qdd``,
-    all ``(N, n)``; ``mass_matrix(q, qd) -> (N, n, n)``.
+    Same call as :meth:`LagrangianModel.forward`: ``(q, qd, tau=None, check=True, u=None,
+    t=None) -> qdd``, all ``(N, n)``; ``mass_matrix(q, qd) -> (N, n, n)``. ``applied`` is
+    the per-coordinate generalised force Q_F in the coordinate, input and time symbols.
     """
 
-    def __init__(self, lagrangian: sp.Expr, dissipation: sp.Expr, coordinates):
+    def __init__(self, lagrangian: sp.Expr, dissipation: sp.Expr, coordinates,
+                 applied: Sequence[sp.Expr] | None = None, inputs: Sequence[str] = ()):
         self.coordinates = tuple(coordinates)
         q, qd = coordinate_symbols(self.coordinates)
         n = len(q)
         M = [sp.diff(lagrangian, qd[i], qd[j]) for i in range(n) for j in range(n)]
+        applied = list(applied) if applied is not None else [sp.Integer(0)] * n
         force = [sp.diff(lagrangian, q[i])
                  - sum(sp.diff(lagrangian, qd[i], q[j]) * qd[j] for j in range(n))
-                 - sp.diff(dissipation, qd[i]) for i in range(n)]
+                 - sp.diff(dissipation, qd[i]) + applied[i] for i in range(n)]
         self.n = n
+        self.inputs = tuple(inputs)
+        extra = (*(sp.Symbol(name, real=True) for name in self.inputs), TIME)
+        self.uses_inputs = any(sp.sympify(e).free_symbols & set(extra[:-1]) for e in applied)
         self._M = sympy_to_torch(M, self.coordinates)
-        self._force = sympy_to_torch(force, self.coordinates)
+        self._force = sympy_to_torch(force, self.coordinates, extra=extra)
 
     def mass_matrix(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         return self._M(q, qd).reshape(*q.shape[:-1], self.n, self.n)
@@ -180,9 +231,18 @@ class CompiledDynamics:
         LagrangianModel._check(self.mass_matrix(q, qd), q, rtol)
 
     def __call__(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor | None = None,
-                 check: bool = True) -> torch.Tensor:
+                 check: bool = True, u: torch.Tensor | None = None,
+                 t: torch.Tensor | None = None) -> torch.Tensor:
         M = self.mass_matrix(q, qd)
-        force = self._force(q, qd)
+        batch = q.shape[:-1]
+        if u is None and self.uses_inputs:
+            raise ValueError(f"the learned forces use inputs {list(self.inputs)}: give u")
+        u_cols = ([] if not self.inputs else
+                  (torch.zeros(*batch, len(self.inputs), dtype=q.dtype) if u is None
+                   else torch.as_tensor(u, dtype=q.dtype).expand(*batch, len(self.inputs))
+                   ).unbind(-1))
+        t_col = torch.as_tensor(0.0 if t is None else t, dtype=q.dtype).expand(batch)
+        force = self._force(q, qd, *u_cols, t_col)
         if tau is not None:
             force = force + tau
         if check:

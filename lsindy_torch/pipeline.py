@@ -31,6 +31,7 @@ import torch
 
 from . import __version__
 from .checkpoint import atomic_write_bytes, save_checkpoint
+from .config_checks import check_config
 from .data import Trajectories
 from .differentiation import DIFFERENTIATORS, estimate_derivatives
 from .fit import FitConfig, FitResult, fit
@@ -40,6 +41,7 @@ from .library.hygiene import clean_library
 from .metrics import (TruthInLibrary, coefficient_accuracy, coefficient_errors,
                       express_in_library, support_metrics)
 from .noise import add_noise
+from .provenance import provenance
 from .simulate import simulate
 from .systems import MechanicalSystem, make_system
 
@@ -93,6 +95,7 @@ class RunResult:
             out["truth_in_library_residual"] = self.truth.relative_residual
         out.update(self.metrics())
         out.update({
+            "coefficient_std": self.fit.coefficient_std,
             "residual_rms": self.fit.residual_rms,
             "condition_number": self.fit.condition,
             "lambda": self.fit.lam,
@@ -109,6 +112,8 @@ class RunResult:
             "versions": {"lsindy_torch": __version__, "torch": torch.__version__,
                          "numpy": np.__version__, "sympy": sp.__version__,
                          "python": platform.python_version()},
+            "provenance": provenance(),
+            "config": self.config,
         })
         return out
 
@@ -177,6 +182,7 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     ``callback(phase, info)`` is passed to :func:`~lsindy_torch.fit.fit` for monitoring
     (a :class:`~lsindy_torch.tensorboard_logger.TensorBoardLogger`, say).
     """
+    check_config(cfg)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     seeds = _seeds(int(cfg.get("seed", 0)))
@@ -240,10 +246,14 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
                      known=known, timings=timings)
 
 
-def _fmt(terms: Mapping[str, float]) -> str:
+def _fmt(terms: Mapping[str, float], std: Mapping[str, float] | None = None) -> str:
+    """``c*term + ...``; with ``std``, each learned coefficient as ``(c ± s)``."""
     if not terms:
         return "0"
-    return " + ".join(f"{v:.4g}*{k}" for k, v in terms.items()).replace("+ -", "- ")
+    std = std or {}
+    one = lambda k, v: (f"({v:.4g} ± {std[k]:.2g})*{k}" if k in std and np.isfinite(std[k])
+                        else f"{v:.4g}*{k}")
+    return " + ".join(one(k, v) for k, v in terms.items()).replace("+ -", "- ")
 
 
 def format_comparison(run: RunResult) -> str:
@@ -259,10 +269,11 @@ def format_comparison(run: RunResult) -> str:
         lines.append(f"library: {h.size_before['lagrangian']} + {h.size_before['rayleigh']} "
                      f"candidates, {h.size_after['lagrangian']} + {h.size_after['rayleigh']} "
                      f"after hygiene ({len(h.removed)} removed)")
-    lines.append(f"learned L = {_fmt(m.lagrangian_terms())}")
+    std = run.fit.coefficient_std
+    lines.append(f"learned L = {_fmt(m.lagrangian_terms(), std)}")
     if run.truth is not None:
         lines.append(f"true    L = {_fmt(run.truth.lagrangian)}")
-    lines.append(f"learned D = {_fmt(m.dissipation_terms())}")
+    lines.append(f"learned D = {_fmt(m.dissipation_terms(), std)}")
     if run.truth is not None:
         lines.append(f"true    D = {_fmt(run.truth.dissipation)}")
         met = run.metrics()

@@ -2,7 +2,10 @@
 
 State ``z = (q, q̇)`` ``(B, 2n)``, batched over ``B`` initial conditions in one ``odeint``::
 
-    ż = f(t, z) = (q̇, q̈),   q̈ = model(q, q̇, τ(t)) = M⁻¹(τ + ∂L/∂q − N q̇ − ∂D/∂q̇)
+    ż = f(t, z) = (q̇, q̈),   q̈ = model(q, q̇, τ(t), u(t), t) = M⁻¹(τ + Q_F + ∂L/∂q − N q̇ − ∂D/∂q̇)
+
+(Q_F: the model's learned generalised forces, functions of the state, the measured input
+signals u(t) and t.)
 
 (the mass-matrix solve is the model's batched ``torch.linalg.solve`` over all ``B``).
 
@@ -32,7 +35,7 @@ from typing import Callable
 import torch
 from torchdiffeq import odeint
 
-from .model import LagrangianModel, SingularMassMatrixError
+from .model import CompiledDynamics, LagrangianModel, SingularMassMatrixError
 
 __all__ = ["rollout", "RolloutResult", "ADAPTIVE_METHODS", "FIXED_METHODS"]
 
@@ -91,11 +94,15 @@ class _Dynamics:
     (torchdiffeq calls it before every attempted step, adaptive and fixed-grid alike)."""
 
     def __init__(self, model: LagrangianModel, n: int, tau, max_state: float,
-                 max_steps: int | None, deadline: float | None, replay: list | None = None) -> None:
+                 max_steps: int | None, deadline: float | None, replay: list | None = None,
+                 u=None) -> None:
         # The compiled dynamics (a few torch ops from the sympy model) are what the solver
         # calls thousands of times; the autograd path costs ~10 ms per call on CPU.
         self.model = model.compile() if hasattr(model, "compile") else model
-        self.n, self.tau = n, tau
+        self.n, self.tau, self.u = n, tau, u
+        # Only the package's models take u and t (learned forces may depend on them); a
+        # plain callable passed as a model gets (q, qd, tau) as before.
+        self.timed = isinstance(self.model, (CompiledDynamics, LagrangianModel))
         self.max_state, self.max_steps, self.deadline = max_state, max_steps, deadline
         self.n_steps = 0
         self.t_step: float | None = None
@@ -168,8 +175,13 @@ class _Dynamics:
         self._guard_state(t, z)  # before the model: eigvalsh of a non-finite M would raise
         q, qd = z[:, : self.n], z[:, self.n:]
         tau = None if self.tau is None else torch.as_tensor(self.tau(t), dtype=z.dtype)
+        kw = {}
+        if self.timed:
+            kw["t"] = t
+            if self.u is not None:
+                kw["u"] = torch.as_tensor(self.u(t), dtype=z.dtype)
         try:
-            qdd = self.model(q, qd, tau, check=True)
+            qdd = self.model(q, qd, tau, check=True, **kw)
         except (SingularMassMatrixError, torch.linalg.LinAlgError):
             raise self._mass_matrix_stop(t, q, qd) from None
         finite = torch.isfinite(qdd).all(dim=-1)
@@ -193,12 +205,14 @@ def _batch_norm(x: torch.Tensor) -> torch.Tensor:
 
 
 def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,
-            method: str = "dopri5", rtol: float = 1e-8, atol: float = 1e-10,
+            u: Callable | None = None, method: str = "dopri5", rtol: float = 1e-8, atol: float = 1e-10,
             max_state: float = 1e6, max_steps: int = 100_000,
             max_seconds: float | None = None, options: dict | None = None) -> RolloutResult:
     """Integrate ``model`` from ``q0, qd0`` ``(B, n)`` (or ``(n,)``) over increasing ``t`` ``(S,)``.
 
-    ``tau``: None or a callable ``τ(t)`` (``t`` a 0-d tensor) -> ``(B, n)``. ``method``, ``rtol``,
+    ``tau``: None or a callable ``τ(t)`` (``t`` a 0-d tensor) -> ``(B, n)``; ``u``: None or a
+    callable ``u(t)`` -> ``(B, n_u)`` (or ``(n_u,)``), the input signals that the model's
+    learned forces read (an actuator command, say). ``method``, ``rtol``,
     ``atol``: torchdiffeq's; ``options`` passes further solver options (e.g. ``step_size``
     for a fixed-grid method). The rollout stops early (status not ``"ok"``) when a state
     reaches ``|z| >= max_state`` or turns non-finite (``"blow_up"``), the learned mass matrix
@@ -226,7 +240,7 @@ def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,
     opts = dict(options or {})
     if adaptive:
         opts.setdefault("norm", _batch_norm)
-    setup = dict(model=model, n=n, tau=tau, max_state=float(max_state), method=method,
+    setup = dict(model=model, n=n, tau=tau, u=u, max_state=float(max_state), method=method,
                  rtol=rtol, atol=atol, z_ref=z0)
     deadline = None if max_seconds is None else time.monotonic() + float(max_seconds)
     with torch.no_grad():
@@ -266,10 +280,10 @@ def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,
                          message=message, t_reached=t_reached, n_steps=n_steps)
 
 
-def _solve(z0, grid, opts, max_steps, deadline, replay, *, model, n, tau, max_state, method,
+def _solve(z0, grid, opts, max_steps, deadline, replay, *, model, n, tau, u, max_state, method,
            rtol, atol, z_ref):
     """One ``odeint`` over ``grid``: ``(Z (S, B, 2n) or None, _Stop or None, dynamics)``."""
-    f = _Dynamics(model, n, tau, max_state, max_steps, deadline, replay)
+    f = _Dynamics(model, n, tau, max_state, max_steps, deadline, replay, u)
     try:
         return odeint(f, z0, grid, rtol=rtol, atol=atol, method=method, options=opts), None, f
     except _Stop as stop:

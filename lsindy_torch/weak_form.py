@@ -6,10 +6,12 @@ ends of a time window and integrate by parts (the boundary term drops)::
     ∫ ψ_m (d/dt ∂L/∂q̇_i − ∂L/∂q_i + ∂D/∂q̇_i − τ_i) dt
         = −∫ ψ_m' ∂L/∂q̇_i dt − ∫ ψ_m ∂L/∂q_i dt + ∫ ψ_m ∂D/∂q̇_i dt − ∫ ψ_m τ_i dt = 0
 
-so one weak row (window m, coordinate i) has, for Lagrangian term k and Rayleigh term j::
+so one weak row (window m, coordinate i) has, for Lagrangian term k, Rayleigh term j and
+generalised-force term l (a force f_l on coordinate c_l, see
+:class:`~lsindy_torch.library.forces.ForceLibrary`)::
 
     Θ_k = −∫ ψ_m' ∂φ_k/∂q̇_i dt − ∫ ψ_m ∂φ_k/∂q_i dt,     Θ_j = ∫ ψ_m ∂ψ_j/∂q̇_i dt,
-    y   =  ∫ ψ_m τ_i dt
+    Θ_l = −[i = c_l] ∫ ψ_m f_l dt,                          y   =  ∫ ψ_m τ_i dt
 
 It needs q and q̇ only, and the integrals average the measurement noise. The test functions
 are ψ(s) = (1 − s²)^p on s = (t − c)/h ∈ [−1, 1] (half-width h, centre c), windows of
@@ -75,11 +77,13 @@ def window_weights(t: np.ndarray, form: WeakForm) -> tuple[np.ndarray, np.ndarra
 
 
 def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: torch.Tensor,
-              qd: torch.Tensor, tau: torch.Tensor | None, form: WeakForm
+              qd: torch.Tensor, tau: torch.Tensor | None, form: WeakForm,
+              forces=None, u: torch.Tensor | None = None
               ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Weak rows of one trajectory: Θ ``(M·n, p + h)`` and y ``(M·n,)``.
+    """Weak rows of one trajectory: Θ ``(M·n, p + h + k)`` and y ``(M·n,)``.
 
-    ``t`` ``(S,)``, ``q``, ``qd``, ``tau`` ``(S, n)``.
+    ``t`` ``(S,)``, ``q``, ``qd``, ``tau`` ``(S, n)``; ``forces`` a ForceLibrary (k terms)
+    reading the input signals ``u`` ``(S, n_u)``.
     """
     V, dV = (torch.as_tensor(a, dtype=q.dtype, device=q.device)
              for a in window_weights(t, form))
@@ -90,6 +94,9 @@ def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: t
     if rayleigh is not None and len(rayleigh):
         dpsi = unit_jvps(lambda v: rayleigh(q, v), qd)
         blocks.append(torch.einsum("ms,isp->mip", V, dpsi))
+    if forces is not None and len(forces):
+        cols = forces.columns(q, qd, u, torch.as_tensor(t, dtype=q.dtype, device=q.device))
+        blocks.append(torch.einsum("ms,sik->mik", V, cols))
     theta = torch.cat(blocks, dim=-1)  # (M, n, m)
     y = V @ tau if tau is not None else torch.zeros(theta.shape[:2], dtype=q.dtype,
                                                      device=q.device)
@@ -98,8 +105,9 @@ def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: t
 
 def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | None, data,
                                      form: WeakForm, dtype=torch.float64,
-                                     device="cpu") -> NormalEquations:
-    """ΘᵀΘ, Θᵀy, yᵀy of the weak rows of every trajectory of ``data`` (q and q̇ needed).
+                                     device="cpu", forces=None) -> NormalEquations:
+    """ΘᵀΘ, Θᵀy, yᵀy of the weak rows of every trajectory of ``data`` (q and q̇ needed),
+    with the columns of an optional ForceLibrary ``forces`` last.
 
     When all trajectories share one relative time grid (simulated data), the library
     derivatives are taken for all samples at once and one set of test functions serves every
@@ -120,6 +128,10 @@ def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | No
         if rayleigh is not None and len(rayleigh):
             dpsi = unit_jvps(lambda v: rayleigh(q, v), qd).reshape(n, T, S, -1)
             blocks.append(torch.einsum("ms,itsp->tmip", V, dpsi))
+        if forces is not None and len(forces):
+            u = as_t(data.flat_inputs()) if data.u is not None else None
+            cols = forces.columns(q, qd, u, as_t(data.flat("t"))).reshape(T, S, n, -1)
+            blocks.append(torch.einsum("ms,tsik->tmik", V, cols))
         theta = torch.cat(blocks, dim=-1).reshape(-1, sum(b.shape[-1] for b in blocks))
         if data.tau is not None:
             y = torch.einsum("ms,tsi->tmi", V, as_t(data.tau)).reshape(-1)
@@ -131,8 +143,9 @@ def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | No
     ne = None
     for k in range(data.n_trajectories):
         tau = as_t(data.tau[k]) if data.tau is not None else None
+        u = as_t(data.u[k]) if data.u is not None else None
         theta, y = weak_rows(lagrangian, rayleigh, data.t[k], as_t(data.q[k]), as_t(data.qd[k]),
-                             tau, form)
+                             tau, form, forces, u)
         if ne is None:
             ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
         ne.add(theta, y)

@@ -162,7 +162,7 @@ def test_accumulate_normal_equations_matches_full(chunk_size, states):
     theta = regression_matrix(lag, ray, q, qd, qdd, [forces(q, qd, qdd)]).reshape(N * 2, -1)
     y = tau.reshape(-1)
     ne = accumulate_normal_equations(lag, ray, q, qd, qdd, tau, chunk_size=chunk_size,
-                                     forces=forces)
+                                     forces=lambda sl: forces(q[sl], qd[sl], qdd[sl]))
     scale = float((theta.T @ theta).abs().max())
     torch.testing.assert_close(ne.gram, theta.T @ theta, rtol=1e-10, atol=1e-10 * scale)
     torch.testing.assert_close(ne.rhs, theta.T @ y, rtol=1e-10, atol=1e-10 * scale)

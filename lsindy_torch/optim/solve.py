@@ -115,6 +115,11 @@ def minimize(
         return finish(0, False,
                       f"non-finite objective or parameters at the initial point (F={F})", [])
     history = [F]
+    # The best iterate so far: a run that diverges (a step far beyond 1/L) does not turn
+    # non-finite for a hundred iterations or so, and its last finite iterate is garbage.
+    best_F = F
+    with torch.no_grad():
+        best = [x.clone() for x in good]
     # torch's step wrapper (profiler record + hook dispatch) costs about a quarter of a
     # small problem's iteration; skip it unless someone registered a step hook.
     step = optimizer.step if _has_step_hooks(optimizer) else optimizer.iterate
@@ -149,6 +154,18 @@ def minimize(
                               f"non-finite objective or parameters at iteration {k} (F={F_new}); "
                               f"parameters of iteration {k - 1} restored", history)
             history.append(F_new)
+            if F_new > best_F + _DIVERGENCE * (abs(best_F) + abs(history[0]) + 1e-300):
+                for p, x in zip(params, best):
+                    p.copy_(x)
+                optimizer.reset()
+                history.append(best_F)  # the objective of the parameters handed back
+                return finish(k, False, f"diverging: the objective grew from {best_F:.6g} to "
+                              f"{F_new:.6g} by iteration {k} (step size too large?); the best "
+                              f"iterate restored", history)
+            if F_new < best_F:
+                best_F = F_new
+                for x, p in zip(best, params):
+                    x.copy_(p)
             # ‖x_k‖ is needed only when dx exceeds the absolute threshold tol.
             small_step = dx <= tol or (tol > 0 and dx <= tol * _norm(good))
             for p, x in zip(params, good):
@@ -162,6 +179,9 @@ def minimize(
                 return finish(k, True, f"objective change below ftol at iteration {k}", history)
             F = F_new
         return finish(max_iter, False, f"max_iter={max_iter} reached without convergence", history)
+
+
+_DIVERGENCE = 1e4  # growth of F over its best value (relative) that counts as divergence
 
 
 def _norm(xs: List[Tensor]) -> float:

@@ -1,0 +1,47 @@
+# lsindy-diagnose: fit the declared model, screen the catalogue of missing effects against
+# the held-out residual, add the best significant one, refit; repeat until nothing is left.
+# Simulated:  lsindy-diagnose system=single_pendulum system.params.damping_kind=coulomb
+# Measured:   lsindy-diagnose data=multiarm_single anchor='{th1_dot**2: 0.0016654}'
+defaults:
+  - system: single_pendulum   # simulated data (ignored when data is measured)
+  - data: paper               # or a measured option: multiarm_single, cartpole_real, measured
+  - library: paper
+  - noise: gaussian
+  - derivative: savgol
+  - optimizer: apgd
+  - _self_
+
+seed: 0
+mode: passive
+anchor: auto   # auto: the true kinetic term (simulated) / the first input gain = 1 (measured)
+known: {}
+device: cpu
+dtype: float64
+# measured inputs acting on a coordinate: {column: {coordinate: <name>, gain: learn | value}}
+inputs: {}
+# the declared model: viscous damping only (the diagnosis looks for the rest)
+library:
+  rayleigh:
+    powers: [1]
+    rates: absolute
+data:
+  n_validation: 4   # simulated: extra trajectories held out for the screening and rollouts
+diagnose:
+  max_steps: 4
+  min_gain: 0.1       # an effect must explain this fraction of the held-out residual
+  effects: null       # null: the whole catalogue (see lsindy_torch.diagnosis.EFFECT_NAMES)
+  user_effects: []    # [{name, coordinate, kind: force|lagrangian|rayleigh, expr, dissipative}]
+  delays: [1, 2, 3]   # input delays tried, in samples
+  horizon: 2.0        # validation rollout horizon [s]
+  band: null          # rollout tolerance; null: 10 % of each coordinate's range
+  rollout_method: rk4
+  n_boot: 200
+  seed: 0
+  spectrum_peaks: true
+  residual_floor: 1.0e-3  # held-out residual RMS / model force RMS below which nothing is screened
+
+hydra:
+  run:
+    dir: outputs/diagnose/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

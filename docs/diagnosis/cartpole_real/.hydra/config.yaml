@@ -1,0 +1,105 @@
+system:
+  name: cart_pendulum
+  params:
+    M: 1.0
+    m: 0.5
+    l: 1.0
+    g: 9.81
+    damping:
+    - 0.5
+    - 0.5
+    damping_kind: viscous
+  initial_conditions: null
+  library:
+    poly_order: 2
+    trig_order: 2
+data:
+  kind: measured
+  path: ../shared/data/cartpole_real/cartpole_data_20260215_191024.csv
+  time: time
+  coordinates:
+  - cart_x
+  - angle
+  velocities: null
+  inputs:
+  - force
+  trajectory: null
+  angles:
+  - angle
+  offset:
+    angle: -3.141592653589793
+  scale:
+    cart_x: 1.0
+  names:
+  - x
+  - theta
+  windows:
+  - - 3.9
+    - 26.8
+  resample: auto
+  downsample: 1
+  split:
+    by: time
+    validation: 22.0
+  min_duration: 0.0
+  derivative_window: null
+  n_validation: 4
+library:
+  poly_order: null
+  trig_order: null
+  total_order: null
+  include_positions: true
+  include_constant: false
+  rayleigh:
+    powers:
+    - 1
+    rates: absolute
+noise:
+  sigma: 0.0
+  'on': q_qd
+derivative:
+  name: savgol
+  window: null
+  order: 3
+optimizer:
+  name: apgd
+  penalty: path
+  lam: null
+  path_length: 10
+  lambda_floor: 0.0001
+  support_threshold: 0.001
+  t_min: 10.0
+  formulation: weak
+  weak_window: 0.6
+  weak_stride: null
+  weak_power: 4
+  refit_ridge: 0.0
+  max_iter: 5000
+  tol: 1.0e-06
+  hygiene: true
+  condition_limit: 10000000000.0
+seed: 0
+mode: passive
+anchor: auto
+known: {}
+device: cpu
+dtype: float64
+inputs:
+  force:
+    coordinate: x
+    gain: learn
+diagnose:
+  max_steps: 4
+  min_gain: 0.1
+  effects: null
+  user_effects: []
+  delays:
+  - 1
+  - 2
+  - 3
+  horizon: 2.0
+  band: null
+  rollout_method: rk4
+  n_boot: 200
+  seed: 0
+  spectrum_peaks: true

@@ -1,0 +1,4 @@
+- data=cartpole_real
+- '+inputs.force={coordinate: x, gain: learn}'
+- system=cart_pendulum
+- diagnose.horizon=2.0

@@ -1,0 +1,98 @@
+system:
+  name: single_pendulum
+  params:
+    m: 1.0
+    l: 1.0
+    g: 9.81
+    damping: 0.18
+    damping_kind: viscous
+  initial_conditions: null
+  library:
+    poly_order: 2
+    trig_order: 2
+data:
+  kind: measured
+  path: ../shared/data/multiarm_pendulum/double_freeswing_concat.csv
+  time: t
+  coordinates:
+  - th1
+  - th2
+  velocities: null
+  inputs: []
+  trajectory: null
+  angles:
+  - th1
+  - th2
+  offset:
+    th1: -3.141592653589793
+    th2: -3.141592653589793
+  scale: {}
+  names:
+  - th1
+  - th2
+  windows: null
+  resample: null
+  downsample: 10
+  split:
+    by: time
+    validation: 69.342
+  min_duration: 0.0
+  derivative_window: null
+  n_validation: 4
+library:
+  poly_order: null
+  trig_order: null
+  total_order: null
+  include_positions: true
+  include_constant: false
+  rayleigh:
+    powers:
+    - 1
+    rates: absolute
+noise:
+  sigma: 0.0
+  'on': q_qd
+derivative:
+  name: savgol
+  window: null
+  order: 3
+optimizer:
+  name: apgd
+  penalty: path
+  lam: null
+  path_length: 10
+  lambda_floor: 0.0001
+  support_threshold: 0.001
+  t_min: 10.0
+  formulation: weak
+  weak_window: 0.6
+  weak_stride: null
+  weak_power: 4
+  refit_ridge: 0.0
+  max_iter: 5000
+  tol: 1.0e-06
+  hygiene: true
+  condition_limit: 10000000000.0
+seed: 0
+mode: passive
+anchor:
+  th2_dot**2: 0.0015726
+known: {}
+device: cpu
+dtype: float64
+inputs: {}
+diagnose:
+  max_steps: 4
+  min_gain: 0.1
+  effects: null
+  user_effects: []
+  delays:
+  - 1
+  - 2
+  - 3
+  horizon: 5.0
+  band: null
+  rollout_method: rk4
+  n_boot: 200
+  seed: 0
+  spectrum_peaks: true

@@ -1,0 +1,3 @@
+- data=multiarm_double
+- 'anchor={th2_dot**2: 0.0015726}'
+- diagnose.horizon=5.0

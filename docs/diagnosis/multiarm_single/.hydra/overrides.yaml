@@ -1,0 +1,3 @@
+- data=multiarm_single
+- 'anchor={th1_dot**2: 0.0016654}'
+- diagnose.horizon=10.0

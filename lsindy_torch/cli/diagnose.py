@@ -1,0 +1,40 @@
+"""``lsindy-diagnose``: fit the declared model, find what it misses, add it, report.
+
+    lsindy-diagnose system=single_pendulum system.params.damping_kind=coulomb noise.sigma=0.01
+    lsindy-diagnose data=multiarm_single anchor='{th1_dot**2: 0.0016654}'
+
+Writes ``diagnosis.json``, ``report.md`` (with its PNGs) and the final ``model.pt`` into
+the run directory (``outputs/diagnose/...``, or ``hydra.run.dir``).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from ..diagnosis.report import write_diagnosis
+from ..diagnosis.run import run_diagnosis
+
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+
+@hydra.main(config_path=CONF_DIR, config_name="diagnose", version_base=None)
+def main(cfg: DictConfig) -> None:
+    container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    run = run_diagnosis(container)
+    command = "lsindy-diagnose " + " ".join(HydraConfig.get().overrides.task)
+    paths = write_diagnosis(run, run_dir, command=command)
+    d = run.diagnosis
+    for k, s in enumerate(d.steps, 1):
+        print(f"step {k}: {s['effect']} on {s['coordinate']}: {s['coefficient']} "
+              f"(held-out gain {s['held_out_gain']:.3f})")
+    print(d.stopped_because)
+    print(f"wrote {paths['report']} and {paths['diagnosis']}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()

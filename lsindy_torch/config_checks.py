@@ -1,0 +1,373 @@
+"""Validation of a composed run config before anything (slow) runs.
+
+:func:`check_config` takes the plain mapping :func:`lsindy_torch.pipeline.identify` takes and
+raises :class:`ConfigError` (a ``ValueError``) whose message starts with the dotted name of
+the offending field, e.g. ``noise.sigma must be a finite number >= 0, got -0.1``. Where a
+stage of the engine already has a rule (the system registry, the library and differentiator
+constructors, :meth:`FitConfig.validate`, the optimizer registry) that rule is applied here,
+so the run fails in milliseconds instead of after the simulation.
+
+Measured data (``data.kind == "measured"``) are checked by their loader: the simulated
+protocol's ``data.*`` fields, and the checks that need the trajectory length, are skipped.
+Keys this module does not know (``logger``, ``rollout``, ``resume``, ...) are left alone.
+"""
+from __future__ import annotations
+
+import inspect
+import math
+import numbers
+from typing import Any, Mapping
+
+import torch
+
+__all__ = ["ConfigError", "check_config"]
+
+
+class ConfigError(ValueError):
+    """A config value is invalid; ``field`` is its dotted name."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field} {message}")
+        self.field = field
+
+
+def _is_number(x) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+def _number(cfg: Mapping, key: str, field: str, default, *, positive=False, integer=False,
+            minimum=None):
+    """``cfg[key]`` (``default`` when absent) checked to be a finite number / integer."""
+    value = cfg.get(key, default)
+    if integer:
+        ok = _is_int(value) and (minimum is None or value >= minimum)
+        if not ok:
+            raise ConfigError(field, f"must be an integer >= {minimum}, got {value!r}")
+        return int(value)
+    if not (_is_number(value) and math.isfinite(value)) or (positive and value <= 0) or \
+            (minimum is not None and value < minimum):
+        bound = "> 0" if positive else f">= {minimum}" if minimum is not None else "finite"
+        raise ConfigError(field, f"must be a finite number {bound}, got {value!r}")
+    return float(value)
+
+
+def _from_engine(exc: Exception, field: str, prefix: str) -> ConfigError:
+    """An engine ValueError as a ConfigError: its own leading field name when it has one
+    under ``prefix`` (``library.poly_order must ...``), else ``field`` and the message."""
+    msg = str(exc)
+    head, _, rest = msg.partition(" ")
+    head = head.rstrip(":")
+    if head.startswith(prefix) and rest:
+        return ConfigError(head, rest)
+    return ConfigError(field, f"rejected: {msg}")
+
+
+def _section(cfg: Mapping, key: str) -> Mapping:
+    value = cfg.get(key)
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        raise ConfigError(key, f"must be a mapping, got {value!r}")
+    return value
+
+
+def check_config(cfg: Mapping) -> None:
+    """Raise :class:`ConfigError` naming the first invalid field of the run config ``cfg``."""
+    if not isinstance(cfg, Mapping):
+        raise ConfigError("config", f"must be a mapping, got {type(cfg).__name__}")
+    mode = cfg.get("mode", "passive")
+    if mode not in ("passive", "active"):
+        raise ConfigError("mode", f"must be 'passive' or 'active', got {mode!r}")
+    _number(cfg, "seed", "seed", 0, integer=True, minimum=0)
+    _check_dtype_device(cfg)
+    data = _section(cfg, "data")
+    kind = data.get("kind", "simulated")
+    if kind not in ("simulated", "measured"):
+        raise ConfigError("data.kind", f"must be 'simulated' or 'measured', got {kind!r}")
+    measured = kind == "measured"
+    system = _check_system(cfg, required=not measured)
+    samples = span = None
+    if not measured:
+        samples, span = _check_simulated_data(data, mode, system)
+    sigma = _check_noise(cfg)
+    # derivatives are estimated only from noisy or measured data: check what will be used
+    _check_derivative(cfg, samples if (measured or sigma > 0) else None)
+    _check_optimizer(cfg, span)
+    libraries = _check_library(cfg, system) if system is not None else None
+    _check_anchor_and_known(cfg, mode, libraries, measured)
+
+
+def _check_dtype_device(cfg: Mapping) -> None:
+    dtype = cfg.get("dtype", "float64")
+    if dtype not in ("float32", "float64"):
+        raise ConfigError("dtype", f"must be 'float32' or 'float64', got {dtype!r}")
+    device = cfg.get("device", "cpu")
+    try:
+        dev = torch.device(str(device))
+    except (RuntimeError, ValueError, TypeError):
+        raise ConfigError("device", f"{device!r} is not a torch device (cpu, cuda, cuda:N)") \
+            from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError("device", f"{device!r} requested but CUDA is not available")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError("device", f"{device!r} requested but only "
+                                        f"{torch.cuda.device_count()} CUDA device(s) exist")
+    elif dev.type == "mps":
+        if not torch.backends.mps.is_available():
+            raise ConfigError("device", f"{device!r} requested but MPS is not available")
+    elif dev.type != "cpu":
+        raise ConfigError("device", f"must be cpu, cuda[:N] or mps, got {device!r}")
+
+
+def _check_system(cfg: Mapping, required: bool):
+    """The system built as the pipeline builds it (None when absent and not required)."""
+    from .systems import SYSTEMS, make_system
+
+    if "system" not in cfg and not required:
+        return None
+    s = _section(cfg, "system")
+    name = s.get("name")
+    if name not in SYSTEMS:
+        raise ConfigError("system.name", f"{name!r} unknown; known: {sorted(SYSTEMS)}")
+    params = s.get("params") or {}
+    if not isinstance(params, Mapping):
+        raise ConfigError("system.params", f"must be a mapping, got {params!r}")
+    system = None
+    for field, extra in (("system.params", {}),
+                         ("system.initial_conditions",
+                          {"initial_conditions": s.get("initial_conditions")})):
+        if field == "system.initial_conditions" and not s.get("initial_conditions"):
+            break
+        try:
+            system = make_system(name, **params, **extra)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(field, f"rejected by {name}: {exc}") from None
+    return system
+
+
+def _check_simulated_data(data: Mapping, mode: str, system) -> tuple[int, float]:
+    """The simulated protocol; returns (samples per trajectory, time span in s)."""
+    _number(data, "n_trajectories", "data.n_trajectories", 20, integer=True, minimum=1)
+    duration = _number(data, "duration", "data.duration", 5.0, positive=True)
+    rate = _number(data, "rate", "data.rate", 50.0, positive=True)
+    samples = int(round(duration * rate))  # simulate()'s sample count
+    if samples < 1:
+        raise ConfigError("data.duration", f"* data.rate = {duration} s * {rate} Hz gives no "
+                                           f"sample; need at least 1")
+    if mode == "active":
+        _check_forcing(data, system)
+    return samples, (samples - 1) / rate
+
+
+def _check_forcing(data: Mapping, system) -> None:
+    from .forcing import Multisine
+
+    f = dict(_section(data, "forcing") or {"kind": "multisine"})
+    kind = f.pop("kind", "multisine")
+    if kind != "multisine":
+        raise ConfigError("data.forcing.kind", f"must be 'multisine', got {kind!r}")
+    unknown = sorted(set(f) - set(inspect.signature(Multisine).parameters))
+    if unknown:
+        raise ConfigError("data.forcing", f"has unknown option(s) {unknown}; known: "
+                                          f"{list(inspect.signature(Multisine).parameters)}")
+    try:
+        Multisine(**f)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError("data.forcing", f"rejected: {exc}") from None
+    amp = f.get("amplitude", 1.0)
+    if system is not None and not _is_number(amp) and len(amp) != system.n_dof:
+        raise ConfigError("data.forcing.amplitude", f"has {len(amp)} entries, the system has "
+                                                    f"{system.n_dof} coordinates")
+
+
+def _check_noise(cfg: Mapping) -> float:
+    noise = _section(cfg, "noise")
+    sigma = _number(noise, "sigma", "noise.sigma", 0.0, minimum=0)
+    on = noise.get("on", "q_qd")
+    if on not in ("q_qd", "q"):
+        raise ConfigError("noise.on", f"must be 'q_qd' or 'q', got {on!r}")
+    return sigma
+
+
+def _check_derivative(cfg: Mapping, samples: int | None) -> None:
+    """Differentiator name, options and their constructor's rules; ``samples`` (when the
+    trajectory length is known and derivatives will be estimated): the window fits."""
+    from .differentiation import DIFFERENTIATORS
+
+    d = dict(_section(cfg, "derivative") or {"name": "savgol"})
+    name = d.pop("name", "savgol")
+    if name not in DIFFERENTIATORS:
+        raise ConfigError("derivative.name", f"must be one of {sorted(DIFFERENTIATORS)}, "
+                                             f"got {name!r}")
+    cls = DIFFERENTIATORS[name]
+    accepted = [p for p in inspect.signature(cls).parameters]
+    unknown = sorted(set(d) - set(accepted))
+    if unknown:
+        raise ConfigError(f"derivative.{unknown[0]}", f"is not an option of {name!r}; "
+                                                      f"accepted: {accepted}")
+    if name == "savgol":
+        order = _number(d, "order", "derivative.order", 3, integer=True, minimum=0)
+        window = d.get("window")
+        if window is not None and not _is_int(window):
+            raise ConfigError("derivative.window",
+                              f"must be null or an odd integer, got {window!r}")
+    try:
+        cls(**d)
+    except (ValueError, TypeError) as exc:
+        raise _from_engine(exc, "derivative", "derivative.") from None
+    if samples is None:
+        return
+    if name == "savgol" and window is not None and window > samples:
+        raise ConfigError("derivative.window", f"= {window} samples is longer than a "
+                                               f"trajectory ({samples} samples)")
+    if name == "savgol" and window is None:
+        # SavitzkyGolay._window scans odd windows from `start` up to max(order+3, S // 4)
+        start = order + 3 + (order + 4) % 2
+        need = start if start == order + 3 else 4 * start
+        if samples < need:
+            raise ConfigError("derivative.window", f"= null (chosen by GCV) needs trajectories "
+                                                   f"of at least {need} samples for order "
+                                                   f"{order}; they have {samples}")
+    elif name == "spline" and samples < 5:
+        raise ConfigError("derivative.name", f"'spline' needs at least 5 samples per "
+                                             f"trajectory, the data have {samples}")
+
+
+# FitConfig fields the pipeline fills from the top level (and `name`), not from optimizer.*
+_TOP_LEVEL = {"seed", "device", "dtype", "optimizer"}
+# integer options of FitConfig and their least value
+_INT_OPTIONS = {"max_iter": 1, "path_length": 1, "scaled_lasso_iters": 1, "path_patience": 0,
+                "max_refit_passes": 1, "hygiene_states": 1, "chunk_size": 1, "weak_power": 2}
+
+
+def _check_optimizer(cfg: Mapping, span: float | None) -> None:
+    """Options against :class:`FitConfig`'s fields and :meth:`FitConfig.validate`; the weak
+    form's window against the trajectory span (when known)."""
+    from .fit import FitConfig
+
+    opt = dict(_section(cfg, "optimizer"))
+    name = opt.pop("name", "apgd")
+    fields = set(FitConfig.__dataclass_fields__)
+    top = _TOP_LEVEL & set(opt)
+    if top:
+        raise ConfigError(f"optimizer.{sorted(top)[0]}", "is set at the top level of the "
+                                                         "config, not under optimizer")
+    unknown = sorted(set(opt) - fields)
+    if unknown:
+        raise ConfigError(f"optimizer.{unknown[0]}", f"unknown optimizer option(s) {unknown}; "
+                                                     f"known: {sorted(fields - _TOP_LEVEL)}")
+    for key, lo in _INT_OPTIONS.items():
+        if key in opt:
+            _number(opt, key, f"optimizer.{key}", None, integer=True, minimum=lo)
+    try:
+        fc = FitConfig(optimizer=name, **opt)
+        fc.validate()
+    except ValueError as exc:
+        raise _from_engine(exc, "optimizer", "optimizer.") from None
+    except TypeError as exc:
+        raise ConfigError("optimizer", f"has a value of the wrong type: {exc}") from None
+    if fc.formulation != "weak":
+        return
+    _number(opt, "weak_window", "optimizer.weak_window", fc.weak_window, positive=True)
+    if fc.weak_stride is not None:
+        _number(opt, "weak_stride", "optimizer.weak_stride", fc.weak_stride, positive=True)
+    _number(opt, "weak_power", "optimizer.weak_power", fc.weak_power, integer=True, minimum=2)
+    if span is not None and fc.weak_window > span:
+        raise ConfigError("optimizer.weak_window", f"= {fc.weak_window} s is longer than a "
+                                                   f"trajectory ({span:.4g} s)")
+
+
+def _library_setting(cfg: Mapping, key: str, default) -> tuple[Any, str]:
+    """(value, field): ``library.<key>`` when set, else the system's suggestion, else
+    ``default`` -- the pipeline's precedence."""
+    value = _section(cfg, "library").get(key)
+    if value is not None:
+        return value, f"library.{key}"
+    value = ((cfg.get("system") or {}).get("library") or {}).get(key)
+    return (default if value is None else value), f"system.library.{key}"
+
+
+def _check_library(cfg: Mapping, system):
+    """The Lagrangian and Rayleigh libraries as the pipeline builds them (no hygiene)."""
+    from .library import PolynomialTrigLibrary, RayleighLibrary
+
+    settings = {}
+    for key, default, lo in (("poly_order", 2, 1), ("trig_order", 2, 0)):
+        value, field = _library_setting(cfg, key, default)
+        if not _is_int(value) or value < lo:
+            raise ConfigError(field, f"must be an integer >= {lo}, got {value!r}")
+        settings[key] = int(value)
+    total, field = _library_setting(cfg, "total_order", None)
+    if total is not None and (not _is_int(total) or total < 1):
+        raise ConfigError(field, f"must be null or an integer >= 1, got {total!r}")
+    for key, default in (("include_positions", True), ("include_constant", False)):
+        value, field = _library_setting(cfg, key, default)
+        if not isinstance(value, bool):
+            raise ConfigError(field, f"must be true or false, got {value!r}")
+        settings[key] = value
+    try:
+        lagrangian = PolynomialTrigLibrary(system.coordinates, system.angles,
+                                           total_order=total, **settings)
+    except ValueError as exc:
+        raise _from_engine(exc, "library", "library") from None
+    ray = _section(_section(cfg, "library"), "rayleigh")
+    powers = ray.get("powers", (0, 1, 2, 3))
+    if isinstance(powers, (str, bytes)) or not hasattr(powers, "__iter__") or \
+            not all(_is_int(n) and n >= 0 for n in powers):
+        raise ConfigError("library.rayleigh.powers", f"must be a list of integers >= 0, got "
+                                                     f"{powers!r}")
+    try:
+        rayleigh = RayleighLibrary(system.coordinates, powers=tuple(powers),
+                                   rates=ray.get("rates", "absolute"))
+    except (ValueError, TypeError) as exc:
+        raise ConfigError("library.rayleigh", f"rejected: {exc}") from None
+    if cfg.get("mode", "passive") == "passive" and cfg.get("anchor", "auto") == "auto" and \
+            2 not in lagrangian.velocity_degree():
+        _, field = _library_setting(cfg, "poly_order", 2)
+        raise ConfigError(field, f"= {settings['poly_order']} gives no term quadratic in the "
+                                 f"velocities, which anchor=auto needs (a kinetic term)")
+    return lagrangian, rayleigh
+
+
+def _check_anchor_and_known(cfg: Mapping, mode: str, libraries, measured: bool) -> None:
+    anchor = cfg.get("anchor", "auto")
+    if not (anchor is None or anchor == "auto" or isinstance(anchor, Mapping)):
+        raise ConfigError("anchor", f"must be auto, null or a mapping term → value, got "
+                                    f"{anchor!r}")
+    known = cfg.get("known") or {}
+    if not isinstance(known, Mapping):
+        raise ConfigError("known", f"must be a mapping term → value, got {known!r}")
+    terms = {}
+    for field, mapping in (("anchor", anchor if isinstance(anchor, Mapping) else {}),
+                           ("known", known)):
+        for term, value in mapping.items():
+            if not (_is_number(value) and math.isfinite(value)):
+                raise ConfigError(f"{field}.{term}", f"must be a finite number, got {value!r}")
+            if field == "anchor" and value == 0:
+                raise ConfigError(f"anchor.{term}", "must be nonzero: the anchor fixes the "
+                                                    "scale of L")
+            terms[str(term)] = field
+    if mode == "passive" and anchor is None and not known and not measured:
+        raise ConfigError("anchor", "is null and no known terms are given: passive data fix L "
+                                    "only up to a scale; use anchor=auto or {term: value}")
+    if libraries is None:
+        return
+    lagrangian, rayleigh = libraries
+    exact = set(lagrangian.names) | set(rayleigh.names)
+    for term, field in terms.items():
+        if term in exact:
+            continue
+        for lib in (lagrangian, rayleigh):  # an equivalent expression (slower: simplify)
+            try:
+                lib.index(term)
+                break
+            except ValueError:
+                continue
+        else:
+            raise ConfigError(f"{field}.{term}", f"is not a term of the library; Lagrangian "
+                                                 f"terms: {', '.join(lagrangian.names)}")

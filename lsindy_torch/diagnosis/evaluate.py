@@ -1,0 +1,109 @@
+"""How well a model explains held-out data: generalised-force residual and rollouts.
+
+Residual (strong form, per sample and coordinate), the generalised force the model does not
+explain::
+
+    r_i(t) = M(q, q̇) q̈ − (∂L/∂q − N q̇ − ∂D/∂q̇)  − Q_F(q, q̇, u, t) − τ     (at sample t)
+
+Rollout: from each validation segment's first sample, over ``horizon`` seconds (or the
+segment), with the measured inputs fed in; the RMSE per coordinate over the horizon and
+the time until the rollout leaves a tolerance band.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from ..data import Trajectories
+from ..model import LagrangianModel
+from ..rollout import rollout
+from ..rollout_metrics import rmse_per_coordinate, time_in_band
+
+__all__ = ["residual_series", "Evaluation", "evaluate_model", "input_function"]
+
+
+def residual_series(model: LagrangianModel, seg: Trajectories, k: int = 0) -> np.ndarray:
+    """``(S, n)`` generalised-force residual of trajectory ``k`` of ``seg`` (needs q̈)."""
+    as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)
+    q, qd, qdd = as_t(seg.q[k]), as_t(seg.qd[k]), as_t(seg.qdd[k])
+    M, force = model._parts(q, qd)
+    r = (M @ qdd.unsqueeze(-1)).squeeze(-1) - force
+    applied = model.applied_force(q, qd, as_t(seg.u[k]) if seg.u is not None else None,
+                                  as_t(seg.t[k]))
+    if applied is not None:
+        r = r - applied
+    if seg.tau is not None:
+        r = r - as_t(seg.tau[k])
+    return r.detach().numpy()
+
+
+def input_function(seg: Trajectories, k: int = 0):
+    """``u(t)`` ``(1, n_u)`` by linear interpolation of the measured inputs, or None."""
+    if seg.u is None:
+        return None
+    t, u = seg.t[k], seg.u[k]
+
+    def f(tt):
+        x = float(tt)
+        return torch.as_tensor([[np.interp(x, t, u[:, j]) for j in range(u.shape[1])]],
+                               dtype=torch.float64)
+    return f
+
+
+@dataclass
+class Evaluation:
+    """Residual RMS per coordinate ``(n,)``, rollout RMSE ``(n,)`` and band time [s]
+    (means over the validation segments), and the series behind them (for the plots)."""
+
+    residual_rms: np.ndarray
+    rollout_rmse: np.ndarray
+    band_time: float
+    rollout_status: list[str]
+    residuals: list[np.ndarray]
+    rollouts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (t, q_data, q_model)
+
+
+def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], angles,
+                   horizon: float, band: np.ndarray, method: str = "rk4",
+                   step: float | None = None, max_seconds: float = 60.0) -> Evaluation:
+    """Residual and rollouts of ``model`` on ``segments`` (validation data)."""
+    residuals, rollouts, rmses, bands, status = [], [], [], [], []
+    for seg in segments:
+        for k in range(seg.n_trajectories):
+            residuals.append(residual_series(model, seg, k))
+            t = seg.t[k]
+            keep = t <= t[0] + horizon + 1e-12
+            tt = t[keep]
+            if tt.size < 2:
+                continue
+            opts = {}
+            if method in ("rk4", "euler", "midpoint"):
+                # Friction terms make the learned right-hand side discontinuous at q̇ = 0;
+                # a fixed step bounds the chattering instead of letting an adaptive solver
+                # shrink its step without end.
+                opts["step_size"] = step or float(np.median(np.diff(tt))) / 2
+            res = rollout(model, seg.q[k, 0], seg.qd[k, 0], tt - 0.0, u=input_function(seg, k),
+                          method=method, options=opts, max_seconds=max_seconds)
+            q_true = seg.q[k][keep]
+            q_model = res.q[0].numpy()
+            S = q_model.shape[0]
+            # A rollout that stopped early counts the rest of the horizon at the error it
+            # had when it stopped would flatter it; count the missing part as the data's
+            # own spread instead (the error of predicting nothing).
+            err = rmse_per_coordinate(q_true[:S], q_model, angles).numpy()
+            if S < q_true.shape[0]:
+                spread = q_true.std(axis=0)
+                frac = S / q_true.shape[0]
+                err = np.sqrt(frac * err**2 + (1 - frac) * (spread**2 + err**2))
+            rmses.append(err)
+            bands.append(float(time_in_band(tt[:S], q_true[:S], q_model, band, angles)[0]))
+            status.append(res.status)
+            rollouts.append((tt, q_true, q_model))
+    res_all = np.concatenate(residuals) if residuals else np.zeros((0, 1))
+    return Evaluation(residual_rms=np.sqrt((res_all**2).mean(axis=0)),
+                      rollout_rmse=np.mean(rmses, axis=0) if rmses else np.array([np.nan]),
+                      band_time=float(np.mean(bands)) if bands else float("nan"),
+                      rollout_status=status, residuals=residuals, rollouts=rollouts)

@@ -1,0 +1,439 @@
+"""The diagnosis loop: fit → screen the catalogue → add the best significant effect → refit.
+
+``diagnose`` repeats until no candidate is significant (see :func:`_screen`) or
+``max_steps`` effects were added; every step records the effect, its coefficient with a
+bootstrap uncertainty, and the residual RMS and validation rollout error before and after.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import sympy as sp
+import torch
+
+from ..data import Trajectories
+from ..fit import FitConfig, FitResult, fit
+from ..library import ExpressionLibrary, RayleighLibrary
+from ..library.forces import ForceLibrary
+from ..library.lagrangian import ConcatLibrary
+from ..model import LagrangianModel
+from .catalogue import Effect, default_catalogue, user_effect
+from .evaluate import Evaluation, evaluate_model, residual_series
+from ..rows import bootstrap_std, design_rows, least_squares, rss_per_coordinate
+
+__all__ = ["DiagnoseConfig", "Diagnosis", "diagnose", "add_input_delays", "Libraries"]
+
+
+@dataclass
+class DiagnoseConfig:
+    """Settings of the loop (config group ``diagnose``)."""
+
+    max_steps: int = 4
+    min_gain: float = 0.1         # held-out residual fraction an effect must explain
+    effects: list[str] | None = None  # catalogue effects to try (None: all)
+    user_effects: list[dict] = field(default_factory=list)
+    delays: tuple[int, ...] = (1, 2, 3)
+    horizon: float = 2.0          # validation rollout horizon [s]
+    band: float | list[float] | None = None  # tolerance; None: 10 % of each coordinate's range
+    rollout_method: str = "rk4"
+    n_boot: int = 200
+    seed: int = 0
+    spectrum_peaks: bool = True   # periodic-forcing candidates from the residual spectrum
+    # a coordinate whose held-out residual RMS is below this fraction of the RMS force the
+    # model's terms carry is explained to rounding: no effect is screened there
+    residual_floor: float = 1e-3
+
+    def validate(self) -> None:
+        if self.max_steps < 0:
+            raise ValueError(f"diagnose.max_steps must be >= 0, got {self.max_steps}")
+        if not 0 < self.min_gain < 1:
+            raise ValueError(f"diagnose.min_gain must be in (0, 1), got {self.min_gain}")
+        if not self.horizon > 0:
+            raise ValueError(f"diagnose.horizon must be > 0, got {self.horizon}")
+
+
+@dataclass
+class Libraries:
+    """The model's three libraries; :meth:`extend` adds an effect's terms."""
+
+    lagrangian: Any
+    rayleigh: Any
+    forces: ForceLibrary | None
+    coordinates: tuple[str, ...]
+    inputs: tuple[str, ...] = ()
+
+    def extend(self, effect: Effect) -> tuple["Libraries", list[str]]:
+        """The libraries with ``effect`` added, and the names of the new terms."""
+        lag, ray, forces = self.lagrangian, self.rayleigh, self.forces
+        names: list[str] = []
+        if effect.rayleigh or effect.dissipation:
+            exprs = [RayleighLibrary(self.coordinates, terms=[(w, p)]).exprs[0]
+                     for w, p in effect.rayleigh] + list(effect.dissipation)
+            extra = ExpressionLibrary(self.coordinates, exprs)
+            ray = extra if ray is None or not len(ray) else ConcatLibrary([ray, extra])
+            names += extra.names
+        if effect.lagrangian:
+            extra = ExpressionLibrary(self.coordinates, effect.lagrangian)
+            lag = ConcatLibrary([lag, extra])
+            names += extra.names
+        if effect.forces:
+            base = forces if forces is not None else ForceLibrary(self.coordinates, (),
+                                                                  self.inputs)
+            forces = base.extend(effect.forces)
+            names += forces.names[len(base):]
+        return replace(self, lagrangian=lag, rayleigh=ray, forces=forces), names
+
+    def sizes(self) -> tuple[int, int, int]:
+        return (len(self.lagrangian), len(self.rayleigh) if self.rayleigh is not None else 0,
+                len(self.forces) if self.forces is not None else 0)
+
+
+@dataclass
+class Diagnosis:
+    """What :func:`diagnose` found: the steps, the models before and after, and why it
+    stopped. ``screens``: per step, every candidate with its gain (for the report)."""
+
+    steps: list[dict]
+    initial: LagrangianModel
+    final: LagrangianModel
+    initial_eval: Evaluation
+    final_eval: Evaluation
+    stopped_because: str
+    screens: list[list[dict]]
+    added_effects: list[str]
+    fits: list[FitResult]
+    coordinates: tuple[str, ...]
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        m = self.final
+        rms = lambda e: {c: float(v) for c, v in zip(self.coordinates, e.residual_rms)}
+        rm = lambda e: {c: float(v) for c, v in zip(self.coordinates, e.rollout_rmse)}
+        return {
+            "steps": self.steps,
+            "initial_lagrangian": sp.sstr(self.initial.lagrangian_expr(4), full_prec=False),
+            "initial_dissipation": sp.sstr(self.initial.dissipation_expr(4), full_prec=False),
+            "initial_forces": _forces_json(self.initial),
+            "final_lagrangian": sp.sstr(m.lagrangian_expr(4), full_prec=False),
+            "final_dissipation": sp.sstr(m.dissipation_expr(4), full_prec=False),
+            "final_forces": _forces_json(m),
+            "final_terms": {"lagrangian": m.lagrangian_terms(), "dissipation":
+                            m.dissipation_terms(), "forces": m.force_terms()},
+            "added_effects": self.added_effects,
+            "stopped_because": self.stopped_because,
+            "residual_rms_initial": rms(self.initial_eval),
+            "residual_rms_final": rms(self.final_eval),
+            "rollout_rmse_initial": rm(self.initial_eval),
+            "rollout_rmse_final": rm(self.final_eval),
+            "band_time_initial": self.initial_eval.band_time,
+            "band_time_final": self.final_eval.band_time,
+            "screens": self.screens,
+            "timings": self.timings,
+        }
+
+
+def _forces_json(model: LagrangianModel) -> dict[str, str]:
+    return {c: sp.sstr(e, full_prec=False) for c, e in zip(model.coordinates,
+                                                           model.force_exprs(4)) if e != 0}
+
+
+def add_input_delays(segments: Sequence[Trajectories], delays: Sequence[int]
+                     ) -> list[Trajectories]:
+    """Each input ``u`` gains delayed copies ``u_lag<d>`` (d samples; the first d samples
+    hold the first value), for the input-delay candidates."""
+    out = []
+    for seg in segments:
+        if seg.u is None or not delays or any(n.endswith(f"_lag{delays[0]}") for n in seg.inputs):
+            out.append(seg)  # nothing to delay, or delayed already
+            continue
+        cols, names = [seg.u], list(seg.inputs)
+        for d in delays:
+            lagged = np.concatenate([np.repeat(seg.u[:, :1], d, axis=1), seg.u[:, :-d]], axis=1)
+            cols.append(lagged[:, : seg.u.shape[1]])
+            names += [f"{n}_lag{d}" for n in seg.inputs]
+        out.append(replace(seg, u=np.concatenate(cols, axis=2), inputs=tuple(names)))
+    return out
+
+
+def _spectrum_peaks(model, segments, coordinates) -> dict[str, float]:
+    """Per coordinate, the strongest nonzero frequency [Hz] of the residual spectrum
+    (periodogram averaged over segments, each resampled to its median step)."""
+    peaks: dict[str, float] = {}
+    for i, c in enumerate(coordinates):
+        acc, freqs = None, None
+        for seg in segments:
+            for k in range(seg.n_trajectories):
+                t = seg.t[k]
+                if t.size < 16:
+                    continue
+                dt = float(np.median(np.diff(t)))
+                grid = np.arange(t[0], t[-1], dt)
+                r = np.interp(grid, t, residual_series(model, seg, k)[:, i])
+                f = np.fft.rfftfreq(grid.size, dt)
+                p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
+                if freqs is None:
+                    freqs, acc = f, p
+                else:
+                    acc = acc + np.interp(freqs, f, p)
+        if freqs is not None and freqs.size > 2:
+            j = 1 + int(np.argmax(acc[1:]))
+            peaks[c] = float(freqs[j])
+    return peaks
+
+
+def _catalogue(libs: Libraries, train, config: DiagnoseConfig, input_coordinates,
+               model) -> list[Effect]:
+    qd = np.concatenate([s.qd.reshape(-1, s.n_dof) for s in train])
+    scale = np.sqrt((qd**2).mean(axis=0))
+    u_scale = {}
+    if input_coordinates:
+        for name in input_coordinates:
+            j = list(train[0].inputs).index(name)
+            u_scale[name] = float(max(np.abs(s.u[..., j]).max() for s in train))
+    freqs = _spectrum_peaks(model, train, libs.coordinates) if config.spectrum_peaks else None
+    effects = default_catalogue(libs.coordinates, scale, input_coordinates, u_scale,
+                                config.delays, freqs, config.effects)
+    effects += [user_effect(spec, libs.coordinates) for spec in config.user_effects]
+    return effects
+
+
+def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], train, val,
+            known: Mapping[str, float], fit_config: FitConfig, config: DiagnoseConfig
+            ) -> list[dict]:
+    """Every effect's held-out gain, training ΔBIC and coefficient, ranked.
+
+    The regression rows (weak or strong form, as the fit used) are built once for the
+    current model's terms and every candidate's columns together, on the training and on
+    the held-out data. For an effect e with columns J_e, least squares on S ∪ J_e (S: the
+    current support, known terms on the right) is compared with least squares on S::
+
+        gain_i(e) = (RSS_val,i(S) − RSS_val,i(S ∪ J_e)) / RSS_val,i(S)
+
+    per coordinate i on the held-out rows: the fraction of the residual the effect explains
+    where it was not fitted. Significant: gain on its own coordinate ≥ ``min_gain``, no
+    coordinate's held-out residual worse by that much, the training BIC falls, and a
+    dissipative effect (friction, drag) has a positive coefficient. An effect whose columns
+    lie in the span of the model's (and the anchor's) is skipped: it adds nothing, or only
+    the scale freedom the anchor removed. Coefficient uncertainty of the best significant
+    effect: block bootstrap (:func:`~lsindy_torch.rows.bootstrap_std`)."""
+    ext, cols = libs, {}
+    for e in effects:
+        ext, names = ext.extend(e)
+        cols[e.label] = names
+    # Column indices of names in the extended libraries (order: L | D | forces).
+    all_names = (ext.lagrangian.names + (ext.rayleigh.names if ext.rayleigh is not None else [])
+                 + (ext.forces.names if ext.forces is not None else []))
+    p0, h0, k0 = libs.sizes()
+    p1, h1, _ = ext.sizes()
+    # Current model's columns in the extended ordering.
+    coef_cur = torch.cat([model.C.detach(), model.E.detach(), model.F.detach()])
+    idx_cur = list(range(p0)) + [p1 + j for j in range(h0)] + [p1 + h1 + j for j in range(k0)]
+    known_idx = {idx_cur[i]: float(coef_cur[i]) for i, n in
+                 enumerate(model.lagrangian_names + model.dissipation_names + model.force_names)
+                 if n in known}
+    support = [idx_cur[i] for i in range(len(idx_cur)) if coef_cur[i] != 0
+               and idx_cur[i] not in known_idx]
+
+    tr = design_rows(train, ext.lagrangian, ext.rayleigh, ext.forces, fit_config)
+    va = design_rows(val, ext.lagrangian, ext.rayleigh, ext.forces, fit_config)
+    c_known = torch.zeros(len(all_names), dtype=tr.theta.dtype)
+    for j, v in known_idx.items():
+        c_known[j] = v
+    y_tr = tr.y - tr.theta @ c_known
+    y_va = va.y - va.theta @ c_known
+    G, b = tr.theta.T @ tr.theta, tr.theta.T @ y_tr
+    n = len(libs.coordinates)
+    R = tr.theta.shape[0]
+
+    base = least_squares(G, b, support)
+    rss_tr0 = rss_per_coordinate(tr, base, y_tr, n)
+    rss_va0 = rss_per_coordinate(va, base, y_va, n).clamp_min(1e-300)
+    # The largest force a single model term carries on each coordinate (terms balance
+    # each other, so their sum is τ, often 0): the scale against which a residual is
+    # rounding (or the weak form's quadrature error).
+    full = base + c_known
+    used = torch.nonzero(full).flatten()
+    contrib = (va.theta[:, used] * full[used]) ** 2                    # (R, k)
+    per_coord = torch.zeros(n, len(used), dtype=contrib.dtype).index_add(0, va.coord, contrib)
+    carried = per_coord.max(dim=1).values if len(used) else torch.zeros(n, dtype=contrib.dtype)
+    at_floor = rss_va0 <= config.residual_floor**2 * carried
+    out = []
+    for e in effects:
+        # Names may repeat (an effect already in the model, or two effects with one term):
+        # the candidate's own columns are the last occurrences added for it.
+        new = [j for j, nm in enumerate(all_names) if nm in cols[e.label]]
+        new = [j for j in new if j not in support and j not in known_idx]
+        entry = {"effect": e.name, "coordinate": e.coordinate, "label": e.label,
+                 "description": e.description, "kind": e.kind, "terms": cols[e.label]}
+        if not new:
+            out.append({**entry, "gain": 0.0, "significant": False,
+                        "reason": "already in the model"})
+            continue
+        if _collinear(G, support + list(known_idx), new):
+            out.append({**entry, "gain": 0.0, "significant": False,
+                        "reason": "representable by terms already in the model (collinear)"})
+            continue
+        x = least_squares(G, b, support + new)
+        rss_tr = rss_per_coordinate(tr, x, y_tr, n)
+        rss_va = rss_per_coordinate(va, x, y_va, n)
+        gains = ((rss_va0 - rss_va) / rss_va0).tolist()
+        on = [libs.coordinates.index(c) for c in e.coordinate.split("-")
+              if c in libs.coordinates] or list(range(n))
+        gain = max(gains[i] for i in on)
+        if all(bool(at_floor[i]) for i in on):
+            out.append({**entry, "gain": 0.0, "significant": False,
+                        "reason": f"residual on {e.coordinate} is at the rounding floor "
+                                  f"(< {config.residual_floor:g} of the model's force)"})
+            continue
+        dbic = (R * (np.log(float(rss_tr.sum())) - np.log(float(rss_tr0.sum())))
+                + len(new) * np.log(R))
+        coef = [float(x[j]) for j in new]
+        physical = not e.dissipative or all(c > 0 for c in coef)
+        worst = min(gains)
+        significant = (gain >= config.min_gain and worst > -config.min_gain and dbic < 0
+                       and physical)
+        reason = ("significant" if significant else
+                  "not physical (negative friction)" if not physical else
+                  f"held-out gain {gain:.3g} < {config.min_gain:g}" if gain < config.min_gain
+                  else "makes another coordinate worse" if worst <= -config.min_gain
+                  else "BIC does not fall")
+        out.append({**entry, "gain": float(gain), "gains": dict(zip(libs.coordinates, gains)),
+                    "delta_bic": float(dbic), "coefficients": dict(zip(cols[e.label], coef)),
+                    "significant": bool(significant), "reason": reason,
+                    "_cols": support + new, "_new": new})
+    out.sort(key=lambda d: -d["gain"])
+    # Bootstrap uncertainty for the best significant candidate only (the one added).
+    for d in out:
+        if d["significant"]:
+            std = bootstrap_std(tr, y_tr, d["_cols"], config.n_boot, config.seed)
+            pos = {j: k for k, j in enumerate(d["_cols"])}
+            d["std"] = {all_names[j]: float(std[pos[j]]) for j in d["_new"]}
+            break
+    return out
+
+
+def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e-8) -> bool:
+    """Whether some column in ``new`` lies in the span of ``base`` and the other new
+    columns (relative residual² of its projection below ``tol``): such an effect adds no
+    freedom, or (collinear with the anchor) the scale freedom the anchor removed."""
+    for j in new:
+        A = base + [k for k in new if k != j]
+        gjj = float(G[j, j])
+        if gjj <= 0:
+            return True
+        if not A:
+            continue
+        idx = torch.as_tensor(A)
+        GA = G[idx][:, idx]
+        gA = G[idx, j]
+        s = torch.sqrt(torch.clamp(torch.diagonal(GA), min=1e-300))
+        proj = torch.linalg.lstsq(GA / torch.outer(s, s), (gA / s).unsqueeze(-1),
+                                  driver="gelsd", rcond=1e-12).solution.squeeze(-1) / s
+        if (gjj - float(gA @ proj)) / gjj < tol:
+            return True
+    return False
+
+
+def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized) -> FitResult:
+    cfg = copy.copy(fit_config)
+    cfg.hygiene = False
+    return fit(train, libs.lagrangian, libs.rayleigh, known=known, config=cfg,
+               unpenalized=tuple(unpenalized), forces=libs.forces)
+
+
+def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
+             libraries: Libraries, known: Mapping[str, float], fit_config: FitConfig,
+             config: DiagnoseConfig | None = None, angles: Sequence[bool] | None = None,
+             input_coordinates: Mapping[str, str] | None = None,
+             unpenalized: Sequence[str] = ()) -> Diagnosis:
+    """Fit the declared model, then add significant missing effects one at a time.
+
+    ``train``, ``validation``: segments with q, q̇ (and q̈, for the residual series);
+    ``libraries``: the declared (cleaned) libraries; ``known``: anchor / known terms;
+    ``input_coordinates``: {input: coordinate it drives} for the input-effect candidates;
+    ``unpenalized``: declared terms the L1 penalty must not shrink (learned input gains).
+    """
+    config = config or DiagnoseConfig()
+    config.validate()
+    if not validation:
+        raise ValueError("diagnose needs validation data (data.split), to test effects on "
+                         "data they were not fitted to")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    delays = config.delays if input_coordinates else ()
+    train = add_input_delays(train, delays)
+    validation = add_input_delays(validation, delays)
+    if delays:
+        libraries = replace(libraries, inputs=train[0].inputs)
+        if libraries.forces is not None:
+            libraries.forces = ForceLibrary(libraries.coordinates, libraries.forces.terms(),
+                                            train[0].inputs)
+    angles = list(angles) if angles is not None else [False] * len(libraries.coordinates)
+    q_all = np.concatenate([s.q.reshape(-1, s.n_dof) for s in validation])
+    band = (np.asarray(config.band, dtype=float) * np.ones(q_all.shape[1])
+            if config.band is not None else
+            np.maximum(0.1 * (q_all.max(axis=0) - q_all.min(axis=0)), 1e-9))
+    ev = lambda m: evaluate_model(m, validation, angles, config.horizon, band,
+                                  config.rollout_method)
+
+    result = _fit(train, libraries, known, fit_config, unpenalized)
+    fits = [result]
+    model = result.model
+    initial, initial_eval = model, ev(model)
+    current_eval = initial_eval
+    timings["initial_fit"] = time.perf_counter() - t0
+    steps, screens, added, added_keys = [], [], [], set()
+    unpenalized = list(unpenalized)
+    stopped = f"max_steps ({config.max_steps}) effects added"
+    libs = libraries
+    for _ in range(config.max_steps):
+        t1 = time.perf_counter()
+        effects = [e for e in _catalogue(libs, train, config, input_coordinates, model)
+                   if e.key not in added_keys]
+        ranked = _screen(libs, model, effects, train, validation, known, fit_config, config)
+        screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
+        best = next((d for d in ranked if d["significant"]), None)
+        if best is None:
+            top = ranked[0] if ranked else None
+            stopped = ("nothing missing: no candidate effect is significant"
+                       + (f" (best: {top['label']}, held-out gain {top['gain']:.3g}; "
+                          f"{top['reason']})" if top else ""))
+            break
+        effect = next(e for e in effects if e.label == best["label"])
+        libs, names = libs.extend(effect)
+        unpenalized += names
+        result = _fit(train, libs, known, fit_config, unpenalized)
+        fits.append(result)
+        new_model = result.model
+        new_eval = ev(new_model)
+        learned = {**new_model.lagrangian_terms(), **new_model.dissipation_terms(),
+                   **new_model.force_terms()}
+        coefficient = {nm: learned.get(nm, 0.0) for nm in names}
+        steps.append({
+            "effect": effect.name, "coordinate": effect.coordinate,
+            "description": effect.description, "kind": effect.kind,
+            "coefficient": coefficient,
+            "coefficient_std": best.get("std", {}),
+            "held_out_gain": best["gain"],
+            "residual_rms_before": dict(zip(libs.coordinates, current_eval.residual_rms.tolist())),
+            "residual_rms_after": dict(zip(libs.coordinates, new_eval.residual_rms.tolist())),
+            "rollout_rmse_before": dict(zip(libs.coordinates, current_eval.rollout_rmse.tolist())),
+            "rollout_rmse_after": dict(zip(libs.coordinates, new_eval.rollout_rmse.tolist())),
+            "band_time_before": current_eval.band_time, "band_time_after": new_eval.band_time,
+            "seconds": time.perf_counter() - t1,
+        })
+        added.append(effect.label)
+        added_keys.add(effect.key)
+        model, current_eval = new_model, new_eval
+    else:
+        if config.max_steps == 0:
+            stopped = "max_steps is 0: nothing screened"
+    timings["total"] = time.perf_counter() - t0
+    return Diagnosis(steps=steps, initial=initial, final=model, initial_eval=initial_eval,
+                     final_eval=current_eval, stopped_because=stopped, screens=screens,
+                     added_effects=added, fits=fits, coordinates=tuple(libs.coordinates),
+                     timings=timings)

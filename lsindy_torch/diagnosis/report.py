@@ -1,0 +1,208 @@
+"""Outputs of a diagnosis run: ``diagnosis.json``, ``report.md`` and its figures.
+
+Figures (validation data, before = declared model, after = final model):
+``residual_vs_velocity.png`` / ``residual_vs_position.png`` (residual binned by q̇ or q,
+per coordinate), ``residual_spectrum.png`` (periodogram of the residual), ``rollout.png``
+(data, before and after, first validation segment).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..checkpoint import atomic_write_bytes, save_checkpoint  # noqa: E402
+from ..provenance import provenance  # noqa: E402
+from .evaluate import residual_series  # noqa: E402
+
+__all__ = ["write_diagnosis", "format_steps"]
+
+
+def _binned(x: np.ndarray, r: np.ndarray, bins: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    edges = np.quantile(x, np.linspace(0, 1, bins + 1))
+    edges = np.unique(edges)
+    idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+    centres = np.array([x[idx == k].mean() if (idx == k).any() else np.nan
+                        for k in range(len(edges) - 1)])
+    means = np.array([r[idx == k].mean() if (idx == k).any() else np.nan
+                      for k in range(len(edges) - 1)])
+    return centres, means
+
+
+def _residuals(model, segments):
+    rs, qs, qds = [], [], []
+    for seg in segments:
+        for k in range(seg.n_trajectories):
+            rs.append(residual_series(model, seg, k))
+            qs.append(seg.q[k])
+            qds.append(seg.qd[k])
+    return np.concatenate(rs), np.concatenate(qs), np.concatenate(qds)
+
+
+def _figure_binned(run, which: str, path: Path) -> None:
+    d = run.diagnosis
+    n = len(run.coordinates)
+    fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 3.4), squeeze=False)
+    for label, model, style in (("before", d.initial, "o-"), ("after", d.final, "s-")):
+        r, q, qd = _residuals(model, run.validation)
+        x = qd if which == "velocity" else q
+        for i, c in enumerate(run.coordinates):
+            cx, m = _binned(x[:, i], r[:, i])
+            axes[0, i].plot(cx, m, style, ms=3, label=label)
+    for i, c in enumerate(run.coordinates):
+        ax = axes[0, i]
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_xlabel(f"{c}_dot" if which == "velocity" else c)
+        ax.set_ylabel(f"mean residual force on {c}")
+        ax.legend(fontsize=8)
+    fig.suptitle(f"residual binned by {which} (validation data)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _figure_spectrum(run, path: Path) -> None:
+    d = run.diagnosis
+    n = len(run.coordinates)
+    fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 3.4), squeeze=False)
+    for label, model in (("before", d.initial), ("after", d.final)):
+        for i, c in enumerate(run.coordinates):
+            acc, freqs = None, None
+            for seg in run.validation:
+                for k in range(seg.n_trajectories):
+                    t = seg.t[k]
+                    if t.size < 16:
+                        continue
+                    dt = float(np.median(np.diff(t)))
+                    grid = np.arange(t[0], t[-1], dt)
+                    r = np.interp(grid, t, residual_series(model, seg, k)[:, i])
+                    f = np.fft.rfftfreq(grid.size, dt)
+                    p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
+                    freqs, acc = (f, p) if freqs is None else (freqs, acc + np.interp(freqs, f, p))
+            if freqs is not None:
+                axes[0, i].semilogy(freqs[1:], acc[1:], label=label, lw=0.9)
+    for i, c in enumerate(run.coordinates):
+        axes[0, i].set_xlabel("frequency [Hz]")
+        axes[0, i].set_ylabel(f"residual power on {c}")
+        axes[0, i].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _figure_rollout(run, path: Path) -> None:
+    d = run.diagnosis
+    before, after = d.initial_eval.rollouts, d.final_eval.rollouts
+    if not before:
+        return
+    n = len(run.coordinates)
+    fig, axes = plt.subplots(n, 1, figsize=(7.5, 2.4 * n), squeeze=False, sharex=True)
+    t, q, qb = before[0]
+    _, _, qa = after[0]
+    for i, c in enumerate(run.coordinates):
+        ax = axes[i, 0]
+        ax.plot(t, q[:, i], "k", lw=1.2, label="data")
+        ax.plot(t[: qb.shape[0]], qb[:, i], "--", label="declared model")
+        ax.plot(t[: qa.shape[0]], qa[:, i], "-", lw=0.9, label="after diagnosis")
+        ax.set_ylabel(c)
+        ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle("validation rollout")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, dict):
+        return ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items())
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def format_steps(payload: dict) -> str:
+    """The steps as a Markdown table."""
+    rows = ["| step | effect | coordinate | coefficient (± bootstrap std) | held-out gain | "
+            "residual RMS before → after | rollout RMSE before → after | band time [s] |",
+            "|---|---|---|---|---|---|---|---|"]
+    for k, s in enumerate(payload["steps"], 1):
+        coef = ", ".join(f"{n} = {v:.4g} ± {s['coefficient_std'].get(n, float('nan')):.2g}"
+                         for n, v in s["coefficient"].items())
+        rows.append(f"| {k} | {s['effect']} | {s['coordinate']} | {coef} | "
+                    f"{s['held_out_gain']:.3f} | {_fmt(s['residual_rms_before'])} → "
+                    f"{_fmt(s['residual_rms_after'])} | {_fmt(s['rollout_rmse_before'])} → "
+                    f"{_fmt(s['rollout_rmse_after'])} | {s['band_time_before']:.3g} → "
+                    f"{s['band_time_after']:.3g} |")
+    return "\n".join(rows)
+
+
+def _report_md(run, payload: dict, command: str | None) -> str:
+    d = payload
+    lines = ["# Residual diagnosis", ""]
+    if command:
+        lines += ["Made by:", "", f"    {command}", ""]
+    lines += [f"Data: `{json.dumps(run.source.get('files', run.source.get('simulated', '')))}`; "
+              f"coordinates {list(run.coordinates)}; anchor / known terms: {run.known}.", "",
+              "## Declared model (fitted)", "",
+              f"- L = `{d['initial_lagrangian']}`", f"- D = `{d['initial_dissipation']}`"]
+    if d["initial_forces"]:
+        lines.append(f"- forces: `{d['initial_forces']}`")
+    lines += ["", "## Steps", "", format_steps(d) if d["steps"] else "No effect was added.", "",
+              f"**Stopped because:** {d['stopped_because']}", "", "## Final model", "",
+              f"- L = `{d['final_lagrangian']}`", f"- D = `{d['final_dissipation']}`"]
+    if d["final_forces"]:
+        lines.append(f"- forces: `{d['final_forces']}`")
+    lines += ["", f"Residual RMS per coordinate (validation): {_fmt(d['residual_rms_initial'])} "
+              f"→ {_fmt(d['residual_rms_final'])}; rollout RMSE over {run.config.get('diagnose', {}).get('horizon', 2.0)} s: "
+              f"{_fmt(d['rollout_rmse_initial'])} → {_fmt(d['rollout_rmse_final'])}; time in "
+              f"band {d['band_time_initial']:.3g} s → {d['band_time_final']:.3g} s.", ""]
+    for k, screen in enumerate(d["screens"], 1):
+        lines += [f"### Candidates at step {k} (best 10 by held-out gain)", "",
+                  "| effect | coordinate | held-out gain | ΔBIC | verdict |", "|---|---|---|---|---|"]
+        for c in screen[:10]:
+            dbic = c.get("delta_bic")
+            lines.append(f"| {c['label']} | {c['coordinate']} | {c['gain']:.3f} | "
+                         f"{'' if dbic is None else f'{dbic:.3g}'} | {c['reason']} |")
+        lines.append("")
+    lines += ["## Figures", "", "![residual vs velocity](residual_vs_velocity.png)",
+              "![residual vs position](residual_vs_position.png)",
+              "![residual spectrum](residual_spectrum.png)", "![rollout](rollout.png)", ""]
+    return "\n".join(lines)
+
+
+def write_diagnosis(run, run_dir: str | Path, command: str | None = None) -> dict[str, Path]:
+    """Write diagnosis.json, report.md, the figures and the final model.pt into ``run_dir``."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    payload = run.diagnosis.to_json()
+    payload.update({"coordinates": list(run.coordinates), "known": run.known,
+                    "data": run.source, "truth": run.truth, "config": run.config,
+                    "provenance": provenance()})
+    paths = {"diagnosis": run_dir / "diagnosis.json", "report": run_dir / "report.md",
+             "model": run_dir / "model.pt"}
+    text = json.dumps(payload, indent=2, default=_default)
+    atomic_write_bytes(paths["diagnosis"], lambda fh: fh.write(text.encode()))
+    _figure_binned(run, "velocity", run_dir / "residual_vs_velocity.png")
+    _figure_binned(run, "position", run_dir / "residual_vs_position.png")
+    _figure_spectrum(run, run_dir / "residual_spectrum.png")
+    _figure_rollout(run, run_dir / "rollout.png")
+    md = _report_md(run, payload, command)
+    atomic_write_bytes(paths["report"], lambda fh: fh.write(md.encode()))
+    save_checkpoint(paths["model"], run.diagnosis.final, run.angles, run.known, config=run.config,
+                    extra={"diagnosis": payload["added_effects"]})
+    return paths
+
+
+def _default(obj):
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)

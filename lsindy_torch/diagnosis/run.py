@@ -1,0 +1,184 @@
+"""One diagnosis run from a plain config mapping (what ``lsindy-diagnose`` composes).
+
+    data:      measured (``kind: measured``, see :mod:`lsindy_torch.measured`) or the
+               simulated protocol of ``lsindy-train`` (system, data, noise), plus
+               ``data.n_validation`` extra simulated trajectories held out
+    library:   the *declared* model's library (Lagrangian orders, Rayleigh powers)
+    inputs:    {input column: {coordinate: <name>, gain: learn | <value>}}: a measured
+               command acting on a coordinate through a gain (learned, or known)
+    anchor, known, derivative, optimizer, seed, dtype: as for ``lsindy-train``
+    diagnose:  :class:`~lsindy_torch.diagnosis.loop.DiagnoseConfig` fields
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, replace
+from types import SimpleNamespace
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..data import Trajectories
+from ..differentiation import DIFFERENTIATORS, estimate_derivatives
+from ..library.forces import ForceLibrary
+from ..library.hygiene import clean_library
+from ..measured import load_measured
+from ..metrics import express_in_library
+from ..noise import add_noise
+from ..pipeline import _kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from
+from ..simulate import simulate
+from .loop import DiagnoseConfig, Diagnosis, Libraries, add_input_delays, diagnose
+
+__all__ = ["run_diagnosis", "DiagnosisRun", "diagnose_config_from"]
+
+
+@dataclass
+class DiagnosisRun:
+    """A finished run: the diagnosis, its config, data description and (simulated) truth."""
+
+    diagnosis: Diagnosis
+    config: dict
+    coordinates: tuple[str, ...]
+    angles: tuple[bool, ...]
+    known: dict[str, float]
+    source: dict
+    truth: dict | None
+    train: list[Trajectories]
+    validation: list[Trajectories]
+
+
+def diagnose_config_from(cfg: Mapping) -> DiagnoseConfig:
+    d = dict(cfg.get("diagnose") or {})
+    fields = DiagnoseConfig.__dataclass_fields__
+    unknown = sorted(set(d) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown diagnose option(s) {unknown}; known: {sorted(fields)}")
+    if "delays" in d:
+        d["delays"] = tuple(int(x) for x in d["delays"] or ())
+    return DiagnoseConfig(**d)
+
+
+def _differentiate(segments: list[Trajectories], cfg: Mapping) -> list[Trajectories]:
+    dcfg = dict(cfg.get("derivative") or {"name": "savgol"})
+    name = dcfg.pop("name", "savgol")
+    if name not in DIFFERENTIATORS:
+        raise ValueError(f"derivative.name must be one of {sorted(DIFFERENTIATORS)}, got {name!r}")
+    diff = DIFFERENTIATORS[name](**dcfg)
+    # Measured velocities are kept; q̈ (and q̇ where missing) are estimated per segment.
+    return [estimate_derivatives(replace(s, qdd=None), diff) if s.qdd is None or s.qd is None
+            else s for s in segments]
+
+
+def _simulated(cfg: Mapping):
+    system = build_system(cfg)
+    d = cfg.get("data") or {}
+    seeds = _seeds(int(cfg.get("seed", 0)))
+    n_val = int(d.get("n_validation", 4))
+    n_train = int(d.get("n_trajectories", 20))
+    data = simulate(system, n_trajectories=n_train + n_val, duration=float(d.get("duration", 5.0)),
+                    rate=float(d.get("rate", 50.0)), seed=seeds["simulate"])
+    noise = cfg.get("noise") or {}
+    data = add_noise(data, float(noise.get("sigma", 0.0)), noise.get("on", "q_qd"),
+                     seed=seeds["noise"])
+    train, val = data.select(slice(0, n_train)), data.select(slice(n_train, n_train + n_val))
+    source = {"simulated": system.name, "n_train": n_train, "n_validation": n_val}
+    return system, [train], [val], system.coordinates, tuple(system.angles), (), source
+
+
+def _input_forces(cfg: Mapping, coordinates, inputs) -> tuple[ForceLibrary | None, dict, dict]:
+    """The declared input terms: ForceLibrary, known gains, {input: coordinate}."""
+    spec = dict(cfg.get("inputs") or {})
+    if not spec:
+        return None, {}, {}
+    terms, known, drives = [], {}, {}
+    for name, s in spec.items():
+        if name not in inputs:
+            raise ValueError(f"inputs.{name}: the data have no input {name!r}; inputs: "
+                             f"{list(inputs)}")
+        s = dict(s or {})
+        coordinate = s.get("coordinate")
+        if coordinate not in coordinates:
+            raise ValueError(f"inputs.{name}.coordinate must be one of {list(coordinates)}, "
+                             f"got {coordinate!r}")
+        terms.append((coordinate, name))
+        gain = s.get("gain", "learn")
+        if gain != "learn":
+            known[f"{name} @ {coordinate}"] = float(gain)
+        else:
+            # Input effects (saturation, delay, back-EMF) only where the gain is learned: on
+            # a known force they would bring back the scale freedom the known gain removed.
+            drives[name] = coordinate
+    return ForceLibrary(coordinates, terms, inputs), known, drives
+
+
+def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
+    """Load or simulate the data, fit the declared model and run the diagnosis loop."""
+    cfg = copy.deepcopy(dict(cfg))
+    data_cfg = dict(cfg.get("data") or {})
+    system = None
+    if data_cfg.get("kind") == "measured":
+        data_cfg.pop("n_validation", None)  # a simulated-protocol key of diagnose.yaml
+        md = load_measured(data_cfg)
+        train, val = md.train, md.validation
+        coordinates, angles, inputs, source = md.coordinates, md.angles, md.inputs, md.source
+    else:
+        system, train, val, coordinates, angles, inputs, source = _simulated(cfg)
+    train, val = _differentiate(train, cfg), _differentiate(val, cfg)
+
+    fit_config = fit_config_from(cfg)
+    shim = SimpleNamespace(coordinates=tuple(coordinates), angles=tuple(angles))
+    if system is None:
+        cfg.setdefault("system", {})
+        cfg["system"] = dict(cfg["system"] or {})
+    lagrangian, rayleigh = build_libraries(cfg, shim)
+    lagrangian, rayleigh, _ = clean_library(lagrangian, rayleigh, n_states=fit_config.hygiene_states,
+                                            seed=fit_config.seed)
+    forces, known, drives = _input_forces(cfg, coordinates, inputs)
+    known.update({str(k): float(v) for k, v in (cfg.get("known") or {}).items()})
+    anchor = cfg.get("anchor", "auto")
+    truth = None
+    if system is not None:
+        t = express_in_library(system.lagrangian, system.dissipation, lagrangian, rayleigh,
+                               system.angles)
+        truth = {"lagrangian": t.lagrangian, "dissipation": t.dissipation,
+                 "dissipation_expr": str(system.dissipation)}
+    if isinstance(anchor, Mapping):
+        known.update({str(k): float(v) for k, v in anchor.items()})
+    elif anchor == "auto" and not known and all(s.tau is None for s in train):
+        if system is None:
+            if forces is not None:
+                # A learned gain and an unknown L only fix each other up to a scale: set
+                # the first gain to 1, i.e. express L in units of that input.
+                first = forces.names[0]
+                known[first] = 1.0
+            else:
+                raise ValueError("measured passive data fix L only up to a scale: give "
+                                 "anchor={term: value} (a known inertia, say) or an input "
+                                 "with a known gain (inputs.<u>.gain)")
+        else:
+            known.update(_kinetic_anchor(t, lagrangian))
+    libs = Libraries(lagrangian, rayleigh, forces, tuple(coordinates), tuple(inputs))
+    unpenalized = tuple(n for n in (forces.names if forces is not None else []) if n not in known)
+    dcfg = diagnose_config_from(cfg)
+    if drives:  # the delayed inputs, here too, so the report's residuals can be evaluated
+        train, val = add_input_delays(train, dcfg.delays), add_input_delays(val, dcfg.delays)
+    diagnosis = diagnose(train, val, libs, known, fit_config, dcfg, angles, drives,
+                         unpenalized=unpenalized)
+    if system is not None:
+        m = diagnosis.final
+        t = express_in_library(system.lagrangian, system.dissipation, m.lagrangian_library,
+                               m.rayleigh_library, system.angles)
+        truth["final_library"] = {"lagrangian": t.lagrangian, "dissipation": t.dissipation,
+                                  "relative_residual": t.relative_residual}
+    return DiagnosisRun(diagnosis, cfg, tuple(coordinates), tuple(angles), known, source,
+                        truth, train, val)
+
+
+def _json_ready(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _json_ready(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_ready(v) for v in x]
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return x

@@ -1,0 +1,152 @@
+"""Materialised regression rows, least squares on a support, and a block bootstrap.
+
+The fit itself works on normal equations; the diagnosis (screening candidate effects on
+held-out rows, per coordinate) and the coefficient uncertainties need the rows: Θ ``(R, m)``
+and y ``(R,)`` with, per row, its coordinate and a bootstrap group.
+
+Coefficient uncertainty: a block bootstrap over groups of rows (trajectories, or blocks of
+consecutive windows when there are few trajectories; rows within a group are correlated
+through overlapping windows and smoothed derivatives, so single rows must not be
+resampled). Each draw reweights the per-group normal equations: one small solve.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from .data import Trajectories
+from .euler_lagrange import regression_matrix
+from .weak_form import WeakForm, weak_rows
+
+__all__ = ["Rows", "design_rows", "least_squares", "rss_per_coordinate", "bootstrap_std",
+           "coefficient_std"]
+
+
+@dataclass
+class Rows:
+    """Materialised regression rows: Θ ``(R, m)``, y ``(R,)``, and per row its coordinate
+    ``(R,)`` and bootstrap group ``(R,)``."""
+
+    theta: torch.Tensor
+    y: torch.Tensor
+    coord: torch.Tensor
+    group: torch.Tensor
+
+    @property
+    def n_groups(self) -> int:
+        return int(self.group.max()) + 1 if self.group.numel() else 0
+
+
+def design_rows(segments: Sequence[Trajectories], lagrangian, rayleigh, forces,
+                config, min_groups: int = 10) -> Rows:
+    """Rows of every trajectory of every segment, in ``config.formulation`` (a FitConfig)."""
+    dtype = getattr(torch, config.dtype)
+    as_t = lambda a: torch.as_tensor(a, dtype=dtype)
+    thetas, ys, coords, traj = [], [], [], []
+    for seg in segments:
+        for k in range(seg.n_trajectories):
+            q, qd = as_t(seg.q[k]), as_t(seg.qd[k])
+            u = as_t(seg.u[k]) if seg.u is not None else None
+            tau = as_t(seg.tau[k]) if seg.tau is not None else None
+            if config.formulation == "weak":
+                form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+                theta, y = weak_rows(lagrangian, rayleigh, seg.t[k], q, qd, tau, form, forces, u)
+            else:
+                extra = ([forces.columns(q, qd, u, as_t(seg.t[k]))]
+                         if forces is not None and len(forces) else [])
+                theta = regression_matrix(lagrangian, rayleigh, q, qd, as_t(seg.qdd[k]), extra)
+                theta = theta.reshape(-1, theta.shape[-1])
+                y = tau.reshape(-1) if tau is not None else torch.zeros_like(theta[:, 0])
+            n = seg.n_dof
+            thetas.append(theta.detach())
+            ys.append(y.detach())
+            coords.append(torch.arange(theta.shape[0]) % n)
+            traj.append(theta.shape[0])
+    # Groups: whole trajectories, split into consecutive blocks when there are few of them
+    # (rows are in time order within a trajectory), so the bootstrap has enough groups.
+    blocks = max(1, math.ceil(min_groups / max(len(traj), 1)))
+    groups, g0 = [], 0
+    for r in traj:
+        groups.append(g0 + (torch.arange(r) * blocks) // max(r, 1))
+        g0 += blocks
+    return Rows(torch.cat(thetas), torch.cat(ys), torch.cat(coords), torch.cat(groups))
+
+
+def least_squares(G: torch.Tensor, b: torch.Tensor, cols: Sequence[int]) -> torch.Tensor:
+    """Least squares on columns ``cols`` from normal equations ``G`` ``(m, m)``, ``b``
+    ``(m,)`` (Jacobi-scaled; minimum norm where rank-deficient). Returns ``(m,)``."""
+    x = torch.zeros_like(b)
+    if not len(cols):
+        return x
+    idx = torch.as_tensor(list(cols))
+    A, r = G[idx][:, idx], b[idx]
+    s = torch.sqrt(torch.clamp(torch.diagonal(A), min=1e-300))
+    As = A / torch.outer(s, s)
+    sol = torch.linalg.lstsq(As, (r / s).unsqueeze(-1), driver="gelsd", rcond=1e-12).solution
+    x[idx] = sol.squeeze(-1) / s
+    return x
+
+
+def rss_per_coordinate(rows: Rows, coef: torch.Tensor, y: torch.Tensor, n: int) -> torch.Tensor:
+    """``(n,)`` residual sum of squares Σ (Θc − y)² over the rows of each coordinate."""
+    r = rows.theta @ coef - y
+    return torch.zeros(n, dtype=r.dtype).index_add(0, rows.coord, r * r)
+
+
+def group_normal_equations(rows: Rows, y: torch.Tensor, cols: Sequence[int]
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-group ``G_g`` ``(g, k, k)`` and ``b_g`` ``(g, k)`` on columns ``cols``."""
+    X = rows.theta[:, list(cols)]
+    g = rows.n_groups
+    G = torch.zeros(g, X.shape[1], X.shape[1], dtype=X.dtype)
+    b = torch.zeros(g, X.shape[1], dtype=X.dtype)
+    G.index_add_(0, rows.group, X[:, :, None] * X[:, None, :])
+    b.index_add_(0, rows.group, X * y[:, None])
+    return G, b
+
+
+def bootstrap_std(rows: Rows, y: torch.Tensor, cols: Sequence[int], n_boot: int = 200,
+                  seed: int = 0) -> torch.Tensor:
+    """``(len(cols),)`` block-bootstrap standard deviation of the least-squares
+    coefficients on ``cols`` (groups resampled with replacement, ``n_boot`` draws)."""
+    if not len(cols) or rows.n_groups < 2:
+        return torch.full((len(cols),), float("nan"), dtype=rows.theta.dtype)
+    G, b = group_normal_equations(rows, y, cols)
+    rng = np.random.default_rng(seed)
+    g = rows.n_groups
+    counts = np.stack([np.bincount(rng.integers(0, g, g), minlength=g) for _ in range(n_boot)])
+    w = torch.as_tensor(counts, dtype=G.dtype)               # (B, g)
+    Gw, bw = torch.einsum("bg,gij->bij", w, G), w @ b         # (B, k, k), (B, k)
+    s = torch.sqrt(torch.clamp(torch.diagonal(Gw, dim1=-2, dim2=-1), min=1e-300))
+    # One batched, Jacobi-scaled solve for all draws (minimum norm where rank-deficient).
+    sol = torch.linalg.lstsq(Gw / (s[:, :, None] * s[:, None, :]), (bw / s).unsqueeze(-1),
+                             driver="gelsd", rcond=1e-12).solution.squeeze(-1) / s
+    return sol.std(dim=0)
+
+
+def coefficient_std(segments: Sequence[Trajectories], model, known, config,
+                    n_boot: int = 200, seed: int = 0) -> dict[str, float]:
+    """{term name: bootstrap standard deviation} of the model's nonzero free coefficients,
+    from least-squares refits of its support (the refit the fit reports) on resampled
+    groups of rows. Known terms stay fixed on the right-hand side."""
+    coef = [model.C.detach(), model.E.detach(), model.F.detach()]
+    libs = [model.lagrangian_library, model.rayleigh_library, model.force_library]
+    keep = [[i for i, c in enumerate(cs) if c != 0] for cs in coef]
+    if not keep[0]:  # the row builder needs a Lagrangian library
+        return {}
+    sub = [lib.subset(k) if lib is not None and k else None for lib, k in zip(libs, keep)]
+    names = [n for lib in sub if lib is not None for n in lib.names]
+    values = torch.cat([cs[k] for cs, k in zip(coef, keep) if k])
+    rows = design_rows(segments, sub[0], sub[1], sub[2], config)
+    known_idx = [j for j, n in enumerate(names) if n in known]
+    free = [j for j in range(len(names)) if j not in known_idx]
+    c_known = torch.zeros(len(names), dtype=rows.theta.dtype)
+    for j in known_idx:
+        c_known[j] = values[j]
+    y = rows.y - rows.theta @ c_known
+    std = bootstrap_std(rows, y, free, n_boot, seed)
+    return {names[j]: float(v) for j, v in zip(free, std)}
