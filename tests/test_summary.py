@@ -207,7 +207,7 @@ def test_real_sweep_with_failing_runs(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "4 finished runs, 2 failed" in out.stdout
-    assert "ValueError: noise.sigma must be a finite non-negative number" in out.stdout
+    assert "Error: noise.sigma must be a finite number >= 0" in out.stdout
     assert "noise.sigma=-1" in out.stdout  # the failed run's overrides
     with (sweep / "summary.csv").open() as fh:
         rows = list(csv.DictReader(fh))
