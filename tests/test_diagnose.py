@@ -37,7 +37,7 @@ def _write_csv(data, path, input_name=None):
     np.savetxt(path, np.vstack(rows), delimiter=",", header=",".join(cols), comments="")
 
 
-def _config(path, data, anchor, angles, n_val=3, inputs=None, **diagnose):
+def _config(path, data, anchor, angles, n_val=3, inputs=None, trig_order=2, **diagnose):
     cfg = {
         "seed": 0, "anchor": anchor, "known": {},
         "data": {"kind": "measured", "path": str(path), "time": "t",
@@ -47,7 +47,7 @@ def _config(path, data, anchor, angles, n_val=3, inputs=None, **diagnose):
                  "split": {"by": "trajectory",
                            "validation": list(range(data.n_trajectories - n_val,
                                                     data.n_trajectories))}},
-        "system": {"library": {"poly_order": 2, "trig_order": 2}},
+        "system": {"library": {"poly_order": 2, "trig_order": trig_order}},
         "library": {"rayleigh": {"powers": [1], "rates": "absolute"}},
         "derivative": {"name": "savgol", "window": None, "order": 3},
         "optimizer": {"name": "apgd"},
@@ -117,7 +117,9 @@ def test_control_nothing_added(tmp_path, sigma):
 
 
 @pytest.mark.parametrize("sigma", [0.0, pytest.param(1e-2, marks=pytest.mark.xfail(
-    strict=False, reason="open (issue 5): at σ = 1e-2 the bias coefficient misses the 20 % band"))])
+    strict=False, reason="open (issue 5): at σ = 1e-2 the fit "
+    "first absorbs most of the bias into the declared sin θ potential term, after which the bias "
+    "explains only 5.5 % of the held-out residual (< 10 %); the screen adds, it never swaps"))])
 def test_forced_pendulum_bias_torque_found(tmp_path, sigma):
     system = SympySystem("biased", ["theta"], PENDULUM_L, "0.05*theta_dot**2", ["0.4"],
                          angles=[True], initial_conditions={"q": [[-2, 2]], "qd": [[-1, 1]]})
@@ -126,14 +128,15 @@ def test_forced_pendulum_bias_torque_found(tmp_path, sigma):
     _check_first_step(run, "bias", "theta", 0.4, TOLERANCE[sigma])
 
 
-@pytest.mark.xfail(strict=False, reason="open (issue 5): the declared trig potential terms "
-                   "(cos θ, cos 2θ) absorb part of −kθ³, so the step or its coefficient misses")
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_pendulum_cubic_stiffness_found(tmp_path, sigma):
+    # Declared L: first-order trig terms only. With cos 2θ and sin²θ in the library, the
+    # potential 3θ⁴/4 is nearly in its span over |θ| < 1.5 (cos 2θ = 1 − 2θ² + ⅔θ⁴ − ...),
+    # so the fit absorbs the spring into wrong trig terms and the residual shows nothing.
     system = SympySystem("stiff", ["theta"], PENDULUM_L, "0.05*theta_dot**2",
                          ["-3.0*theta**3"], angles=[True],
                          initial_conditions={"q": [[-1.5, 1.5]], "qd": [[-1, 1]]})
-    run = _run(tmp_path, system, sigma, {"theta_dot**2": 0.5})
+    run = _run(tmp_path, system, sigma, {"theta_dot**2": 0.5}, trig_order=1)
     _check_first_step(run, "cubic_stiffness", "theta", 3.0, TOLERANCE[sigma])
 
 

@@ -22,7 +22,8 @@ from ..model import LagrangianModel
 from ..rollout import rollout
 from ..rollout_metrics import rmse_per_coordinate, time_in_band
 
-__all__ = ["residual_series", "Evaluation", "evaluate_model", "input_function"]
+__all__ = ["residual_series", "residual_periodogram", "Evaluation", "evaluate_model",
+           "input_function"]
 
 
 def residual_series(model: LagrangianModel, seg: Trajectories, k: int = 0) -> np.ndarray:
@@ -38,6 +39,26 @@ def residual_series(model: LagrangianModel, seg: Trajectories, k: int = 0) -> np
     if seg.tau is not None:
         r = r - as_t(seg.tau[k])
     return r.detach().numpy()
+
+
+def residual_periodogram(model: LagrangianModel, segments: Sequence[Trajectories], i: int
+                         ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Frequencies [Hz] and power of coordinate ``i``'s residual, a Hann-windowed
+    periodogram averaged over the trajectories (each resampled onto its median step, on
+    the first one's frequency grid); None when no trajectory has 16 samples."""
+    acc, freqs = None, None
+    for seg in segments:
+        for k in range(seg.n_trajectories):
+            t = seg.t[k]
+            if t.size < 16:
+                continue
+            dt = float(np.median(np.diff(t)))
+            grid = np.arange(t[0], t[-1], dt)
+            r = np.interp(grid, t, residual_series(model, seg, k)[:, i])
+            f = np.fft.rfftfreq(grid.size, dt)
+            p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
+            freqs, acc = (f, p) if freqs is None else (freqs, acc + np.interp(freqs, f, p))
+    return None if freqs is None else (freqs, acc)
 
 
 def input_function(seg: Trajectories, k: int = 0):

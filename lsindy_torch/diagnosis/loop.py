@@ -22,7 +22,7 @@ from ..library.forces import ForceLibrary
 from ..library.lagrangian import ConcatLibrary
 from ..model import LagrangianModel
 from .catalogue import Effect, default_catalogue, user_effect
-from .evaluate import Evaluation, evaluate_model, residual_series
+from .evaluate import Evaluation, evaluate_model, residual_periodogram
 from ..rows import bootstrap_std, design_rows, least_squares, rss_per_coordinate
 
 __all__ = ["DiagnoseConfig", "Diagnosis", "diagnose", "add_input_delays", "Libraries"]
@@ -160,28 +160,13 @@ def add_input_delays(segments: Sequence[Trajectories], delays: Sequence[int]
 
 
 def _spectrum_peaks(model, segments, coordinates) -> dict[str, float]:
-    """Per coordinate, the strongest nonzero frequency [Hz] of the residual spectrum
-    (periodogram averaged over segments, each resampled to its median step)."""
+    """Per coordinate, the strongest nonzero frequency [Hz] of the residual spectrum."""
     peaks: dict[str, float] = {}
     for i, c in enumerate(coordinates):
-        acc, freqs = None, None
-        for seg in segments:
-            for k in range(seg.n_trajectories):
-                t = seg.t[k]
-                if t.size < 16:
-                    continue
-                dt = float(np.median(np.diff(t)))
-                grid = np.arange(t[0], t[-1], dt)
-                r = np.interp(grid, t, residual_series(model, seg, k)[:, i])
-                f = np.fft.rfftfreq(grid.size, dt)
-                p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
-                if freqs is None:
-                    freqs, acc = f, p
-                else:
-                    acc = acc + np.interp(freqs, f, p)
-        if freqs is not None and freqs.size > 2:
-            j = 1 + int(np.argmax(acc[1:]))
-            peaks[c] = float(freqs[j])
+        spectrum = residual_periodogram(model, segments, i)
+        if spectrum is not None and spectrum[0].size > 2:
+            freqs, power = spectrum
+            peaks[c] = float(freqs[1 + int(np.argmax(power[1:]))])
     return peaks
 
 
@@ -255,12 +240,11 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     # The largest force a single model term carries on each coordinate (terms balance
     # each other, so their sum is τ, often 0): the scale against which a residual is
     # rounding (or the weak form's quadrature error).
-    full = base + c_known
-    used = torch.nonzero(full).flatten()
-    contrib = (va.theta[:, used] * full[used]) ** 2                    # (R, k)
-    per_coord = torch.zeros(n, len(used), dtype=contrib.dtype).index_add(0, va.coord, contrib)
-    carried = per_coord.max(dim=1).values if len(used) else torch.zeros(n, dtype=contrib.dtype)
-    at_floor = rss_va0 <= config.residual_floor**2 * carried
+    carried = _carried(va, base + c_known, support, n)
+    scale = _carried(va, base + c_known, None, n)
+    # A coordinate no term acts on (and no known force) has a zero residual whatever is
+    # added there; its equation is homogeneous, so passive data cannot fix any scale on it.
+    at_floor = (rss_va0 <= config.residual_floor**2 * scale) | (scale == 0)
     out = []
     for e in effects:
         # Names may repeat (an effect already in the model, or two effects with one term):
@@ -278,16 +262,29 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                         "reason": "representable by terms already in the model (collinear)"})
             continue
         x = least_squares(G, b, support + new)
+        # A candidate that lets the model's own terms shrink towards zero trades against
+        # the anchor (the scale), whatever it fits: reject it.
+        live = carried > 0  # coordinates where the model's terms carry any force at all
+        ratio = _carried(va, x + c_known, support, n)[live] / carried[live]
+        shrink = float(ratio.min()) if bool(live.any()) else 1.0
+        if shrink < 0.5:
+            out.append({**entry, "gain": 0.0, "significant": False,
+                        "reason": f"trades against the anchor: the model's terms shrink to "
+                                  f"{shrink:.2g} of their size (a scale change, not an effect)"})
+            continue
         rss_tr = rss_per_coordinate(tr, x, y_tr, n)
         rss_va = rss_per_coordinate(va, x, y_va, n)
-        gains = ((rss_va0 - rss_va) / rss_va0).tolist()
+        gains = torch.where(at_floor, torch.zeros_like(rss_va0),
+                            (rss_va0 - rss_va) / rss_va0).tolist()
         on = [libs.coordinates.index(c) for c in e.coordinate.split("-")
               if c in libs.coordinates] or list(range(n))
         gain = max(gains[i] for i in on)
         if all(bool(at_floor[i]) for i in on):
-            out.append({**entry, "gain": 0.0, "significant": False,
-                        "reason": f"residual on {e.coordinate} is at the rounding floor "
-                                  f"(< {config.residual_floor:g} of the model's force)"})
+            why = (f"no model term or known force acts on {e.coordinate}: its equation "
+                   f"fixes no scale" if all(float(scale[i]) == 0 for i in on) else
+                   f"residual on {e.coordinate} is at the rounding floor "
+                   f"(< {config.residual_floor:g} of the model's force)")
+            out.append({**entry, "gain": 0.0, "significant": False, "reason": why})
             continue
         dbic = (R * (np.log(float(rss_tr.sum())) - np.log(float(rss_tr0.sum())))
                 + len(new) * np.log(R))
@@ -316,10 +313,24 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     return out
 
 
-def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e-8) -> bool:
+def _carried(rows, coef: torch.Tensor, cols, n: int) -> torch.Tensor:
+    """``(n,)`` per coordinate, the largest sum of squares Σ (Θ_j c_j)² a single term j
+    carries over ``rows`` (``cols``: the terms to look at; None: every nonzero one)."""
+    used = torch.nonzero(coef).flatten() if cols is None else torch.as_tensor(list(cols),
+                                                                             dtype=torch.long)
+    if not len(used):
+        return torch.zeros(n, dtype=rows.theta.dtype)
+    contrib = (rows.theta[:, used] * coef[used]) ** 2                  # (R, k)
+    per_coord = torch.zeros(n, len(used), dtype=contrib.dtype).index_add(0, rows.coord, contrib)
+    return per_coord.max(dim=1).values
+
+
+def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e-6) -> bool:
     """Whether some column in ``new`` lies in the span of ``base`` and the other new
-    columns (relative residual² of its projection below ``tol``): such an effect adds no
-    freedom, or (collinear with the anchor) the scale freedom the anchor removed."""
+    columns (relative residual² of its projection below ``tol``, i.e. within 0.1 % in norm):
+    such an effect adds no freedom, or (collinear with the anchor) the scale freedom the
+    anchor removed. Not only exact identities: a saturation tanh(u/s) of a bang-bang command
+    is proportional to u on the data except for a few interpolated samples at switches."""
     for j in new:
         A = base + [k for k in new if k != j]
         gjj = float(G[j, j])

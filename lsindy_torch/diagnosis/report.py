@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 
 from ..checkpoint import atomic_write_bytes, save_checkpoint  # noqa: E402
 from ..provenance import provenance  # noqa: E402
-from .evaluate import residual_series  # noqa: E402
+from .evaluate import residual_periodogram, residual_series  # noqa: E402
 
 __all__ = ["write_diagnosis", "format_steps"]
 
@@ -73,20 +73,9 @@ def _figure_spectrum(run, path: Path) -> None:
     fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 3.4), squeeze=False)
     for label, model in (("before", d.initial), ("after", d.final)):
         for i, c in enumerate(run.coordinates):
-            acc, freqs = None, None
-            for seg in run.validation:
-                for k in range(seg.n_trajectories):
-                    t = seg.t[k]
-                    if t.size < 16:
-                        continue
-                    dt = float(np.median(np.diff(t)))
-                    grid = np.arange(t[0], t[-1], dt)
-                    r = np.interp(grid, t, residual_series(model, seg, k)[:, i])
-                    f = np.fft.rfftfreq(grid.size, dt)
-                    p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
-                    freqs, acc = (f, p) if freqs is None else (freqs, acc + np.interp(freqs, f, p))
-            if freqs is not None:
-                axes[0, i].semilogy(freqs[1:], acc[1:], label=label, lw=0.9)
+            spectrum = residual_periodogram(model, run.validation, i)
+            if spectrum is not None:
+                axes[0, i].semilogy(spectrum[0][1:], spectrum[1][1:], label=label, lw=0.9)
     for i, c in enumerate(run.coordinates):
         axes[0, i].set_xlabel("frequency [Hz]")
         axes[0, i].set_ylabel(f"residual power on {c}")

@@ -80,14 +80,15 @@ optimizer:
   condition_limit: 10000000000.0
 seed: 0
 mode: passive
-anchor: auto
+anchor:
+  theta_dot**2: 0.5
 known: {}
 device: cpu
 dtype: float64
 inputs:
   force:
     coordinate: x
-    gain: learn
+    gain: 1.0
 diagnose:
   max_steps: 4
   min_gain: 0.1
@@ -103,3 +104,4 @@ diagnose:
   n_boot: 200
   seed: 0
   spectrum_peaks: true
+  residual_floor: 0.001

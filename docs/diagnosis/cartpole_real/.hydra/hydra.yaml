@@ -114,13 +114,15 @@ hydra:
     - hydra.mode=RUN
     task:
     - data=cartpole_real
-    - '+inputs.force={coordinate: x, gain: learn}'
+    - '+inputs.force={coordinate: x, gain: 1.0}'
+    - 'anchor={theta_dot**2: 0.5}'
     - system=cart_pendulum
     - diagnose.horizon=2.0
   job:
     name: diagnose
     chdir: false
-    override_dirname: '+inputs.force={coordinate: x, gain: learn},data=cartpole_real,diagnose.horizon=2.0,system=cart_pendulum'
+    override_dirname: '+inputs.force={coordinate: x, gain: 1.0},anchor={theta_dot**2:
+      0.5},data=cartpole_real,diagnose.horizon=2.0,system=cart_pendulum'
     id: ???
     num: ???
     config_name: diagnose

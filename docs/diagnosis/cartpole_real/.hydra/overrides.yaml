@@ -1,4 +1,5 @@
 - data=cartpole_real
-- '+inputs.force={coordinate: x, gain: learn}'
+- '+inputs.force={coordinate: x, gain: 1.0}'
+- 'anchor={theta_dot**2: 0.5}'
 - system=cart_pendulum
 - diagnose.horizon=2.0
