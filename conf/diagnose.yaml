@@ -38,6 +38,8 @@ diagnose:
   n_boot: 200
   seed: 0
   spectrum_peaks: true
+  drop_rest: true     # cut out intervals at rest (stuck): see lsindy_torch/diagnosis/rest.py
+  rest_k: 6.0
   residual_floor: 1.0e-3  # held-out residual RMS / model force RMS below which nothing is screened
 
 hydra:

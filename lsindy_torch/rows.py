@@ -128,25 +128,56 @@ def bootstrap_std(rows: Rows, y: torch.Tensor, cols: Sequence[int], n_boot: int 
     return sol.std(dim=0)
 
 
+@dataclass
+class SupportProblem:
+    """A model's nonzero terms as a small regression: libraries restricted to the support,
+    term names, coefficients, and which of them are known (held fixed)."""
+
+    libraries: tuple
+    names: list[str]
+    values: torch.Tensor
+    known: list[int]
+
+    @property
+    def free(self) -> list[int]:
+        return [j for j in range(len(self.names)) if j not in self.known]
+
+    def rows(self, segments: Sequence[Trajectories], config) -> tuple[Rows, torch.Tensor]:
+        """The rows on ``segments`` and y with the known terms moved right."""
+        rows = design_rows(segments, *self.libraries, config)
+        c_known = torch.zeros(len(self.names), dtype=rows.theta.dtype)
+        for j in self.known:
+            c_known[j] = self.values[j]
+        return rows, rows.y - rows.theta @ c_known
+
+    def refit(self, segments: Sequence[Trajectories], config) -> torch.Tensor:
+        """Least squares on the free support terms: ``(len(free),)``."""
+        rows, y = self.rows(segments, config)
+        G, b = rows.theta.T @ rows.theta, rows.theta.T @ y
+        return least_squares(G, b, self.free)[self.free]
+
+
+def support_problem(model, known) -> SupportProblem | None:
+    """The model's support (None when it has no Lagrangian term, which the rows need)."""
+    coef = [model.C.detach(), model.E.detach(), model.F.detach()]
+    libs = [model.lagrangian_library, model.rayleigh_library, model.force_library]
+    keep = [[i for i, c in enumerate(cs) if c != 0] for cs in coef]
+    if not keep[0]:
+        return None
+    sub = tuple(lib.subset(k) if lib is not None and k else None for lib, k in zip(libs, keep))
+    names = [n for lib in sub if lib is not None for n in lib.names]
+    values = torch.cat([cs[k] for cs, k in zip(coef, keep) if k])
+    return SupportProblem(sub, names, values, [j for j, n in enumerate(names) if n in known])
+
+
 def coefficient_std(segments: Sequence[Trajectories], model, known, config,
                     n_boot: int = 200, seed: int = 0) -> dict[str, float]:
     """{term name: bootstrap standard deviation} of the model's nonzero free coefficients,
     from least-squares refits of its support (the refit the fit reports) on resampled
     groups of rows. Known terms stay fixed on the right-hand side."""
-    coef = [model.C.detach(), model.E.detach(), model.F.detach()]
-    libs = [model.lagrangian_library, model.rayleigh_library, model.force_library]
-    keep = [[i for i, c in enumerate(cs) if c != 0] for cs in coef]
-    if not keep[0]:  # the row builder needs a Lagrangian library
+    sp_ = support_problem(model, known)
+    if sp_ is None:
         return {}
-    sub = [lib.subset(k) if lib is not None and k else None for lib, k in zip(libs, keep)]
-    names = [n for lib in sub if lib is not None for n in lib.names]
-    values = torch.cat([cs[k] for cs, k in zip(coef, keep) if k])
-    rows = design_rows(segments, sub[0], sub[1], sub[2], config)
-    known_idx = [j for j, n in enumerate(names) if n in known]
-    free = [j for j in range(len(names)) if j not in known_idx]
-    c_known = torch.zeros(len(names), dtype=rows.theta.dtype)
-    for j in known_idx:
-        c_known[j] = values[j]
-    y = rows.y - rows.theta @ c_known
-    std = bootstrap_std(rows, y, free, n_boot, seed)
-    return {names[j]: float(v) for j, v in zip(free, std)}
+    rows, y = sp_.rows(segments, config)
+    std = bootstrap_std(rows, y, sp_.free, n_boot, seed)
+    return {sp_.names[j]: float(v) for j, v in zip(sp_.free, std)}

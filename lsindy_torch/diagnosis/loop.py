@@ -46,6 +46,10 @@ class DiagnoseConfig:
     # a coordinate whose held-out residual RMS is below this fraction of the RMS force the
     # model's terms carry is explained to rounding: no effect is screened there
     residual_floor: float = 1e-3
+    # cut out intervals at rest (stuck by static friction: the Coulomb law says nothing
+    # there, and sign(q̇) of estimated velocities is noise); see diagnosis/rest.py
+    drop_rest: bool = True
+    rest_k: float = 6.0           # at rest: positions within rest_k noise std over a window
 
     def validate(self) -> None:
         if self.max_steps < 0:
@@ -325,12 +329,12 @@ def _carried(rows, coef: torch.Tensor, cols, n: int) -> torch.Tensor:
     return per_coord.max(dim=1).values
 
 
-def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e-6) -> bool:
+def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e-8) -> bool:
     """Whether some column in ``new`` lies in the span of ``base`` and the other new
-    columns (relative residual² of its projection below ``tol``, i.e. within 0.1 % in norm):
-    such an effect adds no freedom, or (collinear with the anchor) the scale freedom the
-    anchor removed. Not only exact identities: a saturation tanh(u/s) of a bang-bang command
-    is proportional to u on the data except for a few interpolated samples at switches."""
+    columns (relative residual² of its projection below ``tol``): such an effect adds no
+    freedom, or (collinear with the anchor) the scale freedom the anchor removed. Near
+    proportionalities that only hold on the data (a saturation tanh(u/s) of a bang-bang
+    command u) are caught afterwards, by the shrinking of the model's terms."""
     for j in new:
         A = base + [k for k in new if k != j]
         gjj = float(G[j, j])

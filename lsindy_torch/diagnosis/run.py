@@ -27,6 +27,7 @@ from ..metrics import express_in_library
 from ..noise import add_noise
 from ..pipeline import _kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from
 from ..simulate import simulate
+from .rest import split_at_rest
 from .loop import DiagnoseConfig, Diagnosis, Libraries, add_input_delays, diagnose
 
 __all__ = ["run_diagnosis", "DiagnosisRun", "diagnose_config_from"]
@@ -123,9 +124,19 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
         coordinates, angles, inputs, source = md.coordinates, md.angles, md.inputs, md.source
     else:
         system, train, val, coordinates, angles, inputs, source = _simulated(cfg)
+    fit_config = fit_config_from(cfg)
+    dcfg = diagnose_config_from(cfg)
+    if dcfg.drop_rest:
+        window = fit_config.weak_window
+        train, rest_train = split_at_rest(train, window, 2 * window, dcfg.rest_k)
+        val, rest_val = split_at_rest(val, window, 2 * window, dcfg.rest_k)
+        source = {**source, "rest": {"train": rest_train, "validation": rest_val}}
+        if not train or not val:
+            raise ValueError("after cutting out the intervals at rest no moving piece of "
+                             f"{2 * window:g} s is left in the training or validation data; "
+                             "set diagnose.drop_rest=false")
     train, val = _differentiate(train, cfg), _differentiate(val, cfg)
 
-    fit_config = fit_config_from(cfg)
     shim = SimpleNamespace(coordinates=tuple(coordinates), angles=tuple(angles))
     if system is None:
         cfg.setdefault("system", {})
@@ -159,7 +170,6 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
             known.update(_kinetic_anchor(t, lagrangian))
     libs = Libraries(lagrangian, rayleigh, forces, tuple(coordinates), tuple(inputs))
     unpenalized = tuple(n for n in (forces.names if forces is not None else []) if n not in known)
-    dcfg = diagnose_config_from(cfg)
     if drives:  # the delayed inputs, here too, so the report's residuals can be evaluated
         train, val = add_input_delays(train, dcfg.delays), add_input_delays(val, dcfg.delays)
     diagnosis = diagnose(train, val, libs, known, fit_config, dcfg, angles, drives,
