@@ -96,6 +96,8 @@ class RunResult:
         out.update(self.metrics())
         out.update({
             "coefficient_std": self.fit.coefficient_std,
+            "inclusion_probability": self.fit.inclusion_probability,
+            "ensemble_std": self.fit.ensemble_std,
             "residual_rms": self.fit.residual_rms,
             "condition_number": self.fit.condition,
             "lambda": self.fit.lam,
@@ -183,6 +185,10 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     (a :class:`~lsindy_torch.tensorboard_logger.TensorBoardLogger`, say).
     """
     check_config(cfg)
+    if (cfg.get("data") or {}).get("kind") == "measured":
+        raise ValueError("data.kind=measured: lsindy-train simulates its data; fit measured "
+                         "data with lsindy-diagnose (diagnose.max_steps=0 fits the declared "
+                         "model alone) or lsindy_torch.diagnosis.run.run_diagnosis")
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     seeds = _seeds(int(cfg.get("seed", 0)))
@@ -246,13 +252,18 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
                      known=known, timings=timings)
 
 
-def _fmt(terms: Mapping[str, float], std: Mapping[str, float] | None = None) -> str:
-    """``c*term + ...``; with ``std``, each learned coefficient as ``(c ± s)``."""
+def _fmt(terms: Mapping[str, float], std: Mapping[str, float] | None = None,
+         prob: Mapping[str, float] | None = None) -> str:
+    """``c*term + ...``; with ``std``, each learned coefficient as ``(c ± s)``; with
+    ``prob`` (inclusion probabilities of an ensemble), as ``(c ± s, p=π)``."""
     if not terms:
         return "0"
-    std = std or {}
-    one = lambda k, v: (f"({v:.4g} ± {std[k]:.2g})*{k}" if k in std and np.isfinite(std[k])
-                        else f"{v:.4g}*{k}")
+    std, prob = std or {}, prob or {}
+
+    def one(k, v):
+        c = f"{v:.4g}" + (f" ± {std[k]:.2g}" if k in std and np.isfinite(std[k]) else "")
+        c += f", p={prob[k]:.2f}" if k in prob else ""
+        return f"({c})*{k}" if c != f"{v:.4g}" else f"{v:.4g}*{k}"
     return " + ".join(one(k, v) for k, v in terms.items()).replace("+ -", "- ")
 
 
@@ -269,11 +280,11 @@ def format_comparison(run: RunResult) -> str:
         lines.append(f"library: {h.size_before['lagrangian']} + {h.size_before['rayleigh']} "
                      f"candidates, {h.size_after['lagrangian']} + {h.size_after['rayleigh']} "
                      f"after hygiene ({len(h.removed)} removed)")
-    std = run.fit.coefficient_std
-    lines.append(f"learned L = {_fmt(m.lagrangian_terms(), std)}")
+    std, prob = run.fit.coefficient_std, run.fit.inclusion_probability
+    lines.append(f"learned L = {_fmt(m.lagrangian_terms(), std, prob)}")
     if run.truth is not None:
         lines.append(f"true    L = {_fmt(run.truth.lagrangian)}")
-    lines.append(f"learned D = {_fmt(m.dissipation_terms(), std)}")
+    lines.append(f"learned D = {_fmt(m.dissipation_terms(), std, prob)}")
     if run.truth is not None:
         lines.append(f"true    D = {_fmt(run.truth.dissipation)}")
         met = run.metrics()
