@@ -70,9 +70,10 @@ def _run(tmp_path, system, sigma, anchor, **kw):
     return run_diagnosis(_config(path, data, anchor, system.angles, **kw))
 
 
-# Noise on q biases friction coefficients low (errors in the estimated velocities attenuate
-# the friction column): within 10 % on exact data, 20 % at σ = 1e-2 (measured: −14 % for the
-# single pendulum's Coulomb term). Closing that gap is open work (issue 5).
+# Within 10 % on exact data, 20 % at σ = 1e-2 on q. Measured for the single pendulum's
+# Coulomb term at σ = 1e-2 (20 training trajectories, noise seeds 1, 3, 5, 7, 9): 0.159,
+# 0.171, 0.173, 0.193, 0.188 against 0.18, i.e. a spread of about the bootstrap std (≈ 0.02)
+# and a worst case of −12 %. Getting every seed inside 10 % is open work (issue 5).
 TOLERANCE = {0.0: 0.10, 1e-2: 0.20}
 
 
@@ -83,6 +84,9 @@ def _check_first_step(run, effect, coordinate, term_value, rel):
     assert (first["effect"], first["coordinate"]) == (effect, coordinate), d.screens[0][:3]
     (value,) = first["coefficient"].values()
     assert value == pytest.approx(term_value, rel=rel), first
+    # The reported (block-bootstrap) uncertainty must cover the truth.
+    (std,) = first["coefficient_std"].values()
+    assert abs(value - term_value) <= 3 * std + 1e-3 * abs(term_value), (value, std)
     for c in run.coordinates:
         assert first["residual_rms_after"][c] < first["residual_rms_before"][c]
     assert sum(first["rollout_rmse_after"].values()) < sum(first["rollout_rmse_before"].values())
