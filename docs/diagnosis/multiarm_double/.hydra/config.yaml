@@ -96,3 +96,6 @@ diagnose:
   n_boot: 200
   seed: 0
   spectrum_peaks: true
+  drop_rest: true
+  rest_k: 6.0
+  residual_floor: 0.001
