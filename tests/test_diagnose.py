@@ -92,6 +92,8 @@ def _check_first_step(run, effect, coordinate, term_value, rel):
     before, after = first["residual_rms_before"], first["residual_rms_after"]
     assert after[coordinate] < before[coordinate], (before, after)
     assert sum(after[c] / before[c] for c in run.coordinates) < len(run.coordinates)
+    weak_before, weak_after = first["weak_residual_rms_before"], first["weak_residual_rms_after"]
+    assert weak_after[coordinate] < weak_before[coordinate], (weak_before, weak_after)
     assert sum(first["rollout_rmse_after"].values()) < sum(first["rollout_rmse_before"].values())
     return first
 

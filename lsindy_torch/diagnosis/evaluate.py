@@ -21,6 +21,7 @@ from ..data import Trajectories
 from ..model import LagrangianModel
 from ..rollout import rollout
 from ..rollout_metrics import rmse_per_coordinate, time_in_band
+from ..rows import design_rows, rss_per_coordinate
 
 __all__ = ["residual_series", "residual_periodogram", "Evaluation", "evaluate_model",
            "input_function"]
@@ -85,12 +86,30 @@ class Evaluation:
     rollout_status: list[str]
     residuals: list[np.ndarray]
     rollouts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # (t, q_data, q_model)
+    # RMS per coordinate of the regression rows the fit minimises (weak form: windowed
+    # integrals, which average out the noise of q̈ that dominates ``residual_rms``)
+    weak_residual_rms: np.ndarray | None = None
+
+
+def weak_residual_rms(model: LagrangianModel, segments: Sequence[Trajectories], config
+                      ) -> np.ndarray:
+    """``(n,)`` RMS per coordinate of Θc − τ over the fit's regression rows (``config``: the
+    FitConfig, weak or strong form) on ``segments``."""
+    rows = design_rows(segments, model.lagrangian_library, model.rayleigh_library,
+                       model.force_library, config)
+    coef = torch.cat([model.C.detach(), model.E.detach(), model.F.detach()])
+    n = len(model.coordinates)
+    rss = rss_per_coordinate(rows, coef, rows.y, n)
+    counts = torch.bincount(rows.coord, minlength=n).clamp_min(1)
+    return (rss / counts).sqrt().numpy()
 
 
 def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], angles,
                    horizon: float, band: np.ndarray, method: str = "rk4",
-                   step: float | None = None, max_seconds: float = 60.0) -> Evaluation:
-    """Residual and rollouts of ``model`` on ``segments`` (validation data)."""
+                   step: float | None = None, max_seconds: float = 60.0,
+                   fit_config=None) -> Evaluation:
+    """Residual and rollouts of ``model`` on ``segments`` (validation data); with
+    ``fit_config``, also the RMS of its regression rows there."""
     residuals, rollouts, rmses, bands, status = [], [], [], [], []
     for seg in segments:
         for k in range(seg.n_trajectories):
@@ -124,7 +143,8 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
             status.append(res.status)
             rollouts.append((tt, q_true, q_model))
     res_all = np.concatenate(residuals) if residuals else np.zeros((0, 1))
-    return Evaluation(residual_rms=np.sqrt((res_all**2).mean(axis=0)),
+    weak = weak_residual_rms(model, segments, fit_config) if fit_config is not None else None
+    return Evaluation(weak_residual_rms=weak, residual_rms=np.sqrt((res_all**2).mean(axis=0)),
                       rollout_rmse=np.mean(rmses, axis=0) if rmses else np.array([np.nan]),
                       band_time=float(np.mean(bands)) if bands else float("nan"),
                       rollout_status=status, residuals=residuals, rollouts=rollouts)

@@ -129,6 +129,8 @@ class Diagnosis:
                             m.dissipation_terms(), "forces": m.force_terms()},
             "added_effects": self.added_effects,
             "stopped_because": self.stopped_because,
+            "weak_residual_rms_initial": _per(self.coordinates, self.initial_eval.weak_residual_rms),
+            "weak_residual_rms_final": _per(self.coordinates, self.final_eval.weak_residual_rms),
             "residual_rms_initial": rms(self.initial_eval),
             "residual_rms_final": rms(self.final_eval),
             "rollout_rmse_initial": rm(self.initial_eval),
@@ -138,6 +140,10 @@ class Diagnosis:
             "screens": self.screens,
             "timings": self.timings,
         }
+
+
+def _per(coordinates, values) -> dict[str, float] | None:
+    return None if values is None else {c: float(v) for c, v in zip(coordinates, values)}
 
 
 def _forces_json(model: LagrangianModel) -> dict[str, str]:
@@ -393,7 +399,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             if config.band is not None else
             np.maximum(0.1 * (q_all.max(axis=0) - q_all.min(axis=0)), 1e-9))
     ev = lambda m: evaluate_model(m, validation, angles, config.horizon, band,
-                                  config.rollout_method)
+                                  config.rollout_method, fit_config=fit_config)
 
     result = _fit(train, libraries, known, fit_config, unpenalized)
     fits = [result]
@@ -436,6 +442,10 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             "held_out_gain": best["gain"],
             "residual_rms_before": dict(zip(libs.coordinates, current_eval.residual_rms.tolist())),
             "residual_rms_after": dict(zip(libs.coordinates, new_eval.residual_rms.tolist())),
+            "weak_residual_rms_before": dict(zip(libs.coordinates,
+                                                 current_eval.weak_residual_rms.tolist())),
+            "weak_residual_rms_after": dict(zip(libs.coordinates,
+                                                new_eval.weak_residual_rms.tolist())),
             "rollout_rmse_before": dict(zip(libs.coordinates, current_eval.rollout_rmse.tolist())),
             "rollout_rmse_after": dict(zip(libs.coordinates, new_eval.rollout_rmse.tolist())),
             "band_time_before": current_eval.band_time, "band_time_after": new_eval.band_time,

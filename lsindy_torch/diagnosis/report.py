@@ -119,13 +119,15 @@ def _fmt(v: Any) -> str:
 def format_steps(payload: dict) -> str:
     """The steps as a Markdown table."""
     rows = ["| step | effect | coordinate | coefficient (± bootstrap std) | held-out gain | "
-            "residual RMS before → after | rollout RMSE before → after | band time [s] |",
-            "|---|---|---|---|---|---|---|---|"]
+            "weak-form residual RMS before → after | per-sample residual RMS before → after | "
+            "rollout RMSE before → after | band time [s] |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for k, s in enumerate(payload["steps"], 1):
         coef = ", ".join(f"{n} = {v:.4g} ± {s['coefficient_std'].get(n, float('nan')):.2g}"
                          for n, v in s["coefficient"].items())
         rows.append(f"| {k} | {s['effect']} | {s['coordinate']} | {coef} | "
-                    f"{s['held_out_gain']:.3f} | {_fmt(s['residual_rms_before'])} → "
+                    f"{s['held_out_gain']:.3f} | {_fmt(s['weak_residual_rms_before'])} → "
+                    f"{_fmt(s['weak_residual_rms_after'])} | {_fmt(s['residual_rms_before'])} → "
                     f"{_fmt(s['residual_rms_after'])} | {_fmt(s['rollout_rmse_before'])} → "
                     f"{_fmt(s['rollout_rmse_after'])} | {s['band_time_before']:.3g} → "
                     f"{s['band_time_after']:.3g} |")
@@ -148,7 +150,9 @@ def _report_md(run, payload: dict, command: str | None) -> str:
               f"- L = `{d['final_lagrangian']}`", f"- D = `{d['final_dissipation']}`"]
     if d["final_forces"]:
         lines.append(f"- forces: `{d['final_forces']}`")
-    lines += ["", f"Residual RMS per coordinate (validation): {_fmt(d['residual_rms_initial'])} "
+    lines += ["", f"Weak-form residual RMS per coordinate (validation rows): "
+              f"{_fmt(d['weak_residual_rms_initial'])} → {_fmt(d['weak_residual_rms_final'])}; "
+              f"per-sample residual RMS: {_fmt(d['residual_rms_initial'])} "
               f"→ {_fmt(d['residual_rms_final'])}; rollout RMSE over {run.config.get('diagnose', {}).get('horizon', 2.0)} s: "
               f"{_fmt(d['rollout_rmse_initial'])} → {_fmt(d['rollout_rmse_final'])}; time in "
               f"band {d['band_time_initial']:.3g} s → {d['band_time_final']:.3g} s.", ""]
