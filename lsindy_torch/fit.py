@@ -26,14 +26,17 @@ so the solver works on an m×m matrix whatever the number of samples.
   along which the lasso trades a tiny misfit for a smaller L1 norm: on exact data only the
   least-squares end of the path lands on the true support for some systems.)
 * **Unscale.** x = x̃ / s, known coefficients put back.
+* **Ensemble** (optional, ``ensemble`` > 0): the selection repeated on block-bootstrap
+  draws of the rows, giving inclusion probabilities and a stability-selected support
+  (:mod:`lsindy_torch.ensemble`).
 """
 from __future__ import annotations
 
 import math
 import time
 import warnings
-from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -48,8 +51,11 @@ from .model import LagrangianModel
 from .optim import OPTIMIZERS, SolveInfo, lipschitz_constant, minimize
 from .weak_form import WeakForm, accumulate_weak_normal_equations
 
+if TYPE_CHECKING:
+    from .ensemble import EnsembleResult
+
 __all__ = ["FitConfig", "FitResult", "fit", "resolve_known_terms", "IllConditionedWarning",
-           "build_problem", "ScaledProblem"]
+           "build_problem", "scale_problem", "ScaledProblem"]
 
 
 class IllConditionedWarning(UserWarning):
@@ -57,7 +63,8 @@ class IllConditionedWarning(UserWarning):
     combinations explain them equally well, and the selected model is one of many."""
 
 
-def _condition_check(G: torch.Tensor, names: list[str], limit: float) -> float:
+def _condition_check(G: torch.Tensor, names: list[str], limit: float,
+                     stacklevel: int = 3) -> float:
     """Condition number of the scaled Gram matrix; warns above ``limit`` and names the terms
     of the weakest direction (the eigenvector of the smallest eigenvalue)."""
     if G.numel() == 0:
@@ -74,7 +81,7 @@ def _condition_check(G: torch.Tensor, names: list[str], limit: float) -> float:
             f"the regression is ill-conditioned on these data (condition number {cond:.2e}): "
             f"the combination {combo} (scaled columns) is nearly invisible, so terms along it "
             f"cannot be told apart; more varied data (other initial conditions, an input) fix "
-            f"this"), stacklevel=3)
+            f"this"), stacklevel=stacklevel)
     return cond
 
 
@@ -112,6 +119,16 @@ class FitConfig:
     # block-bootstrap draws for the coefficient uncertainties (0: none); groups of rows
     # are trajectories (or blocks of windows when there are fewer than 10)
     bootstrap: int = 200
+    # Ensemble-SINDy (see ensemble.py): the whole staged selection repeated on this many
+    # block-bootstrap draws of the rows (0: off), giving each term an inclusion probability
+    # (the fraction of draws that select it) and each coefficient an ensemble spread
+    ensemble: int = 0
+    # stability selection: the terms selected in at least this fraction of the draws
+    # (0.8: above the ≈ 1 − 1/e = 0.63 at which a term carried by one group is drawn)
+    ensemble_threshold: float = 0.8
+    # True: the final model is the stability-selected support refit on all data, instead
+    # of the single BIC-selected fit
+    ensemble_support: bool = False
     device: str = "cpu"
     dtype: str = "float64"
     seed: int = 0
@@ -135,6 +152,20 @@ class FitConfig:
             raise ValueError(f"optimizer.max_iter must be at least 1, got {self.max_iter}")
         if self.bootstrap < 0:
             raise ValueError(f"optimizer.bootstrap must be >= 0, got {self.bootstrap}")
+        if isinstance(self.ensemble, bool) or not isinstance(self.ensemble, int) \
+                or self.ensemble < 0 or self.ensemble == 1:
+            raise ValueError(f"optimizer.ensemble must be 0 (off) or an integer of at least 2 "
+                             f"(the number of bagged models), got {self.ensemble!r}")
+        if isinstance(self.ensemble_threshold, bool) or not isinstance(
+                self.ensemble_threshold, (int, float)) or not 0 < self.ensemble_threshold <= 1:
+            raise ValueError(f"optimizer.ensemble_threshold must be a number in (0, 1] (an "
+                             f"inclusion probability), got {self.ensemble_threshold!r}")
+        if not isinstance(self.ensemble_support, bool):
+            raise ValueError(f"optimizer.ensemble_support must be true or false, got "
+                             f"{self.ensemble_support!r}")
+        if self.ensemble_support and not self.ensemble:
+            raise ValueError("optimizer.ensemble_support needs an ensemble: set "
+                             "optimizer.ensemble to at least 2 (it is 0)")
 
 
 @dataclass
@@ -154,6 +185,11 @@ class FitResult:
     candidates: list[dict] = field(default_factory=list)
     condition: float = 1.0
     coefficient_std: dict[str, float] = field(default_factory=dict)
+    # With config.ensemble > 0 (see ensemble.py), per free term: the fraction of bagged
+    # models that select it, and the spread of its coefficient over them (zeros included)
+    inclusion_probability: dict[str, float] = field(default_factory=dict)
+    ensemble_std: dict[str, float] = field(default_factory=dict)
+    ensemble: "EnsembleResult | None" = None  # the whole ensemble outcome
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -475,36 +511,42 @@ def normal_equations(segments: list[Trajectories], lagrangian: Library,
     return total
 
 
-def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
-                  rayleigh: Library | None, known: Mapping[str, float], config: FitConfig,
-                  unpenalized: tuple[str, ...] = (), timings: dict | None = None,
-                  forces: ForceLibrary | None = None) -> ScaledProblem:
-    """Stages validate → build Θ (as normal equations) → move known terms right → scale."""
-    timings = {} if timings is None else timings
-    dtype = getattr(torch, config.dtype)
-    device = torch.device(config.device)
+def _problem_inputs(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
+                    rayleigh: Library | None, known: Mapping[str, float], config: FitConfig,
+                    unpenalized: tuple[str, ...] = (), forces: ForceLibrary | None = None):
+    """Validate the data against the libraries and resolve known / unpenalised terms.
+
+    Returns ``(segments, forces, known_idx, unpen_idx)``: the data as a list of
+    :class:`Trajectories`, ``forces`` (None when empty), {column: coefficient} of the known
+    terms and the columns exempt from the L1 penalty, in [Lagrangian | Rayleigh | forces].
+    """
     segments = _segments(data)
     forces = forces if forces is not None and len(forces) else None
     p = len(lagrangian)
     h = len(rayleigh) if rayleigh is not None else 0
     m = p + h + (len(forces) if forces is not None else 0)
-    weak = config.formulation == "weak"
-    _validate(segments, m, weak, forces)
+    _validate(segments, m, config.formulation == "weak", forces)
     if all(d.tau is None for d in segments) and not known:
         raise ValueError("passive data fix L only up to a scale: anchor it with a known term "
                          "(known={'theta_dot**2': 0.5}, say), a known input tau, or the gain "
                          "of a measured input (known={'u @ x': 1.0})")
     known_idx = resolve_known_terms(known, lagrangian, rayleigh, forces)
-    free = torch.tensor([k not in known_idx for k in range(m)], device=device)
     unpen = resolve_known_terms({n: 0.0 for n in unpenalized}, lagrangian, rayleigh, forces)
+    return segments, forces, known_idx, list(unpen)
 
-    t0 = time.perf_counter()
-    ne = normal_equations(segments, lagrangian, rayleigh, forces, config)
-    if weak and ne.n_rows < m:
-        raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
-                         f"(windows × coordinates) for {m} terms; shorten weak_window")
-    timings["theta"] = time.perf_counter() - t0
 
+def scale_problem(ne, lagrangian: Library, rayleigh: Library | None,
+                  forces: ForceLibrary | None, known_idx: Mapping[int, float],
+                  unpen_idx: Sequence[int], config: FitConfig, warn: bool = True
+                  ) -> ScaledProblem:
+    """The column-scaled problem from normal equations ``ne`` (ΘᵀΘ ``(m, m)``, Θᵀτ ``(m,)``,
+    τᵀτ over ``ne.n_rows`` rows R): G = ΘᵀΘ/R etc., known terms moved right, columns
+    scaled to unit RMS (see the module doc). ``warn``: run the condition check (it warns
+    with :class:`IllConditionedWarning`); off, the condition number is not computed."""
+    dtype = getattr(torch, config.dtype)
+    device = torch.device(config.device)
+    m = ne.gram.shape[0]
+    free = torch.tensor([k not in known_idx for k in range(m)], device=device)
     R = ne.n_rows
     G_all, b_all, yy = ne.gram / R, ne.rhs / R, ne.yy / R
     c_known = torch.zeros(m, dtype=dtype, device=device)
@@ -522,7 +564,7 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
     rms_y = math.sqrt(max(float(yy_free), 0.0))
     free_idx = torch.nonzero(free).flatten().tolist()
     weights = torch.ones(len(free_idx), dtype=dtype, device=device)
-    for k in unpen:
+    for k in unpen_idx:
         if k in free_idx:
             weights[free_idx.index(k)] = 0.0
     weights = torch.where(excited, weights, torch.ones_like(weights))
@@ -530,10 +572,31 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
     L = lipschitz_constant(Gs)
     names = (lagrangian.names + (rayleigh.names if rayleigh is not None else [])
              + (forces.names if forces is not None else []))
-    cond = _condition_check(Gs, [names[k] for k in free_idx], config.condition_limit)
+    # stacklevel 4: the warning points at the caller of build_problem (fit, say)
+    cond = (_condition_check(Gs, [names[k] for k in free_idx], config.condition_limit, 4)
+            if warn else math.nan)
     return ScaledProblem(Gs, bs, float(yy_free), weights, excited, L, R, rms_y, scale,
                          free_idx, c_known, G_all, b_all, float(yy), lagrangian, rayleigh, cond,
                          forces)
+
+
+def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
+                  rayleigh: Library | None, known: Mapping[str, float], config: FitConfig,
+                  unpenalized: tuple[str, ...] = (), timings: dict | None = None,
+                  forces: ForceLibrary | None = None) -> ScaledProblem:
+    """Stages validate → build Θ (as normal equations) → move known terms right → scale."""
+    timings = {} if timings is None else timings
+    segments, forces, known_idx, unpen = _problem_inputs(data, lagrangian, rayleigh, known,
+                                                         config, unpenalized, forces)
+    m = (len(lagrangian) + (len(rayleigh) if rayleigh is not None else 0)
+         + (len(forces) if forces is not None else 0))
+    t0 = time.perf_counter()
+    ne = normal_equations(segments, lagrangian, rayleigh, forces, config)
+    if config.formulation == "weak" and ne.n_rows < m:
+        raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
+                         f"(windows × coordinates) for {m} terms; shorten weak_window")
+    timings["theta"] = time.perf_counter() - t0
+    return scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config)
 
 
 def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
@@ -589,6 +652,22 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                             coef[p:p + h].cpu(), dtype=coef.dtype, forces=problem.forces,
                             F=coef[p + h:].cpu() if problem.forces is not None else None)
     names = problem.names
+    ens = None
+    if config.ensemble:
+        t0 = time.perf_counter()
+        from .ensemble import ensemble_fit  # ensemble imports this module
+        # The libraries are already cleaned; the draws reuse this fit's settings.
+        ens = ensemble_fit(data, problem.lagrangian, problem.rayleigh, known,
+                           replace(config, hygiene=False), unpenalized, problem.forces)
+        ens.single_fit_terms = {names[k]: float(coef[k]) for k in range(len(names))
+                                if coef[k] != 0}
+        if config.ensemble_support:
+            # The stability-selected support, refit on all data, replaces the BIC fit.
+            coef = ens.coefficients.to(dtype=coef.dtype, device=coef.device)
+            x = coef[problem.free_idx] * problem.scale
+            sigma = problem.sigma(x)
+            model = ens.model
+        timings["ensemble"] = time.perf_counter() - t0
     std: dict[str, float] = {}
     if config.bootstrap:
         t0 = time.perf_counter()
@@ -601,4 +680,6 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                      residual_rms=problem.residual_rms(coef), phase1=info,
                      support=[names[k] for k in range(len(names)) if coef[k] != 0],
                      timings=timings, history=history, candidates=candidates,
-                     condition=problem.condition, coefficient_std=std)
+                     condition=problem.condition, coefficient_std=std,
+                     inclusion_probability=dict(ens.inclusion_probability) if ens else {},
+                     ensemble_std=dict(ens.std) if ens else {}, ensemble=ens)
