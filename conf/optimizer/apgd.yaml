@@ -15,3 +15,7 @@ max_iter: 5000
 tol: 1.0e-6
 hygiene: true
 condition_limit: 1.0e10   # warn (IllConditionedWarning) above this condition number of the scaled Gram
+bootstrap: 200           # block-bootstrap draws over trajectories for coefficient_std (0: off)
+ensemble: 0              # bagged fits for inclusion probabilities (0: off; see docs/ensemble.md)
+ensemble_threshold: 0.8  # stability selection: keep terms selected in at least this fraction
+ensemble_support: false  # true: the final support is the stability-selected one
