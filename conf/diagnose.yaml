@@ -40,6 +40,7 @@ diagnose:
   spectrum_peaks: true
   drop_rest: true     # cut out intervals at rest (stuck): see lsindy_torch/diagnosis/rest.py
   rest_k: 6.0
+  max_tries: 3        # significant candidates refitted per step until one improves the held-out residual
   residual_floor: 1.0e-3  # held-out residual RMS / model force RMS below which nothing is screened
 
 hydra:

@@ -46,6 +46,7 @@ class DiagnoseConfig:
     # a coordinate whose held-out residual RMS is below this fraction of the RMS force the
     # model's terms carry is explained to rounding: no effect is screened there
     residual_floor: float = 1e-3
+    max_tries: int = 3            # significant candidates refitted per step until one improves
     # cut out intervals at rest (stuck by static friction: the Coulomb law says nothing
     # there, and sign(q̇) of estimated velocities is noise); see diagnosis/rest.py
     drop_rest: bool = True
@@ -313,14 +314,26 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                     "significant": bool(significant), "reason": reason,
                     "_cols": support + new, "_new": new})
     out.sort(key=lambda d: -d["gain"])
-    # Bootstrap uncertainty for the best significant candidate only (the one added).
-    for d in out:
-        if d["significant"]:
-            std = bootstrap_std(tr, y_tr, d["_cols"], config.n_boot, config.seed)
-            pos = {j: k for k, j in enumerate(d["_cols"])}
-            d["std"] = {all_names[j]: float(std[pos[j]]) for j in d["_new"]}
-            break
+    # Bootstrap uncertainty for the significant candidates that may be tried.
+    for d in [d for d in out if d["significant"]][:config.max_tries]:
+        std = bootstrap_std(tr, y_tr, d["_cols"], config.n_boot, config.seed)
+        pos = {j: k for k, j in enumerate(d["_cols"])}
+        d["std"] = {all_names[j]: float(std[pos[j]]) for j in d["_new"]}
     return out
+
+
+def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates) -> str:
+    """The check after the full refit (which may reselect every other term too): the
+    held-out regression residual must fall on the effect's coordinate(s), and not rise
+    over all coordinates together (sum of per-coordinate ratios)."""
+    wb, wa = before.weak_residual_rms, after.weak_residual_rms
+    on = [coordinates.index(c) for c in effect.coordinate.split("-") if c in coordinates]
+    if not all(wa[i] < wb[i] for i in on):
+        return "rejected: the refitted model's held-out residual did not fall on " + effect.coordinate
+    ratio = float(np.sum(wa / np.maximum(wb, 1e-300)))
+    if ratio >= len(coordinates):
+        return f"rejected: the refitted model's held-out residual rose overall (Σ ratio {ratio:.3g})"
+    return "accepted"
 
 
 def _carried(rows, coef: torch.Tensor, cols, n: int) -> torch.Tensor:
@@ -417,20 +430,34 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                    if e.key not in added_keys]
         ranked = _screen(libs, model, effects, train, validation, known, fit_config, config)
         screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
-        best = next((d for d in ranked if d["significant"]), None)
-        if best is None:
-            top = ranked[0] if ranked else None
-            stopped = ("nothing missing: no candidate effect is significant"
-                       + (f" (best: {top['label']}, held-out gain {top['gain']:.3g}; "
-                          f"{top['reason']})" if top else ""))
+        accepted = None
+        for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
+            effect = next(e for e in effects if e.label == cand["label"])
+            trial_libs, names = libs.extend(effect)
+            result = _fit(train, trial_libs, known, fit_config, unpenalized + names)
+            new_eval = ev(result.model)
+            verdict = _improves(current_eval, new_eval, effect, libs.coordinates)
+            cand["after_refit"] = verdict
+            screens[-1][ranked.index(cand)]["after_refit"] = verdict
+            if verdict == "accepted":
+                accepted = (cand, effect, trial_libs, names, result, new_eval)
+                break
+        if accepted is None:
+            tried = [d for d in ranked if "after_refit" in d]
+            top = tried[0] if tried else (ranked[0] if ranked else None)
+            if tried:
+                stopped = (f"nothing missing: the significant candidates did not improve the "
+                           f"refitted model on held-out data (first: {top['label']}: "
+                           f"{top['after_refit']})")
+            else:
+                stopped = ("nothing missing: no candidate effect is significant"
+                           + (f" (best: {top['label']}, held-out gain {top['gain']:.3g}; "
+                              f"{top['reason']})" if top else ""))
             break
-        effect = next(e for e in effects if e.label == best["label"])
-        libs, names = libs.extend(effect)
+        best, effect, libs, names, result, new_eval = accepted
         unpenalized += names
-        result = _fit(train, libs, known, fit_config, unpenalized)
         fits.append(result)
         new_model = result.model
-        new_eval = ev(new_model)
         learned = {**new_model.lagrangian_terms(), **new_model.dissipation_terms(),
                    **new_model.force_terms()}
         coefficient = {nm: learned.get(nm, 0.0) for nm in names}

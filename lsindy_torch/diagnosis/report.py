@@ -162,7 +162,8 @@ def _report_md(run, payload: dict, command: str | None) -> str:
         for c in screen[:10]:
             dbic = c.get("delta_bic")
             lines.append(f"| {c['label']} | {c['coordinate']} | {c['gain']:.3f} | "
-                         f"{'' if dbic is None else f'{dbic:.3g}'} | {c['reason']} |")
+                         f"{'' if dbic is None else f'{dbic:.3g}'} | {c['reason']}"
+                         f"{'; ' + c['after_refit'] if 'after_refit' in c else ''} |")
         lines.append("")
     lines += ["## Figures", "", "![residual vs velocity](residual_vs_velocity.png)",
               "![residual vs position](residual_vs_position.png)",
