@@ -324,15 +324,24 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
 
 def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates) -> str:
     """The check after the full refit (which may reselect every other term too): the
-    held-out regression residual must fall on the effect's coordinate(s), and not rise
-    over all coordinates together (sum of per-coordinate ratios)."""
+    held-out regression residual must fall on the effect's coordinate(s), and the held-out
+    rollout error must fall over all coordinates together (sum of per-coordinate ratios;
+    the held-out residual over all coordinates when there is no rollout). One-step
+    residuals alone can prefer a model that fits the derivative errors of both halves of
+    the data (on the double pendulum: a non-physical L); rollouts do not."""
     wb, wa = before.weak_residual_rms, after.weak_residual_rms
     on = [coordinates.index(c) for c in effect.coordinate.split("-") if c in coordinates]
     if not all(wa[i] < wb[i] for i in on):
         return "rejected: the refitted model's held-out residual did not fall on " + effect.coordinate
-    ratio = float(np.sum(wa / np.maximum(wb, 1e-300)))
+    rb, ra = before.rollout_rmse, after.rollout_rmse
+    if np.all(np.isfinite(rb)) and np.all(np.isfinite(ra)) and rb.size == len(coordinates):
+        ratio = float(np.sum(ra / np.maximum(rb, 1e-300)))
+        what = "rollout error"
+    else:
+        ratio = float(np.sum(wa / np.maximum(wb, 1e-300)))
+        what = "residual"
     if ratio >= len(coordinates):
-        return f"rejected: the refitted model's held-out residual rose overall (Σ ratio {ratio:.3g})"
+        return f"rejected: the refitted model's held-out {what} rose (Σ ratio {ratio:.3g})"
     return "accepted"
 
 
