@@ -73,6 +73,10 @@ optimizer:
   tol: 1.0e-06
   hygiene: true
   condition_limit: 10000000000.0
+  bootstrap: 200
+  ensemble: 0
+  ensemble_threshold: 0.8
+  ensemble_support: false
 seed: 0
 mode: passive
 anchor:
@@ -98,4 +102,5 @@ diagnose:
   spectrum_peaks: true
   drop_rest: true
   rest_k: 6.0
+  max_tries: 3
   residual_floor: 0.001
