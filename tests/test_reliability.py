@@ -121,7 +121,7 @@ BAD = [  # (dotted field, value, message regex)
                                          r"integers >= 0"),
     ("library.rayleigh.rates", "sideways", r"^library\.rayleigh rejected: rayleigh\.rates must"),
     ("derivative.name", "finite_difference", r"^derivative\.name must be one of "
-                                             r"\['savgol', 'spline'\], got 'finite_difference'"),
+                                             r"\['kalman', 'savgol', 'spline', 'tv'\], got 'finite_difference'"),
     ("derivative.window", 4, r"^derivative\.window must be odd and > order\+1, got 4"),
     ("derivative.window", 301, r"^derivative\.window = 301 samples is longer than a "
                                r"trajectory \(250 samples\)$"),
