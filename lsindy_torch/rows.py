@@ -104,8 +104,13 @@ def group_normal_equations(rows: Rows, y: torch.Tensor, cols: Sequence[int]
     g = rows.n_groups
     G = torch.zeros(g, X.shape[1], X.shape[1], dtype=X.dtype)
     b = torch.zeros(g, X.shape[1], dtype=X.dtype)
-    G.index_add_(0, rows.group, X[:, :, None] * X[:, None, :])
-    b.index_add_(0, rows.group, X * y[:, None])
+    # One k×k product per group (a rows × k × k outer-product tensor would grow with the
+    # samples: 27 GB at 1e6 of them).
+    for g_id in range(g):
+        sel = rows.group == g_id
+        Xg = X[sel]
+        G[g_id] = Xg.T @ Xg
+        b[g_id] = Xg.T @ y[sel]
     return G, b
 
 
