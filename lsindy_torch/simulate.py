@@ -29,6 +29,19 @@ zero acceleration) the largest stuck set wins; if, through round-off or redundan
 no mode is consistent to within a relative 1e-9, the least inconsistent one is used and the
 event logic corrects it a moment later.
 
+Batched integration. Without Coulomb terms (the paper's viscous systems) nothing switches,
+and all trajectories of a call are integrated together as one stacked ODE by the same
+explicit Runge–Kutta method (DOP853 by default; RK45 and RK23 too): one vectorised
+right-hand-side evaluation advances every trajectory, which removes the per-trajectory Python
+overhead that dominated (about 20× fewer calls for 20 trajectories). The step-size control is
+made per trajectory: a step is accepted only when *every* trajectory's own error norm (the
+one scipy computes for a lone trajectory) is below 1, so each trajectory is integrated at
+least as accurately as alone; results agree with the per-trajectory path to about the
+tolerance (1e-10 relative, checked in ``tests/test_simulate.py``), not bit for bit. If the batch
+fails (a blow-up, the evaluation budget, non-finite values), the per-trajectory path is run
+instead, so failures are reported exactly as before, naming the trajectory. Systems with
+Coulomb terms, other solver methods, and ``batch=False`` use the per-trajectory path.
+
 ``qdd`` is ``system.acceleration(q, qd, tau, t)`` at the samples, except where a Coulomb rate
 is exactly zero (stuck, or starting to slip from rest, e.g. at t = 0): there it is the
 one-sided acceleration the integration used, since the generic formula's ``sign(0) = 0``
@@ -40,10 +53,10 @@ import itertools
 
 import numpy as np
 import sympy as sp
-from scipy.integrate import solve_ivp
+from scipy.integrate import DOP853, RK23, RK45, solve_ivp
 
 from .data import Trajectories
-from .forcing import make_forcing
+from .forcing import MultisineSignal, make_forcing
 from .systems.base import MechanicalSystem
 
 __all__ = ["simulate"]
@@ -238,6 +251,105 @@ class _Trajectory:
             t0 = float(t_event)
 
 
+class _BatchFailed(Exception):
+    """The stacked integration did not complete: rerun trajectory by trajectory."""
+
+
+def _rk_rms(self, K, h, scale):
+    """Largest per-trajectory RMS error norm (scipy's norm for RK23/RK45, row by row)."""
+    e = (self._estimate_error(K, h) / scale).reshape(self.n_batch, -1)
+    return float(np.sqrt(np.einsum("ij,ij->i", e, e) / e.shape[1]).max())
+
+
+def _dop853_norm(self, K, h, scale):
+    """Largest per-trajectory DOP853 error norm (scipy's formula, row by row)."""
+    err5 = (np.dot(K.T, self.E5) / scale).reshape(self.n_batch, -1)
+    err3 = (np.dot(K.T, self.E3) / scale).reshape(self.n_batch, -1)
+    e5 = np.einsum("ij,ij->i", err5, err5)
+    e3 = np.einsum("ij,ij->i", err3, err3)
+    denom = e5 + 0.01 * e3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        norms = np.where(denom > 0, np.abs(h) * e5 / np.sqrt(denom * err5.shape[1]), 0.0)
+    return float(norms.max())  # NaN (a trajectory gone non-finite) rejects the step
+
+
+def _batched(base, norm):
+    class Batched(base):
+        def __init__(self, fun, t0, y0, t_bound, n_batch: int = 1, **options):
+            self.n_batch = int(n_batch)
+            super().__init__(fun, t0, y0, t_bound, **options)
+
+        _estimate_error_norm = norm
+
+    Batched.__name__ = Batched.__qualname__ = f"Batched{base.__name__}"
+    return Batched
+
+
+# scipy's explicit Runge–Kutta solvers with the step accepted only when every trajectory of
+# the stack meets the tolerance on its own (``_estimate_error_norm`` is the hook scipy's
+# RungeKutta.step uses; without it, fall back to the per-trajectory path)
+_BATCH_METHODS = {name: _batched(cls, norm) for name, cls, norm in
+                  (("DOP853", DOP853, _dop853_norm), ("RK45", RK45, _rk_rms),
+                   ("RK23", RK23, _rk_rms))
+                  if hasattr(cls, "_estimate_error_norm") and hasattr(cls, "_estimate_error")}
+
+
+def _batchable(system: MechanicalSystem, method) -> bool:
+    return (isinstance(method, str) and method in _BATCH_METHODS and not system.coulomb_terms()
+            and not system.smooth_dissipation.has(sp.Abs, sp.sign))
+
+
+def _stacked_forcing(tau_fns):
+    """τ(t) of all trajectories ``(T, n)`` at a scalar ``t``: one vectorised call when every
+    signal is a multisine of one shape, else one call per trajectory."""
+    if all(isinstance(f, MultisineSignal) for f in tau_fns) and \
+            len({f.amplitudes.shape for f in tau_fns}) == 1:
+        stacked = MultisineSignal(np.stack([f.amplitudes for f in tau_fns]),
+                                  np.stack([f.frequencies for f in tau_fns]),
+                                  np.stack([f.phases for f in tau_fns]))
+        return stacked  # (T, n, K) arrays: stacked(t) for a scalar t is (T, n)
+    return lambda t: np.stack([f(t) for f in tau_fns])
+
+
+def _run_batch(system: MechanicalSystem, y0: np.ndarray, tau_fns, t_samples: np.ndarray,
+               method: str, rtol, atol, max_step, max_evaluations: int) -> np.ndarray:
+    """All trajectories ``y0`` ``(T, 2n)`` as one stacked ODE -> states ``(T, S, 2n)``.
+
+    Raises :class:`_BatchFailed` on any failure (the caller reruns per trajectory)."""
+    T, n = y0.shape[0], system.n_dof
+    S = len(t_samples)
+    tau = None if tau_fns[0] is None else _stacked_forcing(tau_fns)
+    evaluations = 0
+
+    def rhs(t, y):
+        nonlocal evaluations
+        evaluations += 1
+        if evaluations > max_evaluations:
+            raise _BatchFailed()
+        Y = y.reshape(T, 2 * n)
+        M, f = system.mass_and_force(Y[:, :n], Y[:, n:], t, smooth=True)
+        if tau is not None:
+            f = f + tau(t)
+        qdd = np.linalg.solve(M, f[..., None])[..., 0]
+        return np.concatenate([Y[:, n:], qdd], axis=1).reshape(-1)
+
+    if S == 1:
+        return y0[:, None, :].copy()
+    try:
+        with np.errstate(all="ignore"):
+            sol = solve_ivp(rhs, (float(t_samples[0]), float(t_samples[-1])), y0.reshape(-1),
+                            method=_BATCH_METHODS[method], t_eval=t_samples, rtol=rtol,
+                            atol=atol, max_step=max_step, n_batch=T)
+    except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError) as err:
+        raise _BatchFailed() from err
+    if sol.status != 0 or np.size(sol.t) != S:
+        raise _BatchFailed()
+    states = np.asarray(sol.y).reshape(T, 2 * n, S).transpose(0, 2, 1)
+    if not np.isfinite(states).all():
+        raise _BatchFailed()
+    return np.ascontiguousarray(states)
+
+
 def _nonsmooth_hint(system: MechanicalSystem) -> str:
     if system.smooth_dissipation.has(sp.Abs, sp.sign):
         return ("; its dissipation has Abs terms that the stick-slip handling does not "
@@ -257,6 +369,7 @@ def simulate(
     atol: float = 1e-10,
     max_step: float | None = None,
     max_evaluations: int | None = None,
+    batch: bool = True,
 ) -> Trajectories:
     """``n_trajectories`` trajectories ``(T, S, n)`` of ``system`` sampled at ``t_k = k/rate``.
 
@@ -268,6 +381,8 @@ def simulate(
     per trajectory (default: 20× what steps of ``max_step`` would take, plus 10⁵), so stiff
     or chattering dynamics fail in seconds instead of hanging. Returns exact ``q``, ``qd``, ``qdd`` and (if forced) ``tau``.
     Raises :class:`IntegrationError` (a RuntimeError) naming the trajectory and time reached.
+    ``batch`` (default True): integrate all trajectories together where the system has no
+    Coulomb terms (see the module docstring); False forces the per-trajectory path.
     """
     S = int(round(duration * rate))
     if S < 1 or rate <= 0 or n_trajectories < 1:
@@ -284,12 +399,27 @@ def simulate(
     qd = np.empty_like(q)
     tau = None if forcing is None else np.empty_like(q)
     stuck_qdd = np.full_like(q, np.nan)
+    # all random draws first, in the per-trajectory order (initial state, then its forcing)
+    y0 = np.empty((n_trajectories, 2 * n))
+    tau_fns = []
     for i in range(n_trajectories):
         q0, qd0 = system.sample_initial_state(rng)
-        tau_fn = None if forcing is None else forcing.draw(rng, n)
+        y0[i] = np.concatenate([q0, qd0])
+        tau_fns.append(None if forcing is None else forcing.draw(rng, n))
+    states_all = None
+    if batch and _batchable(system, method):
+        try:
+            states_all = _run_batch(system, y0, tau_fns, t, method, rtol, atol, max_step,
+                                    max_evaluations)
+        except _BatchFailed:
+            states_all = None  # rerun one by one: reports the failing trajectory exactly
+    if states_all is not None:
+        q[:], qd[:] = states_all[..., :n], states_all[..., n:]
+    for i in range(n_trajectories if states_all is None else 0):
+        tau_fn = tau_fns[i]
         run = _Trajectory(system, tau_fn, max_evaluations)
         try:
-            states, stuck_qdd[i] = run.run(np.concatenate([q0, qd0]), t, method, rtol, atol, max_step)
+            states, stuck_qdd[i] = run.run(y0[i], t, method, rtol, atol, max_step)
         except _Budget:
             raise IntegrationError(
                 f"{system.name}: trajectory {i} needed more than {max_evaluations} right-hand-side "
@@ -302,7 +432,8 @@ def simulate(
             raise IntegrationError(f"{system.name}: trajectory {i} became non-finite "
                                    f"(reached t = {run.t_last:.6g} s)")
         q[i], qd[i] = states[:, :n], states[:, n:]
-        if tau_fn is not None:
+    if tau is not None:
+        for i, tau_fn in enumerate(tau_fns):
             tau[i] = tau_fn(t)
     tt = np.broadcast_to(t, (n_trajectories, S))
     qdd = system.acceleration(q, qd, tau, tt)

@@ -284,3 +284,92 @@ def test_coulomb_double_pendulum_qdd_matches_finite_differences():
     # and at t = 0 (released from rest), one-sided: the acceleration the motion started with
     fd0 = (-3 * v[:, 0] + 4 * v[:, 1] - v[:, 2]) / (2 * h)
     np.testing.assert_allclose(fd0, tr.qdd[:, 0], atol=1e-3 * np.abs(tr.qdd).max())
+
+
+# -- batched integration (smooth systems: all trajectories as one stacked ODE) -------------
+@pytest.mark.parametrize("forced", [False, True], ids=["passive", "forced"])
+@pytest.mark.parametrize("cls", [SinglePendulum, CartPendulum, DoublePendulum, SphericalPendulum])
+def test_batched_matches_per_trajectory(cls, forced):
+    system = cls()
+    forcing = Multisine() if forced else None
+    a = simulate(system, n_trajectories=4, duration=3.0, seed=9, forcing=forcing)
+    b = simulate(system, n_trajectories=4, duration=3.0, seed=9, forcing=forcing, batch=False)
+    np.testing.assert_array_equal(a.t, b.t)
+    np.testing.assert_array_equal(a.q[:, 0], b.q[:, 0])  # the same seeded initial states
+    np.testing.assert_array_equal(a.qd[:, 0], b.qd[:, 0])
+    if forced:
+        np.testing.assert_array_equal(a.tau, b.tau)  # the same forcing draws
+    for name in ("q", "qd", "qdd"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.abs(x - y).max() <= 1e-8 * np.abs(y).max(), name
+    np.testing.assert_array_equal(a.qdd, system.acceleration(a.q, a.qd, a.tau))
+
+
+def test_batched_step_control_is_per_trajectory():
+    # Each trajectory of the stack is as accurate as alone: compared with a tight reference,
+    # its error stays at the tolerance's level (the step is accepted only when every
+    # trajectory's own error norm is below 1, not an average over the stack).
+    system = DoublePendulum()
+    ref = simulate(system, n_trajectories=5, duration=3.0, seed=3, batch=False,
+                   rtol=1e-13, atol=1e-13)
+    a = simulate(system, n_trajectories=5, duration=3.0, seed=3)
+    b = simulate(system, n_trajectories=5, duration=3.0, seed=3, batch=False)
+    err_batch = np.abs(a.q - ref.q).max(axis=(1, 2))
+    err_alone = np.abs(b.q - ref.q).max(axis=(1, 2))
+    assert err_batch.max() < 1e-9
+    assert (err_batch <= 10 * err_alone + 1e-12).all()
+
+
+def test_batched_rk45_and_single_sample():
+    system = CartPendulum()
+    a = simulate(system, n_trajectories=3, duration=1.0, seed=2, method="RK45")
+    b = simulate(system, n_trajectories=3, duration=1.0, seed=2, method="RK45", batch=False)
+    np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-8)
+    one = simulate(system, n_trajectories=2, duration=0.02, rate=50.0, seed=2)  # S = 1
+    assert one.q.shape == (2, 1, 2)
+    rng = np.random.default_rng(2)
+    np.testing.assert_array_equal(one.q[0, 0], system.sample_initial_state(rng)[0])
+
+
+def _first_draws(system, seed, k):
+    rng = np.random.default_rng(seed)
+    return [system.sample_initial_state(rng)[0][0] for _ in range(k)]
+
+
+def test_batch_failure_reports_the_failing_trajectory():
+    # ẍ = 4x³ blows up at t* ≈ 0.93 / x0: from x0 > 0.9 within 1.2 s, from x0 < 0.3 not for
+    # 3 s. The stacked run fails, the per-trajectory rerun names trajectory 1, the one that fails.
+    blowup = SympySystem("blowup", ["x"], "x_dot**2/2 + x**4",
+                         initial_conditions={"q": [[0.1, 1.0]], "qd": [[0.0, 0.0]]})
+    seed = next(s for s in range(1000)
+                if (lambda x: x[0] < 0.3 and x[1] > 0.9)(_first_draws(blowup, s, 2)))
+    with pytest.raises(RuntimeError, match=r"blowup: integration of trajectory 1 failed"):
+        simulate(blowup, n_trajectories=2, duration=1.2, seed=seed)
+    ok = simulate(blowup, n_trajectories=1, duration=1.2, seed=seed)  # trajectory 0 alone is fine
+    assert np.isfinite(ok.q).all()
+
+
+def _bench_scaling():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parent.parent / "scripts" / "bench_scaling.py"
+    spec = importlib.util.spec_from_file_location("bench_scaling", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_n_link_pendulum_of_the_benchmarks():
+    # the benchmarks' n-link pendulum (SympySystem): two links are the reference double
+    # pendulum; three links integrate batched as they do trajectory by trajectory
+    import sympy as sp
+    bench = _bench_scaling()
+    two = bench.n_link_pendulum(2)
+    assert sp.simplify(two.lagrangian - DoublePendulum().lagrangian) == 0
+    assert sp.simplify(two.dissipation - DoublePendulum().dissipation) == 0
+    three = bench.n_link_pendulum(3)
+    a = simulate(three, n_trajectories=3, duration=2.0, seed=1)
+    b = simulate(three, n_trajectories=3, duration=2.0, seed=1, batch=False)
+    assert np.abs(a.q - b.q).max() <= 1e-8 * np.abs(b.q).max()
+    E = three.energy(a.q, a.qd)
+    assert np.diff(E, axis=1).max() <= 1e-9  # damped: energy never increases
