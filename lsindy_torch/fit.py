@@ -92,6 +92,9 @@ class FitConfig:
     optimizer: str = "apgd"
     max_iter: int = 5000
     tol: float = 1e-6
+    # finish each lasso solve with the exact active-set minimiser once the proximal
+    # iterations have found its active set (see _kkt_solution); False: iterate to tol
+    polish: bool = True
     penalty: str = "path"  # "path" (λ grid + BIC), "scaled_lasso", or "fixed" (λ = ``lam``)
     lam: float | None = None
     lambda_floor: float = 1e-4
@@ -160,6 +163,8 @@ class FitConfig:
                 self.ensemble_threshold, (int, float)) or not 0 < self.ensemble_threshold <= 1:
             raise ValueError(f"optimizer.ensemble_threshold must be a number in (0, 1] (an "
                              f"inclusion probability), got {self.ensemble_threshold!r}")
+        if not isinstance(self.polish, bool):
+            raise ValueError(f"optimizer.polish must be true or false, got {self.polish!r}")
         if not isinstance(self.ensemble_support, bool):
             raise ValueError(f"optimizer.ensemble_support must be true or false, got "
                              f"{self.ensemble_support!r}")
@@ -317,9 +322,68 @@ class ScaledProblem:
         return float((self.b.abs() / w).max())
 
 
+def _kkt_solution(problem: ScaledProblem, lam: float, x: torch.Tensor,
+                  max_moves: int | None = None) -> torch.Tensor | None:
+    """The exact lasso minimiser, by active-set moves from ``x``, or None.
+
+    On an active set A with signs s the stationarity condition is linear:
+    G_AA z_A = b_A − λ w_A s_A. The point z (zero off A) minimises
+    ½xᵀGx − bᵀx + λ Σ w_i |x_i| exactly when z keeps the signs s on A and every inactive
+    gradient satisfies |(Gz − b)_i| ≤ λ w_i (the KKT conditions of the convex problem).
+    From the iterate's own active set, a sign change moves to the first zero crossing on
+    the segment towards z and drops that term; a violated inactive condition adds the worst
+    term (Osborne, Presnell & Turlach's active-set step). None when that does not settle
+    within ``max_moves`` moves (the proximal iterations then go on).
+    """
+    G, b, w = problem.G, problem.b, problem.weights
+    x = x.clone()
+    active = x != 0
+    sign = torch.sign(x)
+    slack = 1e-9 * max(float(b.abs().max()), 1e-300)
+    max_moves = max_moves if max_moves is not None else 2 * int(active.sum()) + 10
+    for _ in range(max_moves):
+        act = torch.nonzero(active).flatten()
+        if act.numel():
+            try:
+                z_a = torch.linalg.solve(G[act][:, act], b[act] - lam * w[act] * sign[act])
+            except RuntimeError:  # singular on A: leave it to the proximal iterations
+                return None
+            if not bool(torch.isfinite(z_a).all()):
+                return None
+            # unpenalised terms (w = 0) may take either sign
+            bad = (w[act] > 0) & (torch.sign(z_a) != sign[act])
+            if bool(bad.any()):
+                xa = x[act]
+                frac = torch.where(bad, xa / (xa - z_a), torch.full_like(xa, math.inf))
+                i = int(torch.argmin(frac))
+                x[act] = xa + float(frac[i]) * (z_a - xa)
+                x[act[i]] = 0.0
+                active[act[i]] = False
+                continue
+            x = torch.zeros_like(x)
+            x[act] = z_a
+        g = G @ x - b
+        viol = torch.where(active, torch.full_like(g, -math.inf), g.abs() - lam * w)
+        j = int(torch.argmax(viol))
+        if float(viol[j]) <= slack:
+            return x
+        active[j] = True
+        sign[j] = -torch.sign(g[j])
+    return None
+
+
+_POLISH_EVERY = 10  # APGD iterations between attempts at the exact active-set solution
+
+
 def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConfig,
            callback: Callable | None) -> tuple[torch.Tensor, SolveInfo]:
-    """A proximal method (APGD by default) on ½xᵀGx − bᵀx + ½c + λ Σ w_i |x_i|, step 1/L."""
+    """A proximal method (APGD by default) on ½xᵀGx − bᵀx + ½c + λ Σ w_i |x_i|, step 1/L.
+
+    Every ``_POLISH_EVERY`` iterations the active set and signs of the iterate are tried
+    for the exact minimiser (:func:`_kkt_solution`); once they are right the solve ends
+    there. The proximal iterations find the active set quickly, and the last digits of an
+    ill-conditioned problem, which they approach slowly, come from one small linear solve.
+    """
     G, b, c = problem.G, problem.b, problem.c
     x = nn.Parameter(x0.clone())
     opt = OPTIMIZERS[config.optimizer]([{"params": [x], "l1": lam * problem.weights}],
@@ -333,11 +397,11 @@ def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConf
             x.grad = Gx - b
             return 0.5 * (x @ Gx) - b @ x + 0.5 * c
 
-    hook = None
-    if callback is not None:
-        names = problem.names
+    names = problem.names
+    exact: list[torch.Tensor] = []
 
-        def hook(k, o):
+    def hook(k, o):
+        if callback is not None:
             with torch.no_grad():
                 xs = x.detach()
                 data_loss = float(0.5 * (xs @ (G @ xs)) - b @ xs + 0.5 * c)
@@ -346,7 +410,22 @@ def _lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConf
                              "data_loss": data_loss, "penalty": penalty,
                              "objective": data_loss + penalty, "active": int((xs != 0).sum()),
                              "coefficients": problem.coefficients(xs), "names": names})
+        if config.polish and k % _POLISH_EVERY == 0:
+            z = _kkt_solution(problem, lam, x.detach())
+            if z is not None:
+                exact.append(z)
+                return True
+        return False
+
     info = minimize(opt, closure, max_iter=config.max_iter, tol=config.tol, callback=hook)
+    if exact:
+        z = exact[0]
+        info.converged = True
+        info.objective = float(0.5 * (z @ (G @ z)) - b @ z + 0.5 * c
+                               + lam * (problem.weights * z.abs()).sum())
+        info.message = (f"exact minimiser on the active set ({int((z != 0).sum())} terms) "
+                        f"at iteration {info.iterations}")
+        return z.clone(), info
     return x.detach().clone(), info
 
 
@@ -493,7 +572,8 @@ def normal_equations(segments: list[Trajectories], lagrangian: Library,
         if config.formulation == "weak":
             form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
             ne = accumulate_weak_normal_equations(lagrangian, rayleigh, data, form, dtype,
-                                                  device, forces=forces)
+                                                  device, forces=forces,
+                                                  chunk_size=config.chunk_size)
         else:
             as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
             extra = None

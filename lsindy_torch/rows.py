@@ -54,7 +54,8 @@ def design_rows(segments: Sequence[Trajectories], lagrangian, rayleigh, forces,
             tau = as_t(seg.tau[k]) if seg.tau is not None else None
             if config.formulation == "weak":
                 form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
-                theta, y = weak_rows(lagrangian, rayleigh, seg.t[k], q, qd, tau, form, forces, u)
+                theta, y = weak_rows(lagrangian, rayleigh, seg.t[k], q, qd, tau, form, forces, u,
+                                     chunk_size=config.chunk_size)
             else:
                 extra = ([forces.columns(q, qd, u, as_t(seg.t[k]))]
                          if forces is not None and len(forces) else [])

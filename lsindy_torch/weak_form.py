@@ -28,7 +28,8 @@ import torch
 from .euler_lagrange import NormalEquations, unit_jvps
 from .library.base import Library
 
-__all__ = ["WeakForm", "window_weights", "weak_rows", "accumulate_weak_normal_equations"]
+__all__ = ["WeakForm", "window_starts", "window_weights", "window_batches", "weak_rows",
+           "accumulate_weak_normal_equations"]
 
 
 @dataclass
@@ -48,12 +49,9 @@ class WeakForm:
             raise ValueError(f"weak.power must be at least 2 (ψ' must vanish too), got {self.power}")
 
 
-def window_weights(t: np.ndarray, form: WeakForm) -> tuple[np.ndarray, np.ndarray]:
-    """Quadrature-weighted test functions of one trajectory with sample times ``t`` ``(S,)``.
-
-    Returns ``(V, dV)``, each ``(M, S)``: ``V[m, j] = w_j ψ_m(t_j)`` and
-    ``dV[m, j] = w_j ψ_m'(t_j)`` with trapezoidal weights w, so Σ_j V[m, j] f(t_j) ≈ ∫ ψ_m f dt.
-    """
+def window_starts(t: np.ndarray, form: WeakForm) -> np.ndarray:
+    """Start times ``(M,)`` of the windows of one trajectory with sample times ``t`` ``(S,)``:
+    every ``stride`` seconds, each window wholly inside the trajectory."""
     form.validate()
     t = np.asarray(t, dtype=np.float64)
     span = t[-1] - t[0]
@@ -61,92 +59,152 @@ def window_weights(t: np.ndarray, form: WeakForm) -> tuple[np.ndarray, np.ndarra
         raise ValueError(f"weak.window = {form.window} s is longer than the trajectory "
                          f"({span:.3g} s)")
     stride = form.stride if form.stride is not None else form.window / 2
-    starts = np.arange(t[0], t[-1] - form.window + 1e-12 * max(span, 1.0), stride)
+    return np.arange(t[0], t[-1] - form.window + 1e-12 * max(span, 1.0), stride)
+
+
+def _trapezoid(t: np.ndarray) -> np.ndarray:
+    """``(S,)`` trapezoidal quadrature weights of the samples ``t``."""
     w = np.zeros_like(t)
     dt = np.diff(t)
     w[:-1] += dt / 2
     w[1:] += dt / 2
+    return w
+
+
+def _test_functions(t: np.ndarray, w: np.ndarray, starts: np.ndarray, form: WeakForm
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """``V, dV`` ``(M, S)`` of the windows starting at ``starts`` on samples ``t`` with
+    quadrature weights ``w``: ``V[m, j] = w_j ψ_m(t_j)``, ``dV[m, j] = w_j ψ_m'(t_j)``."""
     h = form.window / 2
-    s = (t[None, :] - (starts[:, None] + h)) / h  # (M, S)
+    s = (t[None, :] - (starts[:, None] + h)) / h
     inside = np.abs(s) < 1
     base = np.where(inside, 1 - s**2, 0.0)
     p = form.power
-    V = base**p * w
-    dV = np.where(inside, p * base ** (p - 1) * (-2 * s / h), 0.0) * w
-    return V, dV
+    return base**p * w, np.where(inside, p * base ** (p - 1) * (-2 * s / h), 0.0) * w
+
+
+def window_weights(t: np.ndarray, form: WeakForm) -> tuple[np.ndarray, np.ndarray]:
+    """Quadrature-weighted test functions of one trajectory with sample times ``t`` ``(S,)``.
+
+    Returns ``(V, dV)``, each ``(M, S)``: ``V[m, j] = w_j ψ_m(t_j)`` and
+    ``dV[m, j] = w_j ψ_m'(t_j)`` with trapezoidal weights w, so Σ_j V[m, j] f(t_j) ≈ ∫ ψ_m f dt.
+    Dense in S: for long recordings use :func:`window_batches`.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    return _test_functions(t, _trapezoid(t), window_starts(t, form), form)
+
+
+def window_batches(t: np.ndarray, form: WeakForm, max_samples: int
+                   ) -> list[tuple[slice, np.ndarray, np.ndarray]]:
+    """The windows of one trajectory in consecutive batches, each spanning at most
+    ``max_samples`` samples (or one window, when a window alone spans more).
+
+    Returns ``[(samples, V, dV)]``: the sample slice a batch covers and its test functions
+    ``(M_b, S_b)`` on those samples. Concatenated over batches, the rows come in the same
+    window order as :func:`window_weights`; memory is ``M_b · S_b`` per batch instead of
+    ``M · S``, so it stays flat as the recording grows.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    w = _trapezoid(t)
+    starts = window_starts(t, form)
+    # samples each window touches (ψ vanishes at its ends, so one sample margin suffices)
+    lo = np.maximum(np.searchsorted(t, starts, side="left") - 1, 0)
+    hi = np.minimum(np.searchsorted(t, starts + form.window, side="right") + 1, len(t))
+    batches, m0 = [], 0
+    while m0 < len(starts):
+        m1 = m0 + 1
+        while m1 < len(starts) and hi[m1] - lo[m0] <= max_samples:
+            m1 += 1
+        sl = slice(int(lo[m0]), int(hi[m1 - 1]))
+        V, dV = _test_functions(t[sl], w[sl], starts[m0:m1], form)
+        batches.append((sl, V, dV))
+        m0 = m1
+    return batches
+
+
+def _weak_block(lagrangian: Library, rayleigh: Library | None, forces, V: torch.Tensor,
+                dV: torch.Tensor, q: torch.Tensor, qd: torch.Tensor, tau, u, t: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Weak rows of G trajectories sharing one batch of test functions ``V, dV`` ``(M, S)``.
+
+    ``q, qd, tau`` ``(G, S, n)``, ``u`` ``(G, S, n_u)`` or None, ``t`` ``(G, S)``.
+    Returns Θ ``(G, M, n, m)`` and y ``(G, M, n)``.
+    """
+    G, S, n = q.shape
+    qf, qdf = q.reshape(-1, n), qd.reshape(-1, n)
+    dphi_dqd = unit_jvps(lambda v: lagrangian(qf, v), qdf).reshape(n, G, S, -1)
+    dphi_dq = unit_jvps(lambda x: lagrangian(x, qdf), qf).reshape(n, G, S, -1)
+    blocks = [-(torch.einsum("ms,igsp->gmip", dV, dphi_dqd)
+                + torch.einsum("ms,igsp->gmip", V, dphi_dq))]
+    if rayleigh is not None and len(rayleigh):
+        dpsi = unit_jvps(lambda v: rayleigh(qf, v), qdf).reshape(n, G, S, -1)
+        blocks.append(torch.einsum("ms,igsp->gmip", V, dpsi))
+    if forces is not None and len(forces):
+        uf = u.reshape(G * S, -1) if u is not None else None
+        cols = forces.columns(qf, qdf, uf, t.reshape(-1)).reshape(G, S, n, -1)
+        blocks.append(torch.einsum("ms,gsik->gmik", V, cols))
+    theta = torch.cat(blocks, dim=-1)
+    if tau is not None:
+        y = torch.einsum("ms,gsi->gmi", V, tau)
+    else:
+        y = torch.zeros(theta.shape[:3], dtype=q.dtype, device=q.device)
+    return theta, y
 
 
 def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: torch.Tensor,
               qd: torch.Tensor, tau: torch.Tensor | None, form: WeakForm,
-              forces=None, u: torch.Tensor | None = None
+              forces=None, u: torch.Tensor | None = None, chunk_size: int = 100_000
               ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Weak rows of one trajectory: Θ ``(M·n, p + h + k)`` and y ``(M·n,)``.
+    """Weak rows of one trajectory: Θ ``(M·n, p + h + k)`` and y ``(M·n,)``, window-major.
 
     ``t`` ``(S,)``, ``q``, ``qd``, ``tau`` ``(S, n)``; ``forces`` a ForceLibrary (k terms)
-    reading the input signals ``u`` ``(S, n_u)``.
+    reading the input signals ``u`` ``(S, n_u)``. Built ``chunk_size`` samples at a time.
     """
-    V, dV = (torch.as_tensor(a, dtype=q.dtype, device=q.device)
-             for a in window_weights(t, form))
-    dphi_dqd = unit_jvps(lambda v: lagrangian(q, v), qd)  # (n, S, p)
-    dphi_dq = unit_jvps(lambda u: lagrangian(u, qd), q)   # (n, S, p)
-    blocks = [-(torch.einsum("ms,isp->mip", dV, dphi_dqd)
-                + torch.einsum("ms,isp->mip", V, dphi_dq))]
-    if rayleigh is not None and len(rayleigh):
-        dpsi = unit_jvps(lambda v: rayleigh(q, v), qd)
-        blocks.append(torch.einsum("ms,isp->mip", V, dpsi))
-    if forces is not None and len(forces):
-        cols = forces.columns(q, qd, u, torch.as_tensor(t, dtype=q.dtype, device=q.device))
-        blocks.append(torch.einsum("ms,sik->mik", V, cols))
-    theta = torch.cat(blocks, dim=-1)  # (M, n, m)
-    y = V @ tau if tau is not None else torch.zeros(theta.shape[:2], dtype=q.dtype,
-                                                     device=q.device)
-    return theta.reshape(-1, theta.shape[-1]), y.reshape(-1)
+    tt = torch.as_tensor(t, dtype=q.dtype, device=q.device)
+    thetas, ys = [], []
+    for sl, V, dV in window_batches(t, form, chunk_size):
+        V, dV = (torch.as_tensor(a, dtype=q.dtype, device=q.device) for a in (V, dV))
+        th, y = _weak_block(lagrangian, rayleigh, forces, V, dV, q[None, sl], qd[None, sl],
+                            None if tau is None else tau[None, sl],
+                            None if u is None else u[None, sl], tt[None, sl])
+        thetas.append(th.reshape(-1, th.shape[-1]))
+        ys.append(y.reshape(-1))
+    return torch.cat(thetas), torch.cat(ys)
 
 
 def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | None, data,
                                      form: WeakForm, dtype=torch.float64,
-                                     device="cpu", forces=None) -> NormalEquations:
+                                     device="cpu", forces=None,
+                                     chunk_size: int = 100_000) -> NormalEquations:
     """ΘᵀΘ, Θᵀy, yᵀy of the weak rows of every trajectory of ``data`` (q and q̇ needed),
     with the columns of an optional ForceLibrary ``forces`` last.
 
-    When all trajectories share one relative time grid (simulated data), the library
-    derivatives are taken for all samples at once and one set of test functions serves every
-    trajectory; otherwise trajectory by trajectory.
+    Work proceeds in blocks of about ``chunk_size`` samples (batches of windows along time,
+    times groups of trajectories), so memory does not grow with the recording's length or
+    the number of trajectories. When all trajectories share one relative time grid
+    (simulated data), one set of test functions serves a whole group of trajectories;
+    otherwise each trajectory takes its own.
     """
     if data.qd is None:
         raise ValueError("the weak form needs velocities: measure or estimate q̇ first")
     as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
     rel = data.t - data.t[:, :1]
-    if np.allclose(rel, rel[0], rtol=0, atol=1e-12 * max(1.0, float(np.abs(rel).max()))):
-        T, S, n = data.q.shape
-        V, dV = (as_t(a) for a in window_weights(data.t[0], form))
-        q, qd = as_t(data.flat("q")), as_t(data.flat("qd"))
-        dphi_dqd = unit_jvps(lambda v: lagrangian(q, v), qd).reshape(n, T, S, -1)
-        dphi_dq = unit_jvps(lambda u: lagrangian(u, qd), q).reshape(n, T, S, -1)
-        blocks = [-(torch.einsum("ms,itsp->tmip", dV, dphi_dqd)
-                    + torch.einsum("ms,itsp->tmip", V, dphi_dq))]
-        if rayleigh is not None and len(rayleigh):
-            dpsi = unit_jvps(lambda v: rayleigh(q, v), qd).reshape(n, T, S, -1)
-            blocks.append(torch.einsum("ms,itsp->tmip", V, dpsi))
-        if forces is not None and len(forces):
-            u = as_t(data.flat_inputs()) if data.u is not None else None
-            cols = forces.columns(q, qd, u, as_t(data.flat("t"))).reshape(T, S, n, -1)
-            blocks.append(torch.einsum("ms,tsik->tmik", V, cols))
-        theta = torch.cat(blocks, dim=-1).reshape(-1, sum(b.shape[-1] for b in blocks))
-        if data.tau is not None:
-            y = torch.einsum("ms,tsi->tmi", V, as_t(data.tau)).reshape(-1)
-        else:
-            y = torch.zeros(theta.shape[0], dtype=dtype, device=device)
-        ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
-        ne.add(theta, y)
-        return ne
+    shared = np.allclose(rel, rel[0], rtol=0, atol=1e-12 * max(1.0, float(np.abs(rel).max())))
+    grids = [(data.t[0], np.arange(data.n_trajectories))] if shared else \
+        [(data.t[k], np.array([k])) for k in range(data.n_trajectories)]
     ne = None
-    for k in range(data.n_trajectories):
-        tau = as_t(data.tau[k]) if data.tau is not None else None
-        u = as_t(data.u[k]) if data.u is not None else None
-        theta, y = weak_rows(lagrangian, rayleigh, data.t[k], as_t(data.q[k]), as_t(data.qd[k]),
-                             tau, form, forces, u)
-        if ne is None:
-            ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
-        ne.add(theta, y)
+    for t_grid, members in grids:
+        for sl, V, dV in window_batches(t_grid, form, chunk_size):
+            V, dV = as_t(V), as_t(dV)
+            step = max(1, chunk_size // (sl.stop - sl.start))
+            for g0 in range(0, len(members), step):
+                idx = members[g0:g0 + step]
+                pick = lambda a: as_t(a[idx][:, sl]) if a is not None else None
+                theta, y = _weak_block(lagrangian, rayleigh, forces, V, dV, pick(data.q),
+                                       pick(data.qd), pick(data.tau), pick(data.u),
+                                       pick(data.t))
+                theta = theta.reshape(-1, theta.shape[-1])
+                if ne is None:
+                    ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
+                ne.add(theta, y.reshape(-1))
     return ne

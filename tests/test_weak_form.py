@@ -90,3 +90,38 @@ def test_batched_and_per_trajectory_paths_agree():
     torch.testing.assert_close(fast.gram, loop, rtol=1e-12, atol=1e-10)
     # a different grid per trajectory takes the loop
     assert accumulate_weak_normal_equations(lag, ray, shifted, WeakForm(window=0.5)).n_rows > 0
+
+
+@pytest.mark.parametrize("chunk", [40, 157, 1000])
+def test_window_batches_reproduce_the_dense_test_functions(chunk):
+    """Batches of windows over sample slices = the dense (M, S) test functions."""
+    from lsindy_torch.weak_form import window_batches
+    rng = np.random.default_rng(3)
+    t = np.sort(np.concatenate([[0.0, 3.0], rng.uniform(0, 3, 600)]))
+    form = WeakForm(window=0.4, stride=0.1)
+    V, dV = window_weights(t, form)
+    Vb, dVb = np.zeros_like(V), np.zeros_like(dV)
+    m = 0
+    for sl, v, dv in window_batches(t, form, chunk):
+        assert chunk >= sl.stop - sl.start or v.shape[0] == 1
+        Vb[m:m + len(v), sl], dVb[m:m + len(v), sl] = v, dv
+        m += len(v)
+    assert m == V.shape[0]
+    np.testing.assert_allclose(Vb, V, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(dVb, dV, rtol=0, atol=1e-12)
+
+
+def test_chunked_weak_normal_equations_do_not_depend_on_the_chunk_size():
+    """Chunks along time and over trajectories give the same ΘᵀΘ, Θᵀy as one block, with a
+    known input τ (y ≠ 0)."""
+    from lsindy_torch.forcing import Multisine
+    system = make_system("double_pendulum")
+    data = simulate(system, n_trajectories=3, duration=3.0, seed=1, forcing=Multisine())
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles)
+    ray = RayleighLibrary(system.coordinates)
+    whole = accumulate_weak_normal_equations(lag, ray, data, WeakForm(), chunk_size=10**7)
+    for chunk in (50, 400):
+        part = accumulate_weak_normal_equations(lag, ray, data, WeakForm(), chunk_size=chunk)
+        assert part.n_rows == whole.n_rows
+        torch.testing.assert_close(part.gram, whole.gram, rtol=1e-11, atol=1e-10)
+        torch.testing.assert_close(part.rhs, whole.rhs, rtol=1e-11, atol=1e-10)

@@ -12,6 +12,7 @@ weak_stride: null        # [s] between windows; null: half a window
 weak_power: 4
 refit_ridge: 0.0
 max_iter: 5000
+polish: true             # end each lasso solve with the exact active-set minimiser
 tol: 1.0e-6
 hygiene: true
 condition_limit: 1.0e10   # warn (IllConditionedWarning) above this condition number of the scaled Gram
