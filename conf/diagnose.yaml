@@ -16,6 +16,9 @@ mode: passive
 anchor: auto   # auto: the true kinetic term (simulated) / the first input gain = 1 (measured)
 known: {}
 device: cpu
+# torch intra-op threads (null: torch's default, one per core); 1 is as fast on these small
+# problems and steadier on a shared machine (BENCHMARKS.md)
+threads: null
 dtype: float64
 # measured inputs acting on a coordinate: {column: {coordinate: <name>, gain: learn | value}}
 inputs: {}

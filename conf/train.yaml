@@ -20,6 +20,9 @@ anchor: auto
 # partial prior knowledge (Eq. 15): {term name: known coefficient}, moved to the right side
 known: {}
 device: cpu
+# torch intra-op threads (null: torch's default, one per core); 1 is as fast on these small
+# problems and steadier on a shared machine (BENCHMARKS.md)
+threads: null
 dtype: float64
 # after the fit: roll the learned model out on the training window and from a new initial
 # condition (as lsindy-rollout does); writes rollout.json/png, adds the figure to TensorBoard

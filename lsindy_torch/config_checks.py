@@ -83,6 +83,8 @@ def check_config(cfg: Mapping) -> None:
     if mode not in ("passive", "active"):
         raise ConfigError("mode", f"must be 'passive' or 'active', got {mode!r}")
     _number(cfg, "seed", "seed", 0, integer=True, minimum=0)
+    if cfg.get("threads") is not None:
+        _number(cfg, "threads", "threads", None, integer=True, minimum=1)
     _check_dtype_device(cfg)
     data = _section(cfg, "data")
     kind = data.get("kind", "simulated")

@@ -99,6 +99,8 @@ BAD = [  # (dotted field, value, message regex)
     ("mode", "semi", r"^mode must be 'passive' or 'active', got 'semi'"),
     ("seed", -1, r"^seed must be an integer >= 0, got -1"),
     ("seed", 1.5, r"^seed must be an integer >= 0"),
+    ("threads", 0, r"^threads must be an integer >= 1, got 0"),
+    ("threads", 1.5, r"^threads must be an integer >= 1"),
     ("dtype", "float16", r"^dtype must be 'float32' or 'float64', got 'float16'"),
     ("device", "meta", r"^device must be cpu, cuda\[:N\] or mps, got 'meta'"),
     ("device", "not a device", r"^device 'not a device' is not a torch device"),
@@ -462,3 +464,15 @@ def test_result_json_records_the_provenance(two_runs):
     result = json.loads((da / "result.json").read_text())
     assert result["provenance"]["git"] == prov.provenance()["git"]
     assert set(result["provenance"]["versions"]) == set(prov.PACKAGES)
+
+
+def test_threads_key_sets_torch_threads():
+    from lsindy_torch.cli import apply_threads
+    before = torch.get_num_threads()
+    try:
+        apply_threads({"threads": 1})
+        assert torch.get_num_threads() == 1
+        apply_threads({"threads": None})  # null: left as it is
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

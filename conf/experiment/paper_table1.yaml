@@ -3,6 +3,8 @@
 #   lsindy-train -m +experiment=paper_table1
 #   lsindy-summary outputs/multirun/<time>
 rollout_after_train: false
+# a serial sweep of small problems: one thread each (BENCHMARKS.md, "Variation and threads")
+threads: 1
 
 hydra:
   sweep:

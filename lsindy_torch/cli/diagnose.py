@@ -16,6 +16,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from ..diagnosis.report import write_diagnosis
+from . import apply_threads
 from ..diagnosis.run import run_diagnosis
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -24,6 +25,7 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 @hydra.main(config_path=CONF_DIR, config_name="diagnose", version_base=None)
 def main(cfg: DictConfig) -> None:
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    apply_threads(container)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     run = run_diagnosis(container)
     command = "lsindy-diagnose " + " ".join(HydraConfig.get().overrides.task)

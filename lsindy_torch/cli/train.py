@@ -17,6 +17,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+from . import apply_threads
 from ..checkpoint import atomic_write_bytes
 from ..pipeline import format_comparison, identify, write_outputs
 from .rollout import run_rollout
@@ -77,6 +78,7 @@ def main(cfg: DictConfig) -> float | None:
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     container = OmegaConf.to_container(cfg, resolve=True)
+    apply_threads(container)
     if container.get("resume", True) and finished_run(run_dir, container):
         print(f"skipping {run_dir}: already finished with this config (resume=false reruns)")
         return None
