@@ -336,11 +336,28 @@ def _check_library(cfg: Mapping, system):
     return lagrangian, rayleigh
 
 
+def _check_mass_anchor(anchor: Mapping, cfg: Mapping) -> None:
+    """``anchor: {mass: {coordinate: value}, pivot: term (optional)}``."""
+    mass = anchor["mass"]
+    if not isinstance(mass, Mapping) or len(mass) != 1:
+        raise ConfigError("anchor.mass", f"must be one coordinate → mean mass, got {mass!r}")
+    (coord, value), = mass.items()
+    if not (_is_number(value) and math.isfinite(value) and value > 0):
+        raise ConfigError(f"anchor.mass.{coord}", f"must be a positive number (a mean "
+                                                  f"generalised mass), got {value!r}")
+    extra = sorted(set(anchor) - {"mass", "pivot"})
+    if extra:
+        raise ConfigError(f"anchor.{extra[0]}", "a mass anchor takes only mass and pivot")
+
+
 def _check_anchor_and_known(cfg: Mapping, mode: str, libraries, measured: bool) -> None:
     anchor = cfg.get("anchor", "auto")
-    if not (anchor is None or anchor == "auto" or isinstance(anchor, Mapping)):
-        raise ConfigError("anchor", f"must be auto, null or a mapping term → value, got "
-                                    f"{anchor!r}")
+    if not (anchor is None or anchor in ("auto", "mass") or isinstance(anchor, Mapping)):
+        raise ConfigError("anchor", f"must be auto, mass, null, a mapping term → value or "
+                                    f"{{mass: {{coordinate: value}}}}, got {anchor!r}")
+    if isinstance(anchor, Mapping) and "mass" in anchor:
+        _check_mass_anchor(anchor, cfg)
+        anchor = {k: v for k, v in anchor.items() if k not in ("mass", "pivot")}
     known = cfg.get("known") or {}
     if not isinstance(known, Mapping):
         raise ConfigError("known", f"must be a mapping term → value, got {known!r}")

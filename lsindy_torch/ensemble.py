@@ -51,7 +51,8 @@ import torch
 
 from .data import Trajectories
 from .euler_lagrange import NormalEquations
-from .fit import (FitConfig, _phase1, _problem_inputs, _refit, _select, scale_problem)
+from .fit import (FitConfig, _phase1, _problem_inputs, _refit, _select, anchor_transform,
+                  scale_problem)
 from .library.base import Library
 from .library.forces import ForceLibrary
 from .library.hygiene import clean_library
@@ -200,13 +201,15 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
                  rayleigh: Library | None = None, known: Mapping[str, float] | None = None,
                  config: FitConfig | None = None, unpenalized: tuple[str, ...] = (),
                  forces: ForceLibrary | None = None, n_models: int | None = None,
-                 seed: int | None = None, threshold: float | None = None) -> EnsembleResult:
+                 seed: int | None = None, threshold: float | None = None,
+                 anchor=None) -> EnsembleResult:
     """Bag the staged selection of :func:`~lsindy_torch.fit.fit` over bootstrap draws of
     groups of rows (see the module doc).
 
     Args:
-        data, lagrangian, rayleigh, known, unpenalized, forces: as for ``fit`` (the
-            libraries are cleaned here when ``config.hygiene`` is on).
+        data, lagrangian, rayleigh, known, unpenalized, forces, anchor: as for ``fit``
+            (the libraries are cleaned here when ``config.hygiene`` is on; a mass anchor's
+            constraint row is the mean over all the data, in every draw).
         config: the fit's settings; every draw runs the selection ``fit`` would run.
         n_models: number of draws B ≥ 2 (default ``config.ensemble``, or 50 when that is 0).
         seed: resampling seed (default ``config.seed``); same seed, same result.
@@ -233,9 +236,10 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
                                                 n_states=config.hygiene_states,
                                                 seed=config.seed)
     segments, forces, known_idx, unpen = _problem_inputs(data, lagrangian, rayleigh, known,
-                                                         config, unpenalized, forces)
+                                                         config, unpenalized, forces, anchor)
     stats = group_statistics(segments, lagrangian, rayleigh, forces, config)
     m = stats.gram.shape[1]
+    transform, known_idx = anchor_transform(anchor, segments, lagrangian, m, known_idx, config)
     if config.formulation == "weak" and int(stats.n_rows.sum()) < m:
         raise ValueError(f"fewer weak-form rows than candidate terms: {int(stats.n_rows.sum())} "
                          f"rows (windows × coordinates) for {m} terms; shorten weak_window")
@@ -246,7 +250,7 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
 
     def problem(ne: NormalEquations):
         return scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
-                             warn=False)
+                             warn=False, transform=transform)
 
     t0 = time.perf_counter()
     counts = bootstrap_counts(stats.n_groups, n_models, seed)

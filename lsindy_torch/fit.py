@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .anchor import AnchorTransform, MassAnchor
 from .data import Trajectories
 from .euler_lagrange import accumulate_normal_equations
 from .library.base import Library
@@ -195,6 +196,8 @@ class FitResult:
     inclusion_probability: dict[str, float] = field(default_factory=dict)
     ensemble_std: dict[str, float] = field(default_factory=dict)
     ensemble: "EnsembleResult | None" = None  # the whole ensemble outcome
+    anchor: MassAnchor | None = None  # the mass anchor, when the scale was fixed by one
+    anchor_pivot: str | None = None    # the term its constraint was solved for
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -278,6 +281,8 @@ class ScaledProblem:
     rayleigh: Library | None
     condition: float = 1.0  # condition number of G (see IllConditionedWarning)
     forces: ForceLibrary | None = None
+    # a mass anchor's column transform (see anchor.py): G, b are in its coordinates
+    transform: "AnchorTransform | None" = None
 
     @property
     def names(self) -> list[str]:
@@ -288,7 +293,7 @@ class ScaledProblem:
         """Physical coefficients ``(m,)`` of all terms from a scaled free solution ``x``."""
         coef = self.c_known.clone()
         coef[self.free_idx] = x / self.scale
-        return coef
+        return coef if self.transform is None else self.transform.coefficients(coef)
 
     def residual_rms(self, coef: torch.Tensor) -> float:
         """RMS of Θc − τ over all rows, for physical coefficients ``coef`` ``(m,)``."""
@@ -593,7 +598,8 @@ def normal_equations(segments: list[Trajectories], lagrangian: Library,
 
 def _problem_inputs(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                     rayleigh: Library | None, known: Mapping[str, float], config: FitConfig,
-                    unpenalized: tuple[str, ...] = (), forces: ForceLibrary | None = None):
+                    unpenalized: tuple[str, ...] = (), forces: ForceLibrary | None = None,
+                    anchor: MassAnchor | None = None):
     """Validate the data against the libraries and resolve known / unpenalised terms.
 
     Returns ``(segments, forces, known_idx, unpen_idx)``: the data as a list of
@@ -606,28 +612,53 @@ def _problem_inputs(data: "Trajectories | Sequence[Trajectories]", lagrangian: L
     h = len(rayleigh) if rayleigh is not None else 0
     m = p + h + (len(forces) if forces is not None else 0)
     _validate(segments, m, config.formulation == "weak", forces)
-    if all(d.tau is None for d in segments) and not known:
+    if all(d.tau is None for d in segments) and not known and anchor is None:
         raise ValueError("passive data fix L only up to a scale: anchor it with a known term "
-                         "(known={'theta_dot**2': 0.5}, say), a known input tau, or the gain "
+                         "(known={'theta_dot**2': 0.5}, say), a mean mass "
+                         "(anchor=MassAnchor('theta', 1.0)), a known input tau, or the gain "
                          "of a measured input (known={'u @ x': 1.0})")
     known_idx = resolve_known_terms(known, lagrangian, rayleigh, forces)
     unpen = resolve_known_terms({n: 0.0 for n in unpenalized}, lagrangian, rayleigh, forces)
     return segments, forces, known_idx, list(unpen)
 
 
+def anchor_transform(anchor: MassAnchor | None, segments: Sequence[Trajectories],
+                     lagrangian: Library, n_columns: int, known_idx: Mapping[int, float],
+                     config: FitConfig) -> tuple["AnchorTransform | None", dict[int, float]]:
+    """The mass anchor's column transform (None without an anchor) and ``known_idx`` with
+    its pivot added (fixed in the transformed coordinates; see anchor.py)."""
+    known_idx = dict(known_idx)
+    if anchor is None:
+        return None, known_idx
+    coordinates = segments[0].coordinates
+    tr = AnchorTransform.build(anchor, lagrangian, n_columns, segments, coordinates,
+                               config.chunk_size, getattr(torch, config.dtype),
+                               torch.device(config.device))
+    if tr.pivot in known_idx:
+        raise ValueError(f"anchor: the pivot {lagrangian.names[tr.pivot]!r} is also a known "
+                         f"term; give the mass anchor another pivot or drop it from known")
+    known_idx[tr.pivot] = tr.value
+    return tr, known_idx
+
+
 def scale_problem(ne, lagrangian: Library, rayleigh: Library | None,
                   forces: ForceLibrary | None, known_idx: Mapping[int, float],
-                  unpen_idx: Sequence[int], config: FitConfig, warn: bool = True
-                  ) -> ScaledProblem:
+                  unpen_idx: Sequence[int], config: FitConfig, warn: bool = True,
+                  transform: "AnchorTransform | None" = None) -> ScaledProblem:
     """The column-scaled problem from normal equations ``ne`` (ΘᵀΘ ``(m, m)``, Θᵀτ ``(m,)``,
     τᵀτ over ``ne.n_rows`` rows R): G = ΘᵀΘ/R etc., known terms moved right, columns
     scaled to unit RMS (see the module doc). ``warn``: run the condition check (it warns
-    with :class:`IllConditionedWarning`); off, the condition number is not computed."""
+    with :class:`IllConditionedWarning`); off, the condition number is not computed.
+    ``transform``: a mass anchor's (see :func:`anchor_transform`, whose ``known_idx`` holds
+    its pivot); the regression is then over its transformed columns."""
     dtype = getattr(torch, config.dtype)
     device = torch.device(config.device)
     m = ne.gram.shape[0]
     free = torch.tensor([k not in known_idx for k in range(m)], device=device)
     R = ne.n_rows
+    raw = (ne.gram / R, ne.rhs / R)  # physical columns, for residuals of physical coefficients
+    if transform is not None:
+        ne = transform.normal_equations(ne)
     G_all, b_all, yy = ne.gram / R, ne.rhs / R, ne.yy / R
     c_known = torch.zeros(m, dtype=dtype, device=device)
     for k, v in known_idx.items():
@@ -656,18 +687,19 @@ def scale_problem(ne, lagrangian: Library, rayleigh: Library | None,
     cond = (_condition_check(Gs, [names[k] for k in free_idx], config.condition_limit, 4)
             if warn else math.nan)
     return ScaledProblem(Gs, bs, float(yy_free), weights, excited, L, R, rms_y, scale,
-                         free_idx, c_known, G_all, b_all, float(yy), lagrangian, rayleigh, cond,
-                         forces)
+                         free_idx, c_known, raw[0], raw[1], float(yy), lagrangian, rayleigh,
+                         cond, forces, transform)
 
 
 def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                   rayleigh: Library | None, known: Mapping[str, float], config: FitConfig,
                   unpenalized: tuple[str, ...] = (), timings: dict | None = None,
-                  forces: ForceLibrary | None = None) -> ScaledProblem:
+                  forces: ForceLibrary | None = None, anchor: MassAnchor | None = None
+                  ) -> ScaledProblem:
     """Stages validate → build Θ (as normal equations) → move known terms right → scale."""
     timings = {} if timings is None else timings
     segments, forces, known_idx, unpen = _problem_inputs(data, lagrangian, rayleigh, known,
-                                                         config, unpenalized, forces)
+                                                         config, unpenalized, forces, anchor)
     m = (len(lagrangian) + (len(rayleigh) if rayleigh is not None else 0)
          + (len(forces) if forces is not None else 0))
     t0 = time.perf_counter()
@@ -675,14 +707,17 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
     if config.formulation == "weak" and ne.n_rows < m:
         raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
                          f"(windows × coordinates) for {m} terms; shorten weak_window")
+    transform, known_idx = anchor_transform(anchor, segments, lagrangian, m, known_idx, config)
     timings["theta"] = time.perf_counter() - t0
-    return scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config)
+    return scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
+                         transform=transform)
 
 
 def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         rayleigh: Library | None = None, known: Mapping[str, float] | None = None,
         config: FitConfig | None = None, unpenalized: tuple[str, ...] = (),
-        callback: Callable | None = None, forces: ForceLibrary | None = None) -> FitResult:
+        callback: Callable | None = None, forces: ForceLibrary | None = None,
+        anchor: MassAnchor | None = None) -> FitResult:
     """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
 
     Args:
@@ -696,6 +731,8 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
             the passive anchor, or any partial prior knowledge.
         unpenalized: free terms that the L1 penalty must not shrink.
+        anchor: a :class:`~lsindy_torch.anchor.MassAnchor`: the scale fixed by a mean
+            generalised mass over the data instead of (or besides) known terms.
         callback: ``callback(phase, info)``, for monitoring. Phase 1 calls it after every
             solver iteration with ``info`` = {iteration, lam, lr, data_loss, penalty, objective,
             active, coefficients (physical, all terms, ``(m,)``), names}; phase 2 after each
@@ -714,7 +751,7 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                                                      seed=config.seed)
     timings["library"] = time.perf_counter() - t0
     problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings,
-                            forces)
+                            forces, anchor)
     t0 = time.perf_counter()
     history: list[dict] = []
     x, chosen, candidates = _select(problem, _phase1(problem, config, callback, history), config,
@@ -738,7 +775,8 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         from .ensemble import ensemble_fit  # ensemble imports this module
         # The libraries are already cleaned; the draws reuse this fit's settings.
         ens = ensemble_fit(data, problem.lagrangian, problem.rayleigh, known,
-                           replace(config, hygiene=False), unpenalized, problem.forces)
+                           replace(config, hygiene=False), unpenalized, problem.forces,
+                           anchor=anchor)
         ens.single_fit_terms = {names[k]: float(coef[k]) for k in range(len(names))
                                 if coef[k] != 0}
         if config.ensemble_support:
@@ -753,10 +791,12 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         t0 = time.perf_counter()
         from .rows import coefficient_std  # rows imports weak_form/euler_lagrange only
         std = coefficient_std(_segments(data), model, known, config, config.bootstrap,
-                              config.seed)
+                              config.seed, transform=problem.transform)
         timings["uncertainty"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
-    return FitResult(model=model, hygiene=report, known=known, lam=lam, sigma_hat=sigma,
+    pivot = names[problem.transform.pivot] if problem.transform is not None else None
+    return FitResult(model=model, hygiene=report, known=known, anchor=anchor,
+                     anchor_pivot=pivot, lam=lam, sigma_hat=sigma,
                      residual_rms=problem.residual_rms(coef), phase1=info,
                      support=[names[k] for k in range(len(names)) if coef[k] != 0],
                      timings=timings, history=history, candidates=candidates,

@@ -7,7 +7,9 @@ containers by the entry point; this module never imports Hydra)::
     system:     {name, params, initial_conditions, library: {poly_order, trig_order}}
     data:       {n_trajectories, duration, rate, forcing}
     mode:       passive | active
-    anchor:     auto | {term: coefficient} | null
+    anchor:     auto | mass | {term: coefficient} | {mass: {coordinate: value}, pivot} | null
+                (auto: the first true kinetic term fixed at its value; mass: the true mean
+                ∂²L/∂q̇_i² over the data for that term's coordinate, see anchor.py)
     known:      {term: coefficient}          (partial prior knowledge, Eq. 15)
     library:    {poly_order, trig_order, total_order, include_positions, include_constant,
                  rayleigh: {powers, rates}}
@@ -30,6 +32,7 @@ import sympy as sp
 import torch
 
 from . import __version__
+from .anchor import MassAnchor, mass_row
 from .checkpoint import atomic_write_bytes, save_checkpoint
 from .config_checks import check_config
 from .data import Trajectories
@@ -89,6 +92,10 @@ class RunResult:
             "latex": m.latex(4),
             "known": self.known,
         }
+        if self.fit.anchor is not None:
+            a = self.fit.anchor
+            out["anchor"] = {"mass": {a.coordinate: a.value},
+                             "pivot": self.fit.anchor_pivot}
         if self.truth is not None:
             out["true_lagrangian"] = self.truth.lagrangian
             out["true_dissipation"] = self.truth.dissipation
@@ -171,6 +178,22 @@ def _kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) ->
                      "give anchor={term: value}")
 
 
+def _true_mass_anchor(truth: TruthInLibrary, lagrangian, data, config: FitConfig
+                      ) -> MassAnchor:
+    """``anchor=mass``: the mean over the data of ∂²L/∂q̇_i² of the true L, for the
+    coordinate of the kinetic term ``anchor=auto`` would fix, with that term as pivot."""
+    (term, _), = _kinetic_anchor(truth, lagrangian).items()
+    k = lagrangian.names.index(term)
+    c = torch.tensor([truth.lagrangian.get(n, 0.0) for n in lagrangian.names],
+                     dtype=getattr(torch, config.dtype))
+    for i, coord in enumerate(data.coordinates):
+        row = mass_row(lagrangian, [data], i, config.chunk_size, getattr(torch, config.dtype))
+        if abs(float(row[k])) > 0:
+            return MassAnchor(coord, float(row @ c), term)
+    raise ValueError(f"anchor=mass: the kinetic term {term!r} has no second velocity "
+                     f"derivative on the data")
+
+
 def _seeds(seed: int) -> dict[str, int]:
     """Independent child seeds per random stage, all derived from the run's ``seed``."""
     children = np.random.SeedSequence(int(seed)).spawn(3)
@@ -235,15 +258,22 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     truth = express_in_library(system.lagrangian, system.dissipation, lagrangian, rayleigh,
                                system.angles)
     known = dict(cfg.get("known") or {})
-    anchor = cfg.get("anchor", "auto")
-    if mode == "passive" and anchor == "auto":
+    anchor_cfg = cfg.get("anchor", "auto")
+    mass_anchor = None
+    if mode == "passive" and anchor_cfg == "auto":
         known.update(_kinetic_anchor(truth, lagrangian))
-    elif isinstance(anchor, Mapping):
-        known.update({str(k): float(v) for k, v in anchor.items()})
+    elif mode == "passive" and anchor_cfg == "mass":
+        mass_anchor = _true_mass_anchor(truth, lagrangian, data, config)
+    elif isinstance(anchor_cfg, Mapping) and "mass" in anchor_cfg:
+        (coord, value), = anchor_cfg["mass"].items()
+        mass_anchor = MassAnchor(str(coord), float(value), anchor_cfg.get("pivot"))
+    elif isinstance(anchor_cfg, Mapping):
+        known.update({str(k): float(v) for k, v in anchor_cfg.items()})
     timings["library"] = time.perf_counter() - t0
 
     config.hygiene = False
-    result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=callback)
+    result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=callback,
+                 anchor=mass_anchor)
     result.hygiene = report
     for key in ("theta", "solve", "refit"):
         timings[key] = result.timings[key]
@@ -273,6 +303,9 @@ def format_comparison(run: RunResult) -> str:
     lines = [f"system: {run.config['system']['name']}   mode: {run.config.get('mode', 'passive')}"
              f"   noise sigma: {run.config.get('noise', {}).get('sigma', 0.0)}"
              f"   seed: {run.config.get('seed', 0)}"]
+    if run.fit.anchor is not None:
+        lines.append(f"anchor: {run.fit.anchor.describe()} (mass anchor, solved for "
+                     f"{run.fit.anchor_pivot})")
     if run.known:
         lines.append(f"anchor / known terms: {_fmt(run.known)}")
     if run.fit.hygiene is not None:

@@ -116,11 +116,13 @@ def group_normal_equations(rows: Rows, y: torch.Tensor, cols: Sequence[int]
 
 
 def bootstrap_std(rows: Rows, y: torch.Tensor, cols: Sequence[int], n_boot: int = 200,
-                  seed: int = 0) -> torch.Tensor:
+                  seed: int = 0, draws: bool = False) -> torch.Tensor:
     """``(len(cols),)`` block-bootstrap standard deviation of the least-squares
-    coefficients on ``cols`` (groups resampled with replacement, ``n_boot`` draws)."""
+    coefficients on ``cols`` (groups resampled with replacement, ``n_boot`` draws);
+    ``draws``: return the ``(n_boot, len(cols))`` coefficients of every draw instead."""
     if not len(cols) or rows.n_groups < 2:
-        return torch.full((len(cols),), float("nan"), dtype=rows.theta.dtype)
+        shape = (n_boot, len(cols)) if draws else (len(cols),)
+        return torch.full(shape, float("nan"), dtype=rows.theta.dtype)
     G, b = group_normal_equations(rows, y, cols)
     rng = np.random.default_rng(seed)
     g = rows.n_groups
@@ -131,7 +133,7 @@ def bootstrap_std(rows: Rows, y: torch.Tensor, cols: Sequence[int], n_boot: int 
     # One batched, Jacobi-scaled solve for all draws (minimum norm where rank-deficient).
     sol = torch.linalg.lstsq(Gw / (s[:, :, None] * s[:, None, :]), (bw / s).unsqueeze(-1),
                              driver="gelsd", rcond=1e-12).solution.squeeze(-1) / s
-    return sol.std(dim=0)
+    return sol if draws else sol.std(dim=0)
 
 
 @dataclass
@@ -143,18 +145,39 @@ class SupportProblem:
     names: list[str]
     values: torch.Tensor
     known: list[int]
+    # a mass anchor on the support: (a ``(len(names),)`` its constraint row, the pivot's
+    # position, the mean mass); the pivot is then solved from the constraint, not fitted
+    constraint: tuple[torch.Tensor, int, float] | None = None
 
     @property
     def free(self) -> list[int]:
-        return [j for j in range(len(self.names)) if j not in self.known]
+        pivot = self.constraint[1] if self.constraint is not None else None
+        return [j for j in range(len(self.names)) if j not in self.known and j != pivot]
 
     def rows(self, segments: Sequence[Trajectories], config) -> tuple[Rows, torch.Tensor]:
-        """The rows on ``segments`` and y with the known terms moved right."""
+        """The rows on ``segments`` and y with the known terms moved right (with a mass
+        anchor: in its transformed columns Θ_k − (a_k / a_p) Θ_p, see anchor.py)."""
         rows = design_rows(segments, *self.libraries, config)
         c_known = torch.zeros(len(self.names), dtype=rows.theta.dtype)
         for j in self.known:
             c_known[j] = self.values[j]
+        if self.constraint is not None:
+            a, p, mass = self.constraint
+            a = a.to(rows.theta.dtype)
+            theta_p = rows.theta[:, p].clone()
+            theta = rows.theta - theta_p[:, None] * (a / a[p])[None, :]
+            theta[:, p] = theta_p
+            c_known[p] = mass / float(a[p])
+            rows = Rows(theta, rows.y, rows.coord, rows.group)
         return rows, rows.y - rows.theta @ c_known
+
+    def pivot_values(self, free_coefficients: torch.Tensor) -> torch.Tensor:
+        """The pivot's coefficient ``(...,)`` from free coefficients ``(..., len(free))``
+        (and the known ones): c_p = (m − Σ_{k≠p} a_k c_k) / a_p."""
+        a, p, mass = self.constraint
+        a = a.to(free_coefficients.dtype)
+        fixed = sum(float(a[j] * self.values[j]) for j in self.known)
+        return (mass - fixed - free_coefficients @ a[self.free]) / a[p]
 
     def refit(self, segments: Sequence[Trajectories], config) -> torch.Tensor:
         """Least squares on the free support terms: ``(len(free),)``."""
@@ -163,8 +186,9 @@ class SupportProblem:
         return least_squares(G, b, self.free)[self.free]
 
 
-def support_problem(model, known) -> SupportProblem | None:
-    """The model's support (None when it has no Lagrangian term, which the rows need)."""
+def support_problem(model, known, transform=None) -> SupportProblem | None:
+    """The model's support (None when it has no Lagrangian term, which the rows need);
+    ``transform``: the fit's mass-anchor transform (anchor.AnchorTransform), if any."""
     coef = [model.C.detach(), model.E.detach(), model.F.detach()]
     libs = [model.lagrangian_library, model.rayleigh_library, model.force_library]
     keep = [[i for i, c in enumerate(cs) if c != 0] for cs in coef]
@@ -173,17 +197,29 @@ def support_problem(model, known) -> SupportProblem | None:
     sub = tuple(lib.subset(k) if lib is not None and k else None for lib, k in zip(libs, keep))
     names = [n for lib in sub if lib is not None for n in lib.names]
     values = torch.cat([cs[k] for cs, k in zip(coef, keep) if k])
-    return SupportProblem(sub, names, values, [j for j, n in enumerate(names) if n in known])
+    constraint = None
+    if transform is not None:
+        # the transform's row covers [Lagrangian | Rayleigh | forces] of the full libraries
+        offsets = np.cumsum([0] + [len(lib) if lib is not None else 0 for lib in libs])
+        full = [offsets[b] + k for b, ks in enumerate(keep) for k in ks]
+        a = transform.a.detach().cpu()[full]
+        constraint = (a, full.index(transform.pivot), float(transform.anchor.value))
+    return SupportProblem(sub, names, values, [j for j, n in enumerate(names) if n in known],
+                          constraint)
 
 
 def coefficient_std(segments: Sequence[Trajectories], model, known, config,
-                    n_boot: int = 200, seed: int = 0) -> dict[str, float]:
+                    n_boot: int = 200, seed: int = 0, transform=None) -> dict[str, float]:
     """{term name: bootstrap standard deviation} of the model's nonzero free coefficients,
     from least-squares refits of its support (the refit the fit reports) on resampled
-    groups of rows. Known terms stay fixed on the right-hand side."""
-    sp_ = support_problem(model, known)
+    groups of rows. Known terms stay fixed on the right-hand side; with a mass anchor
+    (``transform``) its pivot follows each draw through the constraint."""
+    sp_ = support_problem(model, known, transform)
     if sp_ is None:
         return {}
     rows, y = sp_.rows(segments, config)
-    std = bootstrap_std(rows, y, sp_.free, n_boot, seed)
-    return {sp_.names[j]: float(v) for j, v in zip(sp_.free, std)}
+    draws = bootstrap_std(rows, y, sp_.free, n_boot, seed, draws=True)
+    out = {sp_.names[j]: float(v) for j, v in zip(sp_.free, draws.std(dim=0))}
+    if sp_.constraint is not None:
+        out[sp_.names[sp_.constraint[1]]] = float(sp_.pivot_values(draws).std())
+    return out

@@ -94,15 +94,19 @@ def window_weights(t: np.ndarray, form: WeakForm) -> tuple[np.ndarray, np.ndarra
     return _test_functions(t, _trapezoid(t), window_starts(t, form), form)
 
 
-def window_batches(t: np.ndarray, form: WeakForm, max_samples: int
+def window_batches(t: np.ndarray, form: WeakForm, max_samples: int, max_windows: int = 32
                    ) -> list[tuple[slice, np.ndarray, np.ndarray]]:
-    """The windows of one trajectory in consecutive batches, each spanning at most
-    ``max_samples`` samples (or one window, when a window alone spans more).
+    """The windows of one trajectory in consecutive batches, each of at most
+    ``max_windows`` windows spanning at most ``max_samples`` samples (or one window, when a
+    window alone spans more).
 
     Returns ``[(samples, V, dV)]``: the sample slice a batch covers and its test functions
     ``(M_b, S_b)`` on those samples. Concatenated over batches, the rows come in the same
     window order as :func:`window_weights`; memory is ``M_b · S_b`` per batch instead of
-    ``M · S``, so it stays flat as the recording grows.
+    ``M · S``, so it stays flat as the recording grows. (The test functions are dense over
+    a batch's samples, so a batch of many windows would hold mostly zeros: ``max_windows``
+    bounds that waste, while the samples shared by neighbouring batches, about one window
+    per batch, are few.)
     """
     t = np.asarray(t, dtype=np.float64)
     w = _trapezoid(t)
@@ -113,7 +117,8 @@ def window_batches(t: np.ndarray, form: WeakForm, max_samples: int
     batches, m0 = [], 0
     while m0 < len(starts):
         m1 = m0 + 1
-        while m1 < len(starts) and hi[m1] - lo[m0] <= max_samples:
+        while (m1 < len(starts) and m1 - m0 < max_windows
+               and hi[m1] - lo[m0] <= max_samples):
             m1 += 1
         sl = slice(int(lo[m0]), int(hi[m1 - 1]))
         V, dV = _test_functions(t[sl], w[sl], starts[m0:m1], form)

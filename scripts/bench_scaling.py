@@ -422,7 +422,8 @@ def main() -> None:
     ap.add_argument("--mem-cap-gb", type=float, default=8.0)
     ap.add_argument("--timeout", type=float, default=1800.0, help="per point [s]")
     ap.add_argument("--json", default=None, help="merge the results into this JSON file "
-                                                 "(key 'scaling')")
+                                                 "(under --key)")
+    ap.add_argument("--key", default="scaling", help="the JSON key the results go under")
     ap.add_argument("--markdown", default=None)
     args = ap.parse_args()
     if args.worker is not None:
@@ -466,7 +467,7 @@ def main() -> None:
         doc = json.loads(path.read_text()) if path.exists() else {}
         if not isinstance(doc, dict) or not any(k.startswith(("speed", "scaling")) for k in doc):
             doc = {}
-        doc["scaling"] = payload
+        doc[args.key] = payload
         path.write_text(json.dumps(doc, indent=1))
 
 

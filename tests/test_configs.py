@@ -45,9 +45,14 @@ def test_experiment_preset_runs_tiny(preset):
     cfg = compose_cfg([f"+experiment={preset}"], return_hydra=True)
     params = cfg.hydra.sweeper.params
     assert params, f"{preset} sweeps nothing"
-    # Every point of the grid composes; the first one runs.
+    # Every value of every swept key composes (the whole grid when it is small, else each
+    # value once, the other keys at their first value); the first point runs.
     grid = {k: str(v).split(",") for k, v in params.items()}
     points = list(product(*grid.values()))
+    if len(points) > 100:
+        first_point = [vals[0] for vals in grid.values()]
+        points = [tuple(first_point[:i] + [v] + first_point[i + 1:])
+                  for i, vals in enumerate(grid.values()) for v in vals]
     for point in points:
         compose_cfg([f"+experiment={preset}", *(f"{k}={v}" for k, v in zip(grid, point))])
     first = [f"{k}={v}" for k, v in zip(grid, points[0])]

@@ -102,7 +102,7 @@ def test_window_batches_reproduce_the_dense_test_functions(chunk):
     V, dV = window_weights(t, form)
     Vb, dVb = np.zeros_like(V), np.zeros_like(dV)
     m = 0
-    for sl, v, dv in window_batches(t, form, chunk):
+    for sl, v, dv in window_batches(t, form, chunk, max_windows=7):
         assert chunk >= sl.stop - sl.start or v.shape[0] == 1
         Vb[m:m + len(v), sl], dVb[m:m + len(v), sl] = v, dv
         m += len(v)

@@ -1,0 +1,131 @@
+"""Anchoring the scale of L by a mean generalised mass instead of one known coefficient.
+
+Passive data fix L only up to a scale. Fixing one kinetic coefficient (``known``) works when
+no other library term can imitate that term on the data. When the data visit only part of a
+coordinate's range, one can: on the paper's spherical pendulum (polar angle in about
+[0.3, π/2]) a mix of θ̇² sin θ, θ̇² cos θ, θ̇² sin²θ, θ̇² sin θ cos θ equals −0.25 θ̇² to
+about 2 % there, so "0.5 θ̇² fixed" no longer fixes anything and noise picks a model scaled
+by 0.4–0.5, or the trivial L ≈ 0.
+
+A mass anchor fixes instead the mean over the data of one diagonal entry of the mass matrix,
+
+    (1/N) Σ_samples ∂²L/∂q̇_i²(q, q̇) = m_i,      i.e.   Σ_k a_k c_k = m_i,
+    a_k = (1/N) Σ_samples ∂²φ_k/∂q̇_i²,
+
+which every imitation of the kinetic energy has to respect, however the library writes it.
+The constraint is linear, so one term (the pivot p, a_p ≠ 0) is solved for,
+c_p = (m_i − Σ_{k≠p} a_k c_k) / a_p, and the regression keeps its form with transformed
+columns: Θc = Θ T c' with c'_p = m_i / a_p fixed (a known term of the transformed problem)
+and T = I − e_p (a − a_p e_p)ᵀ / a_p. On the normal equations that is G' = TᵀGT, b' = Tᵀb;
+coefficients map back as c = T c'.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch.func import jvp
+
+from .euler_lagrange import NormalEquations
+from .library.base import Library
+
+__all__ = ["MassAnchor", "AnchorTransform", "mass_row"]
+
+
+@dataclass(frozen=True)
+class MassAnchor:
+    """The mean of ∂²L/∂q̇_i² over the data equals ``value`` for coordinate ``coordinate``.
+
+    ``pivot``: the Lagrangian term solved from the constraint (it is always in the model);
+    None takes ``<coordinate>_dot**2`` when the library has it, else the velocity-quadratic
+    term with the largest |a_k|.
+    """
+
+    coordinate: str
+    value: float
+    pivot: str | None = None
+
+    def describe(self) -> str:
+        return f"mean ∂²L/∂{self.coordinate}_dot² = {self.value:.6g}"
+
+
+def mass_row(library: Library, segments: Sequence, index: int, chunk_size: int = 100_000,
+             dtype=torch.float64, device="cpu") -> torch.Tensor:
+    """``(p,)``: a_k, the mean over every sample of every segment of ∂²φ_k/∂q̇_i²
+    (i = ``index``), by a nested jvp along the unit velocity e_i."""
+    total, count = None, 0
+    for seg in segments:
+        q_all, qd_all = seg.flat("q"), seg.flat("qd")
+        for start in range(0, q_all.shape[0], chunk_size):
+            q = torch.as_tensor(q_all[start:start + chunk_size], dtype=dtype, device=device)
+            qd = torch.as_tensor(qd_all[start:start + chunk_size], dtype=dtype, device=device)
+            e = torch.zeros_like(qd)
+            e[:, index] = 1.0
+
+            def first(v):
+                return jvp(lambda w: library(q, w), (v,), (e,))[1]
+
+            second = jvp(first, (qd,), (e,))[1].sum(0)
+            total = second if total is None else total + second
+            count += q.shape[0]
+    return total / max(count, 1)
+
+
+@dataclass
+class AnchorTransform:
+    """The column transform of a mass anchor over all m = p + h + f columns.
+
+    ``a`` ``(m,)``: constraint row (zero on Rayleigh and force columns); ``pivot``: column
+    solved for; ``value``: c'_p = m_i / a_p, the pivot's fixed value in transformed
+    coordinates; ``T`` ``(m, m)``.
+    """
+
+    anchor: MassAnchor
+    a: torch.Tensor
+    pivot: int
+    value: float
+    T: torch.Tensor
+
+    @classmethod
+    def build(cls, anchor: MassAnchor, lagrangian: Library, n_columns: int, segments: Sequence,
+              coordinates: Sequence[str], chunk_size: int = 100_000, dtype=torch.float64,
+              device="cpu") -> "AnchorTransform":
+        if anchor.coordinate not in coordinates:
+            raise ValueError(f"anchor: mass of {anchor.coordinate!r}, which is not a "
+                             f"coordinate (coordinates: {list(coordinates)})")
+        if not anchor.value > 0:
+            raise ValueError(f"anchor: a mean mass must be positive, got {anchor.value}")
+        i = list(coordinates).index(anchor.coordinate)
+        a = torch.zeros(n_columns, dtype=dtype, device=device)
+        row = mass_row(lagrangian, segments, i, chunk_size, dtype, device)
+        a[:len(lagrangian)] = row
+        names = lagrangian.names
+        if anchor.pivot is not None:
+            if anchor.pivot not in names:
+                raise ValueError(f"anchor: pivot {anchor.pivot!r} is not a Lagrangian term of "
+                                 f"the (cleaned) library")
+            pivot = names.index(anchor.pivot)
+        else:
+            default = f"{anchor.coordinate}_dot**2"
+            if default in names:
+                pivot = names.index(default)
+            else:
+                pivot = int(torch.argmax(row.abs()))
+        scale = float(row.abs().max()) if row.numel() else 0.0
+        if not abs(float(a[pivot])) > 1e-8 * max(scale, 1e-300):
+            raise ValueError(f"anchor: the pivot {names[pivot]!r} has no second derivative in "
+                             f"{anchor.coordinate}_dot on the data, so it cannot carry the mass")
+        T = torch.eye(n_columns, dtype=dtype, device=device)
+        T[pivot, :] -= a / a[pivot]
+        T[pivot, pivot] = 1.0
+        return cls(anchor, a, pivot, anchor.value / float(a[pivot]), T)
+
+    def normal_equations(self, ne: NormalEquations) -> NormalEquations:
+        """ΘᵀΘ, Θᵀy of the transformed columns Θ T (y and the row count unchanged)."""
+        T = self.T.to(dtype=ne.gram.dtype, device=ne.gram.device)
+        return NormalEquations(T.T @ ne.gram @ T, T.T @ ne.rhs, ne.yy, ne.n_rows)
+
+    def coefficients(self, c_transformed: torch.Tensor) -> torch.Tensor:
+        """Physical coefficients ``(m,)`` from transformed ones (c'_p = ``value``)."""
+        return self.T.to(dtype=c_transformed.dtype, device=c_transformed.device) @ c_transformed

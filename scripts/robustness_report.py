@@ -1,0 +1,103 @@
+"""Issue 4's robustness target, checked on sweeps of `+experiment=robustness`.
+
+    lsindy-train -m +experiment=robustness hydra.sweep.dir=outputs/multirun/robust_mass
+    lsindy-train -m +experiment=robustness anchor=auto hydra.sweep.dir=outputs/multirun/robust_auto
+    python scripts/robustness_report.py mass=outputs/multirun/robust_mass \\
+        auto=outputs/multirun/robust_auto --out docs/robustness.md --json docs/robustness.json
+
+Target, per system, noise setting (on q and q̇; on q only) and paper noise level σ ≤ 1e-1:
+the exact support in at least 9 of 10 seeds, and a median relative coefficient error (the
+median over seeds of each run's median over the true terms) at most half the paper's
+Table 1 median error at that level. Where the paper reports no model (or an exact one, at
+σ = 0), only the support part applies. A setting that misses says by how much.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+from _report import emit
+
+from lsindy_torch.paper import TABLE1, paper_median_error
+
+SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)
+SUPPORT_FRACTION = 0.9
+
+
+def load(sweep_dir: str) -> dict[tuple[str, str, float], list[dict]]:
+    runs = defaultdict(list)
+    for path in sorted(Path(sweep_dir).rglob("result.json")):
+        r = json.loads(path.read_text())
+        runs[(r["system"], r.get("noise_on", "q_qd"), float(r["noise_sigma"]))].append(r)
+    return runs
+
+
+def verdict(rs: list[dict], system: str, sigma: float) -> dict:
+    """The target's two parts for one setting's runs ``rs``."""
+    n = len(rs)
+    exact = sum(bool(r["exact_support"]) for r in rs)
+    med = statistics.median(r["median_rel_coef_error"] for r in rs)
+    paper = paper_median_error(system, sigma)
+    limit = None if paper is None or paper == 0 else 0.5 * paper
+    need = -(-SUPPORT_FRACTION * n // 1)  # ceil(0.9 n)
+    misses = []
+    if exact < need:
+        misses.append(f"support {exact}/{n} (needs {int(need)})")
+    if limit is not None and med > limit:
+        misses.append(f"error {med / limit:.2g}× the limit")
+    return {"runs": n, "exact_support": exact, "median_error": med,
+            "paper_median_error": paper, "error_limit": limit,
+            "pass": not misses, "misses": misses}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("runs", nargs="+", help="label=sweep_dir (the first label is the target)")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    labelled = [tuple(a.split("=", 1)) if "=" in a else (Path(a).name, a) for a in args.runs]
+    data = {label: load(d) for label, d in labelled}
+    settings = sorted({k for runs in data.values() for k in runs},
+                      key=lambda k: (list(TABLE1).index(k[0]) if k[0] in TABLE1 else 99,
+                                     k[1] != "q_qd", k[2]))
+    out: dict = {"command": "python scripts/robustness_report.py " + " ".join(args.runs),
+                 "settings": []}
+    labels = [lab for lab, _ in labelled]
+    head = ["| system | noise on | σ | paper median error (limit: half) |"
+            + "".join(f" {lab}: exact support, median error, target |" for lab in labels),
+            "|---|---|---|---|" + "---|" * len(labels)]
+    passed = {lab: 0 for lab in labels}
+    for key in settings:
+        system, on, sigma = key
+        row = {"system": system, "noise_on": on, "sigma": sigma}
+        paper = paper_median_error(system, sigma)
+        cells = []
+        for lab in labels:
+            rs = data[lab].get(key)
+            if not rs:
+                cells.append(" — |")
+                continue
+            v = verdict(rs, system, sigma)
+            row[lab] = v
+            passed[lab] += v["pass"]
+            mark = "**pass**" if v["pass"] else "miss: " + "; ".join(v["misses"])
+            cells.append(f" {v['exact_support']}/{v['runs']}, {v['median_error']:.2g}, {mark} |")
+        ptxt = "— (no model)" if paper is None else (
+            "0 (exact)" if paper == 0 else f"{paper:.2g} ({0.5 * paper:.2g})")
+        head.append(f"| {system} | {on} | {sigma:g} | {ptxt} |" + "".join(cells))
+        out["settings"].append(row)
+    n = len(settings)
+    summary = ", ".join(f"{lab}: {passed[lab]}/{n} settings meet the target" for lab in labels)
+    out["passed"] = passed
+    text = "\n".join([f"Settings meeting the target — {summary}.", ""] + head) + "\n"
+    emit(text, args.out)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
