@@ -15,8 +15,12 @@ seed: 0
 # passive: no input, the scale of L is fixed by `anchor`; active: a known multisine torque
 # on every coordinate fixes it (Eqs. 13 and 14 of the paper).
 mode: passive
-# auto: the first kinetic term of the true L, at its true value; or {term name: value}; null
-anchor: auto
+# mass (default): the true mean ∂²L/∂q̇_i² over the data for the coordinate of the first
+# true kinetic term (one number, as a known coefficient, but not imitable by other terms;
+# see lsindy_torch/anchor.py); masses: one per coordinate (more prior knowledge); auto: the
+# first true kinetic term at its true value (the paper's protocol); or {term name: value};
+# or {mass: {coordinate: value}}; null
+anchor: mass
 # partial prior knowledge (Eq. 15): {term name: known coefficient}, moved to the right side
 known: {}
 device: cpu

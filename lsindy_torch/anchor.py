@@ -18,6 +18,14 @@ c_p = (m_i − Σ_{k≠p} a_k c_k) / a_p, and the regression keeps its form with
 columns: Θc = Θ T c' with c'_p = m_i / a_p fixed (a known term of the transformed problem)
 and T = I − e_p (a − a_p e_p)ᵀ / a_p. On the normal equations that is G' = TᵀGT, b' = Tᵀb;
 coefficients map back as c = T c'.
+
+Several anchors (one per coordinate, A c = m with pivots P) work the same way, with
+c_P = A_PP⁻¹ (m − A_F c_F). One fixes the scale; one per coordinate also rules out the
+degenerate Lagrangians of a single combination X(q) (singular mass matrix), whose
+Euler–Lagrange residual on coordinate i is ∂X/∂q_i times that of X, so they fit whenever
+X's equation does: the cart pendulum's centre of mass, x + (m l / (M + m)) sin θ, moves
+as a free damped particle, and L = ½ (M + m) Ẋ² explains the data once noise hides gravity
+in the θ rows.
 """
 from __future__ import annotations
 
@@ -30,7 +38,7 @@ from torch.func import jvp
 from .euler_lagrange import NormalEquations
 from .library.base import Library
 
-__all__ = ["MassAnchor", "AnchorTransform", "mass_row"]
+__all__ = ["MassAnchor", "AnchorTransform", "as_anchors", "mass_row"]
 
 
 @dataclass(frozen=True)
@@ -72,54 +80,77 @@ def mass_row(library: Library, segments: Sequence, index: int, chunk_size: int =
     return total / max(count, 1)
 
 
+def as_anchors(anchor) -> tuple[MassAnchor, ...]:
+    """A MassAnchor, a sequence of them, or None as a tuple (one per coordinate)."""
+    if anchor is None:
+        return ()
+    anchors = (anchor,) if isinstance(anchor, MassAnchor) else tuple(anchor)
+    coords = [a.coordinate for a in anchors]
+    if len(set(coords)) != len(coords):
+        raise ValueError(f"anchor: one mass per coordinate, got {coords}")
+    return anchors
+
+
 @dataclass
 class AnchorTransform:
-    """The column transform of a mass anchor over all m = p + h + f columns.
+    """The column transform of k mass anchors over all m = p + h + f columns.
 
-    ``a`` ``(m,)``: constraint row (zero on Rayleigh and force columns); ``pivot``: column
-    solved for; ``value``: c'_p = m_i / a_p, the pivot's fixed value in transformed
-    coordinates; ``T`` ``(m, m)``.
+    ``A`` ``(k, m)``: constraint rows (zero on Rayleigh and force columns), A c = masses;
+    ``pivots``: the k columns solved for; ``values`` ``(k,)``: their fixed values
+    c'_P = A_PP⁻¹ masses in transformed coordinates; ``T`` ``(m, m)``: c = T c', identity
+    except the pivot rows, T[P, F] = −A_PP⁻¹ A_F and T[P, P] = I.
     """
 
-    anchor: MassAnchor
-    a: torch.Tensor
-    pivot: int
-    value: float
+    anchors: tuple[MassAnchor, ...]
+    A: torch.Tensor
+    pivots: list[int]
+    values: torch.Tensor
     T: torch.Tensor
 
     @classmethod
-    def build(cls, anchor: MassAnchor, lagrangian: Library, n_columns: int, segments: Sequence,
+    def build(cls, anchor, lagrangian: Library, n_columns: int, segments: Sequence,
               coordinates: Sequence[str], chunk_size: int = 100_000, dtype=torch.float64,
               device="cpu") -> "AnchorTransform":
-        if anchor.coordinate not in coordinates:
-            raise ValueError(f"anchor: mass of {anchor.coordinate!r}, which is not a "
-                             f"coordinate (coordinates: {list(coordinates)})")
-        if not anchor.value > 0:
-            raise ValueError(f"anchor: a mean mass must be positive, got {anchor.value}")
-        i = list(coordinates).index(anchor.coordinate)
-        a = torch.zeros(n_columns, dtype=dtype, device=device)
-        row = mass_row(lagrangian, segments, i, chunk_size, dtype, device)
-        a[:len(lagrangian)] = row
+        anchors = as_anchors(anchor)
         names = lagrangian.names
-        if anchor.pivot is not None:
-            if anchor.pivot not in names:
-                raise ValueError(f"anchor: pivot {anchor.pivot!r} is not a Lagrangian term of "
-                                 f"the (cleaned) library")
-            pivot = names.index(anchor.pivot)
-        else:
-            default = f"{anchor.coordinate}_dot**2"
-            if default in names:
-                pivot = names.index(default)
+        rows, pivots = [], []
+        for anc in anchors:
+            if anc.coordinate not in coordinates:
+                raise ValueError(f"anchor: mass of {anc.coordinate!r}, which is not a "
+                                 f"coordinate (coordinates: {list(coordinates)})")
+            if not anc.value > 0:
+                raise ValueError(f"anchor: a mean mass must be positive, got {anc.value}")
+            i = list(coordinates).index(anc.coordinate)
+            a = torch.zeros(n_columns, dtype=dtype, device=device)
+            row = mass_row(lagrangian, segments, i, chunk_size, dtype, device)
+            a[:len(lagrangian)] = row
+            if anc.pivot is not None:
+                if anc.pivot not in names:
+                    raise ValueError(f"anchor: pivot {anc.pivot!r} is not a Lagrangian term of "
+                                     f"the (cleaned) library")
+                pivot = names.index(anc.pivot)
+            elif f"{anc.coordinate}_dot**2" in names:
+                pivot = names.index(f"{anc.coordinate}_dot**2")
             else:
                 pivot = int(torch.argmax(row.abs()))
-        scale = float(row.abs().max()) if row.numel() else 0.0
-        if not abs(float(a[pivot])) > 1e-8 * max(scale, 1e-300):
-            raise ValueError(f"anchor: the pivot {names[pivot]!r} has no second derivative in "
-                             f"{anchor.coordinate}_dot on the data, so it cannot carry the mass")
+            scale = float(row.abs().max()) if row.numel() else 0.0
+            if not abs(float(a[pivot])) > 1e-8 * max(scale, 1e-300):
+                raise ValueError(f"anchor: the pivot {names[pivot]!r} has no second derivative "
+                                 f"in {anc.coordinate}_dot on the data, so it cannot carry the "
+                                 f"mass")
+            if pivot in pivots:
+                raise ValueError(f"anchor: two masses pivot on {names[pivot]!r}")
+            rows.append(a)
+            pivots.append(pivot)
+        A = torch.stack(rows)
+        masses = torch.tensor([anc.value for anc in anchors], dtype=dtype, device=device)
+        App = A[:, pivots]
+        values = torch.linalg.solve(App, masses)
         T = torch.eye(n_columns, dtype=dtype, device=device)
-        T[pivot, :] -= a / a[pivot]
-        T[pivot, pivot] = 1.0
-        return cls(anchor, a, pivot, anchor.value / float(a[pivot]), T)
+        T[pivots, :] = -torch.linalg.solve(App, A)
+        T[torch.tensor(pivots)[:, None], torch.tensor(pivots)[None, :]] = torch.eye(
+            len(pivots), dtype=dtype, device=device)
+        return cls(anchors, A, pivots, values, T)
 
     def normal_equations(self, ne: NormalEquations) -> NormalEquations:
         """ΘᵀΘ, Θᵀy of the transformed columns Θ T (y and the row count unchanged)."""
@@ -127,5 +158,5 @@ class AnchorTransform:
         return NormalEquations(T.T @ ne.gram @ T, T.T @ ne.rhs, ne.yy, ne.n_rows)
 
     def coefficients(self, c_transformed: torch.Tensor) -> torch.Tensor:
-        """Physical coefficients ``(m,)`` from transformed ones (c'_p = ``value``)."""
+        """Physical coefficients ``(m,)`` from transformed ones (c'_P = ``values``)."""
         return self.T.to(dtype=c_transformed.dtype, device=c_transformed.device) @ c_transformed

@@ -337,14 +337,20 @@ def _check_library(cfg: Mapping, system):
 
 
 def _check_mass_anchor(anchor: Mapping, cfg: Mapping) -> None:
-    """``anchor: {mass: {coordinate: value}, pivot: term (optional)}``."""
+    """``anchor: {mass: {coordinate: value, ...}, pivot: term or {coordinate: term}}``."""
     mass = anchor["mass"]
-    if not isinstance(mass, Mapping) or len(mass) != 1:
-        raise ConfigError("anchor.mass", f"must be one coordinate → mean mass, got {mass!r}")
-    (coord, value), = mass.items()
-    if not (_is_number(value) and math.isfinite(value) and value > 0):
-        raise ConfigError(f"anchor.mass.{coord}", f"must be a positive number (a mean "
-                                                  f"generalised mass), got {value!r}")
+    if not isinstance(mass, Mapping) or not mass:
+        raise ConfigError("anchor.mass", f"must map coordinates to mean masses, got {mass!r}")
+    for coord, value in mass.items():
+        if not (_is_number(value) and math.isfinite(value) and value > 0):
+            raise ConfigError(f"anchor.mass.{coord}", f"must be a positive number (a mean "
+                                                      f"generalised mass), got {value!r}")
+    pivot = anchor.get("pivot")
+    if pivot is not None and not isinstance(pivot, (str, Mapping)):
+        raise ConfigError("anchor.pivot", f"must be a term or {{coordinate: term}}, got "
+                                          f"{pivot!r}")
+    if isinstance(pivot, str) and len(mass) > 1:
+        raise ConfigError("anchor.pivot", "with several masses give {coordinate: term}")
     extra = sorted(set(anchor) - {"mass", "pivot"})
     if extra:
         raise ConfigError(f"anchor.{extra[0]}", "a mass anchor takes only mass and pivot")
@@ -352,9 +358,10 @@ def _check_mass_anchor(anchor: Mapping, cfg: Mapping) -> None:
 
 def _check_anchor_and_known(cfg: Mapping, mode: str, libraries, measured: bool) -> None:
     anchor = cfg.get("anchor", "auto")
-    if not (anchor is None or anchor in ("auto", "mass") or isinstance(anchor, Mapping)):
-        raise ConfigError("anchor", f"must be auto, mass, null, a mapping term → value or "
-                                    f"{{mass: {{coordinate: value}}}}, got {anchor!r}")
+    if not (anchor is None or anchor in ("auto", "mass", "masses")
+            or isinstance(anchor, Mapping)):
+        raise ConfigError("anchor", f"must be auto, mass, masses, null, a mapping term → value "
+                                    f"or {{mass: {{coordinate: value}}}}, got {anchor!r}")
     if isinstance(anchor, Mapping) and "mass" in anchor:
         _check_mass_anchor(anchor, cfg)
         anchor = {k: v for k, v in anchor.items() if k not in ("mass", "pivot")}

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .anchor import AnchorTransform, MassAnchor
+from .anchor import AnchorTransform, MassAnchor, as_anchors
 from .data import Trajectories
 from .euler_lagrange import accumulate_normal_equations
 from .library.base import Library
@@ -196,8 +196,10 @@ class FitResult:
     inclusion_probability: dict[str, float] = field(default_factory=dict)
     ensemble_std: dict[str, float] = field(default_factory=dict)
     ensemble: "EnsembleResult | None" = None  # the whole ensemble outcome
-    anchor: MassAnchor | None = None  # the mass anchor, when the scale was fixed by one
-    anchor_pivot: str | None = None    # the term its constraint was solved for
+    # the mass anchors (empty when none fixed the scale) and {coordinate: the term each
+    # constraint was solved for}
+    anchor: tuple = ()
+    anchor_pivot: dict[str, str] = field(default_factory=dict)
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -612,7 +614,7 @@ def _problem_inputs(data: "Trajectories | Sequence[Trajectories]", lagrangian: L
     h = len(rayleigh) if rayleigh is not None else 0
     m = p + h + (len(forces) if forces is not None else 0)
     _validate(segments, m, config.formulation == "weak", forces)
-    if all(d.tau is None for d in segments) and not known and anchor is None:
+    if all(d.tau is None for d in segments) and not known and not as_anchors(anchor):
         raise ValueError("passive data fix L only up to a scale: anchor it with a known term "
                          "(known={'theta_dot**2': 0.5}, say), a mean mass "
                          "(anchor=MassAnchor('theta', 1.0)), a known input tau, or the gain "
@@ -622,22 +624,24 @@ def _problem_inputs(data: "Trajectories | Sequence[Trajectories]", lagrangian: L
     return segments, forces, known_idx, list(unpen)
 
 
-def anchor_transform(anchor: MassAnchor | None, segments: Sequence[Trajectories],
+def anchor_transform(anchor: "MassAnchor | Sequence[MassAnchor] | None",
+                     segments: Sequence[Trajectories],
                      lagrangian: Library, n_columns: int, known_idx: Mapping[int, float],
                      config: FitConfig) -> tuple["AnchorTransform | None", dict[int, float]]:
-    """The mass anchor's column transform (None without an anchor) and ``known_idx`` with
-    its pivot added (fixed in the transformed coordinates; see anchor.py)."""
+    """The mass anchors' column transform (None without one) and ``known_idx`` with their
+    pivots added (fixed in the transformed coordinates; see anchor.py)."""
     known_idx = dict(known_idx)
-    if anchor is None:
+    if not as_anchors(anchor):
         return None, known_idx
     coordinates = segments[0].coordinates
     tr = AnchorTransform.build(anchor, lagrangian, n_columns, segments, coordinates,
                                config.chunk_size, getattr(torch, config.dtype),
                                torch.device(config.device))
-    if tr.pivot in known_idx:
-        raise ValueError(f"anchor: the pivot {lagrangian.names[tr.pivot]!r} is also a known "
-                         f"term; give the mass anchor another pivot or drop it from known")
-    known_idx[tr.pivot] = tr.value
+    for pivot, value in zip(tr.pivots, tr.values.tolist()):
+        if pivot in known_idx:
+            raise ValueError(f"anchor: the pivot {lagrangian.names[pivot]!r} is also a known "
+                             f"term; give the mass anchor another pivot or drop it from known")
+        known_idx[pivot] = value
     return tr, known_idx
 
 
@@ -731,8 +735,9 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
             the passive anchor, or any partial prior knowledge.
         unpenalized: free terms that the L1 penalty must not shrink.
-        anchor: a :class:`~lsindy_torch.anchor.MassAnchor`: the scale fixed by a mean
-            generalised mass over the data instead of (or besides) known terms.
+        anchor: a :class:`~lsindy_torch.anchor.MassAnchor` (or one per coordinate, a
+            sequence): the scale fixed by a mean generalised mass over the data instead of
+            (or besides) known terms.
         callback: ``callback(phase, info)``, for monitoring. Phase 1 calls it after every
             solver iteration with ``info`` = {iteration, lam, lr, data_loss, penalty, objective,
             active, coefficients (physical, all terms, ``(m,)``), names}; phase 2 after each
@@ -794,9 +799,11 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                               config.seed, transform=problem.transform)
         timings["uncertainty"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
-    pivot = names[problem.transform.pivot] if problem.transform is not None else None
-    return FitResult(model=model, hygiene=report, known=known, anchor=anchor,
-                     anchor_pivot=pivot, lam=lam, sigma_hat=sigma,
+    tr = problem.transform
+    pivots = ({a.coordinate: names[p] for a, p in zip(tr.anchors, tr.pivots)}
+              if tr is not None else {})
+    return FitResult(model=model, hygiene=report, known=known, anchor=as_anchors(anchor),
+                     anchor_pivot=pivots, lam=lam, sigma_hat=sigma,
                      residual_rms=problem.residual_rms(coef), phase1=info,
                      support=[names[k] for k in range(len(names)) if coef[k] != 0],
                      timings=timings, history=history, candidates=candidates,

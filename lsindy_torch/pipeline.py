@@ -7,9 +7,11 @@ containers by the entry point; this module never imports Hydra)::
     system:     {name, params, initial_conditions, library: {poly_order, trig_order}}
     data:       {n_trajectories, duration, rate, forcing}
     mode:       passive | active
-    anchor:     auto | mass | {term: coefficient} | {mass: {coordinate: value}, pivot} | null
+    anchor:     auto | mass | masses | {term: coefficient}
+                | {mass: {coordinate: value, ...}, pivot: term or {coordinate: term}} | null
                 (auto: the first true kinetic term fixed at its value; mass: the true mean
-                ∂²L/∂q̇_i² over the data for that term's coordinate, see anchor.py)
+                ∂²L/∂q̇_i² over the data for that term's coordinate; masses: for every
+                coordinate; see anchor.py)
     known:      {term: coefficient}          (partial prior knowledge, Eq. 15)
     library:    {poly_order, trig_order, total_order, include_positions, include_constant,
                  rayleigh: {powers, rates}}
@@ -92,10 +94,9 @@ class RunResult:
             "latex": m.latex(4),
             "known": self.known,
         }
-        if self.fit.anchor is not None:
-            a = self.fit.anchor
-            out["anchor"] = {"mass": {a.coordinate: a.value},
-                             "pivot": self.fit.anchor_pivot}
+        if self.fit.anchor:
+            out["anchor"] = {"mass": {a.coordinate: a.value for a in self.fit.anchor},
+                             "pivot": dict(self.fit.anchor_pivot)}
         if self.truth is not None:
             out["true_lagrangian"] = self.truth.lagrangian
             out["true_dissipation"] = self.truth.dissipation
@@ -178,20 +179,36 @@ def _kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) ->
                      "give anchor={term: value}")
 
 
-def _true_mass_anchor(truth: TruthInLibrary, lagrangian, data, config: FitConfig
-                      ) -> MassAnchor:
-    """``anchor=mass``: the mean over the data of ∂²L/∂q̇_i² of the true L, for the
-    coordinate of the kinetic term ``anchor=auto`` would fix, with that term as pivot."""
-    (term, _), = _kinetic_anchor(truth, lagrangian).items()
-    k = lagrangian.names.index(term)
-    c = torch.tensor([truth.lagrangian.get(n, 0.0) for n in lagrangian.names],
-                     dtype=getattr(torch, config.dtype))
+def _true_mass_anchors(truth: TruthInLibrary, lagrangian, data, config: FitConfig,
+                       every: bool = False) -> list[MassAnchor]:
+    """``anchor=mass``: the mean over the data of ∂²L/∂q̇_i² of the true L for the
+    coordinate of the kinetic term ``anchor=auto`` would fix, with that term as pivot;
+    ``anchor=masses`` (``every``): the same for every coordinate, each pivoting on a true
+    velocity-quadratic term of its own."""
+    dtype = getattr(torch, config.dtype)
+    c = torch.tensor([truth.lagrangian.get(n, 0.0) for n in lagrangian.names], dtype=dtype)
+    rows = [mass_row(lagrangian, [data], i, config.chunk_size, dtype)
+            for i in range(len(data.coordinates))]
+    kinetic = [k for k, (n, deg) in enumerate(zip(lagrangian.names,
+                                                   lagrangian.velocity_degree()))
+               if n in truth.lagrangian and deg == 2]
+    if not every:
+        (term, _), = _kinetic_anchor(truth, lagrangian).items()
+        k = lagrangian.names.index(term)
+        i = next((i for i, row in enumerate(rows) if abs(float(row[k])) > 0), None)
+        if i is None:
+            raise ValueError(f"anchor=mass: the kinetic term {term!r} has no second velocity "
+                             f"derivative on the data")
+        return [MassAnchor(data.coordinates[i], float(rows[i] @ c), term)]
+    anchors, used = [], set()
     for i, coord in enumerate(data.coordinates):
-        row = mass_row(lagrangian, [data], i, config.chunk_size, getattr(torch, config.dtype))
-        if abs(float(row[k])) > 0:
-            return MassAnchor(coord, float(row @ c), term)
-    raise ValueError(f"anchor=mass: the kinetic term {term!r} has no second velocity "
-                     f"derivative on the data")
+        k = next((k for k in kinetic if k not in used and abs(float(rows[i][k])) > 0), None)
+        if k is None:
+            raise ValueError(f"anchor=masses: no true kinetic term of the library carries the "
+                             f"mass of {coord!r}")
+        used.add(k)
+        anchors.append(MassAnchor(coord, float(rows[i] @ c), lagrangian.names[k]))
+    return anchors
 
 
 def _seeds(seed: int) -> dict[str, int]:
@@ -262,11 +279,13 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     mass_anchor = None
     if mode == "passive" and anchor_cfg == "auto":
         known.update(_kinetic_anchor(truth, lagrangian))
-    elif mode == "passive" and anchor_cfg == "mass":
-        mass_anchor = _true_mass_anchor(truth, lagrangian, data, config)
+    elif mode == "passive" and anchor_cfg in ("mass", "masses"):
+        mass_anchor = _true_mass_anchors(truth, lagrangian, data, config,
+                                         every=anchor_cfg == "masses")
     elif isinstance(anchor_cfg, Mapping) and "mass" in anchor_cfg:
-        (coord, value), = anchor_cfg["mass"].items()
-        mass_anchor = MassAnchor(str(coord), float(value), anchor_cfg.get("pivot"))
+        pivot = anchor_cfg.get("pivot")
+        mass_anchor = [MassAnchor(str(c), float(v), pivot.get(c) if isinstance(pivot, Mapping)
+                                  else pivot) for c, v in anchor_cfg["mass"].items()]
     elif isinstance(anchor_cfg, Mapping):
         known.update({str(k): float(v) for k, v in anchor_cfg.items()})
     timings["library"] = time.perf_counter() - t0
@@ -303,9 +322,9 @@ def format_comparison(run: RunResult) -> str:
     lines = [f"system: {run.config['system']['name']}   mode: {run.config.get('mode', 'passive')}"
              f"   noise sigma: {run.config.get('noise', {}).get('sigma', 0.0)}"
              f"   seed: {run.config.get('seed', 0)}"]
-    if run.fit.anchor is not None:
-        lines.append(f"anchor: {run.fit.anchor.describe()} (mass anchor, solved for "
-                     f"{run.fit.anchor_pivot})")
+    for a in run.fit.anchor:
+        lines.append(f"anchor: {a.describe()} (mass anchor, solved for "
+                     f"{run.fit.anchor_pivot.get(a.coordinate)})")
     if run.known:
         lines.append(f"anchor / known terms: {_fmt(run.known)}")
     if run.fit.hygiene is not None:

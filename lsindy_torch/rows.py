@@ -145,14 +145,14 @@ class SupportProblem:
     names: list[str]
     values: torch.Tensor
     known: list[int]
-    # a mass anchor on the support: (a ``(len(names),)`` its constraint row, the pivot's
-    # position, the mean mass); the pivot is then solved from the constraint, not fitted
-    constraint: tuple[torch.Tensor, int, float] | None = None
+    # mass anchors on the support: (A ``(k, len(names))`` their constraint rows, the
+    # pivots' positions, the k mean masses); pivots are solved from A c = m, not fitted
+    constraint: tuple[torch.Tensor, list[int], torch.Tensor] | None = None
 
     @property
     def free(self) -> list[int]:
-        pivot = self.constraint[1] if self.constraint is not None else None
-        return [j for j in range(len(self.names)) if j not in self.known and j != pivot]
+        pivots = self.constraint[1] if self.constraint is not None else []
+        return [j for j in range(len(self.names)) if j not in self.known and j not in pivots]
 
     def rows(self, segments: Sequence[Trajectories], config) -> tuple[Rows, torch.Tensor]:
         """The rows on ``segments`` and y with the known terms moved right (with a mass
@@ -162,22 +162,25 @@ class SupportProblem:
         for j in self.known:
             c_known[j] = self.values[j]
         if self.constraint is not None:
-            a, p, mass = self.constraint
-            a = a.to(rows.theta.dtype)
-            theta_p = rows.theta[:, p].clone()
-            theta = rows.theta - theta_p[:, None] * (a / a[p])[None, :]
-            theta[:, p] = theta_p
-            c_known[p] = mass / float(a[p])
+            A, P, masses = self.constraint
+            A, masses = A.to(rows.theta.dtype), masses.to(rows.theta.dtype)
+            # the columns Θ T of anchor.AnchorTransform, restricted to the support
+            S = torch.linalg.solve(A[:, P], A)            # (k, n): A_PP⁻¹ A
+            theta_p = rows.theta[:, P].clone()
+            theta = rows.theta - theta_p @ S
+            theta[:, P] = theta_p
+            c_known[P] = torch.linalg.solve(A[:, P], masses)
             rows = Rows(theta, rows.y, rows.coord, rows.group)
         return rows, rows.y - rows.theta @ c_known
 
     def pivot_values(self, free_coefficients: torch.Tensor) -> torch.Tensor:
-        """The pivot's coefficient ``(...,)`` from free coefficients ``(..., len(free))``
-        (and the known ones): c_p = (m − Σ_{k≠p} a_k c_k) / a_p."""
-        a, p, mass = self.constraint
-        a = a.to(free_coefficients.dtype)
-        fixed = sum(float(a[j] * self.values[j]) for j in self.known)
-        return (mass - fixed - free_coefficients @ a[self.free]) / a[p]
+        """The pivots' coefficients ``(..., k)`` from free coefficients
+        ``(..., len(free))`` (and the known ones): c_P = A_PP⁻¹ (m − A_F c_F)."""
+        A, P, masses = self.constraint
+        A = A.to(free_coefficients.dtype)
+        fixed = sum(A[:, j] * float(self.values[j]) for j in self.known) if self.known else 0.0
+        rhs = masses.to(A.dtype) - fixed - free_coefficients @ A[:, self.free].T
+        return torch.linalg.solve(A[:, P], rhs.unsqueeze(-1)).squeeze(-1)
 
     def refit(self, segments: Sequence[Trajectories], config) -> torch.Tensor:
         """Least squares on the free support terms: ``(len(free),)``."""
@@ -202,8 +205,9 @@ def support_problem(model, known, transform=None) -> SupportProblem | None:
         # the transform's row covers [Lagrangian | Rayleigh | forces] of the full libraries
         offsets = np.cumsum([0] + [len(lib) if lib is not None else 0 for lib in libs])
         full = [offsets[b] + k for b, ks in enumerate(keep) for k in ks]
-        a = transform.a.detach().cpu()[full]
-        constraint = (a, full.index(transform.pivot), float(transform.anchor.value))
+        A = transform.A.detach().cpu()[:, full]
+        masses = torch.tensor([a.value for a in transform.anchors], dtype=A.dtype)
+        constraint = (A, [full.index(p) for p in transform.pivots], masses)
     return SupportProblem(sub, names, values, [j for j, n in enumerate(names) if n in known],
                           constraint)
 
@@ -221,5 +225,7 @@ def coefficient_std(segments: Sequence[Trajectories], model, known, config,
     draws = bootstrap_std(rows, y, sp_.free, n_boot, seed, draws=True)
     out = {sp_.names[j]: float(v) for j, v in zip(sp_.free, draws.std(dim=0))}
     if sp_.constraint is not None:
-        out[sp_.names[sp_.constraint[1]]] = float(sp_.pivot_values(draws).std())
+        pivot_draws = sp_.pivot_values(draws)  # (n_boot, k)
+        for j, p in enumerate(sp_.constraint[1]):
+            out[sp_.names[p]] = float(pivot_draws[:, j].std())
     return out

@@ -1,9 +1,14 @@
 """Issue 4's robustness target, checked on sweeps of `+experiment=robustness`.
 
-    lsindy-train -m +experiment=robustness hydra.sweep.dir=outputs/multirun/robust_mass
-    lsindy-train -m +experiment=robustness anchor=auto hydra.sweep.dir=outputs/multirun/robust_auto
+    lsindy-train -m +experiment=robustness hydra/launcher=joblib \\
+        hydra.sweep.dir=outputs/multirun/robust_mass                  # anchor=mass
+    lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
+        hydra.sweep.dir=outputs/multirun/robust_masses
+    lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=auto \\
+        hydra.sweep.dir=outputs/multirun/robust_auto
     python scripts/robustness_report.py mass=outputs/multirun/robust_mass \\
-        auto=outputs/multirun/robust_auto --out docs/robustness.md --json docs/robustness.json
+        masses=outputs/multirun/robust_masses auto=outputs/multirun/robust_auto \\
+        --out docs/robustness.md --json docs/robustness.json
 
 Target, per system, noise setting (on q and q̇; on q only) and paper noise level σ ≤ 1e-1:
 the exact support in at least 9 of 10 seeds, and a median relative coefficient error (the
@@ -86,14 +91,39 @@ def main() -> None:
             passed[lab] += v["pass"]
             mark = "**pass**" if v["pass"] else "miss: " + "; ".join(v["misses"])
             cells.append(f" {v['exact_support']}/{v['runs']}, {v['median_error']:.2g}, {mark} |")
-        ptxt = "— (no model)" if paper is None else (
+        ptxt = "—" if paper is None else (
             "0 (exact)" if paper == 0 else f"{paper:.2g} ({0.5 * paper:.2g})")
         head.append(f"| {system} | {on} | {sigma:g} | {ptxt} |" + "".join(cells))
         out["settings"].append(row)
     n = len(settings)
     summary = ", ".join(f"{lab}: {passed[lab]}/{n} settings meet the target" for lab in labels)
     out["passed"] = passed
-    text = "\n".join([f"Settings meeting the target — {summary}.", ""] + head) + "\n"
+    intro = [
+        "# Robustness: issue 4's target on the four Table 1 systems", "",
+        f"Made by `{out['command']}` from the sweeps named there "
+        "(`lsindy-train -m +experiment=robustness hydra/launcher=joblib "
+        "hydra.sweep.dir=<dir>`, with `anchor=masses` and `anchor=auto` for the others; "
+        "480 runs each, about 10 min on 2 cores). "
+        "Protocol: passive, the default library and settings (weak form, Savitzky–Golay "
+        "derivatives with the window chosen by GCV), Gaussian noise independent per channel "
+        "and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ estimated too), ten seeds "
+        "per setting. `mass` (the default): the scale fixed by the true mean ∂²L/∂q̇_i² "
+        "over the data for one coordinate (`anchor=mass`, see `lsindy_torch/anchor.py`); "
+        "`masses`: one such mean mass per coordinate (`anchor=masses`: more prior knowledge, "
+        "one number per coordinate instead of one in all); `auto`: the first true kinetic "
+        "coefficient fixed, the paper's protocol (`anchor=auto`). In `masses` the pivot "
+        "terms (θ̇², ẋ², …) follow from the constraints, so where a coordinate's mass is "
+        "constant its coefficient is exact by construction and counts as such in the "
+        "errors.", "",
+        "Target per setting: the exact support in at least 9 of 10 seeds and a median "
+        "relative coefficient error (median over seeds of each run's median over the true "
+        "terms) at most half the paper's Table 1 median error. The paper's errors come from "
+        "its printed coefficients; where it prints the true values (\"0 (exact)\") or "
+        "reports nothing at that level (\"—\": not in its Table 1; at 1e-1 the paper finds no "
+        "correct spherical-pendulum model), only the support part applies. A miss says by how "
+        "much: the support count, and the error as a multiple of the limit.", "",
+        f"Settings meeting the target — {summary}.", ""]
+    text = "\n".join(intro + head) + "\n"
     emit(text, args.out)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))

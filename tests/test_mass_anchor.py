@@ -46,30 +46,34 @@ def test_mass_row_matches_closed_form_second_derivatives():
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_transformed_least_squares_is_the_constrained_least_squares(seed):
-    """min ‖Θc − y‖² s.t. aᵀc = m, via the pivot transform = via the KKT system."""
+@pytest.mark.parametrize("k", [1, 2])
+def test_transformed_least_squares_is_the_constrained_least_squares(seed, k):
+    """min ‖Θc − y‖² s.t. A c = m (k constraints), via the pivot transform = via the KKT
+    system."""
     rng = np.random.default_rng(seed)
     m, R = 7, 40
     X = torch.as_tensor(rng.standard_normal((R, m)))
     y = torch.as_tensor(rng.standard_normal(R))
-    a = torch.as_tensor(rng.standard_normal(m))
-    mass, p = 1.7, 2
+    A = torch.as_tensor(rng.standard_normal((k, m)))
+    masses = torch.as_tensor(rng.uniform(0.5, 2.0, k))
+    P = [2, 5][:k]
     T = torch.eye(m, dtype=torch.float64)
-    T[p, :] -= a / a[p]
-    T[p, p] = 1.0
-    tr = AnchorTransform(MassAnchor("x", mass), a, p, mass / float(a[p]), T)
+    T[P, :] = -torch.linalg.solve(A[:, P], A)
+    T[torch.tensor(P)[:, None], torch.tensor(P)[None, :]] = torch.eye(k, dtype=torch.float64)
+    tr = AnchorTransform(tuple(MassAnchor(f"q{i}", float(v)) for i, v in enumerate(masses)),
+                         A, P, torch.linalg.solve(A[:, P], masses), T)
     ne = tr.normal_equations(NormalEquations(X.T @ X, X.T @ y, y @ y, R))
-    free = [k for k in range(m) if k != p]
+    free = [j for j in range(m) if j not in P]
     c = torch.zeros(m, dtype=torch.float64)
-    c[p] = tr.value
-    rhs = ne.rhs - ne.gram[:, p] * tr.value
+    c[P] = tr.values
+    rhs = ne.rhs - ne.gram[:, P] @ tr.values
     c[free] = torch.linalg.solve(ne.gram[free][:, free], rhs[free])
     c = tr.coefficients(c)
-    kkt = torch.zeros(m + 1, m + 1, dtype=torch.float64)
-    kkt[:m, :m], kkt[:m, m], kkt[m, :m] = X.T @ X, a, a
-    ref = torch.linalg.solve(kkt, torch.cat([X.T @ y, torch.tensor([mass], dtype=torch.float64)]))
+    kkt = torch.zeros(m + k, m + k, dtype=torch.float64)
+    kkt[:m, :m], kkt[:m, m:], kkt[m:, :m] = X.T @ X, A.T, A
+    ref = torch.linalg.solve(kkt, torch.cat([X.T @ y, masses]))
     torch.testing.assert_close(c, ref[:m], rtol=1e-10, atol=1e-12)
-    assert float(a @ c) == pytest.approx(mass, rel=1e-12)
+    torch.testing.assert_close(A @ c, masses, rtol=1e-12, atol=1e-12)
 
 
 def test_exact_data_give_the_true_model_and_meet_the_constraint():
@@ -88,7 +92,7 @@ def test_exact_data_give_the_true_model_and_meet_the_constraint():
     for k, v in true.items():
         assert learned[k] == pytest.approx(v, rel=1e-3), k
     assert float(row @ res.model.C.detach()) == pytest.approx(anchor.value, rel=1e-10)
-    assert res.anchor_pivot == "theta2_dot**2"
+    assert res.anchor_pivot == {"theta2": "theta2_dot**2"}
     # the pivot is estimated, so it has an uncertainty too
     assert math.isfinite(res.coefficient_std["theta2_dot**2"])
     assert res.coefficient_std["theta2_dot**2"] < 1e-2
@@ -125,7 +129,8 @@ def test_pipeline_anchor_mass_and_its_report():
     run = identify(run_config("single_pendulum", anchor="mass", noise={"sigma": 1e-3}))
     assert run.metrics()["exact_support"]
     out = run.to_json()
-    assert out["anchor"] == {"mass": {"theta": pytest.approx(1.0)}, "pivot": "theta_dot**2"}
+    assert out["anchor"] == {"mass": {"theta": pytest.approx(1.0)},
+                             "pivot": {"theta": "theta_dot**2"}}
     assert out["known"] == {}
     assert "mass anchor" in format_comparison(run)
     user = identify(run_config("single_pendulum", anchor={"mass": {"theta": 2.0}}))
@@ -135,9 +140,10 @@ def test_pipeline_anchor_mass_and_its_report():
 
 @pytest.mark.parametrize("anchor,match", [
     ({"mass": {"theta": -1.0}}, r"^anchor\.mass\.theta must be a positive number"),
-    ({"mass": {"theta": 1.0, "phi": 1.0}}, r"^anchor\.mass must be one coordinate"),
+    ({"mass": {}}, r"^anchor\.mass must map coordinates to mean masses"),
+    ({"mass": {"theta": 1.0}, "pivot": 3}, r"^anchor\.pivot must be a term"),
     ({"mass": {"theta": 1.0}, "theta_dot**2": 0.5}, r"^anchor\.theta_dot\*\*2 a mass anchor"),
-    ("weight", r"^anchor must be auto, mass, null"),
+    ("weight", r"^anchor must be auto, mass, masses, null"),
 ])
 def test_bad_mass_anchors_are_named(anchor, match):
     from lsindy_torch.config_checks import ConfigError
@@ -169,3 +175,21 @@ def test_ensemble_draws_meet_the_constraint():
     row = mass_row(lag, [data], 0)
     for draw in ens.draws:
         assert float(row @ draw[:len(lag)]) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_one_mass_per_coordinate_rules_out_the_centre_of_mass_lagrangian():
+    """Cart pendulum, σ = 6e-2 on q and q̇: with one anchor the fit settles on the
+    degenerate L ≈ ¾ (ẋ + ⅓ θ̇ cos θ)² of the centre of mass (gravity lost, singular mass
+    matrix); a mean mass per coordinate (anchor=masses) excludes it."""
+    one = identify(run_config("cart_pendulum", anchor="mass",
+                              noise={"sigma": 6e-2, "on": "q_qd"}))
+    every = identify(run_config("cart_pendulum", anchor="masses",
+                                noise={"sigma": 6e-2, "on": "q_qd"}))
+    assert "cos(theta)" not in one.fit.model.lagrangian_terms()
+    M = one.fit.model  # mass matrix ≈ singular: det / (M_xx M_θθ) small at θ = 0
+    L = M.lagrangian_terms()
+    det = 2 * L["x_dot**2"] * 2 * (L["theta_dot**2"] + L.get("theta_dot**2*cos(theta)**2", 0))
+    assert det - L["theta_dot*x_dot*cos(theta)"] ** 2 < 0.1 * det
+    assert every.metrics()["exact_support"]
+    assert every.metrics()["max_rel_coef_error"] < 0.1
+    assert set(every.to_json()["anchor"]["pivot"]) == {"x", "theta"}

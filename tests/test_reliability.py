@@ -142,7 +142,7 @@ BAD = [  # (dotted field, value, message regex)
     ("optimizer.weak_window", 6.0, r"^optimizer\.weak_window = 6\.0 s is longer than a "
                                    r"trajectory \(4\.98 s\)"),
     ("optimizer.weak_power", 1, r"^optimizer\.weak_power must be an integer >= 2"),
-    ("anchor", "first", r"^anchor must be auto, mass, null, a mapping term → value or .*got 'first'"),
+    ("anchor", "first", r"^anchor must be auto, mass, masses, null, .*got 'first'"),
     ("anchor", {"theta_dot**4": 1.0}, r"^anchor\.theta_dot\*\*4 is not a term of the library; "
                                       r"Lagrangian terms: theta_dot, theta_dot\*\*2"),
     ("anchor", {"theta_dot**2": 0.0}, r"^anchor\.theta_dot\*\*2 must be nonzero"),

@@ -3,6 +3,8 @@
 # Each run's result.json holds the sparse phase's iterations and solve time; the curves
 # against iterations and time come from scripts/fig3_optimizers.py.
 #   lsindy-train -m +experiment=paper_fig3
+# the paper's protocol: one kinetic coefficient fixed at its true value
+anchor: auto
 defaults:
   - override /system: double_pendulum
 

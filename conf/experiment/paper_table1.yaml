@@ -2,6 +2,8 @@
 # Paper Table 1: the four systems at the paper's noise levels, three seeds.
 #   lsindy-train -m +experiment=paper_table1
 #   lsindy-summary outputs/multirun/<time>
+# the paper's protocol: one kinetic coefficient fixed at its true value
+anchor: auto
 rollout_after_train: false
 # a serial sweep of small problems: one thread each (BENCHMARKS.md, "Variation and threads")
 threads: 1

@@ -3,6 +3,8 @@
 # damping b1 = b2, at noise sigma = 1e-3 (Section 3.6). `coefficient_accuracy` in result.json
 # is the metric: 1 − ‖ĉ − c‖₂ / ‖c‖₂ over all L and D terms (true and learned).
 #   lsindy-train -m +experiment=paper_table2
+# the paper's protocol: one kinetic coefficient fixed at its true value
+anchor: auto
 defaults:
   - override /system: double_pendulum
 

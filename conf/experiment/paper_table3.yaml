@@ -2,6 +2,8 @@
 # Paper Table 3: double pendulum with viscous or constant (Coulomb) joint friction,
 # b1, b2 in {0.05, 0.1, 0.5}, noise sigma = 1e-3.
 #   lsindy-train -m +experiment=paper_table3
+# the paper's protocol: one kinetic coefficient fixed at its true value
+anchor: auto
 defaults:
   - override /system: double_pendulum
 
