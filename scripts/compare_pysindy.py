@@ -225,7 +225,7 @@ class Cell:
     def config(self) -> dict:
         return {"system": {"name": self.system_name, "params": {},
                            "library": {"poly_order": 2, "trig_order": 2}},
-                "seed": self.seed, "mode": "passive", "anchor": "auto", "known": {},
+                "seed": self.seed, "mode": "passive", "anchor": "mass", "known": {},
                 "data": {"n_trajectories": self.n_trajectories, "duration": self.duration,
                          "rate": self.rate},
                 "library": {"rayleigh": {"powers": [0, 1, 2, 3], "rates": "absolute"}},
@@ -892,7 +892,8 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
          "`identify()` fits (checked element by element). At σ = 0 the simulator's exact q̈ is "
          "used (as in `identify()`). Seeds: " + ", ".join(map(str, seeds)) + ".",
          "* **ours**: `identify()` with the default configuration (weak form, APGD, λ path + "
-         "BIC, passive with the first kinetic term anchored at its true value), the default "
+         "BIC, passive with the mass anchor: the true mean ∂²L/∂q̇_i² over the data for the "
+         "coordinate of the first kinetic term, `anchor=mass`), the default "
          "Lagrangian library (polynomial × trig, degree 2 / order 2) and Rayleigh library.",
          "* **PySINDy** identifies ż = (q̇, q̈) from z = (q, q̇); only the q̈ rows matter (the "
          "q̇ rows are the kinematics and are used exactly in the rollouts). Explicit library "
@@ -1039,9 +1040,10 @@ def caveats() -> list[str]:
         "approximate model can follow a gentle validation swing (the cart's starts at θ = "
         "−0.17 rad) and still be far off on the large swings of the other trajectories; the "
         "q̈ error is the more telling of the two for the approximate explicit models.",
-        "* Ours anchors one kinetic coefficient at its true value: in passive mode the scale of "
-        "L and D is not identifiable (L and D scaled together give the same motion), so this "
-        "fixes only the scale and changes no q̈; PySINDy's explicit q̈ needs no such choice.",
+        "* Ours anchors the scale with one true number, a mean mass (`anchor=mass`): in passive "
+        "mode the scale of L and D is not identifiable (L and D scaled together give the same "
+        "motion), so this fixes only the scale and changes no q̈; PySINDy's explicit q̈ needs "
+        "no such choice.",
         "* Ours' fit time includes its library hygiene and, inside `identify()`'s library "
         "stage, the expansion of the truth in the library for its report (bookkeeping, not "
         "fitting): a slight overstatement of our cost. SINDy-PI's hyperparameter sweep solves "
