@@ -126,9 +126,13 @@ def test_control_nothing_added(tmp_path, sigma):
 
 
 @pytest.mark.parametrize("sigma", [0.0, pytest.param(1e-2, marks=pytest.mark.xfail(
-    strict=False, reason="open (issue 5): at σ = 1e-2 the fit "
-    "first absorbs most of the bias into the declared sin θ potential term, after which the bias "
-    "explains only 5.5 % of the held-out residual (< 10 %); the screen adds, it never swaps"))])
+    strict=False, reason="open (issue 5): at σ = 1e-2 the declared fit (8 training "
+    "trajectories, 120 weak rows) ends empty: the undeclared bias leaves a residual about as "
+    "large as the input's (RMS 0.075 against 0.077), no refit term reaches |t| = 10 and "
+    "backward elimination removes them all. With 20 training trajectories the fit keeps a "
+    "model (scaled by about 0.77 by the noise in q̇) whose sin θ term absorbs most of the "
+    "bias, which then explains 3.8 % of the held-out residual (< 10 %); the screen adds, it "
+    "never swaps (exact data: bias found, 0.400)"))])
 def test_forced_pendulum_bias_torque_found(tmp_path, sigma):
     system = SympySystem("biased", ["theta"], PENDULUM_L, "0.05*theta_dot**2", ["0.4"],
                          angles=[True], initial_conditions={"q": [[-2, 2]], "qd": [[-1, 1]]})
