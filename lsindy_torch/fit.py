@@ -109,6 +109,10 @@ class FitConfig:
     # Backward elimination on the refit: drop the least significant term while its
     # t-statistic |x̂_k| / se_k is below t_min (None: off). See _prune_refit.
     t_min: float | None = 10.0
+    # the standard errors behind those t-statistics: "iid" (rows independent: optimistic,
+    # since windows overlap and derivative errors are smooth) or "cluster" (a sandwich
+    # estimate over groups of rows, trajectories or blocks of them, see _t_statistics)
+    t_test: str = "iid"
     refit_ridge: float = 0.0
     max_refit_passes: int = 10
     hygiene: bool = True
@@ -164,6 +168,8 @@ class FitConfig:
                 self.ensemble_threshold, (int, float)) or not 0 < self.ensemble_threshold <= 1:
             raise ValueError(f"optimizer.ensemble_threshold must be a number in (0, 1] (an "
                              f"inclusion probability), got {self.ensemble_threshold!r}")
+        if self.t_test not in ("iid", "cluster"):
+            raise ValueError(f"optimizer.t_test must be 'iid' or 'cluster', got {self.t_test!r}")
         if not isinstance(self.polish, bool):
             raise ValueError(f"optimizer.polish must be true or false, got {self.polish!r}")
         if not isinstance(self.ensemble_support, bool):
@@ -285,6 +291,9 @@ class ScaledProblem:
     forces: ForceLibrary | None = None
     # a mass anchor's column transform (see anchor.py): G, b are in its coordinates
     transform: "AnchorTransform | None" = None
+    # per-group (trajectory or block) pieces of G and b, ``(g, f, f)`` and ``(g, f)``, summing
+    # to them: set for cluster-robust t-statistics (FitConfig.t_test = "cluster")
+    groups: "tuple[torch.Tensor, torch.Tensor] | None" = None
 
     @property
     def names(self) -> list[str]:
@@ -489,15 +498,49 @@ def _refit(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float
 
 
 def _t_statistics(problem: ScaledProblem, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """t-statistics x̂_k / se_k of a least-squares refit on ``idx``, se² = σ̂² (G⁻¹)_kk / R
-    with σ̂² the residual variance on R − k degrees of freedom. (Rows are not independent
-    — windows overlap, derivative errors are smooth — so these are optimistic; t_min is a
-    threshold on them, not a p-value.)"""
+    """t-statistics x̂_k / se_k of a least-squares refit on ``idx``.
+
+    Without ``problem.groups``: se² = σ̂² (G⁻¹)_kk / R with σ̂² the residual variance on
+    R − k degrees of freedom. Rows are not independent (windows overlap, derivative errors
+    are smooth), so these are optimistic; t_min is a threshold on them, not a p-value.
+    With groups (rows of one trajectory, or one block, are correlated; groups are not):
+    the cluster-robust sandwich V = G⁻¹ (g/(g−1) Σ_g u_g u_gᵀ) G⁻¹ with the group scores
+    u_g = G_g x − b_g (the pieces of G, b of group g), se² = V_kk.
+    """
     G = problem.G[idx][:, idx]
-    k = idx.numel()
-    s2 = problem.sigma(x) ** 2 * problem.rows / max(problem.rows - k, 1)
-    var = torch.diagonal(torch.linalg.pinv(G)).clamp_min(0.0) * s2 / problem.rows
+    if problem.groups is not None:
+        Gg, bg = problem.groups
+        u = torch.einsum("gij,j->gi", Gg[:, idx][:, :, idx], x[idx]) - bg[:, idx]   # (g, k)
+        g = u.shape[0]
+        meat = u.T @ u * (g / max(g - 1, 1))
+        bread = torch.linalg.pinv(G)
+        var = torch.diagonal(bread @ meat @ bread).clamp_min(0.0)
+    else:
+        k = idx.numel()
+        s2 = problem.sigma(x) ** 2 * problem.rows / max(problem.rows - k, 1)
+        var = torch.diagonal(torch.linalg.pinv(G)).clamp_min(0.0) * s2 / problem.rows
     return x[idx] / torch.sqrt(var).clamp_min(torch.finfo(x.dtype).tiny)
+
+
+def group_pieces(segments: Sequence[Trajectories], problem: ScaledProblem,
+                 config: FitConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-group pieces of the scaled free problem: ``G_g`` ``(g, f, f)`` and ``b_g``
+    ``(g, f)`` with Σ_g G_g = G and Σ_g b_g = b (the same transforms as scale_problem:
+    anchor, known terms moved right, columns scaled). Groups as in the bootstrap."""
+    from .ensemble import group_statistics  # ensemble imports this module
+    stats = group_statistics(segments, problem.lagrangian, problem.rayleigh, problem.forces,
+                             config)
+    G, b = stats.gram, stats.rhs
+    if problem.transform is not None:
+        T = problem.transform.T.to(dtype=G.dtype, device=G.device)
+        G = torch.einsum("ki,gkl,lj->gij", T, G, T)
+        b = b @ T
+    free = torch.as_tensor(problem.free_idx, device=G.device)
+    R = problem.rows
+    b_free = (b - torch.einsum("gij,j->gi", G, problem.c_known))[:, free] / R
+    G_free = G[:, free][:, :, free] / R
+    s = problem.scale
+    return G_free / torch.outer(s, s), b_free / s
 
 
 def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig) -> torch.Tensor:
@@ -757,6 +800,10 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
     timings["library"] = time.perf_counter() - t0
     problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings,
                             forces, anchor)
+    if config.t_test == "cluster" and config.t_min is not None:
+        t0 = time.perf_counter()
+        problem.groups = group_pieces(_segments(data), problem, config)
+        timings["groups"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     history: list[dict] = []
     x, chosen, candidates = _select(problem, _phase1(problem, config, callback, history), config,

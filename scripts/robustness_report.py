@@ -6,8 +6,11 @@
         hydra.sweep.dir=outputs/multirun/robust_masses
     lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=auto \\
         hydra.sweep.dir=outputs/multirun/robust_auto
+    lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
+        optimizer.t_test=cluster hydra.sweep.dir=outputs/multirun/robust_masses_cluster
     python scripts/robustness_report.py mass=outputs/multirun/robust_mass \\
         masses=outputs/multirun/robust_masses auto=outputs/multirun/robust_auto \\
+        masses+cluster=outputs/multirun/robust_masses_cluster \\
         --out docs/robustness.md --json docs/robustness.json
 
 Target, per system, noise setting (on q and q̇; on q only) and paper noise level σ ≤ 1e-1:
@@ -102,8 +105,8 @@ def main() -> None:
         "# Robustness: issue 4's target on the four Table 1 systems", "",
         f"Made by `{out['command']}` from the sweeps named there "
         "(`lsindy-train -m +experiment=robustness hydra/launcher=joblib "
-        "hydra.sweep.dir=<dir>`, with `anchor=masses` and `anchor=auto` for the others; "
-        "480 runs each, about 10 min on 2 cores). "
+        "hydra.sweep.dir=<dir>`, with `anchor=masses`, `anchor=auto` and `anchor=masses "
+        "optimizer.t_test=cluster` for the others; 480 runs each, about 10 min on 2 cores). "
         "Protocol: passive, the default library and settings (weak form, Savitzky–Golay "
         "derivatives with the window chosen by GCV), Gaussian noise independent per channel "
         "and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ estimated too), ten seeds "
@@ -111,7 +114,10 @@ def main() -> None:
         "over the data for one coordinate (`anchor=mass`, see `lsindy_torch/anchor.py`); "
         "`masses`: one such mean mass per coordinate (`anchor=masses`: more prior knowledge, "
         "one number per coordinate instead of one in all); `auto`: the first true kinetic "
-        "coefficient fixed, the paper's protocol (`anchor=auto`). In `masses` the pivot "
+        "coefficient fixed, the paper's protocol (`anchor=auto`); `masses+cluster`: "
+        "`masses` with cluster-robust t-statistics in the backward elimination "
+        "(`optimizer.t_test=cluster`: standard errors from a sandwich over groups of "
+        "trajectories instead of independent rows). In `masses` the pivot "
         "terms (θ̇², ẋ², …) follow from the constraints, so where a coordinate's mass is "
         "constant its coefficient is exact by construction and counts as such in the "
         "errors.", "",

@@ -103,3 +103,61 @@ def test_polish_does_not_change_the_identified_model():
 def test_polish_must_be_a_bool():
     with pytest.raises(ValueError, match="optimizer.polish"):
         FitConfig(polish="yes").validate()
+
+
+def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
+    """The per-group pieces add up to the scaled problem (with a mass anchor and a known
+    term), and the cluster-robust t-statistics equal a sandwich computed independently
+    from the per-group least-squares scores."""
+    from lsindy_torch.anchor import MassAnchor
+    from lsindy_torch.fit import _segments, _t_statistics, build_problem, group_pieces
+    from lsindy_torch.library.hygiene import clean_library
+    from lsindy_torch.noise import add_noise
+    from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
+    system = make_system("double_pendulum")
+    data = estimate_derivatives(add_noise(simulate(system, n_trajectories=6, duration=4.0,
+                                                   seed=2), 1e-2, "q", seed=3),
+                                SavitzkyGolay())
+    lag, ray, _ = clean_library(PolynomialTrigLibrary(system.coordinates, system.angles, 2, 2),
+                                RayleighLibrary(system.coordinates))
+    cfg = FitConfig(bootstrap=0, hygiene=False, t_test="cluster")
+    problem = build_problem(data, lag, ray, {"cos(theta2)": 9.81}, cfg,
+                            anchor=MassAnchor("theta1", 2.0))
+    Gg, bg = group_pieces(_segments(data), problem, cfg)
+    assert Gg.shape[0] >= 10
+    torch.testing.assert_close(Gg.sum(0), problem.G, rtol=1e-9, atol=1e-10)
+    torch.testing.assert_close(bg.sum(0), problem.b, rtol=1e-9, atol=1e-10)
+    idx = torch.arange(6)
+    x = torch.zeros_like(problem.b)
+    x[idx] = torch.linalg.solve(problem.G[idx][:, idx], problem.b[idx])
+    iid = _t_statistics(problem, x, idx)
+    problem.groups = (Gg, bg)
+    cluster = _t_statistics(problem, x, idx)
+    # independent: scores as per-group gradients, the sandwich by explicit sums
+    H_inv = torch.linalg.inv(problem.G[idx][:, idx])
+    scores = [Gg[g][idx][:, idx] @ x[idx] - bg[g][idx] for g in range(Gg.shape[0])]
+    meat = sum(torch.outer(u, u) for u in scores) * Gg.shape[0] / (Gg.shape[0] - 1)
+    se = torch.sqrt(torch.diagonal(H_inv @ meat @ H_inv))
+    torch.testing.assert_close(cluster, x[idx] / se, rtol=1e-8, atol=1e-10)
+    assert not torch.allclose(cluster, iid)
+
+
+def test_t_test_must_be_iid_or_cluster():
+    with pytest.raises(ValueError, match="optimizer.t_test"):
+        FitConfig(t_test="robust").validate()
+
+
+def test_cluster_t_keeps_the_damping_that_iid_t_drops():
+    """Single pendulum, σ = 0.1 on q only: the iid standard error of the viscous term puts
+    its t below 10 and the elimination drops it; the cluster-robust one (over groups of
+    trajectories) keeps it, and the support is exact (measured: 5/5 seeds against 0/5)."""
+    from helpers import run_config
+    from lsindy_torch.pipeline import identify
+    base = dict(anchor="masses", noise={"sigma": 0.1, "on": "q"})
+    iid = identify(run_config("single_pendulum", **base,
+                              optimizer={"name": "apgd", "bootstrap": 0}))
+    cluster = identify(run_config("single_pendulum", **base,
+                                  optimizer={"name": "apgd", "bootstrap": 0,
+                                             "t_test": "cluster"}))
+    assert "theta_dot**2/2" not in iid.fit.model.dissipation_terms()
+    assert cluster.metrics()["exact_support"]
