@@ -145,8 +145,9 @@ class SupportProblem:
     names: list[str]
     values: torch.Tensor
     known: list[int]
-    # mass anchors on the support: (A ``(k, len(names))`` their constraint rows, the
-    # pivots' positions, the k mean masses); pivots are solved from A c = m, not fitted
+    # mass anchors on the support: (T ``(n, n)`` the anchor transform restricted to the
+    # support's columns, the pivots' positions, their fixed transformed values c'_P);
+    # pivots are solved from the constraints, not fitted (see anchor.AnchorTransform)
     constraint: tuple[torch.Tensor, list[int], torch.Tensor] | None = None
 
     @property
@@ -156,37 +157,25 @@ class SupportProblem:
 
     def rows(self, segments: Sequence[Trajectories], config) -> tuple[Rows, torch.Tensor]:
         """The rows on ``segments`` and y with the known terms moved right (with a mass
-        anchor: in its transformed columns Θ_k − (a_k / a_p) Θ_p, see anchor.py)."""
+        anchor: in its transformed columns Θ T, see anchor.py)."""
         rows = design_rows(segments, *self.libraries, config)
         c_known = torch.zeros(len(self.names), dtype=rows.theta.dtype)
         for j in self.known:
             c_known[j] = self.values[j]
         if self.constraint is not None:
-            A, P, masses = self.constraint
-            A, masses = A.to(rows.theta.dtype), masses.to(rows.theta.dtype)
-            # the columns Θ T of anchor.AnchorTransform, restricted to the support
-            S = torch.linalg.solve(A[:, P], A)            # (k, n): A_PP⁻¹ A
-            theta_p = rows.theta[:, P].clone()
-            theta = rows.theta - theta_p @ S
-            theta[:, P] = theta_p
-            c_known[P] = torch.linalg.solve(A[:, P], masses)
-            rows = Rows(theta, rows.y, rows.coord, rows.group)
+            T, P, values = self.constraint
+            # the transformed columns Θ T, with c'_P fixed (anchor.AnchorTransform)
+            rows = Rows(rows.theta @ T.to(rows.theta.dtype), rows.y, rows.coord, rows.group)
+            c_known[P] = values.to(rows.theta.dtype)
         return rows, rows.y - rows.theta @ c_known
 
     def pivot_values(self, free_coefficients: torch.Tensor) -> torch.Tensor:
         """The pivots' coefficients ``(..., k)`` from free coefficients
-        ``(..., len(free))`` (and the known ones): c_P = A_PP⁻¹ (m − A_F c_F)."""
-        A, P, masses = self.constraint
-        A = A.to(free_coefficients.dtype)
-        fixed = sum(A[:, j] * float(self.values[j]) for j in self.known) if self.known else 0.0
-        rhs = masses.to(A.dtype) - fixed - free_coefficients @ A[:, self.free].T
-        return torch.linalg.solve(A[:, P], rhs.unsqueeze(-1)).squeeze(-1)
-
-    def refit(self, segments: Sequence[Trajectories], config) -> torch.Tensor:
-        """Least squares on the free support terms: ``(len(free),)``."""
-        rows, y = self.rows(segments, config)
-        G, b = rows.theta.T @ rows.theta, rows.theta.T @ y
-        return least_squares(G, b, self.free)[self.free]
+        ``(..., len(free))`` (and the known ones): the pivot rows of c = T c'."""
+        T, P, values = self.constraint
+        T = T.to(free_coefficients.dtype)
+        fixed = sum(T[P, j] * float(self.values[j]) for j in self.known) if self.known else 0.0
+        return values.to(T.dtype) + fixed + free_coefficients @ T[P][:, self.free].T
 
 
 def support_problem(model, known, transform=None) -> SupportProblem | None:
@@ -205,9 +194,9 @@ def support_problem(model, known, transform=None) -> SupportProblem | None:
         # the transform's row covers [Lagrangian | Rayleigh | forces] of the full libraries
         offsets = np.cumsum([0] + [len(lib) if lib is not None else 0 for lib in libs])
         full = [offsets[b] + k for b, ks in enumerate(keep) for k in ks]
-        A = transform.A.detach().cpu()[:, full]
-        masses = torch.tensor([a.value for a in transform.anchors], dtype=A.dtype)
-        constraint = (A, [full.index(p) for p in transform.pivots], masses)
+        T = transform.T.detach().cpu()[full][:, full]
+        constraint = (T, [full.index(p) for p in transform.pivots],
+                      transform.values.detach().cpu())
     return SupportProblem(sub, names, values, [j for j, n in enumerate(names) if n in known],
                           constraint)
 
