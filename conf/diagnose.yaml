@@ -27,6 +27,11 @@ library:
   rayleigh:
     powers: [1]
     rates: absolute
+# iid t-statistics in the backward elimination: the screen and its held-out rules were
+# built on them (with cluster, a pendulum's undeclared cubic stiffness hides behind library
+# terms the declared fit keeps; see lsindy_torch/diagnosis/run.py)
+optimizer:
+  t_test: iid
 data:
   n_validation: 4   # simulated: extra trajectories held out for the screening and rollouts
 diagnose:
@@ -44,6 +49,7 @@ diagnose:
   drop_rest: true     # cut out intervals at rest (stuck): see lsindy_torch/diagnosis/rest.py
   rest_k: 6.0
   max_tries: 3        # significant candidates refitted per step until one improves the held-out residual
+  rollout_tolerance: 0.02  # a refit may raise the held-out rollout error by at most this fraction
   residual_floor: 1.0e-3  # held-out residual RMS / model force RMS below which nothing is screened
 
 hydra:

@@ -23,6 +23,15 @@ mode: passive
 anchor: mass
 # partial prior knowledge (Eq. 15): {term name: known coefficient}, moved to the right side
 known: {}
+# errors-in-variables correction (lsindy_torch/eiv.py): the selected terms re-estimated from
+# normal equations of the measured signals corrected by simulation–extrapolation (SIMEX):
+# `draws` copies with the noise added once more (0: off); sigma_q / sigma_qd: the noise
+# std of q / q̇ (null: estimated from the data, per coordinate)
+eiv:
+  draws: 0
+  sigma_q: null
+  sigma_qd: null
+  signals: auto   # auto: the measured signals where q̇ is measured, the smoothed ones where it is estimated; measured; smoothed
 device: cpu
 # torch intra-op threads (null: torch's default, one per core); 1 is as fast on these small
 # problems and steadier on a shared machine (BENCHMARKS.md)

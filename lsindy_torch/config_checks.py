@@ -99,6 +99,7 @@ def check_config(cfg: Mapping) -> None:
     # derivatives are estimated only from noisy or measured data: check what will be used
     _check_derivative(cfg, samples if (measured or sigma > 0) else None)
     _check_optimizer(cfg, span)
+    _check_eiv(cfg)
     libraries = _check_library(cfg, system) if system is not None else None
     _check_anchor_and_known(cfg, mode, libraries, measured)
 
@@ -196,6 +197,20 @@ def _check_noise(cfg: Mapping) -> float:
     return sigma
 
 
+def _check_eiv(cfg: Mapping) -> None:
+    from .eiv import EIVConfig
+
+    e = dict(_section(cfg, "eiv"))
+    fields = EIVConfig.__dataclass_fields__
+    unknown = sorted(set(e) - set(fields))
+    if unknown:
+        raise ConfigError(f"eiv.{unknown[0]}", f"is not an option; accepted: {sorted(fields)}")
+    try:
+        EIVConfig(**e).validate()
+    except ValueError as exc:
+        raise _from_engine(exc, "eiv", "eiv.") from None
+
+
 def _check_derivative(cfg: Mapping, samples: int | None) -> None:
     """Differentiator name, options and their constructor's rules; ``samples`` (when the
     trajectory length is known and derivatives will be estimated): the window fits."""
@@ -203,6 +218,9 @@ def _check_derivative(cfg: Mapping, samples: int | None) -> None:
 
     d = dict(_section(cfg, "derivative") or {"name": "savgol"})
     name = d.pop("name", "savgol")
+    smooth = d.pop("smooth", True)
+    if not isinstance(smooth, bool):
+        raise ConfigError("derivative.smooth", f"must be true or false, got {smooth!r}")
     if name not in DIFFERENTIATORS:
         raise ConfigError("derivative.name", f"must be one of {sorted(DIFFERENTIATORS)}, "
                                              f"got {name!r}")

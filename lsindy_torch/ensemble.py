@@ -58,6 +58,7 @@ from .library.forces import ForceLibrary
 from .library.hygiene import clean_library
 from .model import LagrangianModel
 from .rows import design_rows
+from .weak_form import WeakForm, weak_group_normal_equations
 
 __all__ = ["EnsembleResult", "GroupStatistics", "group_statistics", "bootstrap_counts",
            "ensemble_fit"]
@@ -105,6 +106,14 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
     n_traj = sum(seg.n_trajectories for seg in segments)
     blocks = max(1, math.ceil(min_groups / max(n_traj, 1)))
     dtype = getattr(torch, config.dtype)
+    device = torch.device(config.device)
+    if config.formulation == "weak":
+        # Batched over trajectories and windows, as the fit's own normal equations are.
+        form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+        parts = [weak_group_normal_equations(lagrangian, rayleigh, seg, form, blocks, dtype,
+                                             device, forces, config.chunk_size)
+                 for seg in segments]
+        return GroupStatistics(*(torch.cat([p[i] for p in parts]) for i in range(4)))
     grams, rhss, yys, counts = [], [], [], []
     for seg in segments:
         for k in range(seg.n_trajectories):
@@ -119,7 +128,6 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
                 rhss.append(X.T @ y)
                 yys.append(y @ y)
                 counts.append(int(sel.sum()))
-    device = torch.device(config.device)
     return GroupStatistics(torch.stack(grams).to(dtype=dtype, device=device),
                            torch.stack(rhss).to(dtype=dtype, device=device),
                            torch.stack(yys).to(dtype=dtype, device=device),

@@ -112,7 +112,7 @@ class FitConfig:
     # the standard errors behind those t-statistics: "iid" (rows independent: optimistic,
     # since windows overlap and derivative errors are smooth) or "cluster" (a sandwich
     # estimate over groups of rows, trajectories or blocks of them, see _t_statistics)
-    t_test: str = "iid"
+    t_test: str = "cluster"
     refit_ridge: float = 0.0
     max_refit_passes: int = 10
     hygiene: bool = True
@@ -206,6 +206,9 @@ class FitResult:
     # constraint was solved for}
     anchor: tuple = ()
     anchor_pivot: dict[str, str] = field(default_factory=dict)
+    # the errors-in-variables re-estimate (fit's ``corrected``): {applied, change: {term:
+    # corrected − uncorrected coefficient}} or {applied: False, reason}; empty when off
+    eiv: dict = field(default_factory=dict)
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -611,6 +614,32 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
     return best[1], best[2], seen
 
 
+def _corrected_refit(problem: ScaledProblem, corrected, x: torch.Tensor, config: FitConfig
+                     ) -> tuple[torch.Tensor, dict]:
+    """The selected support ``x != 0`` re-estimated from ``corrected`` normal equations (the
+    errors-in-variables correction of :mod:`lsindy_torch.eiv`), in ``problem``'s scaling;
+    ``x`` unchanged where the corrected Gram is not positive definite on the support."""
+    m = problem.c_known.numel()
+    free = set(problem.free_idx)
+    known_idx = {k: float(problem.c_known[k]) for k in range(m) if k not in free}
+    pc = scale_problem(corrected, problem.lagrangian, problem.rayleigh, problem.forces,
+                       known_idx, [], config, warn=False, transform=problem.transform)
+    support = x != 0
+    idx = torch.nonzero(support).flatten()
+    if idx.numel() == 0:
+        return x, {"applied": False, "reason": "empty support"}
+    ev = torch.linalg.eigvalsh(pc.G[idx][:, idx])
+    if float(ev.min()) <= 1e-10 * float(ev.max().clamp_min(1e-300)):
+        return x, {"applied": False, "reason": f"corrected Gram not positive definite on the "
+                                               f"support (least eigenvalue {float(ev.min()):.3g})"}
+    x_c = _refit(pc.G, pc.b, support, config.refit_ridge) / pc.scale * problem.scale
+    names = problem.names
+    before, after = problem.coefficients(x), problem.coefficients(x_c)
+    change = {names[k]: float(after[k] - before[k]) for k in range(m)
+              if float(before[k]) != float(after[k])}
+    return x_c, {"applied": True, "change": change}
+
+
 def normal_equations(segments: list[Trajectories], lagrangian: Library,
                      rayleigh: Library | None, forces: ForceLibrary | None,
                      config: FitConfig):
@@ -764,7 +793,7 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         rayleigh: Library | None = None, known: Mapping[str, float] | None = None,
         config: FitConfig | None = None, unpenalized: tuple[str, ...] = (),
         callback: Callable | None = None, forces: ForceLibrary | None = None,
-        anchor: MassAnchor | None = None) -> FitResult:
+        anchor: MassAnchor | None = None, corrected=None) -> FitResult:
     """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
 
     Args:
@@ -781,6 +810,11 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         anchor: a :class:`~lsindy_torch.anchor.MassAnchor` (or one per coordinate, a
             sequence): the scale fixed by a mean generalised mass over the data instead of
             (or besides) known terms.
+        corrected: noise-corrected normal equations of the same libraries and form
+            (:func:`lsindy_torch.eiv.simex_normal_equations`): the support is selected on
+            ``data`` as usual, then its coefficients are re-estimated from these
+            (``FitResult.eiv`` says whether, and by how much). The bootstrap uncertainties
+            and the ensemble stay those of the uncorrected rows.
         callback: ``callback(phase, info)``, for monitoring. Phase 1 calls it after every
             solver iteration with ``info`` = {iteration, lam, lr, data_loss, penalty, objective,
             active, coefficients (physical, all terms, ``(m,)``), names}; phase 2 after each
@@ -813,6 +847,10 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
     # refits are timed per candidate inside _select.
     timings["refit"] = sum(c.pop("refit_s") for c in candidates)
     timings["solve"] = time.perf_counter() - t0 - timings["refit"]
+    eiv = {}
+    if corrected is not None:
+        x, eiv = _corrected_refit(problem, corrected, x, config)
+        sigma = problem.sigma(x)
 
     coef = problem.coefficients(x)
     p = len(problem.lagrangian)
@@ -856,4 +894,4 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                      timings=timings, history=history, candidates=candidates,
                      condition=problem.condition, coefficient_std=std,
                      inclusion_probability=dict(ens.inclusion_probability) if ens else {},
-                     ensemble_std=dict(ens.std) if ens else {}, ensemble=ens)
+                     ensemble_std=dict(ens.std) if ens else {}, ensemble=ens, eiv=eiv)

@@ -16,7 +16,8 @@ containers by the entry point; this module never imports Hydra)::
     library:    {poly_order, trig_order, total_order, include_positions, include_constant,
                  rayleigh: {powers, rates}}
     noise:      {sigma, on}
-    derivative: {name, window, order}
+    derivative: {name, window, order, smooth}   (smooth false: measured q, q̇ kept raw)
+    eiv:        {draws, sigma_q, sigma_qd}      (errors-in-variables refit, see eiv.py)
     optimizer:  {name, ...FitConfig fields}
     seed, device, dtype
 """
@@ -38,8 +39,10 @@ from .anchor import MassAnchor, mass_row
 from .checkpoint import atomic_write_bytes, save_checkpoint
 from .config_checks import check_config
 from .data import Trajectories
-from .differentiation import DIFFERENTIATORS, estimate_derivatives
-from .fit import FitConfig, FitResult, fit
+from .differentiation import estimate_derivatives
+from .differentiation import from_config as derivative_from_config
+from .eiv import EIVConfig, simex_normal_equations
+from .fit import FitConfig, FitResult, fit, normal_equations
 from .forcing import Multisine
 from .library import PolynomialTrigLibrary, RayleighLibrary
 from .library.hygiene import clean_library
@@ -65,6 +68,9 @@ class RunResult:
     truth: TruthInLibrary | None
     known: dict[str, float]
     timings: dict[str, float] = field(default_factory=dict)
+    # the errors-in-variables refit: {draws, sigma_q, sigma_qd, applied, change | reason}
+    # ({} when eiv.draws = 0 or the data are exact)
+    eiv: dict = field(default_factory=dict)
 
     def metrics(self) -> dict[str, Any]:
         learned = {**self.fit.model.lagrangian_terms(), **self.fit.model.dissipation_terms()}
@@ -93,6 +99,7 @@ class RunResult:
             "dissipation_expr": sp.sstr(m.dissipation_expr(4), full_prec=False),
             "latex": m.latex(4),
             "known": self.known,
+            "eiv": self.eiv,
         }
         if self.fit.anchor:
             out["anchor"] = {"mass": {a.coordinate: a.value for a in self.fit.anchor},
@@ -213,9 +220,10 @@ def _true_mass_anchors(truth: TruthInLibrary, lagrangian, data, config: FitConfi
 
 def _seeds(seed: int) -> dict[str, int]:
     """Independent child seeds per random stage, all derived from the run's ``seed``."""
-    children = np.random.SeedSequence(int(seed)).spawn(3)
-    return {k: int(c.generate_state(1)[0]) for k, c in zip(("simulate", "noise", "validate"),
-                                                            children)}
+    # spawn(n)'s i-th child does not depend on n: a new stage appended keeps the old seeds
+    children = np.random.SeedSequence(int(seed)).spawn(4)
+    return {k: int(c.generate_state(1)[0])
+            for k, c in zip(("simulate", "noise", "validate", "eiv"), children)}
 
 
 def identify(cfg: Mapping, callback=None) -> RunResult:
@@ -255,12 +263,11 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     timings["data"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    raw, differentiator = data, None
     if data.qdd is None:
-        dcfg = dict(cfg.get("derivative") or {"name": "savgol"})
-        name = dcfg.pop("name", "savgol")
-        if name not in DIFFERENTIATORS:
-            raise ValueError(f"derivative.name must be one of {sorted(DIFFERENTIATORS)}, got {name!r}")
-        data = estimate_derivatives(data, DIFFERENTIATORS[name](**dcfg))
+        differentiator, smooth = derivative_from_config(cfg.get("derivative"))
+        data = estimate_derivatives(data, differentiator, smooth_positions=smooth,
+                                    smooth_velocities=smooth)
     timings["derivatives"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -290,15 +297,25 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
         known.update({str(k): float(v) for k, v in anchor_cfg.items()})
     timings["library"] = time.perf_counter() - t0
 
+    eiv_cfg = EIVConfig(**(cfg.get("eiv") or {}))
+    corrected, eiv = None, {}
+    if eiv_cfg.draws and differentiator is not None:
+        t0 = time.perf_counter()
+        corrected, eiv = simex_normal_equations(
+            raw, differentiator,
+            lambda d: normal_equations([d], lagrangian, rayleigh, None, config), eiv_cfg,
+            seeds["eiv"])
+        timings["eiv"] = time.perf_counter() - t0
     config.hygiene = False
     result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=callback,
-                 anchor=mass_anchor)
+                 anchor=mass_anchor, corrected=corrected)
+    eiv.update(result.eiv)
     result.hygiene = report
     for key in ("theta", "solve", "refit"):
         timings[key] = result.timings[key]
     timings["total"] = time.perf_counter() - t_all
     return RunResult(config=dict(cfg), system=system, data=data, fit=result, truth=truth,
-                     known=known, timings=timings)
+                     known=known, timings=timings, eiv=eiv)
 
 
 def _fmt(terms: Mapping[str, float], std: Mapping[str, float] | None = None,

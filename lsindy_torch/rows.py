@@ -20,7 +20,7 @@ import torch
 
 from .data import Trajectories
 from .euler_lagrange import regression_matrix
-from .weak_form import WeakForm, weak_rows
+from .weak_form import WeakForm, weak_rows_all
 
 __all__ = ["Rows", "design_rows", "least_squares", "rss_per_coordinate", "bootstrap_std",
            "coefficient_std"]
@@ -48,14 +48,17 @@ def design_rows(segments: Sequence[Trajectories], lagrangian, rayleigh, forces,
     as_t = lambda a: torch.as_tensor(a, dtype=dtype)
     thetas, ys, coords, traj = [], [], [], []
     for seg in segments:
+        weak = None
+        if config.formulation == "weak":
+            form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+            weak = weak_rows_all(lagrangian, rayleigh, seg, form, dtype, forces,
+                                 config.chunk_size)
         for k in range(seg.n_trajectories):
             q, qd = as_t(seg.q[k]), as_t(seg.qd[k])
             u = as_t(seg.u[k]) if seg.u is not None else None
             tau = as_t(seg.tau[k]) if seg.tau is not None else None
-            if config.formulation == "weak":
-                form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
-                theta, y = weak_rows(lagrangian, rayleigh, seg.t[k], q, qd, tau, form, forces, u,
-                                     chunk_size=config.chunk_size)
+            if weak is not None:
+                theta, y = weak[k]
             else:
                 extra = ([forces.columns(q, qd, u, as_t(seg.t[k]))]
                          if forces is not None and len(forces) else [])

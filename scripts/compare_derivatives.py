@@ -32,7 +32,7 @@ import torch
 import yaml
 
 from lsindy_torch import pipeline
-from lsindy_torch.differentiation import DIFFERENTIATORS
+from lsindy_torch.differentiation import from_config as derivative_from_config
 from lsindy_torch.simulate import simulate as _simulate
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
@@ -51,7 +51,8 @@ BASE = {
              "forcing": {"kind": "multisine", "amplitude": 1.0, "n_components": 5,
                          "f_min": 0.1, "f_max": 2.0}},
     "library": {"rayleigh": {"powers": [0, 1, 2, 3], "rates": "absolute"}},
-    "optimizer": {"name": "apgd"},
+    # iid t-statistics, as docs/derivatives.md was made (the default is now cluster)
+    "optimizer": {"name": "apgd", "t_test": "iid"},
 }
 
 _SIM_CACHE: dict = {}
@@ -75,7 +76,7 @@ def derivative_cfg(spec: str) -> dict:
     for item in filter(None, opts.split(",")):
         key, _, value = item.partition("=")
         cfg[key] = yaml.safe_load(value)
-    DIFFERENTIATORS[name](**{k: v for k, v in cfg.items() if k != "name"})  # validate
+    derivative_from_config(cfg)  # validate
     return cfg
 
 

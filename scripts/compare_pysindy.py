@@ -231,7 +231,8 @@ class Cell:
                 "library": {"rayleigh": {"powers": [0, 1, 2, 3], "rates": "absolute"}},
                 "noise": {"sigma": self.sigma, "on": "q_qd"},
                 "derivative": {"name": "savgol", "window": None, "order": 3},
-                "optimizer": {"name": "apgd"}}
+                # iid t-statistics, as docs/pysindy_comparison.md was made (default: cluster)
+                "optimizer": {"name": "apgd", "t_test": "iid"}}
 
 
 def prepare(cell: Cell) -> Cell:

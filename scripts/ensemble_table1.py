@@ -59,7 +59,8 @@ def _support_stats(terms: set[str], truth: set[str]) -> dict:
 
 def one_run(system: str, sigma: float, on: str, seed: int, n_models: int) -> dict:
     cfg = run_config(system, seed=seed, noise={"sigma": sigma, "on": on},
-                     optimizer={"ensemble": n_models, "ensemble_support": True})
+                     optimizer={"ensemble": n_models, "ensemble_support": True,
+                                "t_test": "iid"})
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ill-conditioning warnings are recorded in the json

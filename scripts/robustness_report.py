@@ -8,9 +8,13 @@
         hydra.sweep.dir=outputs/multirun/robust_auto
     lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
         optimizer.t_test=cluster hydra.sweep.dir=outputs/multirun/robust_masses_cluster
+    lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
+        optimizer.t_test=cluster eiv.draws=10 \\
+        hydra.sweep.dir=outputs/multirun/robust_masses_cluster_eiv   # and so on per variant
     python scripts/robustness_report.py mass=outputs/multirun/robust_mass \\
         masses=outputs/multirun/robust_masses auto=outputs/multirun/robust_auto \\
         masses+cluster=outputs/multirun/robust_masses_cluster \\
+        masses+cluster+eiv=outputs/multirun/robust_masses_cluster_eiv \\
         --out docs/robustness.md --json docs/robustness.json
 
 Target, per system, noise setting (on q and q̇; on q only) and paper noise level σ ≤ 1e-1:
@@ -61,6 +65,24 @@ def verdict(rs: list[dict], system: str, sigma: float) -> dict:
             "pass": not misses, "misses": misses}
 
 
+def describe(runs: dict) -> str:
+    """The settings a sweep varied from the defaults that matter here, read from one run's
+    config: anchor, t-test, errors-in-variables draws, smoothing of measured signals."""
+    cfg = next(iter(runs.values()))[0]["config"]
+    opt, eiv = cfg.get("optimizer") or {}, cfg.get("eiv") or {}
+    parts = [f"anchor={cfg.get('anchor')}", f"optimizer.t_test={opt.get('t_test', 'iid')}"]
+    if eiv.get("draws"):
+        parts.append(f"eiv.draws={eiv['draws']}")
+    if (cfg.get("derivative") or {}).get("smooth", True) is False:
+        parts.append("derivative.smooth=false")
+    return " ".join(parts)
+
+
+def cell(v: dict) -> str:
+    mark = "**pass**" if v["pass"] else "miss: " + "; ".join(v["misses"])
+    return f" {v['exact_support']}/{v['runs']}, {v['median_error']:.2g}, {mark} |"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", help="label=sweep_dir (the first label is the target)")
@@ -72,13 +94,14 @@ def main() -> None:
     settings = sorted({k for runs in data.values() for k in runs},
                       key=lambda k: (list(TABLE1).index(k[0]) if k[0] in TABLE1 else 99,
                                      k[1] != "q_qd", k[2]))
-    out: dict = {"command": "python scripts/robustness_report.py " + " ".join(args.runs),
-                 "settings": []}
     labels = [lab for lab, _ in labelled]
+    out: dict = {"command": "python scripts/robustness_report.py " + " ".join(args.runs),
+                 "variants": {lab: describe(data[lab]) for lab in labels}, "settings": []}
     head = ["| system | noise on | σ | paper median error (limit: half) |"
-            + "".join(f" {lab}: exact support, median error, target |" for lab in labels),
+            + "".join(f" {lab} |" for lab in labels),
             "|---|---|---|---|" + "---|" * len(labels)]
     passed = {lab: 0 for lab in labels}
+    exact = {lab: 0 for lab in labels}
     for key in settings:
         system, on, sigma = key
         row = {"system": system, "noise_on": on, "sigma": sigma}
@@ -92,43 +115,49 @@ def main() -> None:
             v = verdict(rs, system, sigma)
             row[lab] = v
             passed[lab] += v["pass"]
-            mark = "**pass**" if v["pass"] else "miss: " + "; ".join(v["misses"])
-            cells.append(f" {v['exact_support']}/{v['runs']}, {v['median_error']:.2g}, {mark} |")
+            exact[lab] += not any(m.startswith("support") for m in v["misses"])
+            cells.append(cell(v))
         ptxt = "—" if paper is None else (
             "0 (exact)" if paper == 0 else f"{paper:.2g} ({0.5 * paper:.2g})")
         head.append(f"| {system} | {on} | {sigma:g} | {ptxt} |" + "".join(cells))
         out["settings"].append(row)
     n = len(settings)
-    summary = ", ".join(f"{lab}: {passed[lab]}/{n} settings meet the target" for lab in labels)
     out["passed"] = passed
+    variants = ["| variant | settings | meet the target | exact support in ≥ 9/10 seeds |",
+                "|---|---|---|---|"]
+    variants += [f"| {lab} | `{out['variants'][lab]}` | {passed[lab]}/{n} | {exact[lab]}/{n} |"
+                 for lab in labels]
     intro = [
         "# Robustness: issue 4's target on the four Table 1 systems", "",
-        f"Made by `{out['command']}` from the sweeps named there "
-        "(`lsindy-train -m +experiment=robustness hydra/launcher=joblib "
-        "hydra.sweep.dir=<dir>`, with `anchor=masses`, `anchor=auto` and `anchor=masses "
-        "optimizer.t_test=cluster` for the others; 480 runs each, about 10 min on 2 cores). "
-        "Protocol: passive, the default library and settings (weak form, Savitzky–Golay "
-        "derivatives with the window chosen by GCV), Gaussian noise independent per channel "
-        "and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ estimated too), ten seeds "
-        "per setting. `mass` (the default): the scale fixed by the true mean ∂²L/∂q̇_i² "
-        "over the data for one coordinate (`anchor=mass`, see `lsindy_torch/anchor.py`); "
-        "`masses`: one such mean mass per coordinate (`anchor=masses`: more prior knowledge, "
-        "one number per coordinate instead of one in all); `auto`: the first true kinetic "
-        "coefficient fixed, the paper's protocol (`anchor=auto`); `masses+cluster`: "
-        "`masses` with cluster-robust t-statistics in the backward elimination "
-        "(`optimizer.t_test=cluster`: standard errors from a sandwich over groups of "
-        "trajectories instead of independent rows). In `masses` the pivot "
-        "terms (θ̇², ẋ², …) follow from the constraints, so where a coordinate's mass is "
-        "constant its coefficient is exact by construction and counts as such in the "
-        "errors.", "",
+        f"Made by `{out['command']}` from the sweeps named there: "
+        "`lsindy-train -m +experiment=robustness hydra/launcher=joblib "
+        "hydra.sweep.dir=<dir>` with the overrides of each variant below (480 runs each, "
+        "10–20 min on 2 cores). Protocol: passive, the default library and settings (weak "
+        "form, Savitzky–Golay derivatives with the window chosen by GCV), Gaussian noise "
+        "independent per channel and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ "
+        "estimated too), ten seeds per setting.", "",
+        "The variants: `anchor=mass` fixes the scale by the true mean ∂²L/∂q̇_i² over the "
+        "data for one coordinate (see `lsindy_torch/anchor.py`); `anchor=masses` by one such "
+        "mean mass per coordinate (more prior knowledge: one number per coordinate instead of "
+        "one in all); `anchor=auto` fixes the first true kinetic coefficient, the paper's "
+        "protocol. `optimizer.t_test=cluster` takes the standard errors of the backward "
+        "elimination's t-statistics from a sandwich over groups of trajectories instead of "
+        "independent rows. `eiv.draws=10` re-estimates the selected terms from "
+        "errors-in-variables corrected normal equations (simulation–extrapolation over 10 "
+        "re-noised copies of the measured signals, the noise level estimated from the data; "
+        "see `lsindy_torch/eiv.py`): it changes coefficients, never the support. "
+        "`derivative.smooth=false` feeds the measured q (and q̇) to the weak form unsmoothed. "
+        "With `anchor=masses` the pivot terms (θ̇², ẋ², …) follow from the constraints, so "
+        "where a coordinate's mass is constant its coefficient is exact by construction and "
+        "counts as such in the errors.", "",
         "Target per setting: the exact support in at least 9 of 10 seeds and a median "
         "relative coefficient error (median over seeds of each run's median over the true "
         "terms) at most half the paper's Table 1 median error. The paper's errors come from "
         "its printed coefficients; where it prints the true values (\"0 (exact)\") or "
         "reports nothing at that level (\"—\": not in its Table 1; at 1e-1 the paper finds no "
         "correct spherical-pendulum model), only the support part applies. A miss says by how "
-        "much: the support count, and the error as a multiple of the limit.", "",
-        f"Settings meeting the target — {summary}.", ""]
+        "much: the support count, and the error as a multiple of the limit. Each cell: exact "
+        "support (seeds), median error, verdict.", ""] + variants + [""]
     text = "\n".join(intro + head) + "\n"
     emit(text, args.out)
     if args.json:

@@ -287,6 +287,7 @@ def test_config_constructs_the_class(name, cls):
     cfg = OmegaConf.to_container(OmegaConf.load(CONF / f"{name}.yaml"))
     key = cfg.pop("name")
     assert key == name and DIFFERENTIATORS[key] is cls
+    assert cfg.pop("smooth") is True      # the pipeline's key, not the constructor's
     obj = DIFFERENTIATORS[key](**cfg)
     for k, v in cfg.items():
         assert getattr(obj, k) == v

@@ -125,8 +125,10 @@ def test_stability_selection_drops_a_term_that_one_trajectory_carries(pendulum):
     tau = np.zeros_like(data.q)
     tau[0] = 0.05 * col.detach().numpy()
     odd = replace(data, tau=tau)
+    # iid t-statistics: with them the single fit keeps the term one trajectory carries
+    # (the cluster-robust default already doubts it), which is what the ensemble must undo
     cfg = FitConfig(formulation="strong", hygiene=False, bootstrap=0, ensemble=30,
-                    ensemble_support=True)
+                    ensemble_support=True, t_test="iid")
     res = fit(odd, lag, ray, known=ANCHOR, config=cfg)
     single = set(res.ensemble.single_fit_support) - set(ANCHOR)
     assert single > TRUE_FREE  # the single fit has spurious terms

@@ -155,7 +155,7 @@ def test_cluster_t_keeps_the_damping_that_iid_t_drops():
     from lsindy_torch.pipeline import identify
     base = dict(anchor="masses", noise={"sigma": 0.1, "on": "q"})
     iid = identify(run_config("single_pendulum", **base,
-                              optimizer={"name": "apgd", "bootstrap": 0}))
+                              optimizer={"name": "apgd", "bootstrap": 0, "t_test": "iid"}))
     cluster = identify(run_config("single_pendulum", **base,
                                   optimizer={"name": "apgd", "bootstrap": 0,
                                              "t_test": "cluster"}))

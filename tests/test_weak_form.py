@@ -61,11 +61,14 @@ def test_true_model_has_a_small_weak_residual(system_name):
 
 
 def test_weak_form_keeps_the_support_where_the_strong_form_fails():
-    """Double pendulum, σ = 2e-2 on q and q̇: weak form exact support, strong form not."""
+    """Double pendulum, σ = 2e-2 on q and q̇: weak form exact support, strong form not
+    (with iid t-statistics; the cluster-robust default also rescues the strong form here)."""
     weak = identify(run_config("double_pendulum", noise={"sigma": 2e-2, "on": "q_qd"},
-                               optimizer={"name": "apgd", "formulation": "weak"}))
+                               optimizer={"name": "apgd", "formulation": "weak",
+                                          "t_test": "iid"}))
     strong = identify(run_config("double_pendulum", noise={"sigma": 2e-2, "on": "q_qd"},
-                                 optimizer={"name": "apgd", "formulation": "strong"}))
+                                 optimizer={"name": "apgd", "formulation": "strong",
+                                            "t_test": "iid"}))
     assert weak.metrics()["exact_support"]
     assert weak.metrics()["max_rel_coef_error"] < 0.05
     assert not strong.metrics()["exact_support"]

@@ -8,3 +8,4 @@ discrepancy: 1.0  # rule=discrepancy: the residual RMS must equal this factor ×
 second: direct    # direct: ẍ = nodal slope of u; tv: differentiate u again by the same method
 eps: 0.01         # smoothing of |·| in the TV, relative to the RMS of D u
 n_iter: 10        # lagged-diffusivity (IRLS) iterations at the chosen α
+smooth: true      # false: the measured q (and q̇) enter the regression raw, only what is missing is estimated

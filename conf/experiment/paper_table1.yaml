@@ -4,6 +4,10 @@
 #   lsindy-summary outputs/multirun/<time>
 # the paper's protocol: one kinetic coefficient fixed at its true value
 anchor: auto
+# iid t-statistics: the committed docs/paper_*.md were made with them (the default is now
+# cluster; see docs/robustness.md)
+optimizer:
+  t_test: iid
 rollout_after_train: false
 # a serial sweep of small problems: one thread each (BENCHMARKS.md, "Variation and threads")
 threads: 1

@@ -4,6 +4,10 @@
 #   lsindy-train -m +experiment=paper_table3
 # the paper's protocol: one kinetic coefficient fixed at its true value
 anchor: auto
+# iid t-statistics: the committed docs/paper_*.md were made with them (the default is now
+# cluster; see docs/robustness.md)
+optimizer:
+  t_test: iid
 defaults:
   - override /system: double_pendulum
 

@@ -6,7 +6,7 @@ path_length: 10
 lambda_floor: 1.0e-4
 support_threshold: 1.0e-3
 t_min: 10.0              # backward elimination of refit terms with |t| < t_min (null: off)
-t_test: iid              # standard errors of those t: iid rows | cluster (sandwich over trajectories)
+t_test: cluster          # standard errors of those t: cluster (sandwich over trajectories) | iid rows
 formulation: weak        # weak: integrated over test-function windows (no q̈); strong: per sample
 weak_window: 0.6         # [s] window of the test functions (1 - s²)^weak_power
 weak_stride: null        # [s] between windows; null: half a window

@@ -47,6 +47,11 @@ class DiagnoseConfig:
     # model's terms carry is explained to rounding: no effect is screened there
     residual_floor: float = 1e-3
     max_tries: int = 3            # significant candidates refitted per step until one improves
+    # the held-out rollout error (Σ over coordinates of after/before) may rise by at most
+    # this fraction for a refit whose held-out residual fell where the effect acts: the
+    # rollout guards against non-physical models, which drift away, and on noisy validation
+    # data a right refit can end 1 % higher (the forced pendulum with a bias at σ = 1e-2)
+    rollout_tolerance: float = 0.02
     # cut out intervals at rest (stuck by static friction: the Coulomb law says nothing
     # there, and sign(q̇) of estimated velocities is noise); see diagnosis/rest.py
     drop_rest: bool = True
@@ -59,6 +64,9 @@ class DiagnoseConfig:
             raise ValueError(f"diagnose.min_gain must be in (0, 1), got {self.min_gain}")
         if not self.horizon > 0:
             raise ValueError(f"diagnose.horizon must be > 0, got {self.horizon}")
+        if not 0 <= self.rollout_tolerance < 1:
+            raise ValueError(f"diagnose.rollout_tolerance must be in [0, 1), got "
+                             f"{self.rollout_tolerance}")
 
 
 @dataclass
@@ -322,11 +330,13 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     return out
 
 
-def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates) -> str:
+def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates,
+              tolerance: float = 0.0) -> str:
     """The check after the full refit (which may reselect every other term too): the
     held-out regression residual must fall on the effect's coordinate(s), and the held-out
-    rollout error must fall over all coordinates together (sum of per-coordinate ratios;
-    the held-out residual over all coordinates when there is no rollout). One-step
+    rollout error over all coordinates together (sum of per-coordinate ratios; the
+    held-out residual over all coordinates when there is no rollout) must not rise by more
+    than ``tolerance``. One-step
     residuals alone can prefer a model that fits the derivative errors of both halves of
     the data (on the double pendulum: a non-physical L); rollouts do not."""
     wb, wa = before.weak_residual_rms, after.weak_residual_rms
@@ -340,7 +350,7 @@ def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates
     else:
         ratio = float(np.sum(wa / np.maximum(wb, 1e-300)))
         what = "residual"
-    if ratio >= len(coordinates):
+    if ratio >= len(coordinates) * (1 + tolerance):
         return f"rejected: the refitted model's held-out {what} rose (Σ ratio {ratio:.3g})"
     return "accepted"
 
@@ -445,7 +455,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             trial_libs, names = libs.extend(effect)
             result = _fit(train, trial_libs, known, fit_config, unpenalized + names)
             new_eval = ev(result.model)
-            verdict = _improves(current_eval, new_eval, effect, libs.coordinates)
+            verdict = _improves(current_eval, new_eval, effect, libs.coordinates,
+                                config.rollout_tolerance)
             cand["after_refit"] = verdict
             screens[-1][ranked.index(cand)]["after_refit"] = verdict
             if verdict == "accepted":

@@ -19,7 +19,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..data import Trajectories
-from ..differentiation import DIFFERENTIATORS, estimate_derivatives
+from ..differentiation import estimate_derivatives
+from ..differentiation import from_config as derivative_from_config
 from ..library.forces import ForceLibrary
 from ..library.hygiene import clean_library
 from ..measured import load_measured
@@ -60,13 +61,10 @@ def diagnose_config_from(cfg: Mapping) -> DiagnoseConfig:
 
 
 def _differentiate(segments: list[Trajectories], cfg: Mapping) -> list[Trajectories]:
-    dcfg = dict(cfg.get("derivative") or {"name": "savgol"})
-    name = dcfg.pop("name", "savgol")
-    if name not in DIFFERENTIATORS:
-        raise ValueError(f"derivative.name must be one of {sorted(DIFFERENTIATORS)}, got {name!r}")
-    diff = DIFFERENTIATORS[name](**dcfg)
+    diff, smooth = derivative_from_config(cfg.get("derivative"))
     # Measured velocities are kept; q̈ (and q̇ where missing) are estimated per segment.
-    return [estimate_derivatives(replace(s, qdd=None), diff) if s.qdd is None or s.qd is None
+    return [estimate_derivatives(replace(s, qdd=None), diff, smooth_positions=smooth,
+                                 smooth_velocities=smooth) if s.qdd is None or s.qd is None
             else s for s in segments]
 
 
@@ -125,6 +123,11 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     else:
         system, train, val, coordinates, angles, inputs, source = _simulated(cfg)
     fit_config = fit_config_from(cfg)
+    if "t_test" not in (cfg.get("optimizer") or {}):
+        # The screen and its held-out rules were built on fits with iid t-statistics; with
+        # the cluster-robust ones the declared fit of a pendulum with cubic stiffness keeps
+        # library terms that stand in for it, and nothing is found (tests/test_diagnose.py).
+        fit_config.t_test = "iid"
     dcfg = diagnose_config_from(cfg)
     if dcfg.drop_rest:
         window = fit_config.weak_window

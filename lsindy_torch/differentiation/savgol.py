@@ -44,6 +44,9 @@ class SavitzkyGolay(Differentiator):
                              f"window of order {self.order}")
         return best
 
+    def tuned(self, t, x):
+        return SavitzkyGolay(window=self._window(x), order=self.order)
+
     def smooth_and_differentiate(self, t, x):
         dt = float(np.median(np.diff(t)))
         w = self._window(x)

@@ -1,0 +1,135 @@
+"""Errors-in-variables correction of the final refit by simulation–extrapolation (SIMEX).
+
+Noise in the measured signals enters every column of Θ, nonlinearly: with q = q₀ + e,
+E[cos(q)] = cos(q₀) e^{−σ²/2}, E[q̇²] = q̇₀² + σ², and the Gram matrix gains the noise's
+own covariance. Least squares on noisy regressors is biased (the dissipation shrinks, the
+paper's Section 3), however many samples there are. To first order in the noise variance
+the normal equations grow linearly with it:
+
+    E[NE(σ²(1 + λ))] = NE₀ + (1 + λ) Δ + O(σ⁴),        NE = (ΘᵀΘ, Θᵀτ, τᵀτ)
+
+so adding fresh noise of the estimated level once more (λ = 1, ``draws`` times, averaged)
+measures Δ = E[NE(2σ²)] − NE(σ²), and extrapolating to λ = −1 gives the noise-free
+statistics NE₀ ≈ NE(σ²) − Δ = 2 NE(σ²) − mean_b NE_b.
+
+The corrected statistics can be indefinite in directions the data barely excite, where a
+Monte Carlo estimate of Δ is as large as the signal, so they are not used to select the
+support: the fit selects on the ordinary statistics and re-estimates the selected terms
+from the corrected ones (:func:`lsindy_torch.fit.fit`'s ``corrected``), falling back to
+the ordinary refit where the corrected Gram is not positive definite on the support.
+
+Which signals the corrected statistics are built from (``signals``): where q̇ is measured,
+from q and q̇ as measured ("measured"), because a smoother's bias is deterministic and
+SIMEX would not remove it (on the double pendulum at σ = 6e-2 the smoothed q̇ leaves the
+coupling term 1.3 % low in every seed, the raw signals do not); where q̇ must be estimated
+from q, from the smoothed signals the selection used ("smoothed": raw q beside a filtered
+q̇ only adds variance). Either way the derivatives that are estimated come from the run's
+differentiator with its data-chosen smoothing fixed
+(:meth:`~lsindy_torch.differentiation.Differentiator.tuned`), so that every re-noised copy
+passes through the same linear filter.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from .data import Trajectories
+from .differentiation import Differentiator, estimate_derivatives, tuned_differentiators
+from .differentiation.tv import estimate_noise_std
+from .euler_lagrange import NormalEquations
+
+__all__ = ["EIVConfig", "noise_std", "simex_normal_equations"]
+
+
+@dataclass
+class EIVConfig:
+    """``draws``: re-noised copies averaged for Δ (0: off); ``sigma_q`` / ``sigma_qd``:
+    the noise standard deviation of the measured q / q̇ (a number for every coordinate, or
+    one per coordinate), None: estimated from the data (:func:`noise_std`)."""
+
+    draws: int = 0
+    sigma_q: float | list[float] | None = None
+    sigma_qd: float | list[float] | None = None
+    # the signals the corrected statistics are built from: "measured" (q and a measured q̇
+    # as they are; only missing derivatives filtered), "smoothed" (everything through the
+    # tuned filters, as the selection saw it), or "auto": measured where q̇ is measured,
+    # smoothed where it is estimated from q
+    signals: str = "auto"
+
+    def validate(self) -> None:
+        if self.signals not in ("auto", "measured", "smoothed"):
+            raise ValueError(f"eiv.signals must be 'auto', 'measured' or 'smoothed', got "
+                             f"{self.signals!r}")
+        if isinstance(self.draws, bool) or not isinstance(self.draws, int) or self.draws < 0:
+            raise ValueError(f"eiv.draws must be an integer >= 0, got {self.draws!r}")
+        for key in ("sigma_q", "sigma_qd"):
+            v = getattr(self, key)
+            vals = [] if v is None else (v if isinstance(v, (list, tuple)) else [v])
+            if any(isinstance(x, bool) or not isinstance(x, (int, float)) or not np.isfinite(x)
+                   or x < 0 for x in vals):
+                raise ValueError(f"eiv.{key} must be null, a number >= 0 or a list of them, "
+                                 f"got {v!r}")
+
+
+def noise_std(data: Trajectories) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per coordinate ``(n,)``: the white-noise standard deviation of the measured q and q̇
+    (None when q̇ is not measured), the median over trajectories of a fourth-order
+    divided-difference estimate (:func:`~lsindy_torch.differentiation.tv.estimate_noise_std`)."""
+    est = lambda x: np.median([estimate_noise_std(data.t[k], x[k])
+                               for k in range(data.n_trajectories)], axis=0)
+    return est(data.q), (est(data.qd) if data.qd is not None else None)
+
+
+def _per_coordinate(value, estimate: np.ndarray | None, n: int) -> np.ndarray | None:
+    if value is None:
+        return estimate
+    arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)).copy()
+    return arr
+
+
+def simex_normal_equations(raw: Trajectories, differentiator: Differentiator,
+                           build: Callable[[Trajectories], NormalEquations], config: EIVConfig,
+                           seed: int) -> tuple[NormalEquations, dict]:
+    """The noise-corrected normal equations 2 NE(σ²) − mean_b NE_b(2σ²) of the measured
+    signals (see the module doc), and what was used: {sigma_q, sigma_qd, draws}.
+
+    ``raw``: the trajectories as measured (noisy q, q̇ if measured, no estimated fields);
+    ``build``: Trajectories → their normal equations (the fit's libraries and form);
+    ``seed``: the re-noising draws' generator seed.
+    """
+    config.validate()
+    if config.draws < 1:
+        raise ValueError("simex_normal_equations needs eiv.draws >= 1")
+    if raw.qdd is not None:
+        raise ValueError("the errors-in-variables correction needs the measured signals "
+                         "(noisy data without estimated derivatives)")
+    n = raw.q.shape[-1]
+    est_q, est_qd = noise_std(raw)
+    s_q = _per_coordinate(config.sigma_q, est_q, n)
+    s_qd = _per_coordinate(config.sigma_qd, est_qd, n) if raw.qd is not None else None
+    pairs = tuned_differentiators(raw, differentiator)
+
+    signals = config.signals if config.signals != "auto" else (
+        "measured" if raw.qd is not None else "smoothed")
+    keep = signals == "measured"
+
+    def measured(d: Trajectories) -> Trajectories:
+        return estimate_derivatives(d, pairs, smooth_positions=not keep,
+                                    smooth_velocities=not keep)
+
+    ne = build(measured(raw))
+    rng = np.random.default_rng(seed)
+    total = None
+    for _ in range(config.draws):
+        q = raw.q + s_q * rng.standard_normal(raw.q.shape)
+        qd = raw.qd + s_qd * rng.standard_normal(raw.qd.shape) if s_qd is not None else None
+        nb = build(measured(replace(raw, q=q, qd=qd)))
+        total = nb if total is None else total.merge(nb)
+    B = config.draws
+    corrected = NormalEquations(2 * ne.gram - total.gram / B, 2 * ne.rhs - total.rhs / B,
+                                2 * ne.yy - total.yy / B, ne.n_rows)
+    info = {"draws": B, "signals": signals, "sigma_q": s_q.tolist(),
+            "sigma_qd": s_qd.tolist() if s_qd is not None else None}
+    return corrected, info
