@@ -75,6 +75,9 @@ def describe(runs: dict) -> str:
         parts.append(f"eiv.draws={eiv['draws']}")
     if (cfg.get("derivative") or {}).get("smooth", True) is False:
         parts.append("derivative.smooth=false")
+    ons = sorted({key[1] for key in runs})
+    if ons != ["q", "q_qd"]:
+        parts.append("noise.on=" + ",".join(ons))
     return " ".join(parts)
 
 
@@ -102,6 +105,7 @@ def main() -> None:
             "|---|---|---|---|" + "---|" * len(labels)]
     passed = {lab: 0 for lab in labels}
     exact = {lab: 0 for lab in labels}
+    covered = {lab: 0 for lab in labels}
     for key in settings:
         system, on, sigma = key
         row = {"system": system, "noise_on": on, "sigma": sigma}
@@ -114,6 +118,7 @@ def main() -> None:
                 continue
             v = verdict(rs, system, sigma)
             row[lab] = v
+            covered[lab] += 1
             passed[lab] += v["pass"]
             exact[lab] += not any(m.startswith("support") for m in v["misses"])
             cells.append(cell(v))
@@ -121,12 +126,12 @@ def main() -> None:
             "0 (exact)" if paper == 0 else f"{paper:.2g} ({0.5 * paper:.2g})")
         head.append(f"| {system} | {on} | {sigma:g} | {ptxt} |" + "".join(cells))
         out["settings"].append(row)
-    n = len(settings)
     out["passed"] = passed
+    out["covered"] = covered
     variants = ["| variant | settings | meet the target | exact support in ≥ 9/10 seeds |",
                 "|---|---|---|---|"]
-    variants += [f"| {lab} | `{out['variants'][lab]}` | {passed[lab]}/{n} | {exact[lab]}/{n} |"
-                 for lab in labels]
+    variants += [f"| {lab} | `{out['variants'][lab]}` | {passed[lab]}/{covered[lab]} | "
+                 f"{exact[lab]}/{covered[lab]} |" for lab in labels]
     intro = [
         "# Robustness: issue 4's target on the four Table 1 systems", "",
         f"Made by `{out['command']}` from the sweeps named there: "
@@ -146,7 +151,8 @@ def main() -> None:
         "errors-in-variables corrected normal equations (simulation–extrapolation over 10 "
         "re-noised copies of the measured signals, the noise level estimated from the data; "
         "see `lsindy_torch/eiv.py`): it changes coefficients, never the support. "
-        "`derivative.smooth=false` feeds the measured q (and q̇) to the weak form unsmoothed. "
+        "`derivative.smooth=false` feeds the measured q and q̇ to the weak form unsmoothed "
+        "(run with noise on q and q̇ only: `noise.on=q_qd` on the sweep's command line). "
         "With `anchor=masses` the pivot terms (θ̇², ẋ², …) follow from the constraints, so "
         "where a coordinate's mass is constant its coefficient is exact by construction and "
         "counts as such in the errors.", "",

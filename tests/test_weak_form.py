@@ -128,3 +128,67 @@ def test_chunked_weak_normal_equations_do_not_depend_on_the_chunk_size():
         assert part.n_rows == whole.n_rows
         torch.testing.assert_close(part.gram, whole.gram, rtol=1e-11, atol=1e-10)
         torch.testing.assert_close(part.rhs, whole.rhs, rtol=1e-11, atol=1e-10)
+
+
+@pytest.mark.parametrize("n_traj, jitter", [(12, False), (3, False), (4, True)])
+def test_batched_group_statistics_and_rows_match_one_trajectory_at_a_time(n_traj, jitter):
+    """weak_rows_all and weak_group_normal_equations (batched over trajectories) against
+    weak_rows of one trajectory at a time, with design_rows' grouping (trajectories, cut
+    into blocks when there are fewer than 10); jitter: time grids not shared."""
+    from dataclasses import replace
+    from lsindy_torch.weak_form import weak_group_normal_equations, weak_rows, weak_rows_all
+    system = make_system("double_pendulum")
+    data = simulate(system, n_trajectories=n_traj, duration=3.0, rate=50.0, seed=3)
+    if jitter:
+        data = replace(data, t=data.t + np.linspace(0, 0.004, n_traj)[:, None] * data.t / 3.0)
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=1)
+    ray = RayleighLibrary(system.coordinates, powers=(1, 2))
+    form = WeakForm(0.6)
+    as_t = lambda a: torch.as_tensor(a)
+    one = [weak_rows(lag, ray, data.t[k], as_t(data.q[k]), as_t(data.qd[k]), None, form)
+           for k in range(n_traj)]
+    batched = weak_rows_all(lag, ray, data, form, chunk_size=200)
+    for (a, ya), (b, yb) in zip(one, batched):
+        torch.testing.assert_close(b, a, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(yb, ya, rtol=1e-12, atol=1e-12)
+    blocks = max(1, math.ceil(10 / n_traj))
+    gram, rhs, yy, counts = weak_group_normal_equations(lag, ray, data, form, blocks,
+                                                        chunk_size=200)
+    g = 0
+    for theta, y in one:
+        R = theta.shape[0]
+        block = (torch.arange(R) * blocks) // R
+        for b in range(blocks):
+            X, yb = theta[block == b], y[block == b]
+            torch.testing.assert_close(gram[g], X.T @ X, rtol=1e-10, atol=1e-10)
+            torch.testing.assert_close(rhs[g], X.T @ yb, rtol=1e-10, atol=1e-10)
+            assert int(counts[g]) == X.shape[0]
+            g += 1
+    assert g == gram.shape[0]
+
+
+@pytest.mark.parametrize("formulation, n_traj", [("strong", 12), ("strong", 3), ("weak", 4)])
+def test_group_statistics_match_the_rows_of_each_group(formulation, n_traj):
+    """ensemble.group_statistics (batched) against design_rows' materialised rows and
+    groups, summed group by group."""
+    from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
+    from lsindy_torch.ensemble import group_statistics
+    from lsindy_torch.fit import FitConfig
+    from lsindy_torch.noise import add_noise
+    from lsindy_torch.rows import design_rows
+    system = make_system("cart_pendulum")
+    data = estimate_derivatives(add_noise(simulate(system, n_trajectories=n_traj, duration=3.0,
+                                                   rate=50.0, seed=4), 1e-3, "q_qd", seed=5),
+                                SavitzkyGolay())
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=1)
+    ray = RayleighLibrary(system.coordinates, powers=(1, 2))
+    cfg = FitConfig(formulation=formulation, chunk_size=400)
+    stats = group_statistics([data, data.select([0])], lag, ray, None, cfg)
+    rows = design_rows([data, data.select([0])], lag, ray, None, cfg,
+                       min_groups=10)
+    assert stats.n_groups == rows.n_groups
+    for g in range(rows.n_groups):
+        X, y = rows.theta[rows.group == g], rows.y[rows.group == g]
+        torch.testing.assert_close(stats.gram[g], X.T @ X, rtol=1e-10, atol=1e-9)
+        torch.testing.assert_close(stats.rhs[g], X.T @ y, rtol=1e-10, atol=1e-9)
+        assert int(stats.n_rows[g]) == X.shape[0]
