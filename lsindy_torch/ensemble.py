@@ -57,7 +57,7 @@ from .library.base import Library
 from .library.forces import ForceLibrary
 from .library.hygiene import clean_library
 from .model import LagrangianModel
-from .euler_lagrange import regression_matrix
+from .rows import strong_rows
 from .weak_form import WeakForm, weak_group_normal_equations
 
 __all__ = ["EnsembleResult", "GroupStatistics", "group_statistics", "bootstrap_counts",
@@ -115,34 +115,20 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
                                              device, forces, config.chunk_size)
                  for seg in segments]
         return GroupStatistics(*(torch.cat([p[i] for p in parts]) for i in range(4)))
-    # Strong form: batches of trajectories of about chunk_size samples, per-sample rows
-    # (sample-major, coordinates inner, as design_rows orders them).
-    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+    # Strong form: per-sample rows, batched over trajectories (rows.strong_rows).
     grams, rhss, yys, counts = [], [], [], []
     for seg in segments:
-        S, n = seg.n_samples, seg.n_dof
-        R = S * n
+        R = seg.n_samples * seg.n_dof
         block = (torch.arange(R, device=device) * blocks) // R
-        step = max(1, config.chunk_size // max(S, 1))
-        for g0 in range(0, seg.n_trajectories, step):
-            idx = np.arange(g0, min(g0 + step, seg.n_trajectories))
-            flat = lambda a: as_t(a[idx]).reshape(-1, a.shape[-1])
-            q, qd, qdd = flat(seg.q), flat(seg.qd), flat(seg.qdd)
-            extra = ([forces.columns(q, qd, flat(seg.u) if seg.u is not None else None,
-                                     as_t(seg.t[idx]).reshape(-1))]
-                     if forces is not None and len(forces) else [])
-            X = regression_matrix(lagrangian, rayleigh, q, qd, qdd, extra).reshape(
-                len(idx), R, -1)
-            Y = (flat(seg.tau).reshape(len(idx), R) if seg.tau is not None
-                 else torch.zeros(len(idx), R, dtype=dtype, device=device))
-            for t in range(len(idx)):
-                for b in range(blocks):
-                    sel = block == b
-                    Xb, Yb = X[t, sel], Y[t, sel]
-                    grams.append(Xb.T @ Xb)
-                    rhss.append(Xb.T @ Yb)
-                    yys.append(Yb @ Yb)
-                    counts.append(int(sel.sum()))
+        for X, Y in strong_rows(lagrangian, rayleigh, seg, forces, dtype, config.chunk_size,
+                                device):
+            for b in range(blocks):
+                sel = block == b
+                Xb, Yb = X[sel], Y[sel]
+                grams.append(Xb.T @ Xb)
+                rhss.append(Xb.T @ Yb)
+                yys.append(Yb @ Yb)
+                counts.append(int(sel.sum()))
     return GroupStatistics(torch.stack(grams).to(dtype=dtype, device=device),
                            torch.stack(rhss).to(dtype=dtype, device=device),
                            torch.stack(yys).to(dtype=dtype, device=device),

@@ -44,7 +44,7 @@ from torch import nn
 
 from .anchor import AnchorTransform, MassAnchor, as_anchors
 from .data import Trajectories
-from .euler_lagrange import accumulate_normal_equations
+from .euler_lagrange import NormalEquations, accumulate_normal_equations
 from .library.base import Library
 from .library.forces import ForceLibrary
 from .library.hygiene import HygieneReport, clean_library
@@ -526,13 +526,15 @@ def _t_statistics(problem: ScaledProblem, x: torch.Tensor, idx: torch.Tensor) ->
 
 
 def group_pieces(segments: Sequence[Trajectories], problem: ScaledProblem,
-                 config: FitConfig) -> tuple[torch.Tensor, torch.Tensor]:
+                 config: FitConfig, stats=None) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-group pieces of the scaled free problem: ``G_g`` ``(g, f, f)`` and ``b_g``
     ``(g, f)`` with Σ_g G_g = G and Σ_g b_g = b (the same transforms as scale_problem:
-    anchor, known terms moved right, columns scaled). Groups as in the bootstrap."""
-    from .ensemble import group_statistics  # ensemble imports this module
-    stats = group_statistics(segments, problem.lagrangian, problem.rayleigh, problem.forces,
-                             config)
+    anchor, known terms moved right, columns scaled). Groups as in the bootstrap;
+    ``stats``: their :class:`~lsindy_torch.ensemble.GroupStatistics`, when already built."""
+    if stats is None:
+        from .ensemble import group_statistics  # ensemble imports this module
+        stats = group_statistics(segments, problem.lagrangian, problem.rayleigh,
+                                 problem.forces, config)
     G, b = stats.gram, stats.rhs
     if problem.transform is not None:
         T = problem.transform.T.to(dtype=G.dtype, device=G.device)
@@ -779,14 +781,28 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
     m = (len(lagrangian) + (len(rayleigh) if rayleigh is not None else 0)
          + (len(forces) if forces is not None else 0))
     t0 = time.perf_counter()
-    ne = normal_equations(segments, lagrangian, rayleigh, forces, config)
+    stats = None
+    if config.t_test == "cluster" and config.t_min is not None:
+        # The cluster-robust t-statistics need every group's normal equations: build those
+        # and sum them, rather than building Θ twice.
+        from .ensemble import group_statistics  # ensemble imports this module
+        stats = group_statistics(segments, lagrangian, rayleigh, forces, config)
+        ne = NormalEquations(stats.gram.sum(0), stats.rhs.sum(0), stats.yy.sum(),
+                             int(stats.n_rows.sum()))
+    else:
+        ne = normal_equations(segments, lagrangian, rayleigh, forces, config)
     if config.formulation == "weak" and ne.n_rows < m:
         raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
                          f"(windows × coordinates) for {m} terms; shorten weak_window")
     transform, known_idx = anchor_transform(anchor, segments, lagrangian, m, known_idx, config)
     timings["theta"] = time.perf_counter() - t0
-    return scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
-                         transform=transform)
+    problem = scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
+                            transform=transform)
+    if stats is not None:
+        t0 = time.perf_counter()
+        problem.groups = group_pieces(segments, problem, config, stats)
+        timings["groups"] = time.perf_counter() - t0
+    return problem
 
 
 def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
@@ -834,10 +850,6 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
     timings["library"] = time.perf_counter() - t0
     problem = build_problem(data, lagrangian, rayleigh, known, config, unpenalized, timings,
                             forces, anchor)
-    if config.t_test == "cluster" and config.t_min is not None:
-        t0 = time.perf_counter()
-        problem.groups = group_pieces(_segments(data), problem, config)
-        timings["groups"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     history: list[dict] = []
     x, chosen, candidates = _select(problem, _phase1(problem, config, callback, history), config,

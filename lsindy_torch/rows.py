@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -41,34 +41,46 @@ class Rows:
         return int(self.group.max()) + 1 if self.group.numel() else 0
 
 
+def strong_rows(lagrangian, rayleigh, seg: Trajectories, forces, dtype, chunk_size: int,
+                device="cpu") -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """Per trajectory, in order, the strong-form rows ``(S·n, m)`` (sample-major) and y
+    ``(S·n,)``, built for batches of trajectories of about ``chunk_size`` samples (a
+    generator: one batch is held at a time)."""
+    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+    S, n = seg.n_samples, seg.n_dof
+    step = max(1, chunk_size // max(S, 1))
+    for g0 in range(0, seg.n_trajectories, step):
+        idx = np.arange(g0, min(g0 + step, seg.n_trajectories))
+        flat = lambda a: as_t(a[idx]).reshape(-1, a.shape[-1])
+        q, qd = flat(seg.q), flat(seg.qd)
+        extra = ([forces.columns(q, qd, flat(seg.u) if seg.u is not None else None,
+                                 as_t(seg.t[idx]).reshape(-1))]
+                 if forces is not None and len(forces) else [])
+        X = regression_matrix(lagrangian, rayleigh, q, qd, flat(seg.qdd), extra)
+        X = X.reshape(len(idx), S * n, -1)
+        Y = (flat(seg.tau).reshape(len(idx), S * n) if seg.tau is not None
+             else torch.zeros(len(idx), S * n, dtype=dtype, device=device))
+        for t in range(len(idx)):
+            yield X[t], Y[t]
+
+
 def design_rows(segments: Sequence[Trajectories], lagrangian, rayleigh, forces,
                 config, min_groups: int = 10) -> Rows:
     """Rows of every trajectory of every segment, in ``config.formulation`` (a FitConfig)."""
     dtype = getattr(torch, config.dtype)
-    as_t = lambda a: torch.as_tensor(a, dtype=dtype)
     thetas, ys, coords, traj = [], [], [], []
     for seg in segments:
-        weak = None
         if config.formulation == "weak":
             form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
-            weak = weak_rows_all(lagrangian, rayleigh, seg, form, dtype, forces,
-                                 config.chunk_size)
-        for k in range(seg.n_trajectories):
-            q, qd = as_t(seg.q[k]), as_t(seg.qd[k])
-            u = as_t(seg.u[k]) if seg.u is not None else None
-            tau = as_t(seg.tau[k]) if seg.tau is not None else None
-            if weak is not None:
-                theta, y = weak[k]
-            else:
-                extra = ([forces.columns(q, qd, u, as_t(seg.t[k]))]
-                         if forces is not None and len(forces) else [])
-                theta = regression_matrix(lagrangian, rayleigh, q, qd, as_t(seg.qdd[k]), extra)
-                theta = theta.reshape(-1, theta.shape[-1])
-                y = tau.reshape(-1) if tau is not None else torch.zeros_like(theta[:, 0])
-            n = seg.n_dof
+            per_traj = weak_rows_all(lagrangian, rayleigh, seg, form, dtype, forces,
+                                     config.chunk_size)
+        else:
+            per_traj = strong_rows(lagrangian, rayleigh, seg, forces, dtype,
+                                   config.chunk_size)
+        for theta, y in per_traj:
             thetas.append(theta.detach())
             ys.append(y.detach())
-            coords.append(torch.arange(theta.shape[0]) % n)
+            coords.append(torch.arange(theta.shape[0]) % seg.n_dof)
             traj.append(theta.shape[0])
     # Groups: whole trajectories, split into consecutive blocks when there are few of them
     # (rows are in time order within a trajectory), so the bootstrap has enough groups.

@@ -130,6 +130,9 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
     idx = torch.arange(6)
     x = torch.zeros_like(problem.b)
     x[idx] = torch.linalg.solve(problem.G[idx][:, idx], problem.b[idx])
+    # build_problem attached the pieces already (cluster config); they must be these
+    torch.testing.assert_close(problem.groups[0], Gg)
+    problem.groups = None
     iid = _t_statistics(problem, x, idx)
     problem.groups = (Gg, bg)
     cluster = _t_statistics(problem, x, idx)
