@@ -6,7 +6,8 @@ defaults:
 # noise settings, ten seeds, with the scale anchored by the mean mass (anchor=mass).
 #   lsindy-train -m +experiment=robustness                  # 480 runs, ~15 min on one core
 #   lsindy-train -m +experiment=robustness anchor=auto      # the same with a known term
-#   python scripts/compare_table1.py <sweep dir> --out <file.md>
+#   lsindy-train -m +experiment=robustness anchor=masses eiv.draws=10   # and so on
+#   python scripts/robustness_report.py label=<sweep dir> ... --out docs/robustness.md
 rollout_after_train: false
 threads: 1
 anchor: mass
