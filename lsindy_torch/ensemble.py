@@ -57,6 +57,7 @@ from .library.base import Library
 from .library.forces import ForceLibrary
 from .library.hygiene import clean_library
 from .model import LagrangianModel
+from .euler_lagrange import regression_matrix
 from .rows import strong_rows
 from .weak_form import WeakForm, weak_group_normal_equations
 
@@ -115,24 +116,65 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
                                              device, forces, config.chunk_size)
                  for seg in segments]
         return GroupStatistics(*(torch.cat([p[i] for p in parts]) for i in range(4)))
-    # Strong form: per-sample rows, batched over trajectories (rows.strong_rows).
+    # Strong form: per-sample rows, batched over short trajectories (rows.strong_rows), in
+    # chunks of samples along long ones, so memory stays at about chunk_size samples.
     grams, rhss, yys, counts = [], [], [], []
     for seg in segments:
-        R = seg.n_samples * seg.n_dof
+        S, n = seg.n_samples, seg.n_dof
+        R = S * n
         block = (torch.arange(R, device=device) * blocks) // R
-        for X, Y in strong_rows(lagrangian, rayleigh, seg, forces, dtype, config.chunk_size,
-                                device):
-            for b in range(blocks):
-                sel = block == b
-                Xb, Yb = X[sel], Y[sel]
-                grams.append(Xb.T @ Xb)
-                rhss.append(Xb.T @ Yb)
-                yys.append(Yb @ Yb)
-                counts.append(int(sel.sum()))
+        if S <= config.chunk_size:
+            pieces = (((X, Y),) for X, Y in strong_rows(lagrangian, rayleigh, seg, forces,
+                                                         dtype, config.chunk_size, device))
+        else:
+            pieces = (_strong_chunks(lagrangian, rayleigh, seg, k, forces, dtype,
+                                     config.chunk_size, device)
+                      for k in range(seg.n_trajectories))
+        for chunks in pieces:
+            G = torch.zeros(blocks, 0, 0, dtype=dtype, device=device)
+            r0 = 0
+            for X, Y in chunks:
+                if G.shape[1] == 0:
+                    m = X.shape[-1]
+                    G = torch.zeros(blocks, m, m, dtype=dtype, device=device)
+                    b_ = torch.zeros(blocks, m, dtype=dtype, device=device)
+                    yy_ = torch.zeros(blocks, dtype=dtype, device=device)
+                    c_ = [0] * blocks
+                blk = block[r0:r0 + X.shape[0]]
+                r0 += X.shape[0]
+                for b in torch.unique(blk).tolist():
+                    sel = blk == b
+                    Xb, Yb = X[sel], Y[sel]
+                    G[b] += Xb.T @ Xb
+                    b_[b] += Xb.T @ Yb
+                    yy_[b] += Yb @ Yb
+                    c_[b] += int(sel.sum())
+            grams.extend(G)
+            rhss.extend(b_)
+            yys.extend(yy_)
+            counts.extend(c_)
     return GroupStatistics(torch.stack(grams).to(dtype=dtype, device=device),
                            torch.stack(rhss).to(dtype=dtype, device=device),
                            torch.stack(yys).to(dtype=dtype, device=device),
                            torch.as_tensor(counts, dtype=torch.int64))
+
+
+def _strong_chunks(lagrangian, rayleigh, seg: Trajectories, k: int, forces, dtype,
+                   chunk_size: int, device):
+    """Trajectory ``k``'s strong-form rows ``(c·n, m)`` and y, ``chunk_size`` samples at a
+    time (sample-major, as design_rows orders them)."""
+    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+    for a in range(0, seg.n_samples, chunk_size):
+        sl = slice(a, min(a + chunk_size, seg.n_samples))
+        q, qd = as_t(seg.q[k, sl]), as_t(seg.qd[k, sl])
+        extra = ([forces.columns(q, qd, as_t(seg.u[k, sl]) if seg.u is not None else None,
+                                 as_t(seg.t[k, sl]))]
+                 if forces is not None and len(forces) else [])
+        X = regression_matrix(lagrangian, rayleigh, q, qd, as_t(seg.qdd[k, sl]), extra)
+        X = X.reshape(-1, X.shape[-1])
+        Y = (as_t(seg.tau[k, sl]).reshape(-1) if seg.tau is not None
+             else torch.zeros(X.shape[0], dtype=dtype, device=device))
+        yield X, Y
 
 
 def bootstrap_counts(n_groups: int, n_models: int, seed: int) -> np.ndarray:

@@ -167,10 +167,12 @@ def test_batched_group_statistics_and_rows_match_one_trajectory_at_a_time(n_traj
     assert g == gram.shape[0]
 
 
-@pytest.mark.parametrize("formulation, n_traj", [("strong", 12), ("strong", 3), ("weak", 4)])
-def test_group_statistics_match_the_rows_of_each_group(formulation, n_traj):
-    """ensemble.group_statistics (batched) against design_rows' materialised rows and
-    groups, summed group by group."""
+@pytest.mark.parametrize("formulation, n_traj, chunk", [
+    ("strong", 12, 400), ("strong", 3, 400), ("strong", 3, 64), ("weak", 4, 400)])
+def test_group_statistics_match_the_rows_of_each_group(formulation, n_traj, chunk):
+    """ensemble.group_statistics (batched over trajectories, or in chunks of samples along
+    trajectories longer than the chunk) against design_rows' materialised rows and groups,
+    summed group by group."""
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
     from lsindy_torch.ensemble import group_statistics
     from lsindy_torch.fit import FitConfig
@@ -182,7 +184,7 @@ def test_group_statistics_match_the_rows_of_each_group(formulation, n_traj):
                                 SavitzkyGolay())
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=1)
     ray = RayleighLibrary(system.coordinates, powers=(1, 2))
-    cfg = FitConfig(formulation=formulation, chunk_size=400)
+    cfg = FitConfig(formulation=formulation, chunk_size=chunk)
     stats = group_statistics([data, data.select([0])], lag, ray, None, cfg)
     rows = design_rows([data, data.select([0])], lag, ray, None, cfg,
                        min_groups=10)
