@@ -17,7 +17,7 @@ containers by the entry point; this module never imports Hydra)::
                  rayleigh: {powers, rates}}
     noise:      {sigma, on}
     derivative: {name, window, order, smooth}   (smooth false: measured q, q̇ kept raw)
-    eiv:        {draws, sigma_q, sigma_qd}      (errors-in-variables refit, see eiv.py)
+    eiv:        {draws, sigma_q, sigma_qd, signals}   (errors-in-variables refit, eiv.py)
     optimizer:  {name, ...FitConfig fields}
     seed, device, dtype
 """
