@@ -41,6 +41,7 @@ diagnose:
   user_effects: []    # [{name, coordinate, kind: force|lagrangian|rayleigh, expr, dissipative}]
   delays: [1, 2, 3]   # input delays tried, in samples
   horizon: 2.0        # validation rollout horizon [s]
+  rollout_edge: 0.3   # rollouts start this far [s] into each validation segment (q̇ at an end point is the smoother's worst)
   band: null          # rollout tolerance; null: 10 % of each coordinate's range
   rollout_method: rk4
   n_boot: 200

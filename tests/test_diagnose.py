@@ -77,13 +77,10 @@ def _run(tmp_path, system, sigma, anchor, **kw):
 TOLERANCE = {0.0: 0.10, 1e-2: 0.20}
 
 
-def _check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0,
-                      rollout_open=None):
+def _check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0):
     """``strong_slack``: how much the per-sample (strong-form) residual may rise where the
     weak-form residual the fit minimises falls. On noisy data the former is dominated by
-    the error of the estimated q̈ (and the smoother's bias), not by the effect.
-    ``rollout_open``: the reason, when the held-out rollout error does not fall, to report
-    the case as an open expected failure (after every other check passed)."""
+    the error of the estimated q̈ (and the smoother's bias), not by the effect."""
     d = run.diagnosis
     assert d.steps, f"nothing added: {d.stopped_because}"
     first = d.steps[0]
@@ -101,10 +98,9 @@ def _check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0
         1 + strong_slack)
     weak_before, weak_after = first["weak_residual_rms_before"], first["weak_residual_rms_after"]
     assert weak_after[coordinate] < weak_before[coordinate], (weak_before, weak_after)
-    fell = sum(first["rollout_rmse_after"].values()) < sum(first["rollout_rmse_before"].values())
-    if not fell and rollout_open:
-        pytest.xfail(rollout_open)
-    assert fell, (first["rollout_rmse_before"], first["rollout_rmse_after"])
+    assert sum(first["rollout_rmse_after"].values()) < sum(
+        first["rollout_rmse_before"].values()), (first["rollout_rmse_before"],
+                                                  first["rollout_rmse_after"])
     return first
 
 
@@ -154,12 +150,7 @@ def test_forced_pendulum_bias_torque_found(tmp_path, sigma, amplitude):
     # (0.46 cos θ ≈ 0.4 near θ = 0); taking it out for the bias leaves the per-sample
     # residual, 0.75 of q̈ noise, 1.7 % higher, while the weak-form residual falls.
     _check_first_step(run, "bias", "theta", 0.4, TOLERANCE[sigma],
-                      strong_slack=0.05 if sigma else 0.0, rollout_open=(
-                          "open (issue 5): the bias is found (0.405) but the held-out rollout "
-                          "error does not fall (0.0502 → 0.0505): over the 2 s horizon the "
-                          "refit (0.500 θ̇², 9.82 cos θ, 0.103 damping, 0.405 bias) rolls out "
-                          "no closer to the noisy data than the declared fit with its sin θ "
-                          "stand-in for the bias") if sigma else None)
+                      strong_slack=0.05 if sigma else 0.0)
 
 
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])

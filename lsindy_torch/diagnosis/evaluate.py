@@ -107,15 +107,19 @@ def weak_residual_rms(model: LagrangianModel, segments: Sequence[Trajectories], 
 def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], angles,
                    horizon: float, band: np.ndarray, method: str = "rk4",
                    step: float | None = None, max_seconds: float = 60.0,
-                   fit_config=None) -> Evaluation:
+                   fit_config=None, edge: float = 0.3) -> Evaluation:
     """Residual and rollouts of ``model`` on ``segments`` (validation data); with
-    ``fit_config``, also the RMS of its regression rows there."""
+    ``fit_config``, also the RMS of its regression rows there. Each rollout starts
+    ``edge`` seconds into its segment (at its first sample when the segment is shorter
+    than ``edge + horizon``)."""
     residuals, rollouts, rmses, bands, status = [], [], [], [], []
     for seg in segments:
         for k in range(seg.n_trajectories):
             residuals.append(residual_series(model, seg, k))
             t = seg.t[k]
-            keep = t <= t[0] + horizon + 1e-12
+            # Start inside the segment: a smoother's q̇ at the end points is its worst.
+            i0 = int(np.searchsorted(t, t[0] + edge)) if t[-1] - t[0] > edge + horizon else 0
+            keep = (t >= t[i0]) & (t <= t[i0] + horizon + 1e-12)
             tt = t[keep]
             if tt.size < 2:
                 continue
@@ -125,7 +129,7 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
                 # a fixed step bounds the chattering instead of letting an adaptive solver
                 # shrink its step without end.
                 opts["step_size"] = step or float(np.median(np.diff(tt))) / 2
-            res = rollout(model, seg.q[k, 0], seg.qd[k, 0], tt - 0.0, u=input_function(seg, k),
+            res = rollout(model, seg.q[k, i0], seg.qd[k, i0], tt - 0.0, u=input_function(seg, k),
                           method=method, options=opts, max_seconds=max_seconds)
             q_true = seg.q[k][keep]
             q_model = res.q[0].numpy()

@@ -38,6 +38,10 @@ class DiagnoseConfig:
     user_effects: list[dict] = field(default_factory=list)
     delays: tuple[int, ...] = (1, 2, 3)
     horizon: float = 2.0          # validation rollout horizon [s]
+    # validation rollouts start this far [s] into each segment (when it is longer than
+    # rollout_edge + horizon): a smoother's q̇ at a segment's first sample is an end-point
+    # estimate, its least accurate, and a rollout's error follows its initial state
+    rollout_edge: float = 0.3
     band: float | list[float] | None = None  # tolerance; None: 10 % of each coordinate's range
     rollout_method: str = "rk4"
     n_boot: int = 200
@@ -64,6 +68,8 @@ class DiagnoseConfig:
             raise ValueError(f"diagnose.min_gain must be in (0, 1), got {self.min_gain}")
         if not self.horizon > 0:
             raise ValueError(f"diagnose.horizon must be > 0, got {self.horizon}")
+        if not self.rollout_edge >= 0:
+            raise ValueError(f"diagnose.rollout_edge must be >= 0, got {self.rollout_edge}")
         if not 0 <= self.rollout_tolerance < 1:
             raise ValueError(f"diagnose.rollout_tolerance must be in [0, 1), got "
                              f"{self.rollout_tolerance}")
@@ -431,7 +437,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             if config.band is not None else
             np.maximum(0.1 * (q_all.max(axis=0) - q_all.min(axis=0)), 1e-9))
     ev = lambda m: evaluate_model(m, validation, angles, config.horizon, band,
-                                  config.rollout_method, fit_config=fit_config)
+                                  config.rollout_method, fit_config=fit_config,
+                                  edge=config.rollout_edge)
 
     result = _fit(train, libraries, known, fit_config, unpenalized)
     fits = [result]

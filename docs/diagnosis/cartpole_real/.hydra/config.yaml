@@ -61,6 +61,7 @@ derivative:
   name: savgol
   window: null
   order: 3
+  smooth: true
 optimizer:
   name: apgd
   penalty: path
@@ -69,12 +70,14 @@ optimizer:
   lambda_floor: 0.0001
   support_threshold: 0.001
   t_min: 10.0
+  t_test: iid
   formulation: weak
   weak_window: 0.6
   weak_stride: null
   weak_power: 4
   refit_ridge: 0.0
   max_iter: 5000
+  polish: true
   tol: 1.0e-06
   hygiene: true
   condition_limit: 10000000000.0
@@ -88,6 +91,7 @@ anchor:
   theta_dot**2: 0.5
 known: {}
 device: cpu
+threads: null
 dtype: float64
 inputs:
   force:
@@ -103,6 +107,7 @@ diagnose:
   - 2
   - 3
   horizon: 2.0
+  rollout_edge: 0.3
   band: null
   rollout_method: rk4
   n_boot: 200
@@ -111,4 +116,5 @@ diagnose:
   drop_rest: true
   rest_k: 6.0
   max_tries: 3
+  rollout_tolerance: 0.02
   residual_floor: 0.001

@@ -52,6 +52,7 @@ derivative:
   name: savgol
   window: null
   order: 3
+  smooth: true
 optimizer:
   name: apgd
   penalty: path
@@ -60,12 +61,14 @@ optimizer:
   lambda_floor: 0.0001
   support_threshold: 0.001
   t_min: 10.0
+  t_test: iid
   formulation: weak
   weak_window: 0.6
   weak_stride: null
   weak_power: 4
   refit_ridge: 0.0
   max_iter: 5000
+  polish: true
   tol: 1.0e-06
   hygiene: true
   condition_limit: 10000000000.0
@@ -79,6 +82,7 @@ anchor:
   th1_dot**2: 0.0016654
 known: {}
 device: cpu
+threads: null
 dtype: float64
 inputs: {}
 diagnose:
@@ -91,6 +95,7 @@ diagnose:
   - 2
   - 3
   horizon: 10.0
+  rollout_edge: 0.3
   band: null
   rollout_method: rk4
   n_boot: 200
@@ -99,4 +104,5 @@ diagnose:
   drop_rest: true
   rest_k: 6.0
   max_tries: 3
+  rollout_tolerance: 0.02
   residual_floor: 0.001
