@@ -57,8 +57,7 @@ from .library.base import Library
 from .library.forces import ForceLibrary
 from .library.hygiene import clean_library
 from .model import LagrangianModel
-from .euler_lagrange import regression_matrix
-from .rows import strong_rows
+from .rows import strong_row_chunks
 from .weak_form import WeakForm, weak_group_normal_equations
 
 __all__ = ["EnsembleResult", "GroupStatistics", "group_statistics", "bootstrap_counts",
@@ -116,20 +115,13 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
                                              device, forces, config.chunk_size)
                  for seg in segments]
         return GroupStatistics(*(torch.cat([p[i] for p in parts]) for i in range(4)))
-    # Strong form: per-sample rows, batched over short trajectories (rows.strong_rows), in
-    # chunks of samples along long ones, so memory stays at about chunk_size samples.
+    # Strong form: per-sample rows in chunks of about chunk_size samples (rows.strong_row_chunks).
     grams, rhss, yys, counts = [], [], [], []
     for seg in segments:
-        S, n = seg.n_samples, seg.n_dof
-        R = S * n
+        R = seg.n_samples * seg.n_dof
         block = (torch.arange(R, device=device) * blocks) // R
-        if S <= config.chunk_size:
-            pieces = (((X, Y),) for X, Y in strong_rows(lagrangian, rayleigh, seg, forces,
-                                                         dtype, config.chunk_size, device))
-        else:
-            pieces = (_strong_chunks(lagrangian, rayleigh, seg, k, forces, dtype,
-                                     config.chunk_size, device)
-                      for k in range(seg.n_trajectories))
+        pieces = strong_row_chunks(lagrangian, rayleigh, seg, forces, dtype, config.chunk_size,
+                                   device)
         for chunks in pieces:
             G = torch.zeros(blocks, 0, 0, dtype=dtype, device=device)
             r0 = 0
@@ -157,24 +149,6 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
                            torch.stack(rhss).to(dtype=dtype, device=device),
                            torch.stack(yys).to(dtype=dtype, device=device),
                            torch.as_tensor(counts, dtype=torch.int64))
-
-
-def _strong_chunks(lagrangian, rayleigh, seg: Trajectories, k: int, forces, dtype,
-                   chunk_size: int, device):
-    """Trajectory ``k``'s strong-form rows ``(c·n, m)`` and y, ``chunk_size`` samples at a
-    time (sample-major, as design_rows orders them)."""
-    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
-    for a in range(0, seg.n_samples, chunk_size):
-        sl = slice(a, min(a + chunk_size, seg.n_samples))
-        q, qd = as_t(seg.q[k, sl]), as_t(seg.qd[k, sl])
-        extra = ([forces.columns(q, qd, as_t(seg.u[k, sl]) if seg.u is not None else None,
-                                 as_t(seg.t[k, sl]))]
-                 if forces is not None and len(forces) else [])
-        X = regression_matrix(lagrangian, rayleigh, q, qd, as_t(seg.qdd[k, sl]), extra)
-        X = X.reshape(-1, X.shape[-1])
-        Y = (as_t(seg.tau[k, sl]).reshape(-1) if seg.tau is not None
-             else torch.zeros(X.shape[0], dtype=dtype, device=device))
-        yield X, Y
 
 
 def bootstrap_counts(n_groups: int, n_models: int, seed: int) -> np.ndarray:

@@ -41,27 +41,53 @@ class Rows:
         return int(self.group.max()) + 1 if self.group.numel() else 0
 
 
+def _strong_block(lagrangian, rayleigh, seg: Trajectories, idx: np.ndarray, sl: slice,
+                  forces, dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Strong-form rows of trajectories ``idx`` over samples ``sl``: Θ ``(T_b, S_b·n, m)``
+    (sample-major, coordinates inner) and y ``(T_b, S_b·n)``."""
+    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
+    flat = lambda a: as_t(a[idx][:, sl]).reshape(-1, a.shape[-1])
+    q, qd = flat(seg.q), flat(seg.qd)
+    extra = ([forces.columns(q, qd, flat(seg.u) if seg.u is not None else None,
+                             as_t(seg.t[idx][:, sl]).reshape(-1))]
+             if forces is not None and len(forces) else [])
+    X = regression_matrix(lagrangian, rayleigh, q, qd, flat(seg.qdd), extra)
+    X = X.reshape(len(idx), -1, X.shape[-1])
+    Y = (flat(seg.tau).reshape(len(idx), -1) if seg.tau is not None
+         else torch.zeros(X.shape[:2], dtype=dtype, device=device))
+    return X, Y
+
+
+def strong_row_chunks(lagrangian, rayleigh, seg: Trajectories, forces, dtype,
+                      chunk_size: int, device="cpu") -> Iterator[Iterator]:
+    """Per trajectory, in order, its strong-form rows as consecutive chunks ``(X, y)``:
+    trajectories of at most ``chunk_size`` samples are built in batches of about
+    ``chunk_size`` samples (one chunk each), longer ones ``chunk_size`` samples at a time,
+    so one block of about ``chunk_size`` samples is held at a time."""
+    S = seg.n_samples
+    if S <= chunk_size:
+        step = max(1, chunk_size // max(S, 1))
+        for g0 in range(0, seg.n_trajectories, step):
+            idx = np.arange(g0, min(g0 + step, seg.n_trajectories))
+            X, Y = _strong_block(lagrangian, rayleigh, seg, idx, slice(None), forces, dtype,
+                                 device)
+            for t in range(len(idx)):
+                yield iter([(X[t], Y[t])])
+    else:
+        for k in range(seg.n_trajectories):
+            yield ((X[0], Y[0]) for X, Y in (
+                _strong_block(lagrangian, rayleigh, seg, np.array([k]), slice(a, a + chunk_size),
+                              forces, dtype, device) for a in range(0, S, chunk_size)))
+
+
 def strong_rows(lagrangian, rayleigh, seg: Trajectories, forces, dtype, chunk_size: int,
                 device="cpu") -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-    """Per trajectory, in order, the strong-form rows ``(S·n, m)`` (sample-major) and y
-    ``(S·n,)``, built for batches of trajectories of about ``chunk_size`` samples (a
-    generator: one batch is held at a time)."""
-    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
-    S, n = seg.n_samples, seg.n_dof
-    step = max(1, chunk_size // max(S, 1))
-    for g0 in range(0, seg.n_trajectories, step):
-        idx = np.arange(g0, min(g0 + step, seg.n_trajectories))
-        flat = lambda a: as_t(a[idx]).reshape(-1, a.shape[-1])
-        q, qd = flat(seg.q), flat(seg.qd)
-        extra = ([forces.columns(q, qd, flat(seg.u) if seg.u is not None else None,
-                                 as_t(seg.t[idx]).reshape(-1))]
-                 if forces is not None and len(forces) else [])
-        X = regression_matrix(lagrangian, rayleigh, q, qd, flat(seg.qdd), extra)
-        X = X.reshape(len(idx), S * n, -1)
-        Y = (flat(seg.tau).reshape(len(idx), S * n) if seg.tau is not None
-             else torch.zeros(len(idx), S * n, dtype=dtype, device=device))
-        for t in range(len(idx)):
-            yield X[t], Y[t]
+    """Per trajectory, in order, all its strong-form rows ``(S·n, m)`` (sample-major) and y
+    ``(S·n,)`` (:func:`strong_row_chunks` joined)."""
+    for chunks in strong_row_chunks(lagrangian, rayleigh, seg, forces, dtype, chunk_size,
+                                    device):
+        Xs, Ys = zip(*chunks)
+        yield torch.cat(Xs), torch.cat(Ys)
 
 
 def design_rows(segments: Sequence[Trajectories], lagrangian, rayleigh, forces,

@@ -177,18 +177,16 @@ def weak_rows(lagrangian: Library, rayleigh: Library | None, t: np.ndarray, q: t
     return torch.cat(thetas), torch.cat(ys)
 
 
-def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | None, data,
-                                     form: WeakForm, dtype=torch.float64,
-                                     device="cpu", forces=None,
-                                     chunk_size: int = 100_000) -> NormalEquations:
-    """ΘᵀΘ, Θᵀy, yᵀy of the weak rows of every trajectory of ``data`` (q and q̇ needed),
-    with the columns of an optional ForceLibrary ``forces`` last.
+def _weak_batches(lagrangian: Library, rayleigh: Library | None, data, form: WeakForm,
+                  dtype, device, forces, chunk_size: int):
+    """The weak rows of every trajectory of ``data``, in blocks of about ``chunk_size``
+    samples: batches of windows along time, times groups of trajectories. When all
+    trajectories share one relative time grid (simulated data), one set of test functions
+    serves a whole group; otherwise each trajectory takes its own.
 
-    Work proceeds in blocks of about ``chunk_size`` samples (batches of windows along time,
-    times groups of trajectories), so memory does not grow with the recording's length or
-    the number of trajectories. When all trajectories share one relative time grid
-    (simulated data), one set of test functions serves a whole group of trajectories;
-    otherwise each trajectory takes its own.
+    Yields ``(members, m0, M, theta, y)``: the trajectory indices of the block, the index of
+    its first window and the number of windows per trajectory, Θ ``(T_b, M_b, n, m)`` and
+    y ``(T_b, M_b, n)``.
     """
     if data.qd is None:
         raise ValueError("the weak form needs velocities: measure or estimate q̇ first")
@@ -197,8 +195,8 @@ def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | No
     shared = np.allclose(rel, rel[0], rtol=0, atol=1e-12 * max(1.0, float(np.abs(rel).max())))
     grids = [(data.t[0], np.arange(data.n_trajectories))] if shared else \
         [(data.t[k], np.array([k])) for k in range(data.n_trajectories)]
-    ne = None
     for t_grid, members in grids:
+        M, m0 = len(window_starts(t_grid, form)), 0
         for sl, V, dV in window_batches(t_grid, form, chunk_size):
             V, dV = as_t(V), as_t(dV)
             step = max(1, chunk_size // (sl.stop - sl.start))
@@ -208,10 +206,25 @@ def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | No
                 theta, y = _weak_block(lagrangian, rayleigh, forces, V, dV, pick(data.q),
                                        pick(data.qd), pick(data.tau), pick(data.u),
                                        pick(data.t))
-                theta = theta.reshape(-1, theta.shape[-1])
-                if ne is None:
-                    ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
-                ne.add(theta, y.reshape(-1))
+                yield idx, m0, M, theta, y
+            m0 += V.shape[0]
+
+
+def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | None, data,
+                                     form: WeakForm, dtype=torch.float64,
+                                     device="cpu", forces=None,
+                                     chunk_size: int = 100_000) -> NormalEquations:
+    """ΘᵀΘ, Θᵀy, yᵀy of the weak rows of every trajectory of ``data`` (q and q̇ needed),
+    with the columns of an optional ForceLibrary ``forces`` last, built in the blocks of
+    :func:`_weak_batches`, so memory does not grow with the recording's length or the
+    number of trajectories."""
+    ne = None
+    for _, _, _, theta, y in _weak_batches(lagrangian, rayleigh, data, form, dtype, device,
+                                           forces, chunk_size):
+        theta = theta.reshape(-1, theta.shape[-1])
+        if ne is None:
+            ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
+        ne.add(theta, y.reshape(-1))
     return ne
 
 
@@ -219,54 +232,37 @@ def weak_group_normal_equations(lagrangian: Library, rayleigh: Library | None, d
                                 form: WeakForm, blocks: int = 1, dtype=torch.float64,
                                 device="cpu", forces=None, chunk_size: int = 100_000
                                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Normal equations per group of weak rows, built in the same batches as
-    :func:`accumulate_weak_normal_equations`. Groups: each trajectory of ``data`` cut into
-    ``blocks`` consecutive row blocks (row r of a trajectory's R = M·n window-major rows is
-    in block ⌊r · blocks / R⌋, as :func:`~lsindy_torch.rows.design_rows` assigns them),
+    """Normal equations per group of weak rows, built in the blocks of
+    :func:`_weak_batches`. Groups: each trajectory of ``data`` cut into ``blocks``
+    consecutive row blocks (row r of a trajectory's R = M·n window-major rows is in block
+    ⌊r · blocks / R⌋, as :func:`~lsindy_torch.rows.design_rows` assigns them),
     trajectory-major. Returns ``gram`` ``(g, m, m)``, ``rhs`` ``(g, m)``, ``yy`` ``(g,)``,
     ``n_rows`` ``(g,)`` with g = T · blocks.
     """
-    if data.qd is None:
-        raise ValueError("the weak form needs velocities: measure or estimate q̇ first")
-    as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
     n = data.n_dof
-    rel = data.t - data.t[:, :1]
-    shared = np.allclose(rel, rel[0], rtol=0, atol=1e-12 * max(1.0, float(np.abs(rel).max())))
-    grids = [(data.t[0], np.arange(data.n_trajectories))] if shared else \
-        [(data.t[k], np.array([k])) for k in range(data.n_trajectories)]
     g_total = data.n_trajectories * blocks
     gram = rhs = None
     yy = torch.zeros(g_total, dtype=dtype, device=device)
     counts = torch.zeros(g_total, dtype=torch.int64)
-    for t_grid, members in grids:
-        R = len(window_starts(t_grid, form)) * n
-        m0 = 0
-        for sl, V, dV in window_batches(t_grid, form, chunk_size):
-            V, dV = as_t(V), as_t(dV)
-            rows = torch.arange(m0 * n, (m0 + V.shape[0]) * n)
-            block = (rows * blocks) // R
-            m0 += V.shape[0]
-            step = max(1, chunk_size // (sl.stop - sl.start))
-            for g0 in range(0, len(members), step):
-                idx = torch.as_tensor(members[g0:g0 + step])
-                pick = lambda a: as_t(a[idx.numpy()][:, sl]) if a is not None else None
-                theta, y = _weak_block(lagrangian, rayleigh, forces, V, dV, pick(data.q),
-                                       pick(data.qd), pick(data.tau), pick(data.u),
-                                       pick(data.t))
-                X = theta.reshape(theta.shape[0], -1, theta.shape[-1])   # (T_b, R_b, m)
-                Y = y.reshape(y.shape[0], -1)                             # (T_b, R_b)
-                if gram is None:
-                    m = X.shape[-1]
-                    gram = torch.zeros(g_total, m, m, dtype=dtype, device=device)
-                    rhs = torch.zeros(g_total, m, dtype=dtype, device=device)
-                for b in torch.unique(block).tolist():
-                    sel = (block == b).to(X.device)
-                    Xb, Yb = X[:, sel], Y[:, sel]
-                    gid = (idx * blocks + b).to(X.device)
-                    gram.index_add_(0, gid, torch.einsum("tri,trj->tij", Xb, Xb))
-                    rhs.index_add_(0, gid, torch.einsum("tri,tr->ti", Xb, Yb))
-                    yy.index_add_(0, gid, (Yb * Yb).sum(dim=1))
-                    counts.index_add_(0, gid.cpu(), torch.full((len(idx),), int(sel.sum())))
+    for members, m0, M, theta, y in _weak_batches(lagrangian, rayleigh, data, form, dtype,
+                                                  device, forces, chunk_size):
+        rows = torch.arange(m0 * n, (m0 + theta.shape[1]) * n)
+        block = (rows * blocks) // (M * n)
+        idx = torch.as_tensor(members)
+        X = theta.reshape(theta.shape[0], -1, theta.shape[-1])   # (T_b, R_b, m)
+        Y = y.reshape(y.shape[0], -1)                             # (T_b, R_b)
+        if gram is None:
+            m = X.shape[-1]
+            gram = torch.zeros(g_total, m, m, dtype=dtype, device=device)
+            rhs = torch.zeros(g_total, m, dtype=dtype, device=device)
+        for b in torch.unique(block).tolist():
+            sel = (block == b).to(X.device)
+            Xb, Yb = X[:, sel], Y[:, sel]
+            gid = (idx * blocks + b).to(X.device)
+            gram.index_add_(0, gid, torch.einsum("tri,trj->tij", Xb, Xb))
+            rhs.index_add_(0, gid, torch.einsum("tri,tr->ti", Xb, Yb))
+            yy.index_add_(0, gid, (Yb * Yb).sum(dim=1))
+            counts.index_add_(0, gid.cpu(), torch.full((len(idx),), int(sel.sum())))
     return gram, rhs, yy, counts
 
 
@@ -274,30 +270,12 @@ def weak_rows_all(lagrangian: Library, rayleigh: Library | None, data, form: Wea
                   dtype=torch.float64, forces=None, chunk_size: int = 100_000
                   ) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Weak rows of every trajectory of ``data``, per trajectory ``(Θ (M·n, m), y (M·n,))``
-    as :func:`weak_rows` gives them, but built in batches of trajectories where they share
-    one relative time grid (one set of test functions for the batch)."""
-    as_t = lambda a: torch.as_tensor(a, dtype=dtype)
-    rel = data.t - data.t[:, :1]
-    shared = np.allclose(rel, rel[0], rtol=0, atol=1e-12 * max(1.0, float(np.abs(rel).max())))
-    if not shared or data.n_trajectories == 1:
-        return [weak_rows(lagrangian, rayleigh, data.t[k], as_t(data.q[k]), as_t(data.qd[k]),
-                          as_t(data.tau[k]) if data.tau is not None else None, form, forces,
-                          as_t(data.u[k]) if data.u is not None else None,
-                          chunk_size=chunk_size)
-                for k in range(data.n_trajectories)]
-    thetas, ys = [], []
-    for sl, V, dV in window_batches(data.t[0], form, chunk_size):
-        V, dV = as_t(V), as_t(dV)
-        step = max(1, chunk_size // (sl.stop - sl.start))
-        parts = []
-        for g0 in range(0, data.n_trajectories, step):
-            idx = np.arange(g0, min(g0 + step, data.n_trajectories))
-            pick = lambda a: as_t(a[idx][:, sl]) if a is not None else None
-            parts.append(_weak_block(lagrangian, rayleigh, forces, V, dV, pick(data.q),
-                                     pick(data.qd), pick(data.tau), pick(data.u),
-                                     pick(data.t)))
-        th = torch.cat([p[0] for p in parts])
-        thetas.append(th.reshape(th.shape[0], -1, th.shape[-1]))
-        ys.append(torch.cat([p[1] for p in parts]).reshape(th.shape[0], -1))
-    theta, y = torch.cat(thetas, dim=1), torch.cat(ys, dim=1)
-    return [(theta[k], y[k]) for k in range(data.n_trajectories)]
+    in the order :func:`weak_rows` gives them, built in the blocks of :func:`_weak_batches`."""
+    thetas = [[] for _ in range(data.n_trajectories)]
+    ys = [[] for _ in range(data.n_trajectories)]
+    for members, _, _, theta, y in _weak_batches(lagrangian, rayleigh, data, form, dtype,
+                                                 "cpu", forces, chunk_size):
+        for j, k in enumerate(members):
+            thetas[k].append(theta[j].reshape(-1, theta.shape[-1]))
+            ys[k].append(y[j].reshape(-1))
+    return [(torch.cat(a), torch.cat(b)) for a, b in zip(thetas, ys)]
