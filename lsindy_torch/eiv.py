@@ -31,7 +31,7 @@ passes through the same linear filter.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -40,7 +40,7 @@ from .differentiation import Differentiator, estimate_derivatives, tuned_differe
 from .differentiation.tv import estimate_noise_std
 from .euler_lagrange import NormalEquations
 
-__all__ = ["EIVConfig", "noise_std", "simex_normal_equations"]
+__all__ = ["EIVConfig", "SimexCopies", "noise_std", "simex_copies", "simex_normal_equations"]
 
 
 @dataclass
@@ -89,47 +89,91 @@ def _per_coordinate(value, estimate: np.ndarray | None, n: int) -> np.ndarray | 
     return arr
 
 
+@dataclass
+class SimexCopies:
+    """The measured signals through the run's tuned filters (``base``, one Trajectories per
+    segment) and ``draws`` re-noised copies of them (``copies[b][segment]``), the noise
+    level used (``info``: {draws, signals, sigma_q, sigma_qd}). The copies do not depend on
+    the libraries: :meth:`corrected` builds the corrected normal equations of any."""
+
+    base: list[Trajectories]
+    copies: list[list[Trajectories]]
+    info: dict
+
+    def corrected(self, build: Callable[[Trajectories], NormalEquations]) -> NormalEquations:
+        """2 NE(σ²) − mean_b NE_b(2σ²), each NE summed over the segments; ``build``:
+        Trajectories → their normal equations (the fit's libraries and form)."""
+        def total(segments):
+            out = None
+            for seg in segments:
+                ne = build(seg)
+                out = ne if out is None else out.merge(ne)
+            return out
+        ne = total(self.base)
+        acc = None
+        for segments in self.copies:
+            nb = total(segments)
+            acc = nb if acc is None else acc.merge(nb)
+        B = len(self.copies)
+        return NormalEquations(2 * ne.gram - acc.gram / B, 2 * ne.rhs - acc.rhs / B,
+                               2 * ne.yy - acc.yy / B, ne.n_rows)
+
+
+def simex_copies(raw: "Trajectories | Sequence[Trajectories]", differentiator: Differentiator,
+                 config: EIVConfig, seed: int) -> SimexCopies:
+    """The re-noised copies behind the correction (see the module doc and
+    :class:`SimexCopies`). ``raw``: the trajectories as measured (noisy q, q̇ if measured,
+    no estimated fields), or a list of segments (measured data), whose noise level is
+    estimated from all of them together (the median per trajectory, weighted by samples);
+    ``seed``: the re-noising draws' generator seed."""
+    config.validate()
+    if config.draws < 1:
+        raise ValueError("the errors-in-variables correction needs eiv.draws >= 1")
+    segments = [raw] if isinstance(raw, Trajectories) else list(raw)
+    if any(seg.qdd is not None for seg in segments):
+        raise ValueError("the errors-in-variables correction needs the measured signals "
+                         "(noisy data without estimated derivatives)")
+    n = segments[0].q.shape[-1]
+    has_qd = all(seg.qd is not None for seg in segments)
+    est = [noise_std(seg) for seg in segments]
+    w = np.array([seg.q.size for seg in segments], dtype=float)
+    est_q = np.average([e[0] for e in est], axis=0, weights=w)
+    est_qd = np.average([e[1] for e in est], axis=0, weights=w) if has_qd else None
+    s_q = _per_coordinate(config.sigma_q, est_q, n)
+    s_qd = _per_coordinate(config.sigma_qd, est_qd, n) if has_qd else None
+
+    signals = config.signals if config.signals != "auto" else (
+        "measured" if has_qd else "smoothed")
+    keep = signals == "measured"
+    pairs = [tuned_differentiators(seg, differentiator) for seg in segments]
+
+    def filtered(d: Trajectories, p) -> Trajectories:
+        return estimate_derivatives(d, p, smooth_positions=not keep, smooth_velocities=not keep)
+
+    base = [filtered(seg, p) for seg, p in zip(segments, pairs)]
+    rng = np.random.default_rng(seed)
+    copies = []
+    for _ in range(config.draws):
+        draw = []
+        for seg, p in zip(segments, pairs):
+            q = seg.q + s_q * rng.standard_normal(seg.q.shape)
+            qd = seg.qd + s_qd * rng.standard_normal(seg.qd.shape) if has_qd else None
+            draw.append(filtered(replace(seg, q=q, qd=qd if has_qd else seg.qd), p))
+        copies.append(draw)
+    info = {"draws": config.draws, "signals": signals, "sigma_q": s_q.tolist(),
+            "sigma_qd": s_qd.tolist() if s_qd is not None else None}
+    return SimexCopies(base, copies, info)
+
+
 def simex_normal_equations(raw: Trajectories, differentiator: Differentiator,
                            build: Callable[[Trajectories], NormalEquations], config: EIVConfig,
                            seed: int) -> tuple[NormalEquations, dict]:
     """The noise-corrected normal equations 2 NE(σ²) − mean_b NE_b(2σ²) of the measured
-    signals (see the module doc), and what was used: {sigma_q, sigma_qd, draws}.
+    signals (see the module doc), and what was used: {sigma_q, sigma_qd, draws, signals}.
 
     ``raw``: the trajectories as measured (noisy q, q̇ if measured, no estimated fields);
     ``build``: Trajectories → their normal equations (the fit's libraries and form);
     ``seed``: the re-noising draws' generator seed.
     """
-    config.validate()
-    if config.draws < 1:
-        raise ValueError("simex_normal_equations needs eiv.draws >= 1")
-    if raw.qdd is not None:
-        raise ValueError("the errors-in-variables correction needs the measured signals "
-                         "(noisy data without estimated derivatives)")
-    n = raw.q.shape[-1]
-    est_q, est_qd = noise_std(raw)
-    s_q = _per_coordinate(config.sigma_q, est_q, n)
-    s_qd = _per_coordinate(config.sigma_qd, est_qd, n) if raw.qd is not None else None
-    pairs = tuned_differentiators(raw, differentiator)
-
-    signals = config.signals if config.signals != "auto" else (
-        "measured" if raw.qd is not None else "smoothed")
-    keep = signals == "measured"
-
-    def measured(d: Trajectories) -> Trajectories:
-        return estimate_derivatives(d, pairs, smooth_positions=not keep,
-                                    smooth_velocities=not keep)
-
-    ne = build(measured(raw))
-    rng = np.random.default_rng(seed)
-    total = None
-    for _ in range(config.draws):
-        q = raw.q + s_q * rng.standard_normal(raw.q.shape)
-        qd = raw.qd + s_qd * rng.standard_normal(raw.qd.shape) if s_qd is not None else None
-        nb = build(measured(replace(raw, q=q, qd=qd)))
-        total = nb if total is None else total.merge(nb)
-    B = config.draws
-    corrected = NormalEquations(2 * ne.gram - total.gram / B, 2 * ne.rhs - total.rhs / B,
-                                2 * ne.yy - total.yy / B, ne.n_rows)
-    info = {"draws": B, "signals": signals, "sigma_q": s_q.tolist(),
-            "sigma_qd": s_qd.tolist() if s_qd is not None else None}
-    return corrected, info
+    copies = simex_copies(raw, differentiator, config, seed)
+    return copies.corrected(build), copies.info

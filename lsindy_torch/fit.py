@@ -25,6 +25,9 @@ so the solver works on an m×m matrix whatever the number of samples.
   with the lowest BIC, R log(RSS/R) + k log R, wins. (A path rather than one λ because data can have directions
   along which the lasso trades a tiny misfit for a smaller L1 norm: on exact data only the
   least-squares end of the path lands on the true support for some systems.)
+* **Rollout forward step** (optional, ``cv_rollout``): terms the t-test dropped are offered
+  back, one at a time, and kept when they lower the cross-validated rollout error on
+  held-out trajectories by a margin (:mod:`lsindy_torch.cv_rollout`).
 * **Unscale.** x = x̃ / s, known coefficients put back.
 * **Ensemble** (optional, ``ensemble`` > 0): the selection repeated on block-bootstrap
   draws of the rows, giving inclusion probabilities and a stability-selected support
@@ -137,6 +140,21 @@ class FitConfig:
     # True: the final model is the stability-selected support refit on all data, instead
     # of the single BIC-selected fit
     ensemble_support: bool = False
+    # Forward selection by cross-validated rollout error (cv_rollout.py): after the BIC/t
+    # selection, terms with |t| >= cv_t_min are offered back (the cv_candidates largest),
+    # each kept when it lowers the rollout error on held-out trajectories (cv_folds folds,
+    # windows of cv_horizon s from cv_edge s in) by more than the fraction cv_gain; at most
+    # cv_max_add terms
+    cv_rollout: bool = False
+    cv_folds: int = 5
+    cv_horizon: float = 2.0
+    cv_edge: float = 0.3
+    cv_t_min: float = 3.0
+    cv_candidates: int = 5
+    cv_gain: float = 0.05
+    # ... and lowers it in at least this fraction of the held-out windows
+    cv_agree: float = 0.75
+    cv_max_add: int = 3
     device: str = "cpu"
     dtype: str = "float64"
     seed: int = 0
@@ -175,6 +193,19 @@ class FitConfig:
         if not isinstance(self.ensemble_support, bool):
             raise ValueError(f"optimizer.ensemble_support must be true or false, got "
                              f"{self.ensemble_support!r}")
+        if not isinstance(self.cv_rollout, bool):
+            raise ValueError(f"optimizer.cv_rollout must be true or false, got "
+                             f"{self.cv_rollout!r}")
+        for key in ("cv_folds", "cv_candidates", "cv_max_add"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (2 if key == "cv_folds" else 1):
+                raise ValueError(f"optimizer.{key} must be an integer of at least "
+                                 f"{2 if key == 'cv_folds' else 1}, got {v!r}")
+        if not self.cv_horizon > 0 or self.cv_edge < 0 or self.cv_t_min < 0 \
+                or not 0 <= self.cv_gain < 1 or not 0 <= self.cv_agree <= 1:
+            raise ValueError(f"optimizer.cv_horizon must be > 0, cv_edge and cv_t_min >= 0 and "
+                             f"cv_gain in [0, 1), cv_agree in [0, 1]; got {self.cv_horizon}, "
+                             f"{self.cv_edge}, {self.cv_t_min}, {self.cv_gain}, {self.cv_agree}")
         if self.ensemble_support and not self.ensemble:
             raise ValueError("optimizer.ensemble_support needs an ensemble: set "
                              "optimizer.ensemble to at least 2 (it is 0)")
@@ -209,6 +240,10 @@ class FitResult:
     # the errors-in-variables re-estimate (fit's ``corrected``): {applied, change: {term:
     # corrected − uncorrected coefficient}} or {applied: False, reason}; empty when off
     eiv: dict = field(default_factory=dict)
+    # the forward selection by cross-validated rollout error (config.cv_rollout; see
+    # cv_rollout.py): {error_start, error, steps: [{term, t, error_before, error_after}],
+    # tried: [{term, t, error}]}; empty when off
+    cv_rollout: dict = field(default_factory=dict)
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -616,6 +651,15 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
     return best[1], best[2], seen
 
 
+def model_from_coefficients(problem: ScaledProblem, coef: torch.Tensor) -> LagrangianModel:
+    """The model of physical coefficients ``coef`` ``(m,)`` over ``problem``'s libraries."""
+    p = len(problem.lagrangian)
+    h = len(problem.rayleigh) if problem.rayleigh is not None else 0
+    return LagrangianModel(problem.lagrangian, problem.rayleigh, coef[:p].cpu(),
+                           coef[p:p + h].cpu(), dtype=coef.dtype, forces=problem.forces,
+                           F=coef[p + h:].cpu() if problem.forces is not None else None)
+
+
 def _corrected_refit(problem: ScaledProblem, corrected, x: torch.Tensor, config: FitConfig
                      ) -> tuple[torch.Tensor, dict]:
     """The selected support ``x != 0`` re-estimated from ``corrected`` normal equations (the
@@ -859,17 +903,20 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
     # refits are timed per candidate inside _select.
     timings["refit"] = sum(c.pop("refit_s") for c in candidates)
     timings["solve"] = time.perf_counter() - t0 - timings["refit"]
+    cv = {}
+    if config.cv_rollout:
+        t0 = time.perf_counter()
+        from .cv_rollout import rollout_forward  # it imports this module
+        x, cv = rollout_forward(problem, x, _segments(data), config)
+        sigma = problem.sigma(x)
+        timings["cv_rollout"] = time.perf_counter() - t0
     eiv = {}
     if corrected is not None:
         x, eiv = _corrected_refit(problem, corrected, x, config)
         sigma = problem.sigma(x)
 
     coef = problem.coefficients(x)
-    p = len(problem.lagrangian)
-    h = len(problem.rayleigh) if problem.rayleigh is not None else 0
-    model = LagrangianModel(problem.lagrangian, problem.rayleigh, coef[:p].cpu(),
-                            coef[p:p + h].cpu(), dtype=coef.dtype, forces=problem.forces,
-                            F=coef[p + h:].cpu() if problem.forces is not None else None)
+    model = model_from_coefficients(problem, coef)
     names = problem.names
     ens = None
     if config.ensemble:
@@ -906,4 +953,5 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                      timings=timings, history=history, candidates=candidates,
                      condition=problem.condition, coefficient_std=std,
                      inclusion_probability=dict(ens.inclusion_probability) if ens else {},
-                     ensemble_std=dict(ens.std) if ens else {}, ensemble=ens, eiv=eiv)
+                     ensemble_std=dict(ens.std) if ens else {}, ensemble=ens, eiv=eiv,
+                     cv_rollout=cv)

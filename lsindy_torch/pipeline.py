@@ -100,6 +100,7 @@ class RunResult:
             "latex": m.latex(4),
             "known": self.known,
             "eiv": self.eiv,
+            "cv_rollout": self.fit.cv_rollout,
         }
         if self.fit.anchor:
             out["anchor"] = {"mass": {a.coordinate: a.value for a in self.fit.anchor},
@@ -311,8 +312,9 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
                  anchor=mass_anchor, corrected=corrected)
     eiv.update(result.eiv)
     result.hygiene = report
-    for key in ("theta", "solve", "refit"):
-        timings[key] = result.timings[key]
+    for key in ("theta", "solve", "refit", "cv_rollout"):
+        if key in result.timings:
+            timings[key] = result.timings[key]
     timings["total"] = time.perf_counter() - t_all
     return RunResult(config=dict(cfg), system=system, data=data, fit=result, truth=truth,
                      known=known, timings=timings, eiv=eiv)

@@ -67,7 +67,8 @@ def verdict(rs: list[dict], system: str, sigma: float) -> dict:
 
 def describe(runs: dict) -> str:
     """The settings a sweep varied from the defaults that matter here, read from one run's
-    config: anchor, t-test, errors-in-variables draws, smoothing of measured signals."""
+    config: anchor, t-test, errors-in-variables draws, smoothing of measured signals, the
+    rollout forward step."""
     cfg = next(iter(runs.values()))[0]["config"]
     opt, eiv = cfg.get("optimizer") or {}, cfg.get("eiv") or {}
     parts = [f"anchor={cfg.get('anchor')}", f"optimizer.t_test={opt.get('t_test', 'iid')}"]
@@ -75,6 +76,10 @@ def describe(runs: dict) -> str:
         parts.append(f"eiv.draws={eiv['draws']}")
     if (cfg.get("derivative") or {}).get("smooth", True) is False:
         parts.append("derivative.smooth=false")
+    if opt.get("cv_rollout"):
+        parts.append("optimizer.cv_rollout=true")
+        if opt.get("cv_agree", 0.75) != 0.75:
+            parts.append(f"optimizer.cv_agree={opt['cv_agree']}")
     ons = sorted({key[1] for key in runs})
     if ons != ["q", "q_qd"]:
         parts.append("noise.on=" + ",".join(ons))
@@ -151,6 +156,11 @@ def main() -> None:
         "errors-in-variables corrected normal equations (simulation–extrapolation over 10 "
         "re-noised copies of the measured signals, the noise level estimated from the data; "
         "see `lsindy_torch/eiv.py`): it changes coefficients, never the support. "
+        "`optimizer.cv_rollout=true` offers the terms the t-test dropped back, one at a "
+        "time (the five with the largest |t| ≥ 3), and keeps one when it lowers the "
+        "cross-validated rollout error (5 folds of trajectories, 2 s windows) by more than "
+        "5 % and in at least `optimizer.cv_agree` (0.75) of the held-out windows (see "
+        "`lsindy_torch/cv_rollout.py`): it can only add terms. "
         "`derivative.smooth=false` feeds the measured q and q̇ to the weak form unsmoothed "
         "(run with noise on q and q̇ only: `noise.on=q_qd` on the sweep's command line). "
         "With `anchor=masses` the pivot terms (θ̇², ẋ², …) follow from the constraints, so "

@@ -123,6 +123,29 @@ def test_single_pendulum_coulomb_found(tmp_path, sigma):
     assert "Stopped because" in paths["report"].read_text()
 
 
+def test_errors_in_variables_correction_in_the_loop(tmp_path):
+    """eiv.draws > 0: every fit of the loop re-estimates its selected terms from corrected
+    normal equations. Noise on q attenuates the Coulomb law sign(θ̇) built from the
+    estimated θ̇; on this seed the correction moves its coefficient towards the truth
+    (0.159 → 0.165 of 0.18; over five seeds the mean error goes from −5.8 % to −3.7 %)."""
+    system = make_system("single_pendulum", damping_kind="coulomb", damping=0.18)
+    data = _simulate(system, 1e-2)
+    path = tmp_path / "data.csv"
+    _write_csv(data, path)
+    cfg = _config(path, data, {"theta_dot**2": 0.5}, system.angles)
+    plain = run_diagnosis(cfg).diagnosis
+    cfg["eiv"] = {"draws": 10}
+    fixed = run_diagnosis(cfg).diagnosis
+    assert plain.eiv == {} and fixed.eiv["draws"] == 10 and fixed.eiv["signals"] == "smoothed"
+    assert fixed.eiv["sigma_q"][0] == pytest.approx(1e-2, rel=0.2)
+    assert [s["effect"] for s in fixed.steps] == [s["effect"] for s in plain.steps] == ["coulomb"]
+    (before,) = plain.steps[0]["coefficient"].values()
+    (after,) = fixed.steps[0]["coefficient"].values()
+    assert abs(after - 0.18) < abs(before - 0.18)
+    assert fixed.fits[-1].eiv["applied"]
+    assert fixed.to_json()["eiv"]["draws"] == 10
+
+
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_control_nothing_added(tmp_path, sigma):
     system = make_system("single_pendulum")  # viscous, as declared

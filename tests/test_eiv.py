@@ -13,7 +13,7 @@ import torch
 from lsindy_torch.data import Trajectories
 from lsindy_torch.differentiation import (SavitzkyGolay, estimate_derivatives,
                                           tuned_differentiators)
-from lsindy_torch.eiv import EIVConfig, noise_std, simex_normal_equations
+from lsindy_torch.eiv import EIVConfig, noise_std, simex_copies, simex_normal_equations
 from lsindy_torch.euler_lagrange import NormalEquations
 from lsindy_torch.fit import FitConfig, fit
 from lsindy_torch.pipeline import identify
@@ -82,6 +82,28 @@ def test_simex_removes_the_noise_gram():
     np.testing.assert_allclose(info["sigma_q"], [sq, sq], rtol=0.05)
     err = torch.diagonal(est.gram - target) / N
     assert bool((err.abs() < 0.15 * var).all()), (err / var).tolist()
+
+
+def test_segments_are_one_container_split():
+    """Measured data come as segments: the copies of [A, B] are those of the container A+B
+    split (same draws, in the same order, for noise on q only at a given level), so the
+    corrected statistics are the same; the estimated level pools the segments."""
+    t, q, _ = _smooth(T=4, S=600)
+    rng = np.random.default_rng(5)
+    raw = Trajectories(t=t, q=q + 0.03 * rng.standard_normal(q.shape))
+    a, b = raw.select([0, 1]), raw.select([2, 3])
+    cfg = EIVConfig(draws=4, sigma_q=0.03)
+    fixed = SavitzkyGolay(window=21)
+    one, _ = simex_normal_equations(raw, fixed, _raw_gram, cfg, seed=7)
+    two = simex_copies([a, b], fixed, cfg, seed=7)
+    assert len(two.copies) == 4 and len(two.copies[0]) == 2
+    split = two.corrected(_raw_gram)
+    np.testing.assert_allclose(split.gram, one.gram, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(split.rhs, one.rhs, atol=1e-9)
+    est = simex_copies([a, b], fixed, EIVConfig(draws=1), seed=7)
+    np.testing.assert_allclose(est.info["sigma_q"], [0.03, 0.03], rtol=0.1)
+    with pytest.raises(ValueError, match="draws"):
+        simex_copies([a, b], fixed, EIVConfig(draws=0), seed=7)
 
 
 def test_tuned_savgol_fixes_the_window_and_smooth_false_keeps_measured():

@@ -21,3 +21,12 @@ bootstrap: 200           # block-bootstrap draws over trajectories for coefficie
 ensemble: 0              # bagged fits for inclusion probabilities (0: off; see docs/ensemble.md)
 ensemble_threshold: 0.8  # stability selection: keep terms selected in at least this fraction
 ensemble_support: false  # true: the final support is the stability-selected one
+cv_rollout: false        # true: offer dropped terms back, kept when they lower the cross-validated rollout error (cv_rollout.py)
+cv_folds: 5              # folds of trajectories for that rollout error
+cv_horizon: 2.0          # [s] rollout windows, back to back from cv_edge s into each trajectory
+cv_edge: 0.3
+cv_t_min: 3.0            # only terms with |t| >= cv_t_min (the cv_candidates largest) are tried
+cv_candidates: 5
+cv_gain: 0.05            # a term is kept when the rollout error falls by more than this fraction
+cv_agree: 0.75            # ... and in at least this fraction of the held-out rollout windows
+cv_max_add: 3

@@ -16,7 +16,8 @@ import sympy as sp
 import torch
 
 from ..data import Trajectories
-from ..fit import FitConfig, FitResult, fit
+from ..eiv import SimexCopies
+from ..fit import FitConfig, FitResult, fit, normal_equations
 from ..library import ExpressionLibrary, RayleighLibrary
 from ..library.forces import ForceLibrary
 from ..library.lagrangian import ConcatLibrary
@@ -127,6 +128,9 @@ class Diagnosis:
     fits: list[FitResult]
     coordinates: tuple[str, ...]
     timings: dict[str, float] = field(default_factory=dict)
+    # the errors-in-variables correction used ({draws, signals, sigma_q, sigma_qd}; empty
+    # when off)
+    eiv: dict = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         m = self.final
@@ -153,6 +157,7 @@ class Diagnosis:
             "band_time_initial": self.initial_eval.band_time,
             "band_time_final": self.final_eval.band_time,
             "screens": self.screens,
+            "eiv": self.eiv,
             "timings": self.timings,
         }
 
@@ -397,24 +402,34 @@ def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e
     return False
 
 
-def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized) -> FitResult:
+def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized,
+         eiv: SimexCopies | None = None) -> FitResult:
+    """The fit of ``libs`` on ``train``; with ``eiv``, its selected terms re-estimated from
+    the errors-in-variables corrected normal equations of the same libraries."""
     cfg = copy.copy(fit_config)
     cfg.hygiene = False
+    corrected = None
+    if eiv is not None:
+        corrected = eiv.corrected(lambda d: normal_equations([d], libs.lagrangian, libs.rayleigh,
+                                                             libs.forces, cfg))
     return fit(train, libs.lagrangian, libs.rayleigh, known=known, config=cfg,
-               unpenalized=tuple(unpenalized), forces=libs.forces)
+               unpenalized=tuple(unpenalized), forces=libs.forces, corrected=corrected)
 
 
 def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
              libraries: Libraries, known: Mapping[str, float], fit_config: FitConfig,
              config: DiagnoseConfig | None = None, angles: Sequence[bool] | None = None,
              input_coordinates: Mapping[str, str] | None = None,
-             unpenalized: Sequence[str] = ()) -> Diagnosis:
+             unpenalized: Sequence[str] = (), eiv: SimexCopies | None = None) -> Diagnosis:
     """Fit the declared model, then add significant missing effects one at a time.
 
     ``train``, ``validation``: segments with q, q̇ (and q̈, for the residual series);
     ``libraries``: the declared (cleaned) libraries; ``known``: anchor / known terms;
     ``input_coordinates``: {input: coordinate it drives} for the input-effect candidates;
-    ``unpenalized``: declared terms the L1 penalty must not shrink (learned input gains).
+    ``unpenalized``: declared terms the L1 penalty must not shrink (learned input gains);
+    ``eiv``: re-noised copies of ``train``'s measured signals
+    (:func:`~lsindy_torch.eiv.simex_copies`): every fit's selected terms are then
+    re-estimated from errors-in-variables corrected normal equations (the screen is not).
     """
     config = config or DiagnoseConfig()
     config.validate()
@@ -426,6 +441,9 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     delays = config.delays if input_coordinates else ()
     train = add_input_delays(train, delays)
     validation = add_input_delays(validation, delays)
+    if eiv is not None and delays:
+        eiv = replace(eiv, base=add_input_delays(eiv.base, delays),
+                      copies=[add_input_delays(c, delays) for c in eiv.copies])
     if delays:
         libraries = replace(libraries, inputs=train[0].inputs)
         if libraries.forces is not None:
@@ -440,7 +458,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                                   config.rollout_method, fit_config=fit_config,
                                   edge=config.rollout_edge)
 
-    result = _fit(train, libraries, known, fit_config, unpenalized)
+    result = _fit(train, libraries, known, fit_config, unpenalized, eiv)
     fits = [result]
     model = result.model
     initial, initial_eval = model, ev(model)
@@ -460,7 +478,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
             effect = next(e for e in effects if e.label == cand["label"])
             trial_libs, names = libs.extend(effect)
-            result = _fit(train, trial_libs, known, fit_config, unpenalized + names)
+            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv)
             new_eval = ev(result.model)
             verdict = _improves(current_eval, new_eval, effect, libs.coordinates,
                                 config.rollout_tolerance)
@@ -515,4 +533,4 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     return Diagnosis(steps=steps, initial=initial, final=model, initial_eval=initial_eval,
                      final_eval=current_eval, stopped_because=stopped, screens=screens,
                      added_effects=added, fits=fits, coordinates=tuple(libs.coordinates),
-                     timings=timings)
+                     timings=timings, eiv=dict(eiv.info) if eiv is not None else {})

@@ -6,7 +6,7 @@
     library:   the *declared* model's library (Lagrangian orders, Rayleigh powers)
     inputs:    {input column: {coordinate: <name>, gain: learn | <value>}}: a measured
                command acting on a coordinate through a gain (learned, or known)
-    anchor, known, derivative, optimizer, seed, dtype: as for ``lsindy-train``
+    anchor, known, derivative, optimizer, eiv, seed, dtype: as for ``lsindy-train``
     diagnose:  :class:`~lsindy_torch.diagnosis.loop.DiagnoseConfig` fields
 """
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 from ..data import Trajectories
 from ..differentiation import estimate_derivatives
 from ..differentiation import from_config as derivative_from_config
+from ..eiv import EIVConfig, simex_copies
 from ..library.forces import ForceLibrary
 from ..library.hygiene import clean_library
 from ..measured import load_measured
@@ -138,6 +139,13 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
             raise ValueError("after cutting out the intervals at rest no moving piece of "
                              f"{2 * window:g} s is left in the training or validation data; "
                              "set diagnose.drop_rest=false")
+    eiv_cfg = EIVConfig(**(cfg.get("eiv") or {}))
+    copies = None
+    if eiv_cfg.draws and all(s.qdd is None for s in train):
+        # The re-noised copies come from the training signals as measured, before the
+        # derivatives are estimated (see lsindy_torch/eiv.py).
+        copies = simex_copies(train, derivative_from_config(cfg.get("derivative"))[0],
+                              eiv_cfg, _seeds(int(cfg.get("seed", 0)))["eiv"])
     train, val = _differentiate(train, cfg), _differentiate(val, cfg)
 
     shim = SimpleNamespace(coordinates=tuple(coordinates), angles=tuple(angles))
@@ -176,7 +184,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     if drives:  # the delayed inputs, here too, so the report's residuals can be evaluated
         train, val = add_input_delays(train, dcfg.delays), add_input_delays(val, dcfg.delays)
     diagnosis = diagnose(train, val, libs, known, fit_config, dcfg, angles, drives,
-                         unpenalized=unpenalized)
+                         unpenalized=unpenalized, eiv=copies)
     if system is not None:
         m = diagnosis.final
         t = express_in_library(system.lagrangian, system.dissipation, m.lagrangian_library,

@@ -1,0 +1,161 @@
+"""Forward selection by cross-validated rollout error (lsindy_torch/cv_rollout.py).
+
+Oracles: on exact data of a damped pendulum the true support rolls out to integration
+error only, so a dropped viscous term is the one term that brings the held-out rollout
+error to (nearly) zero, whatever other damping law competes; the windows follow from the
+sampling grid by hand; the input interpolation is numpy's.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lsindy_torch.cv_rollout import _interpolator, _windows, cv_rollout_error, rollout_forward
+from lsindy_torch.data import Trajectories
+from lsindy_torch.fit import FitConfig, _refit, build_problem, fit
+from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
+from lsindy_torch.library.hygiene import clean_library
+from lsindy_torch.noise import add_noise
+from lsindy_torch.pipeline import identify
+from lsindy_torch.simulate import simulate
+from lsindy_torch.systems import make_system
+
+from helpers import run_config
+
+
+def _pendulum_problem(sigma=0.0, seed=0, **cfg):
+    system = make_system("single_pendulum")
+    data = simulate(system, n_trajectories=10, duration=5.0, rate=50.0, seed=seed)
+    if sigma:
+        data = add_noise(data, sigma, "q_qd", seed=seed + 1)
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
+    ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2, 3))
+    lag, ray, _ = clean_library(lag, ray)
+    # one step of three candidates keeps the tests short; the defaults are 3 and 5
+    config = FitConfig(cv_rollout=True, **{"cv_max_add": 1, "cv_candidates": 3, **cfg})
+    problem = build_problem(data, lag, ray, {"theta_dot**2": 0.5}, config)
+    names = [problem.names[k] for k in problem.free_idx]
+    return problem, data, config, names
+
+
+def _mask(names, terms):
+    return torch.tensor([n in terms for n in names])
+
+
+def test_windows_back_to_back_from_the_edge():
+    t = np.arange(0, 5.0 + 1e-9, 0.02)
+    seg = Trajectories(t=t, q=np.zeros((2, t.size, 1)), qd=np.zeros((2, t.size, 1)))
+    (batch,) = _windows(seg, [0, 1], horizon=2.0, edge=0.3)
+    starts = sorted({t[i0] for _, i0, _ in batch})
+    np.testing.assert_allclose(starts, [0.3, 2.3])
+    assert {k for k, _, _ in batch} == {0, 1}
+    for _, i0, i1 in batch:
+        assert i1 - i0 == 101  # 2 s at 50 Hz, both ends
+    # a trajectory shorter than edge + horizon: one window from its first sample
+    short = Trajectories(t=t[:50], q=np.zeros((1, 50, 1)), qd=np.zeros((1, 50, 1)))
+    (b2,) = _windows(short, [0], horizon=2.0, edge=0.3)
+    assert b2 == [(0, 0, 50)]
+
+
+def test_interpolator_matches_numpy():
+    rng = np.random.default_rng(0)
+    t = np.sort(rng.uniform(0, 3, 40))
+    v = rng.standard_normal((3, 40, 2))
+    f = _interpolator(t, v)
+    for s in (t[0] - 1, 0.5, 1.7, t[-1], t[-1] + 1):
+        want = np.array([[np.interp(s, t, v[b, :, c]) for c in range(2)] for b in range(3)])
+        np.testing.assert_allclose(f(s).numpy(), want, atol=1e-12)
+
+
+def test_true_support_rolls_out_to_integration_error():
+    problem, data, config, names = _pendulum_problem()
+    truth = {"cos(theta)", "theta_dot**2/2"}
+    full = cv_rollout_error(problem, _mask(names, truth), [data], config, problem.groups)
+    undamped = cv_rollout_error(problem, _mask(names, {"cos(theta)"}), [data], config,
+                                problem.groups)
+    assert len(full) == 20  # 10 trajectories × 2 windows
+    e_full = math.sqrt(np.mean(list(full.values())))
+    e_undamped = math.sqrt(np.mean(list(undamped.values())))
+    assert e_full < 1e-4
+    assert e_undamped > 100 * e_full
+    assert all(undamped[w] > full[w] for w in full)
+
+
+def test_dropped_damping_comes_back_first():
+    problem, data, config, names = _pendulum_problem()
+    x = _refit(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
+    x_new, report = rollout_forward(problem, x, [data], config)
+    assert report["steps"][0]["term"] == "theta_dot**2/2"
+    assert report["steps"][0]["windows_improved"] == 1.0
+    assert report["error"] < 1e-3 * report["error_start"]
+    coef = problem.coefficients(x_new)
+    got = {problem.names[k]: float(coef[k]) for k in range(coef.numel()) if coef[k] != 0}
+    assert set(got) == {"theta_dot**2", "cos(theta)", "theta_dot**2/2"}
+    assert got["theta_dot**2/2"] == pytest.approx(0.18, rel=1e-3)  # D = 0.09 θ̇²
+    # the other damping laws were tried and lost
+    assert len(report["tried"]) >= 2
+
+
+def test_nothing_added_to_the_true_support_under_noise():
+    problem, data, config, names = _pendulum_problem(sigma=1e-2)
+    x = _refit(problem.G, problem.b, _mask(names, {"cos(theta)", "theta_dot**2/2"}), 0.0)
+    x_new, report = rollout_forward(problem, x, [data], config)
+    assert report["steps"] == []
+    assert torch.equal(x_new, x)
+
+
+def test_gain_and_agreement_gate_the_step():
+    """With the gain set unreachable, nothing is added even where the term is missing."""
+    problem, data, config, names = _pendulum_problem(cv_gain=0.999999)
+    x = _refit(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
+    _, report = rollout_forward(problem, x, [data], config)
+    assert report["steps"] == [] and report["tried"]
+
+
+@pytest.mark.parametrize("bad", [{"cv_folds": 1}, {"cv_candidates": 0}, {"cv_horizon": 0.0},
+                                 {"cv_gain": 1.0}, {"cv_agree": 1.5}, {"cv_rollout": "yes"},
+                                 {"cv_max_add": 1.5}])
+def test_bad_settings_are_rejected(bad):
+    with pytest.raises(ValueError, match="cv_"):
+        FitConfig(**bad).validate()
+
+
+def test_fit_reports_the_step():
+    system = make_system("single_pendulum")
+    data = simulate(system, n_trajectories=10, duration=5.0, rate=50.0, seed=0)
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
+    ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2, 3))
+    res = fit(data, lag, ray, known={"theta_dot**2": 0.5},
+              config=FitConfig(cv_rollout=True, bootstrap=0, cv_max_add=1, cv_candidates=2))
+    assert set(res.cv_rollout) == {"error_start", "error", "steps", "tried"}
+    assert "cv_rollout" in res.timings
+    off = fit(data, lag, ray, known={"theta_dot**2": 0.5}, config=FitConfig(bootstrap=0))
+    assert off.cv_rollout == {} and "cv_rollout" not in off.timings
+
+
+def test_active_data_feed_the_known_torque():
+    """Active mode: the rollouts read the known torque τ(t); on exact data the selected
+    model rolls out to integration error only."""
+    run = identify(run_config("single_pendulum", mode="active", rollout_after_train=False,
+                              optimizer={"cv_rollout": True, "bootstrap": 0,
+                                         "cv_max_add": 1, "cv_candidates": 2}))
+    assert run.fit.cv_rollout["error"] < 1e-4
+    assert "cv_rollout" in run.to_json()
+
+
+def test_cart_damping_recovered_under_q_noise():
+    """The case the step is for (docs/robustness.md): noise 6e-2 on the cart pendulum's q
+    only. The t-test drops the cart's viscous damping (|t| = 8 < 10); its rollouts drift,
+    and the step puts it back."""
+    cfg = run_config("cart_pendulum", anchor="masses", noise={"sigma": 0.06, "on": "q"},
+                     rollout_after_train=False, optimizer={"bootstrap": 0})
+    off = identify(cfg)
+    assert "x_dot**2/2" not in off.fit.model.dissipation_terms()
+    cfg["optimizer"].update(cv_rollout=True, cv_max_add=1)
+    on = identify(cfg)
+    assert on.fit.cv_rollout["steps"][0]["term"] == "x_dot**2/2"
+    assert on.metrics()["exact_support"]
+    assert on.fit.model.dissipation_terms()["x_dot**2/2"] == pytest.approx(0.5, rel=0.15)
