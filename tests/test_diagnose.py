@@ -63,18 +63,27 @@ def _simulate(system, sigma, n=11, forcing=None, seed=1):
 
 
 def _run(tmp_path, system, sigma, anchor, **kw):
+    """The diagnosis of ``system``'s simulated data through the CSV path; on noisy data
+    with the errors-in-variables correction (eiv.draws = 10), as a user with noisy data
+    would run it."""
     forcing = kw.pop("forcing", None)
     data = _simulate(system, sigma, forcing=forcing)
     path = tmp_path / "data.csv"
     _write_csv(data, path, "tau" if forcing is not None else None)
-    return run_diagnosis(_config(path, data, anchor, system.angles, **kw))
+    cfg = _config(path, data, anchor, system.angles, **kw)
+    if sigma:
+        cfg["eiv"] = {"draws": 10}
+    return run_diagnosis(cfg)
 
 
-# Within 10 % on exact data, 20 % at σ = 1e-2 on q. Measured for the single pendulum's
-# Coulomb term at σ = 1e-2 (20 training trajectories, noise seeds 1, 3, 5, 7, 9): 0.159,
-# 0.171, 0.173, 0.193, 0.188 against 0.18, i.e. a spread of about the bootstrap std (≈ 0.02)
-# and a worst case of −12 %. Getting every seed inside 10 % is open work (issue 5).
-TOLERANCE = {0.0: 0.10, 1e-2: 0.20}
+# Within 10 % of the truth, on exact data and at σ = 1e-2 on q (with eiv.draws = 10). At
+# σ = 1e-2 the first-step coefficients here are, without / with the correction: single
+# pendulum Coulomb −11.9 % / −8.2 %, bias +1.1 / +3.7 %, cubic stiffness +7.1 / +6.7 %,
+# double pendulum Coulomb −5.5 / −7.3 %, cart pendulum Coulomb −3.1 / −3.5 %. Over five
+# noise and simulation seeds (1, 3, 5, 7, 9) the single pendulum's Coulomb term is within
+# −10.4 % … +6.5 % with the correction (−11.9 % … +2.9 % without): one seed in five is just
+# outside 10 %, a spread of about the bootstrap std (≈ 0.0095 of 0.18).
+TOLERANCE = {0.0: 0.10, 1e-2: 0.10}
 
 
 def _check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0):
