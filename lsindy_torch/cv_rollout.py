@@ -191,6 +191,9 @@ def rollout_forward(problem: "ScaledProblem", x: torch.Tensor,
     are E of the module docstring; windows_improved the fraction of held-out windows whose
     error the term lowered)."""
     from .fit import _refit, group_pieces  # fit imports this module
+    if sum(seg.n_trajectories for seg in segments) < 2:
+        return x, {"error_start": None, "error": None, "steps": [], "tried": [],
+                   "reason": "cross-validation needs at least 2 trajectories"}
     pieces = problem.groups
     if pieces is None:
         pieces = group_pieces(segments, problem, config)

@@ -115,6 +115,14 @@ def test_gain_and_agreement_gate_the_step():
     assert report["steps"] == [] and report["tried"]
 
 
+def test_one_trajectory_is_left_alone():
+    problem, data, config, names = _pendulum_problem()
+    one = data.select([0])
+    x = _refit(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
+    x_new, report = rollout_forward(problem, x, [one], config)
+    assert torch.equal(x_new, x) and "2 trajectories" in report["reason"]
+
+
 @pytest.mark.parametrize("bad", [{"cv_folds": 1}, {"cv_candidates": 0}, {"cv_horizon": 0.0},
                                  {"cv_gain": 1.0}, {"cv_agree": 1.5}, {"cv_rollout": "yes"},
                                  {"cv_max_add": 1.5}])

@@ -24,6 +24,48 @@ from lsindy_torch.systems.generic import SympySystem
 PENDULUM_L = "0.5*theta_dot**2 + 9.81*cos(theta)"
 
 
+# The cases with an undeclared effect: (system, anchor, true coefficient(s) of the effect,
+# keyword arguments of _run). scripts/diagnosis_noise.py measures them too.
+def coulomb_single():
+    return (make_system("single_pendulum", damping_kind="coulomb", damping=0.18),
+            {"theta_dot**2": 0.5}, {"theta": 0.18}, {})
+
+
+def biased(amplitude=5.0):
+    system = SympySystem("biased", ["theta"], PENDULUM_L, "0.05*theta_dot**2", ["0.4"],
+                         angles=[True], initial_conditions={"q": [[-2, 2]], "qd": [[-1, 1]]})
+    return system, None, {"theta": 0.4}, {"forcing": Multisine(amplitude=amplitude),
+                                          "inputs": {"tau": {"coordinate": "theta", "gain": 1.0}}}
+
+
+def stiff():
+    # Declared L: first-order trig terms only. With cos 2θ and sin²θ in the library, the
+    # potential 3θ⁴/4 is nearly in its span over |θ| < 1.5 (cos 2θ = 1 − 2θ² + ⅔θ⁴ − ...),
+    # so the fit absorbs the spring into wrong trig terms and the residual shows nothing.
+    system = SympySystem("stiff", ["theta"], PENDULUM_L, "0.05*theta_dot**2",
+                         ["-3.0*theta**3"], angles=[True],
+                         initial_conditions={"q": [[-1.5, 1.5]], "qd": [[-1, 1]]})
+    return system, {"theta_dot**2": 0.5}, {"theta": 3.0}, {"trig_order": 1}
+
+
+def coulomb_double():
+    return (make_system("double_pendulum", damping_kind="coulomb", damping=(0.5, 0.5)),
+            {"theta1_dot**2": 1.0}, {"theta1": 0.5, "theta2": 0.5}, {})
+
+
+def coulomb_cart():
+    """Both kinetic coefficients known (one per coordinate). With ẋ² alone, at σ = 1e-2 the
+    fit drifts towards the centre-of-mass Lagrangian ¾ (ẋ + ⅓ θ̇ cos θ)², whose θ residual
+    is cos θ times the x residual, and a −ẋ-on-θ coupling is ranked first (see
+    lsindy_torch/anchor.py and docs/robustness.md: the same degeneracy as anchor=masses)."""
+    system = make_system("cart_pendulum", damping_kind="coulomb")
+    L = sp.expand(system.lagrangian)
+    x_dot, theta_dot = sp.Symbol("x_dot", real=True), sp.Symbol("theta_dot", real=True)
+    anchor = {"x_dot**2": float(L.coeff(x_dot, 2)),
+              "theta_dot**2": float(L.coeff(theta_dot, 2).subs(x_dot, 0))}
+    return system, anchor, dict(zip(system.coordinates, system._b)), {}
+
+
 def _write_csv(data, path, input_name=None):
     cols = ["t", "traj", *data.coordinates]
     rows = []
@@ -62,17 +104,18 @@ def _simulate(system, sigma, n=11, forcing=None, seed=1):
     return add_noise(data, sigma, "q", seed=seed + 1)
 
 
-def _run(tmp_path, system, sigma, anchor, **kw):
+def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, **kw):
     """The diagnosis of ``system``'s simulated data through the CSV path; on noisy data
-    with the errors-in-variables correction (eiv.draws = 10), as a user with noisy data
-    would run it."""
+    with the errors-in-variables correction (``eiv`` draws, by default 10 where σ > 0), as
+    a user with noisy data would run it."""
     forcing = kw.pop("forcing", None)
-    data = _simulate(system, sigma, forcing=forcing)
+    data = _simulate(system, sigma, forcing=forcing, seed=seed)
     path = tmp_path / "data.csv"
     _write_csv(data, path, "tau" if forcing is not None else None)
     cfg = _config(path, data, anchor, system.angles, **kw)
-    if sigma:
-        cfg["eiv"] = {"draws": 10}
+    draws = (10 if sigma else 0) if eiv is None else eiv
+    if draws:
+        cfg["eiv"] = {"draws": draws}
     return run_diagnosis(cfg)
 
 
@@ -115,9 +158,9 @@ def _check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0
 
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_single_pendulum_coulomb_found(tmp_path, sigma):
-    system = make_system("single_pendulum", damping_kind="coulomb", damping=0.18)
-    run = _run(tmp_path, system, sigma, {"theta_dot**2": 0.5})
-    _check_first_step(run, "coulomb", "theta", 0.18, TOLERANCE[sigma])
+    system, anchor, truth, kw = coulomb_single()
+    run = _run(tmp_path, system, sigma, anchor, **kw)
+    _check_first_step(run, "coulomb", "theta", truth["theta"], TOLERANCE[sigma])
     paths = write_diagnosis(run, tmp_path / "out", command="test")
     payload = json.loads(paths["diagnosis"].read_text())
     for key in ("steps", "final_lagrangian", "final_dissipation", "added_effects",
@@ -137,14 +180,9 @@ def test_errors_in_variables_correction_in_the_loop(tmp_path):
     normal equations. Noise on q attenuates the Coulomb law sign(θ̇) built from the
     estimated θ̇; on this seed the correction moves its coefficient towards the truth
     (0.159 → 0.165 of 0.18; over five seeds the mean error goes from −5.8 % to −3.7 %)."""
-    system = make_system("single_pendulum", damping_kind="coulomb", damping=0.18)
-    data = _simulate(system, 1e-2)
-    path = tmp_path / "data.csv"
-    _write_csv(data, path)
-    cfg = _config(path, data, {"theta_dot**2": 0.5}, system.angles)
-    plain = run_diagnosis(cfg).diagnosis
-    cfg["eiv"] = {"draws": 10}
-    fixed = run_diagnosis(cfg).diagnosis
+    system, anchor, _, kw = coulomb_single()
+    plain = _run(tmp_path, system, 1e-2, anchor, eiv=0, **kw).diagnosis
+    fixed = _run(tmp_path, system, 1e-2, anchor, eiv=10, **kw).diagnosis
     assert plain.eiv == {} and fixed.eiv["draws"] == 10 and fixed.eiv["signals"] == "smoothed"
     assert fixed.eiv["sigma_q"][0] == pytest.approx(1e-2, rel=0.2)
     assert [s["effect"] for s in fixed.steps] == [s["effect"] for s in plain.steps] == ["coulomb"]
@@ -174,52 +212,37 @@ def test_control_nothing_added(tmp_path, sigma):
         "|t| = 10 and backward elimination removes them all (at amplitude 5 the bias is "
         "found)"))])
 def test_forced_pendulum_bias_torque_found(tmp_path, sigma, amplitude):
-    system = SympySystem("biased", ["theta"], PENDULUM_L, "0.05*theta_dot**2", ["0.4"],
-                         angles=[True], initial_conditions={"q": [[-2, 2]], "qd": [[-1, 1]]})
-    run = _run(tmp_path, system, sigma, None, forcing=Multisine(amplitude=amplitude),
-               inputs={"tau": {"coordinate": "theta", "gain": 1.0}})
+    system, anchor, truth, kw = biased(amplitude)
+    run = _run(tmp_path, system, sigma, anchor, **kw)
     # At σ = 1e-2 the declared fit already carries most of the bias in a sin θ potential
     # (0.46 cos θ ≈ 0.4 near θ = 0); taking it out for the bias leaves the per-sample
     # residual, 0.75 of q̈ noise, 1.7 % higher, while the weak-form residual falls.
-    _check_first_step(run, "bias", "theta", 0.4, TOLERANCE[sigma],
+    _check_first_step(run, "bias", "theta", truth["theta"], TOLERANCE[sigma],
                       strong_slack=0.05 if sigma else 0.0)
 
 
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_pendulum_cubic_stiffness_found(tmp_path, sigma):
-    # Declared L: first-order trig terms only. With cos 2θ and sin²θ in the library, the
-    # potential 3θ⁴/4 is nearly in its span over |θ| < 1.5 (cos 2θ = 1 − 2θ² + ⅔θ⁴ − ...),
-    # so the fit absorbs the spring into wrong trig terms and the residual shows nothing.
-    system = SympySystem("stiff", ["theta"], PENDULUM_L, "0.05*theta_dot**2",
-                         ["-3.0*theta**3"], angles=[True],
-                         initial_conditions={"q": [[-1.5, 1.5]], "qd": [[-1, 1]]})
-    run = _run(tmp_path, system, sigma, {"theta_dot**2": 0.5}, trig_order=1)
-    _check_first_step(run, "cubic_stiffness", "theta", 3.0, TOLERANCE[sigma])
+    system, anchor, truth, kw = stiff()
+    run = _run(tmp_path, system, sigma, anchor, **kw)
+    _check_first_step(run, "cubic_stiffness", "theta", truth["theta"], TOLERANCE[sigma])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_double_pendulum_coulomb_found(tmp_path, sigma):
-    system = make_system("double_pendulum", damping_kind="coulomb", damping=(0.5, 0.5))
-    run = _run(tmp_path, system, sigma, {"theta1_dot**2": 1.0})
-    first = _check_first_step(run, "coulomb", run.diagnosis.steps[0]["coordinate"], 0.5, TOLERANCE[sigma])
-    assert first["coordinate"] in ("theta1", "theta2")
+    system, anchor, truth, kw = coulomb_double()
+    run = _run(tmp_path, system, sigma, anchor, **kw)
+    c = run.diagnosis.steps[0]["coordinate"]
+    assert c in truth
+    _check_first_step(run, "coulomb", c, truth[c], TOLERANCE[sigma])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_cart_pendulum_coulomb_found(tmp_path, sigma):
-    """Both kinetic coefficients known (one per coordinate). With ẋ² alone, at σ = 1e-2 the
-    fit drifts towards the centre-of-mass Lagrangian ¾ (ẋ + ⅓ θ̇ cos θ)², whose θ residual
-    is cos θ times the x residual, and a −ẋ-on-θ coupling is ranked first (see
-    lsindy_torch/anchor.py and docs/robustness.md: the same degeneracy as anchor=masses)."""
-    system = make_system("cart_pendulum", damping_kind="coulomb")
-    L = sp.expand(system.lagrangian)
-    x_dot, theta_dot = sp.Symbol("x_dot", real=True), sp.Symbol("theta_dot", real=True)
-    anchor = {"x_dot**2": float(L.coeff(x_dot, 2)),
-              "theta_dot**2": float(L.coeff(theta_dot, 2).subs(x_dot, 0))}
-    run = _run(tmp_path, system, sigma, anchor)
-    truth = dict(zip(system.coordinates, system._b))
+    system, anchor, truth, kw = coulomb_cart()
+    run = _run(tmp_path, system, sigma, anchor, **kw)
     first = run.diagnosis.steps[0]
     _check_first_step(run, "coulomb", first["coordinate"], truth[first["coordinate"]], TOLERANCE[sigma])
 

@@ -1,0 +1,112 @@
+"""The diagnosis on noisy data, with and without the errors-in-variables correction.
+
+Runs the undeclared-effect cases of tests/test_diagnose.py (simulated, through the CSV path)
+at σ = 1e-2 on q, with eiv.draws = 0 and 10, and the single pendulum's Coulomb case over
+several simulation/noise seeds; prints the first step of each (effect, coordinate,
+coefficient and its error, per-sample and weak-form residual and rollout error before and
+after) and writes a Markdown table and JSON.
+
+    python scripts/diagnosis_noise.py --out docs/diagnosis/noise.md --json docs/diagnosis/noise.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))  # the cases are the tests' own
+
+import test_diagnose as cases  # noqa: E402
+
+CASES = {"single pendulum, Coulomb": cases.coulomb_single,
+         "forced pendulum, bias (multisine amplitude 5)": cases.biased,
+         "pendulum, cubic stiffness": cases.stiff,
+         "double pendulum, Coulomb": cases.coulomb_double,
+         "cart pendulum, Coulomb": cases.coulomb_cart}
+
+
+def first_step(make, sigma: float, eiv: int, seed: int) -> dict:
+    system, anchor, truth, kw = make()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        d = cases._run(Path(tmp), system, sigma, anchor, eiv=eiv, seed=seed, **kw).diagnosis
+    out = {"eiv": eiv, "seed": seed, "seconds": time.perf_counter() - t0}
+    if not d.steps:
+        return {**out, "effect": None, "stopped_because": d.stopped_because}
+    s = d.steps[0]
+    (value,) = s["coefficient"].values()
+    c = s["coordinate"]
+    return {**out, "effect": s["effect"], "coordinate": c, "coefficient": value,
+            "truth": truth.get(c), "error": (value - truth[c]) / truth[c] if c in truth else None,
+            **{k: s[k][c] for k in ("residual_rms_before", "residual_rms_after",
+                                    "weak_residual_rms_before", "weak_residual_rms_after",
+                                    "rollout_rmse_before", "rollout_rmse_after")}}
+
+
+def row(label: str, r: dict) -> str:
+    if r["effect"] is None:
+        return f"| {label} | {r['eiv']} | {r['seed']} | nothing added | | | | | |"
+    err = "" if r["error"] is None else f"{100 * r['error']:+.1f} %"
+    return (f"| {label} | {r['eiv']} | {r['seed']} | {r['effect']} on {r['coordinate']} | "
+            f"{r['coefficient']:.4g} ({r['truth']:g}) | {err} | "
+            f"{r['residual_rms_before']:.3g} → {r['residual_rms_after']:.3g} | "
+            f"{r['weak_residual_rms_before']:.3g} → {r['weak_residual_rms_after']:.3g} | "
+            f"{r['rollout_rmse_before']:.3g} → {r['rollout_rmse_after']:.3g} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sigma", type=float, default=1e-2)
+    ap.add_argument("--seeds", default="1,3,5,7,9", help="for the single-pendulum spread")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    results: dict[str, list[dict]] = {}
+    for label, make in CASES.items():
+        for eiv in (0, 10):
+            r = first_step(make, args.sigma, eiv, 1)
+            results.setdefault(label, []).append(r)
+            print(row(label, r), flush=True)
+    spread = []
+    for seed in seeds:
+        for eiv in (0, 10):
+            r = first_step(cases.coulomb_single, args.sigma, eiv, seed)
+            spread.append(r)
+            print(row("single pendulum, Coulomb", r), flush=True)
+    head = ["| case | eiv.draws | seed | first step | coefficient (truth) | error | "
+            "per-sample residual | weak-form residual | rollout RMSE |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["# The diagnosis on noisy data", "",
+             f"Made by `python scripts/diagnosis_noise.py --out docs/diagnosis/noise.md --json "
+             f"docs/diagnosis/noise.json`: the cases of `tests/test_diagnose.py` (11 simulated "
+             f"trajectories of 5 s at 50 Hz, 8 to train and 3 to validate, through the CSV "
+             f"path), noise σ = {args.sigma:g} on q only, the first step of the diagnosis "
+             "without and with the errors-in-variables correction (`eiv.draws=10`). Residuals "
+             "and rollout errors are on the validation trajectories, on the effect's "
+             "coordinate, before → after the step.", "", "## The test cases (seed 1)", ""]
+    lines += head + [row(label, r) for label, rs in results.items() for r in rs]
+    lines += ["", f"## The single pendulum's Coulomb term over seeds {args.seeds}", ""]
+    lines += head + [row("single pendulum, Coulomb", r) for r in spread]
+    for eiv in (0, 10):
+        errs = [r["error"] for r in spread if r["eiv"] == eiv and r["effect"] == "coulomb"]
+        if errs:
+            lines.append("")
+            lines.append(f"eiv.draws={eiv}: errors {100 * min(errs):+.1f} % … "
+                         f"{100 * max(errs):+.1f} %, mean {100 * sum(errs) / len(errs):+.1f} % "
+                         f"({len(errs)} of {len(seeds)} seeds found Coulomb first).")
+    text = "\n".join(lines) + "\n"
+    if args.out:
+        Path(args.out).write_text(text)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"sigma": args.sigma, "cases": results,
+                                               "spread": spread}, indent=1))
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
