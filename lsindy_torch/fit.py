@@ -153,7 +153,7 @@ class FitConfig:
     cv_candidates: int = 5
     cv_gain: float = 0.05
     # ... and lowers it in at least this fraction of the held-out windows
-    cv_agree: float = 0.75
+    cv_agree: float = 0.6
     cv_max_add: int = 3
     device: str = "cpu"
     dtype: str = "float64"

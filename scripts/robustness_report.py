@@ -78,7 +78,7 @@ def describe(runs: dict) -> str:
         parts.append("derivative.smooth=false")
     if opt.get("cv_rollout"):
         parts.append("optimizer.cv_rollout=true")
-        if opt.get("cv_agree", 0.75) != 0.75:
+        if opt.get("cv_agree", 0.6) != 0.6:
             parts.append(f"optimizer.cv_agree={opt['cv_agree']}")
     ons = sorted({key[1] for key in runs})
     if ons != ["q", "q_qd"]:
@@ -159,7 +159,7 @@ def main() -> None:
         "`optimizer.cv_rollout=true` offers the terms the t-test dropped back, one at a "
         "time (the five with the largest |t| ≥ 3), and keeps one when it lowers the "
         "cross-validated rollout error (5 folds of trajectories, 2 s windows) by more than "
-        "5 % and in at least `optimizer.cv_agree` (0.75) of the held-out windows (see "
+        "5 % and in at least `optimizer.cv_agree` (0.6) of the held-out windows (see "
         "`lsindy_torch/cv_rollout.py`): it can only add terms. "
         "`derivative.smooth=false` feeds the measured q and q̇ to the weak form unsmoothed "
         "(run with noise on q and q̇ only: `noise.on=q_qd` on the sweep's command line). "

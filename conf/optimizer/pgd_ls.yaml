@@ -28,5 +28,5 @@ cv_edge: 0.3
 cv_t_min: 3.0            # only terms with |t| >= cv_t_min (the cv_candidates largest) are tried
 cv_candidates: 5
 cv_gain: 0.05            # a term is kept when the rollout error falls by more than this fraction
-cv_agree: 0.75            # ... and in at least this fraction of the held-out rollout windows
+cv_agree: 0.6             # ... and in at least this fraction of the held-out rollout windows
 cv_max_add: 3
