@@ -40,31 +40,13 @@ import numpy as np
 import torch
 
 from .data import Trajectories
-from .rollout import rollout
+from .rollout import interpolated_signal, rollout
 from .rollout_metrics import wrapped_difference
 
 if TYPE_CHECKING:  # fit imports this module lazily
     from .fit import FitConfig, ScaledProblem
 
 __all__ = ["rollout_forward", "cv_rollout_error"]
-
-
-def _interpolator(t: np.ndarray, values: np.ndarray):
-    """``f(s)`` ``(B, c)``: linear interpolation in time of ``values`` ``(B, S, c)`` given
-    on the common relative grid ``t`` ``(S,)`` (held at the ends)."""
-    grid = torch.as_tensor(t, dtype=torch.float64)
-    v = torch.as_tensor(values, dtype=torch.float64)
-
-    def f(s):
-        s = float(s)
-        i = int(torch.searchsorted(grid, torch.tensor(s, dtype=torch.float64)))
-        if i <= 0:
-            return v[:, 0]
-        if i >= grid.numel():
-            return v[:, -1]
-        w = (s - float(grid[i - 1])) / float(grid[i] - grid[i - 1])
-        return (1 - w) * v[:, i - 1] + w * v[:, i]
-    return f
 
 
 def _windows(seg: Trajectories, traj: Sequence[int], horizon: float, edge: float):
@@ -102,9 +84,9 @@ def _window_errors(model, seg: Trajectories, traj: Sequence[int], horizon: float
         rel = seg.t[ks[0]][idx[0]] - seg.t[ks[0]][idx[0][0]]
         q = np.stack([seg.q[k][i] for k, i in zip(ks, idx)])
         qd0 = np.stack([seg.qd[k][i[0]] for k, i in zip(ks, idx)])
-        tau = (_interpolator(rel, np.stack([seg.tau[k][i] for k, i in zip(ks, idx)]))
+        tau = (interpolated_signal(rel, np.stack([seg.tau[k][i] for k, i in zip(ks, idx)]))
                if seg.tau is not None else None)
-        u = (_interpolator(rel, np.stack([seg.u[k][i] for k, i in zip(ks, idx)]))
+        u = (interpolated_signal(rel, np.stack([seg.u[k][i] for k, i in zip(ks, idx)]))
              if seg.u is not None else None)
         res = rollout(model, q[:, 0], qd0, rel, tau=tau, u=u, method="rk4",
                       options={"step_size": min(step, float(rel[-1]))}, max_seconds=30.0)

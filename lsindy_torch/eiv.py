@@ -157,8 +157,8 @@ def simex_copies(raw: "Trajectories | Sequence[Trajectories]", differentiator: D
         draw = []
         for seg, p in zip(segments, pairs):
             q = seg.q + s_q * rng.standard_normal(seg.q.shape)
-            qd = seg.qd + s_qd * rng.standard_normal(seg.qd.shape) if has_qd else None
-            draw.append(filtered(replace(seg, q=q, qd=qd if has_qd else seg.qd), p))
+            qd = seg.qd + s_qd * rng.standard_normal(seg.qd.shape) if has_qd else seg.qd
+            draw.append(filtered(replace(seg, q=q, qd=qd), p))
         copies.append(draw)
     info = {"draws": config.draws, "signals": signals, "sigma_q": s_q.tolist(),
             "sigma_qd": s_qd.tolist() if s_qd is not None else None}

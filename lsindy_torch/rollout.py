@@ -37,7 +37,7 @@ from torchdiffeq import odeint
 
 from .model import CompiledDynamics, LagrangianModel, SingularMassMatrixError
 
-__all__ = ["rollout", "RolloutResult", "ADAPTIVE_METHODS", "FIXED_METHODS"]
+__all__ = ["rollout", "RolloutResult", "interpolated_signal", "ADAPTIVE_METHODS", "FIXED_METHODS"]
 
 ADAPTIVE_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 FIXED_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4", "explicit_adams", "implicit_adams")
@@ -202,6 +202,25 @@ def _batch_norm(x: torch.Tensor) -> torch.Tensor:
     tolerance (torchdiffeq's default, the RMS over the whole batch, would let one trajectory's
     error hide among the others')."""
     return x.pow(2).mean(dim=-1).sqrt().amax()
+
+
+def interpolated_signal(t, values) -> Callable:
+    """``f(s)`` ``(B, c)``: linear interpolation in time of ``values`` ``(B, S, c)`` given
+    on the increasing grid ``t`` ``(S,)`` (held at the ends), as the ``tau`` or ``u`` of
+    :func:`rollout` for measured inputs."""
+    grid = torch.as_tensor(t, dtype=torch.float64)
+    v = torch.as_tensor(values, dtype=torch.float64)
+
+    def f(s):
+        s = float(s)
+        i = int(torch.searchsorted(grid, torch.tensor(s, dtype=torch.float64)))
+        if i <= 0:
+            return v[:, 0]
+        if i >= grid.numel():
+            return v[:, -1]
+        w = (s - float(grid[i - 1])) / float(grid[i] - grid[i - 1])
+        return (1 - w) * v[:, i - 1] + w * v[:, i]
+    return f
 
 
 def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,

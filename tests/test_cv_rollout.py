@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.cv_rollout import _interpolator, _windows, cv_rollout_error, rollout_forward
+from lsindy_torch.cv_rollout import _windows, cv_rollout_error, rollout_forward
 from lsindy_torch.data import Trajectories
 from lsindy_torch.fit import FitConfig, _refit, build_problem, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.library.hygiene import clean_library
 from lsindy_torch.noise import add_noise
 from lsindy_torch.pipeline import identify
+from lsindy_torch.rollout import interpolated_signal
 from lsindy_torch.simulate import simulate
 from lsindy_torch.systems import make_system
 
@@ -64,7 +65,7 @@ def test_interpolator_matches_numpy():
     rng = np.random.default_rng(0)
     t = np.sort(rng.uniform(0, 3, 40))
     v = rng.standard_normal((3, 40, 2))
-    f = _interpolator(t, v)
+    f = interpolated_signal(t, v)
     for s in (t[0] - 1, 0.5, 1.7, t[-1], t[-1] + 1):
         want = np.array([[np.interp(s, t, v[b, :, c]) for c in range(2)] for b in range(3)])
         np.testing.assert_allclose(f(s).numpy(), want, atol=1e-12)

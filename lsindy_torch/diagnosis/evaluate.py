@@ -19,7 +19,7 @@ import torch
 
 from ..data import Trajectories
 from ..model import LagrangianModel
-from ..rollout import rollout
+from ..rollout import interpolated_signal, rollout
 from ..rollout_metrics import rmse_per_coordinate, time_in_band
 from ..rows import design_rows, rss_per_coordinate
 
@@ -64,15 +64,7 @@ def residual_periodogram(model: LagrangianModel, segments: Sequence[Trajectories
 
 def input_function(seg: Trajectories, k: int = 0):
     """``u(t)`` ``(1, n_u)`` by linear interpolation of the measured inputs, or None."""
-    if seg.u is None:
-        return None
-    t, u = seg.t[k], seg.u[k]
-
-    def f(tt):
-        x = float(tt)
-        return torch.as_tensor([[np.interp(x, t, u[:, j]) for j in range(u.shape[1])]],
-                               dtype=torch.float64)
-    return f
+    return None if seg.u is None else interpolated_signal(seg.t[k], seg.u[k][None])
 
 
 @dataclass

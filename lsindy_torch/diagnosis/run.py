@@ -61,8 +61,7 @@ def diagnose_config_from(cfg: Mapping) -> DiagnoseConfig:
     return DiagnoseConfig(**d)
 
 
-def _differentiate(segments: list[Trajectories], cfg: Mapping) -> list[Trajectories]:
-    diff, smooth = derivative_from_config(cfg.get("derivative"))
+def _differentiate(segments: list[Trajectories], diff, smooth: bool) -> list[Trajectories]:
     # Measured velocities are kept; q̈ (and q̇ where missing) are estimated per segment.
     return [estimate_derivatives(replace(s, qdd=None), diff, smooth_positions=smooth,
                                  smooth_velocities=smooth) if s.qdd is None or s.qd is None
@@ -139,14 +138,14 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
             raise ValueError("after cutting out the intervals at rest no moving piece of "
                              f"{2 * window:g} s is left in the training or validation data; "
                              "set diagnose.drop_rest=false")
+    diff, smooth = derivative_from_config(cfg.get("derivative"))
     eiv_cfg = EIVConfig(**(cfg.get("eiv") or {}))
     copies = None
     if eiv_cfg.draws and all(s.qdd is None for s in train):
         # The re-noised copies come from the training signals as measured, before the
         # derivatives are estimated (see lsindy_torch/eiv.py).
-        copies = simex_copies(train, derivative_from_config(cfg.get("derivative"))[0],
-                              eiv_cfg, _seeds(int(cfg.get("seed", 0)))["eiv"])
-    train, val = _differentiate(train, cfg), _differentiate(val, cfg)
+        copies = simex_copies(train, diff, eiv_cfg, _seeds(int(cfg.get("seed", 0)))["eiv"])
+    train, val = _differentiate(train, diff, smooth), _differentiate(val, diff, smooth)
 
     shim = SimpleNamespace(coordinates=tuple(coordinates), angles=tuple(angles))
     if system is None:
