@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from lsindy_torch.data import Trajectories
-from lsindy_torch.differentiation import (SavitzkyGolay, estimate_derivatives,
+from lsindy_torch.differentiation import (KalmanRTS, SavitzkyGolay, estimate_derivatives,
                                           tuned_differentiators)
 from lsindy_torch.eiv import EIVConfig, noise_std, simex_copies, simex_normal_equations
 from lsindy_torch.euler_lagrange import NormalEquations
@@ -125,6 +125,22 @@ def test_tuned_savgol_fixes_the_window_and_smooth_false_keeps_measured():
     np.testing.assert_array_equal(kept.qdd, a.qdd)
     with pytest.raises(ValueError, match="pairs"):
         estimate_derivatives(raw, pairs[:1])
+
+
+def test_tuned_kalman_fixes_its_noise_parameters_and_is_a_linear_filter():
+    t, q, _ = _smooth(T=1, S=400)
+    rng = np.random.default_rng(5)
+    x = q[0] + 0.02 * rng.standard_normal(q[0].shape)
+    km = KalmanRTS()
+    fixed = km.tuned(t, x)
+    assert fixed is not km and fixed.q.shape == fixed.r.shape == (x.shape[1],)
+    for a, b in zip(km.smooth_and_differentiate(t, x), fixed.smooth_and_differentiate(t, x)):
+        np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+    # fixed q and r: the smoother is linear in the signal (ML would re-choose on each copy)
+    y = 0.02 * rng.standard_normal(x.shape)
+    s = lambda v: fixed.smooth_and_differentiate(t, v)[1]
+    np.testing.assert_allclose(s(x + y), s(x) + s(y), atol=1e-8)
+    assert KalmanRTS(q=1.0, r=1e-4).tuned(t, x).q == 1.0
 
 
 def _single_pendulum_noisy(sigma=0.05):

@@ -324,3 +324,14 @@ class KalmanRTS(Differentiator):
     def smooth_and_differentiate(self, t, x):
         out, _ = kalman_smooth(t, x, self.model, self.q, self.r, self.solver)
         return out
+
+    def tuned(self, t, x):
+        """The smoother with the maximum-likelihood q and r of ``x`` fixed per channel: a
+        linear filter that re-noised copies of ``x`` go through unchanged."""
+        if self.q is not None and self.r is not None:
+            return self
+        _, params = kalman_smooth(t, x, self.model, self.q, self.r, self.solver)
+        fixed = KalmanRTS(self.model, solver=self.solver)
+        # per-channel arrays (the constructor checks the scalar settings of a config)
+        fixed.q, fixed.r = np.atleast_1d(params["q"]), np.atleast_1d(params["r"])
+        return fixed
