@@ -46,12 +46,15 @@ from .rollout_metrics import wrapped_difference
 if TYPE_CHECKING:  # fit imports this module lazily
     from .fit import FitConfig, ScaledProblem
 
-__all__ = ["rollout_forward", "cv_rollout_error"]
+__all__ = ["rollout_forward", "cv_rollout_error", "rollout_windows"]
 
 
-def _windows(seg: Trajectories, traj: Sequence[int], horizon: float, edge: float):
+def rollout_windows(seg: Trajectories, traj: Sequence[int], horizon: float, edge: float,
+                    cover_end: bool = False):
     """Rollout windows of trajectories ``traj`` of ``seg``: lists of (trajectory, start
-    index, stop index), the windows of one list on one relative time grid (batched)."""
+    index, stop index), the windows of one list on one relative time grid (batched).
+    Windows of ``horizon`` seconds run back to back from ``edge`` s in, sharing their end
+    samples; ``cover_end``: one shorter window takes the samples after the last full one."""
     batches: dict[tuple, list] = {}
     for k in traj:
         t = seg.t[k]
@@ -59,9 +62,13 @@ def _windows(seg: Trajectories, traj: Sequence[int], horizon: float, edge: float
         starts = [start]
         while starts[-1] + 2 * horizon <= t[-1] + 1e-9:
             starts.append(starts[-1] + horizon)
+        spans = []
         for s in starts:
             i0 = int(np.searchsorted(t, s - 1e-9))
-            i1 = int(np.searchsorted(t, t[i0] + horizon + 1e-9))
+            spans.append((i0, int(np.searchsorted(t, t[i0] + horizon + 1e-9))))
+        if cover_end and spans and spans[-1][1] < len(t):
+            spans.append((spans[-1][1] - 1, len(t)))
+        for i0, i1 in spans:
             if i1 - i0 >= 2:
                 rel = np.round(t[i0:i1] - t[i0], 9)
                 batches.setdefault((i1 - i0, rel.tobytes()), []).append((k, i0, i1))
@@ -78,7 +85,7 @@ def _window_errors(model, seg: Trajectories, traj: Sequence[int], horizon: float
     """(trajectory, start index, mean normalised squared rollout error) per window of
     trajectories ``traj`` of ``seg``."""
     out = []
-    for batch in _windows(seg, traj, horizon, edge):
+    for batch in rollout_windows(seg, traj, horizon, edge):
         ks = [k for k, _, _ in batch]
         idx = [np.arange(i0, i1) for _, i0, i1 in batch]
         rel = seg.t[ks[0]][idx[0]] - seg.t[ks[0]][idx[0][0]]

@@ -155,6 +155,15 @@ class FitConfig:
     # ... and lowers it in at least this fraction of the held-out windows
     cv_agree: float = 0.6
     cv_max_add: int = 3
+    # Output-error refinement (output_error.py): the selected support's coefficients
+    # re-estimated by fitting the model's own trajectories to the measured samples, over
+    # windows of output_error_horizon s (an initial state each), by Levenberg–Marquardt
+    output_error: bool = False
+    output_error_horizon: float = 1.0
+    # the windows double from output_error_horizon up to this (None: whole trajectories)
+    output_error_horizon_max: float | None = None
+    output_error_iters: int = 30
+    output_error_substeps: int = 1
     device: str = "cpu"
     dtype: str = "float64"
     seed: int = 0
@@ -206,6 +215,22 @@ class FitConfig:
             raise ValueError(f"optimizer.cv_horizon must be > 0, cv_edge and cv_t_min >= 0 and "
                              f"cv_gain in [0, 1), cv_agree in [0, 1]; got {self.cv_horizon}, "
                              f"{self.cv_edge}, {self.cv_t_min}, {self.cv_gain}, {self.cv_agree}")
+        if not isinstance(self.output_error, bool):
+            raise ValueError(f"optimizer.output_error must be true or false, got "
+                             f"{self.output_error!r}")
+        for key in ("output_error_iters", "output_error_substeps"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"optimizer.{key} must be an integer of at least 1, got {v!r}")
+        if isinstance(self.output_error_horizon, bool) or not isinstance(
+                self.output_error_horizon, (int, float)) or not self.output_error_horizon > 0:
+            raise ValueError(f"optimizer.output_error_horizon must be a number > 0 (seconds), "
+                             f"got {self.output_error_horizon!r}")
+        hm = self.output_error_horizon_max
+        if hm is not None and (isinstance(hm, bool) or not isinstance(hm, (int, float))
+                               or not hm >= self.output_error_horizon):
+            raise ValueError(f"optimizer.output_error_horizon_max must be null or a number of "
+                             f"at least output_error_horizon, got {hm!r}")
         if self.ensemble_support and not self.ensemble:
             raise ValueError("optimizer.ensemble_support needs an ensemble: set "
                              "optimizer.ensemble to at least 2 (it is 0)")
@@ -244,6 +269,9 @@ class FitResult:
     # cv_rollout.py): {error_start, error, steps: [{term, t, error_before, error_after}],
     # tried: [{term, t, error}]}; empty when off
     cv_rollout: dict = field(default_factory=dict)
+    # the output-error refinement (config.output_error; see output_error.py): {applied,
+    # reason?, cost_start, cost, iterations, windows, change, std}
+    output_error: dict = field(default_factory=dict)
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -853,7 +881,8 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         rayleigh: Library | None = None, known: Mapping[str, float] | None = None,
         config: FitConfig | None = None, unpenalized: tuple[str, ...] = (),
         callback: Callable | None = None, forces: ForceLibrary | None = None,
-        anchor: MassAnchor | None = None, corrected=None) -> FitResult:
+        anchor: MassAnchor | None = None, corrected=None,
+        measured: "Trajectories | Sequence[Trajectories] | None" = None) -> FitResult:
     """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
 
     Args:
@@ -875,6 +904,9 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
             ``data`` as usual, then its coefficients are re-estimated from these
             (``FitResult.eiv`` says whether, and by how much). The bootstrap uncertainties
             and the ensemble stay those of the uncorrected rows.
+        measured: the measured signals behind ``data`` (same trajectories, before
+            smoothing): the targets of the output-error refinement (``config.output_error``),
+            whose q̇ is fitted too when it was measured; None: ``data``'s q.
         callback: ``callback(phase, info)``, for monitoring. Phase 1 calls it after every
             solver iteration with ``info`` = {iteration, lam, lr, data_loss, penalty, objective,
             active, coefficients (physical, all terms, ``(m,)``), names}; phase 2 after each
@@ -914,6 +946,14 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
     if corrected is not None:
         x, eiv = _corrected_refit(problem, corrected, x, config)
         sigma = problem.sigma(x)
+    oe = {}
+    if config.output_error:
+        t0 = time.perf_counter()
+        from .output_error import output_error_refit  # it imports cv_rollout, which imports this
+        x, oe = output_error_refit(problem, x, _segments(data),
+                                   None if measured is None else _segments(measured), config)
+        sigma = problem.sigma(x)
+        timings["output_error"] = time.perf_counter() - t0
 
     coef = problem.coefficients(x)
     model = model_from_coefficients(problem, coef)
@@ -942,6 +982,9 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         std = coefficient_std(_segments(data), model, known, config, config.bootstrap,
                               config.seed, transform=problem.transform)
         timings["uncertainty"] = time.perf_counter() - t0
+    if oe.get("applied") and oe.get("std"):
+        # the refined coefficients' own (Gauss–Newton) uncertainties replace the regression's
+        std = dict(oe["std"])
     timings["total"] = time.perf_counter() - t_start
     tr = problem.transform
     pivots = ({a.coordinate: names[p] for a, p in zip(tr.anchors, tr.pivots)}
@@ -954,4 +997,4 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                      condition=problem.condition, coefficient_std=std,
                      inclusion_probability=dict(ens.inclusion_probability) if ens else {},
                      ensemble_std=dict(ens.std) if ens else {}, ensemble=ens, eiv=eiv,
-                     cv_rollout=cv)
+                     cv_rollout=cv, output_error=oe)

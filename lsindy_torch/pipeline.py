@@ -101,6 +101,7 @@ class RunResult:
             "known": self.known,
             "eiv": self.eiv,
             "cv_rollout": self.fit.cv_rollout,
+            "output_error": self.fit.output_error,
         }
         if self.fit.anchor:
             out["anchor"] = {"mass": {a.coordinate: a.value for a in self.fit.anchor},
@@ -309,10 +310,11 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
         timings["eiv"] = time.perf_counter() - t0
     config.hygiene = False
     result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=callback,
-                 anchor=mass_anchor, corrected=corrected)
+                 anchor=mass_anchor, corrected=corrected,
+                 measured=raw if raw is not data else None)
     eiv.update(result.eiv)
     result.hygiene = report
-    for key in ("theta", "solve", "refit", "cv_rollout"):
+    for key in ("theta", "solve", "refit", "cv_rollout", "output_error"):
         if key in result.timings:
             timings[key] = result.timings[key]
     timings["total"] = time.perf_counter() - t_all

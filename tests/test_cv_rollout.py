@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.cv_rollout import _windows, cv_rollout_error, rollout_forward
+from lsindy_torch.cv_rollout import rollout_windows, cv_rollout_error, rollout_forward
 from lsindy_torch.data import Trajectories
 from lsindy_torch.fit import FitConfig, _refit, build_problem, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
@@ -49,7 +49,7 @@ def _mask(names, terms):
 def test_windows_back_to_back_from_the_edge():
     t = np.arange(0, 5.0 + 1e-9, 0.02)
     seg = Trajectories(t=t, q=np.zeros((2, t.size, 1)), qd=np.zeros((2, t.size, 1)))
-    (batch,) = _windows(seg, [0, 1], horizon=2.0, edge=0.3)
+    (batch,) = rollout_windows(seg, [0, 1], horizon=2.0, edge=0.3)
     starts = sorted({t[i0] for _, i0, _ in batch})
     np.testing.assert_allclose(starts, [0.3, 2.3])
     assert {k for k, _, _ in batch} == {0, 1}
@@ -57,8 +57,12 @@ def test_windows_back_to_back_from_the_edge():
         assert i1 - i0 == 101  # 2 s at 50 Hz, both ends
     # a trajectory shorter than edge + horizon: one window from its first sample
     short = Trajectories(t=t[:50], q=np.zeros((1, 50, 1)), qd=np.zeros((1, 50, 1)))
-    (b2,) = _windows(short, [0], horizon=2.0, edge=0.3)
+    (b2,) = rollout_windows(short, [0], horizon=2.0, edge=0.3)
     assert b2 == [(0, 0, 50)]
+    # cover_end: the samples after the last full window form one shorter window
+    full, tail = rollout_windows(seg, [0], horizon=2.0, edge=0.0, cover_end=True)
+    assert [(i0, i1) for _, i0, i1 in full] == [(0, 101), (100, 201)]
+    assert tail == [(0, 200, 251)]
 
 
 def test_interpolator_matches_numpy():

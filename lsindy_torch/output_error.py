@@ -1,0 +1,459 @@
+"""Output-error refinement of the selected coefficients (``FitConfig.output_error``).
+
+The regression estimates the coefficients from the equations of motion evaluated on
+estimated q̇ (and, in the strong form, q̈): noise in those regressors costs variance, and
+a smoother's bias costs accuracy. Once the support is fixed, the maximum-likelihood
+estimate for white measurement noise on q (and q̇) is the *output-error* one: the
+coefficients, and an initial state per time window, that make the model's own trajectories
+pass closest to the measured samples,
+
+    min over x_S, z_w   Σ_w Σ_s Σ_i ((y_i(t_ws) − ŷ_i(t_ws; x_S, z_w)) / σ_i)²,
+
+with ŷ the model of coefficients c(x_S) (the fit's scaled free terms on the support S,
+through its anchor) integrated by RK4 over each window w of ``output_error_horizon``
+seconds (back to back, every trajectory cut into windows, the last one shorter, so that a chaotic system or a
+slightly wrong model is never integrated for long) from its own initial state
+z_w = (q, q̇)(t_w0); y the measured q (and q̇ where it is measured), σ_i their noise levels
+(:func:`lsindy_torch.eiv.noise_std`). The regression's estimate and the smoothed state are
+the starting point; a Levenberg–Marquardt iteration solves the problem, the window states
+eliminated by their Schur complement (each state moves only its own window's samples), the
+Jacobians by forward-mode differentiation through the integrator.
+
+The support is not changed. The refinement is kept only when it converges to a finite cost
+below the start's; the report says why not otherwise. The coefficient uncertainties are
+then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+import sympy as sp
+import torch
+
+from .cv_rollout import rollout_windows
+from .data import Trajectories
+from .eiv import noise_std
+from .library.base import sympy_to_torch
+from .rollout_metrics import wrapped_difference
+from .symbols import coordinate_symbols
+
+if TYPE_CHECKING:  # fit imports this module lazily
+    from .fit import FitConfig, ScaledProblem
+
+__all__ = ["output_error_refit", "TermDynamics"]
+
+
+class TermDynamics:
+    """The equations of motion of selected terms, linear in their coefficients: for
+    Lagrangian terms φ_k the mass contributions M_k = ∂²φ_k/∂q̇² ``(n, n)`` and forces
+    ∂φ_k/∂q − (∂²φ_k/∂q̇∂q) q̇ ``(n,)``, for Rayleigh terms ψ_j the force −∂ψ_j/∂q̇, so
+    that M = Σ c_k M_k and the force is Σ c_k f_k (+ the force library's Σ F_j f_j)."""
+
+    def __init__(self, lagrangian_exprs: Sequence[sp.Expr], rayleigh_exprs: Sequence[sp.Expr],
+                 coordinates: Sequence[str]):
+        q, qd = coordinate_symbols(coordinates)
+        n = self.n = len(q)
+        self.p, self.h = len(lagrangian_exprs), len(rayleigh_exprs)
+        mass, force = [], []
+        for e in lagrangian_exprs:
+            mass += [sp.diff(e, qd[i], qd[j]) for i in range(n) for j in range(n)]
+            force += [sp.diff(e, q[i]) - sum(sp.diff(e, qd[i], q[j]) * qd[j] for j in range(n))
+                      for i in range(n)]
+        for e in rayleigh_exprs:
+            force += [-sp.diff(e, qd[i]) for i in range(n)]
+        self._mass = _Compiled(mass, coordinates, n * n)
+        self._force = _Compiled(force, coordinates, n)
+
+    def __call__(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        """M ``(B, n, n)`` and force ``(B, n)`` at states ``q, qd`` ``(B, n)`` for
+        coefficients ``coef`` ``(p + h,)`` or one set per state ``(B, p + h)`` (Lagrangian,
+        then Rayleigh terms)."""
+        B, n = q.shape
+        coef = coef.expand(B, -1)
+        M = self._mass.contract(q, qd, coef[:, :self.p]).reshape(B, n, n)
+        return M, self._force.contract(q, qd, coef)
+
+
+class _Compiled:
+    """Σ_k c_k e_k(q, q̇) for expressions ``e`` listed term by term, ``per`` entries a term:
+    the constant entries as one weighted sum, the others compiled once."""
+
+    def __init__(self, exprs: Sequence[sp.Expr], coordinates: Sequence[str], per: int):
+        self.per = per
+        const = [i for i, e in enumerate(exprs) if sp.sympify(e).is_number and e != 0]
+        varying = [i for i, e in enumerate(exprs) if not sp.sympify(e).is_number]
+        as_long = lambda v: torch.as_tensor(v, dtype=torch.long)
+        # (term, entry within the term) of every constant and every varying entry
+        self.c_term, self.c_pos = as_long([i // per for i in const]), as_long([i % per for i in const])
+        self.c_val = torch.as_tensor([float(exprs[i]) for i in const], dtype=torch.float64)
+        self.v_term, self.v_pos = (as_long([i // per for i in varying]),
+                                   as_long([i % per for i in varying]))
+        self._fn = sympy_to_torch([exprs[i] for i in varying], coordinates) if varying else None
+
+    def contract(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:
+        """``(B, per)``: Σ_k coef_bk e_k(q_b, q̇_b) for ``coef`` ``(B, K)``."""
+        out = q.new_zeros(q.shape[0], self.per)
+        if self.c_term.numel():
+            out = out.index_add(1, self.c_pos, coef[:, self.c_term] * self.c_val)
+        if self._fn is not None:
+            out = out.index_add(1, self.v_pos, coef[:, self.v_term] * self._fn(q, qd))
+        return out
+
+
+def _spd_solve(M: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """M⁻¹ f for ``M`` ``(B, n, n)`` (a mass matrix: symmetric positive definite, so no
+    pivoting) and ``f`` ``(B, n)``, by Gaussian elimination in elementwise ops: under the
+    forward-mode Jacobians ``torch.linalg.solve`` of tiny batched systems costs
+    milliseconds a call, this microseconds."""
+    n = f.shape[-1]
+    A = [[M[:, i, j] for j in range(n)] for i in range(n)]
+    b = [f[:, i] for i in range(n)]
+    for k in range(n):
+        for i in range(k + 1, n):
+            w = A[i][k] / A[k][k]
+            for j in range(k + 1, n):
+                A[i][j] = A[i][j] - w * A[k][j]
+            b[i] = b[i] - w * b[k]
+    x = [None] * n
+    for i in reversed(range(n)):
+        acc = b[i]
+        for j in range(i + 1, n):
+            acc = acc - A[i][j] * x[j]
+        x[i] = acc / A[i][i]
+    return torch.stack(x, dim=-1)
+
+
+def _interp(v: torch.Tensor | None, i: int, w: float) -> torch.Tensor | None:
+    return None if v is None else (1 - w) * v[:, i] + w * v[:, i + 1]
+
+
+def _simulate(dyn: TermDynamics, forces, coef: torch.Tensor, z0: torch.Tensor,
+              rel: Sequence[float], tau: torch.Tensor | None, u: torch.Tensor | None,
+              t0: torch.Tensor, substeps: int) -> torch.Tensor:
+    """States ``(B, S, 2n)`` on the relative grid ``rel`` (S floats) from ``z0`` ``(B, 2n)``
+    by RK4 (``substeps`` per sample interval), coefficients ``coef`` ``(B, K)`` per
+    member; ``tau`` ``(B, S, n)``, ``u`` ``(B, S, n_u)`` interpolated linearly in between;
+    ``t0`` ``(B,)`` the windows' absolute start times."""
+    n = dyn.n
+    lc = dyn.p + dyn.h
+
+    def rhs(z, i, w, s):
+        q, qd = z[:, :n], z[:, n:]
+        M, f = dyn(q, qd, coef[:, :lc])
+        ta = _interp(tau, i, w)
+        if ta is not None:
+            f = f + ta
+        if forces is not None:
+            f = f + forces.generalised_force(coef[:, lc:], q, qd, _interp(u, i, w), t0 + s)
+        return torch.cat([qd, _spd_solve(M, f)], dim=-1)
+
+    out = [z0]
+    z = z0
+    for i in range(len(rel) - 1):
+        h = (rel[i + 1] - rel[i]) / substeps
+        for k in range(substeps):
+            a = k / substeps
+            s0 = rel[i] + k * h
+            k1 = rhs(z, i, a, s0)
+            k2 = rhs(z + 0.5 * h * k1, i, a + 0.5 / substeps, s0 + 0.5 * h)
+            k3 = rhs(z + 0.5 * h * k2, i, a + 0.5 / substeps, s0 + 0.5 * h)
+            k4 = rhs(z + h * k3, i, a + 1.0 / substeps, s0 + h)
+            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out.append(z)
+    return torch.stack(out, dim=1)
+
+
+class _Batch:
+    """Windows on one relative grid: ``(segment, trajectory, start, stop)`` per window,
+    targets ``y`` ``(B, S, c)``, inputs, start times."""
+
+    def __init__(self, seg_index: int, seg: Trajectories, measured: Trajectories, windows,
+                 use_qd: bool, dtype):
+        self.seg = seg_index
+        self.windows = windows
+        ks = [k for k, _, _ in windows]
+        idx = [np.arange(i0, i1) for _, i0, i1 in windows]
+        as_t = lambda a: torch.as_tensor(np.stack(a), dtype=dtype)
+        self.rel = (seg.t[ks[0]][idx[0]] - seg.t[ks[0]][idx[0][0]]).tolist()
+        self.t0 = as_t([seg.t[k][i[0]] for k, i in zip(ks, idx)])
+        y = [measured.q[k][i] for k, i in zip(ks, idx)]
+        if use_qd:
+            y = [np.concatenate([a, measured.qd[k][i]], axis=-1) for a, k, i in zip(y, ks, idx)]
+        self.y = as_t(y)                                                  # (B, S, c)
+        self.tau = as_t([seg.tau[k][i] for k, i in zip(ks, idx)]) if seg.tau is not None else None
+        self.u = as_t([seg.u[k][i] for k, i in zip(ks, idx)]) if seg.u is not None else None
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+
+class _Problem:
+    """The output-error problem over batches of windows: residuals and their Jacobians."""
+
+    def __init__(self, dyn, forces, coef_of, batches, sigma, n, angles, substeps, dz):
+        self.dyn, self.forces, self.coef_of, self.batches = dyn, forces, coef_of, batches
+        self.sigma, self.n, self.angles, self.substeps, self.dz = (sigma, n, angles,
+                                                                   substeps, dz)
+
+    def simulate(self, b: _Batch, coef: torch.Tensor, z0: torch.Tensor, reps: int = 1):
+        rep = lambda v: None if v is None else v.repeat(reps, *([1] * (v.dim() - 1)))
+        return _simulate(self.dyn, self.forces, coef, z0, b.rel, rep(b.tau), rep(b.u),
+                         rep(b.t0), self.substeps)
+
+    def residuals(self, b: _Batch, sim: torch.Tensor, reps: int = 1) -> torch.Tensor:
+        """Weighted residuals ``(reps·B, S, c)`` of simulated states ``(reps·B, S, 2n)``."""
+        y = b.y.repeat(reps, 1, 1)
+        n = self.n
+        d = wrapped_difference(y[..., :n], sim[..., :n], self.angles)
+        if y.shape[-1] > n:
+            d = torch.cat([d, sim[..., n:] - y[..., n:]], dim=-1)
+        return d / self.sigma
+
+    def cost(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]) -> float:
+        coef = self.coef_of(xs)[None]
+        total = 0.0
+        for b, z in zip(self.batches, zs):
+            r = self.residuals(b, self.simulate(b, coef.expand(len(b), -1), z))
+            v = float((r ** 2).sum())
+            if not math.isfinite(v):
+                return math.inf
+            total += v
+        return total
+
+    def linearise(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]):
+        """Gauss–Newton blocks at (xs, zs): H = JₓᵀJₓ ``(p, p)``, g = Jₓᵀr ``(p,)``, and per
+        batch (JzᵀJz ``(B, 2n, 2n)``, JzᵀJₓ ``(B, 2n, p)``, Jzᵀr ``(B, 2n)``). The p
+        coefficient directions and the 2n state directions (each applied to every window at
+        once: a window's residuals depend on its own state only) by central differences."""
+        p, s2 = xs.numel(), 2 * self.n
+        T = p + s2
+        hx = 1e-5 * xs.abs().clamp_min(1e-3 * float(xs.abs().max().clamp_min(1e-12)))
+        dX = torch.zeros(2 * T + 1, p, dtype=xs.dtype)
+        dZ = torch.zeros(2 * T + 1, s2, dtype=xs.dtype)
+        for j in range(p):
+            dX[1 + j, j], dX[1 + T + j, j] = hx[j], -hx[j]
+        for j in range(s2):
+            dZ[1 + p + j, j], dZ[1 + T + p + j, j] = self.dz[j], -self.dz[j]
+        coefs = torch.stack([self.coef_of(xs + d) for d in dX])           # (2T + 1, K)
+        H = torch.zeros(p, p, dtype=xs.dtype)
+        g = torch.zeros(p, dtype=xs.dtype)
+        blocks = []
+        steps = torch.cat([hx, self.dz])
+        for b, z in zip(self.batches, zs):
+            B = len(b)
+            reps = 2 * T + 1
+            z0 = (z[None] + dZ[:, None]).reshape(reps * B, s2)
+            coef = coefs[:, None].expand(reps, B, -1).reshape(reps * B, -1)
+            r = self.residuals(b, self.simulate(b, coef, z0, reps), reps)
+            r = r.reshape(reps, B, -1)
+            J = ((r[1:T + 1] - r[T + 1:]) / (2 * steps[:, None, None])).permute(1, 2, 0)
+            r0 = r[0]
+            Jx, Jz = J[..., :p], J[..., p:]                              # (B, R, ·)
+            H += torch.einsum("bri,brj->ij", Jx, Jx)
+            g += torch.einsum("bri,br->i", Jx, r0)
+            blocks.append((torch.einsum("bri,brj->bij", Jz, Jz),
+                           torch.einsum("bri,brj->bij", Jz, Jx),
+                           torch.einsum("bri,br->bi", Jz, r0)))
+        return H, g, blocks
+
+    def states(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]):
+        """The simulated states ``(B, S, 2n)`` of every batch."""
+        coef = self.coef_of(xs)[None]
+        return [self.simulate(b, coef.expand(len(b), -1), z) for b, z in zip(self.batches, zs)]
+
+
+def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int):
+    """(xs, zs, cost, iterations, last linearisation) of LM from (xs, zs)."""
+    c = prob.cost(xs, zs)
+    mu, lin, it = 1e-3, None, 0
+    for it in range(1, iters + 1):
+        H, g, blocks = lin = prob.linearise(xs, zs)
+        taken, drop = False, 0.0
+        while mu < 1e12:
+            dx, dzs = _lm_step(H, g, blocks, mu)
+            x_try = xs + dx
+            z_try = [z + dz for z, dz in zip(zs, dzs)]
+            c_try = prob.cost(x_try, z_try)
+            if c_try < c:
+                drop = (c - c_try) / max(c, 1e-300)
+                xs, zs, c, taken = x_try, z_try, c_try, True
+                mu = max(mu / 3, 1e-9)
+                break
+            mu *= 4
+        if not taken or drop < 1e-10:
+            break
+    return xs, zs, c, it, lin
+
+
+def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
+                       segments: Sequence[Trajectories],
+                       measured: Sequence[Trajectories] | None, config: "FitConfig"
+                       ) -> tuple[torch.Tensor, dict]:
+    """The selected fit ``x`` ``(f,)`` (scaled free terms, support ``x != 0``) refined as
+    the module docstring says, and a report {applied, reason?, cost_start, cost,
+    iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
+    iterations}], noise_q, noise_qd, change, std}. ``segments``: the fit's data (their
+    smoothed q, q̇ start the first windows); ``measured``: the measured signals of the same
+    trajectories (the targets, q̇ included where measured; None: ``segments``' q)."""
+    support = torch.nonzero(x != 0).flatten()
+    report: dict = {"applied": False}
+    if support.numel() == 0:
+        return x, {**report, "reason": "empty support"}
+    segments = list(segments)
+    use_qd = measured is not None and all(m.qd is not None for m in measured)
+    measured = segments if measured is None else list(measured)
+    sq, sqd = _pooled_noise(measured)
+    n = segments[0].n_dof
+    stack = lambda attr: np.concatenate([getattr(m, attr).reshape(-1, n) for m in measured])
+    floor = lambda s, ref: np.maximum(s, 1e-9 * np.maximum(ref, 1e-300))
+    sig = floor(sq, stack("q").std(axis=0))
+    if use_qd:
+        sig = np.concatenate([sig, floor(sqd, stack("qd").std(axis=0))])
+    dtype = x.dtype
+    state_spread = np.concatenate([np.concatenate([s.q, s.qd], axis=-1).reshape(-1, 2 * n)
+                                   for s in segments]).std(axis=0)
+    dz = torch.as_tensor(1e-5 * np.maximum(state_spread, 1e-8), dtype=dtype)
+
+    coef_all = problem.coefficients(x)
+    active = torch.nonzero(coef_all != 0).flatten()
+    m_l = len(problem.lagrangian)
+    h = len(problem.rayleigh) if problem.rayleigh is not None else 0
+    lag = [int(k) for k in active if k < m_l]
+    ray = [int(k) for k in active if m_l <= k < m_l + h]
+    frc = [int(k) for k in active if k >= m_l + h]
+    dyn = TermDynamics([problem.lagrangian.exprs[k] for k in lag],
+                       [problem.rayleigh.exprs[k - m_l] for k in ray],
+                       problem.lagrangian.coordinates)
+    forces = problem.forces.subset([k - m_l - h for k in frc]) if frc else None
+    order = torch.as_tensor(lag + ray + frc)
+
+    def coef_of(xs: torch.Tensor) -> torch.Tensor:
+        full = torch.zeros_like(x).index_put((support,), xs)
+        return problem.coefficients(full)[order]
+
+    angles = getattr(problem.lagrangian, "angles", None)
+    # the states each window starts from: the smoothed data, then the previous stage's
+    z_est = [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=dtype)
+             for s in segments]
+    longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in segments)
+    top = min(longest, config.output_error_horizon_max or longest)
+    horizon = min(config.output_error_horizon, top)
+    xs = x[support].clone()
+    stages, best = [], None
+    while True:
+        batches = [_Batch(i, seg, meas, w, use_qd, dtype)
+                   for i, (seg, meas) in enumerate(zip(segments, measured))
+                   for w in rollout_windows(seg, range(seg.n_trajectories), horizon, 0.0,
+                                            cover_end=True)]
+        if not batches:
+            return x, {**report, "reason": "no window of two samples or more"}
+        prob = _Problem(dyn, forces, coef_of, batches, torch.as_tensor(sig, dtype=dtype), n,
+                        angles, config.output_error_substeps, dz)
+        zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
+        n_res = sum(b.y.numel() for b in batches)
+        try:
+            c0 = prob.cost(xs, zs)
+        except (RuntimeError, torch.linalg.LinAlgError) as err:
+            c0, why = math.inf, f"the selected model does not integrate: {err}"
+        else:
+            why = "the selected model's rollouts blow up"
+        if not stages:
+            report["cost_start"] = c0
+        if not math.isfinite(c0):
+            if not stages:
+                return x, {**report, "reason": why}
+            break
+        xs_new, zs_new, c, it, lin = _levenberg_marquardt(prob, xs, zs,
+                                                          config.output_error_iters)
+        per = c / n_res
+        if stages and not per <= 1.5 * stages[-1]["cost_per_sample"] + 0.5:
+            stages.append({"horizon": horizon, "windows": sum(map(len, batches)),
+                           "cost_per_sample": per, "iterations": it, "kept": False})
+            break
+        stages.append({"horizon": horizon, "windows": sum(map(len, batches)),
+                       "cost_per_sample": per, "iterations": it, "kept": True})
+        xs = xs_new
+        n_par = xs.numel() + 2 * n * sum(map(len, batches))
+        best = (xs.clone(), c, it, lin, sum(map(len, batches)), c / max(n_res - n_par, 1),
+                horizon)
+        if horizon >= top - 1e-9:
+            break
+        with torch.no_grad():
+            for b, sim in zip(batches, prob.states(xs, zs_new)):
+                for j, (k, i0, i1) in enumerate(b.windows):
+                    z_est[b.seg][k, i0:i1] = sim[j]
+        # doubling, except that a last stage of nearly the whole length is not worth its
+        # cost next to the whole length itself
+        horizon = 2 * horizon if 2 * horizon <= top / 1.5 else top
+    report["stages"] = stages
+    if best is None or not best[1] < report["cost_start"]:
+        return x, {**report, "reason": "no step lowered the output error"}
+    xs, c, it, lin, windows, s2_hat, horizon = best
+    x_new = x.clone()
+    x_new[support] = xs
+    names = problem.names
+    before, after = problem.coefficients(x), problem.coefficients(x_new)
+    report.update({
+        "applied": True, "cost": c, "iterations": it, "windows": windows, "horizon": horizon,
+        "noise_q": np.asarray(sq).tolist(),
+        "noise_qd": None if sqd is None or not use_qd else np.asarray(sqd).tolist(),
+        "change": {names[k]: float(after[k] - before[k]) for k in range(len(names))
+                   if after[k] != 0 or before[k] != 0},
+        "std": _std(problem, support, x_new, lin, s2_hat)})
+    return x_new, report
+
+
+def _pooled_noise(measured: Sequence[Trajectories]):
+    """Per coordinate noise levels of q and q̇ (None unmeasured), the median over segments."""
+    qs, qds = zip(*(noise_std(m) for m in measured))
+    qd = None if any(v is None for v in qds) else np.median(np.stack(qds), axis=0)
+    return np.median(np.stack(qs), axis=0), qd
+
+
+def _reduced(H, blocks, mu):
+    """The Schur complement of the window states, and their damped blocks' inverses."""
+    S = H + mu * torch.diag(torch.diagonal(H).clamp_min(1e-300))
+    invs = []
+    for A, Bm, _ in blocks:
+        Ad = A + mu * torch.diag_embed(torch.diagonal(A, dim1=-2, dim2=-1).clamp_min(1e-300))
+        Ai = torch.linalg.inv(Ad)
+        S = S - torch.einsum("bki,bkl,blj->ij", Bm, Ai, Bm)
+        invs.append(Ai)
+    return S, invs
+
+
+def _lm_step(H, g, blocks, mu):
+    """Levenberg–Marquardt step (dx, [dz per batch]) of the block system."""
+    S, invs = _reduced(H, blocks, mu)
+    rhs = g.clone()
+    for (A, Bm, gz), Ai in zip(blocks, invs):
+        rhs = rhs - torch.einsum("bki,bkl,bl->i", Bm, Ai, gz)
+    dx = -torch.linalg.solve(S, rhs)
+    dzs = [-torch.einsum("bkl,bl->bk", Ai, gz + torch.einsum("bki,i->bk", Bm, dx))
+           for (A, Bm, gz), Ai in zip(blocks, invs)]
+    return dx, dzs
+
+
+def _std(problem, support, x, lin, s2) -> dict[str, float]:
+    """Gauss–Newton standard errors of the physical coefficients (at the last linearisation,
+    the residual variance per degree of freedom ``s2``)."""
+    if lin is None:
+        return {}
+    H, _, blocks = lin
+    S, _ = _reduced(H, blocks, 0.0)
+    try:
+        cov = torch.linalg.inv(S) * s2
+    except torch.linalg.LinAlgError:
+        return {}
+    base = x.clone()
+
+    def phys(xs):
+        return problem.coefficients(base.clone().index_put((support,), xs))
+    Jc = torch.func.jacfwd(phys)(x[support])                      # (m, p)
+    var = torch.einsum("mi,ij,mj->m", Jc, cov, Jc).clamp_min(0)
+    coef = problem.coefficients(x)
+    return {problem.names[k]: float(var[k].sqrt()) for k in range(len(problem.names))
+            if coef[k] != 0}

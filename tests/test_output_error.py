@@ -1,0 +1,155 @@
+"""Output-error refinement of the selected coefficients (lsindy_torch/output_error.py).
+
+Oracles: the per-term equations of motion (sympy) against the model's autograd ones on a
+hand-picked Lagrangian; on exact data the true coefficients are the global minimiser (zero
+output error), so a perturbed start must come back to them; under white noise on q the
+maximum-likelihood estimate must beat the regression it starts from, with its
+Gauss–Newton uncertainties of the right size.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from lsindy_torch.fit import FitConfig, _refit, build_problem, fit
+from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
+from lsindy_torch.library.hygiene import clean_library
+from lsindy_torch.model import LagrangianModel
+from lsindy_torch.noise import add_noise
+from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
+from lsindy_torch.output_error import TermDynamics, output_error_refit
+from lsindy_torch.pipeline import identify
+from lsindy_torch.simulate import simulate
+from lsindy_torch.systems import make_system
+
+from helpers import run_config
+
+TRUE_PENDULUM = {"theta_dot**2": 0.5, "cos(theta)": 9.81, "theta_dot**2/2": 0.18}
+
+
+def test_term_dynamics_match_the_models_autograd():
+    system = make_system("cart_pendulum")
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
+    ray = RayleighLibrary(system.coordinates, powers=(1, 2, 3))
+    rng = np.random.default_rng(0)
+    keep_l = sorted(rng.choice(len(lag), 8, replace=False).tolist())
+    keep_r = [0, 2, 4]
+    coef = torch.as_tensor(rng.normal(size=len(keep_l) + len(keep_r)))
+    C = torch.zeros(len(lag), dtype=torch.float64)
+    C[keep_l] = coef[:len(keep_l)]
+    E = torch.zeros(len(ray), dtype=torch.float64)
+    E[keep_r] = coef[len(keep_l):]
+    model = LagrangianModel(lag, ray, C, E)
+    dyn = TermDynamics([lag.exprs[k] for k in keep_l], [ray.exprs[k] for k in keep_r],
+                       system.coordinates)
+    q = torch.as_tensor(rng.normal(size=(16, 2)))
+    qd = torch.as_tensor(rng.normal(size=(16, 2)))
+    M_ref, f_ref = model._parts(q, qd)
+    M, f = dyn(q, qd, coef)
+    torch.testing.assert_close(M, M_ref.detach(), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(f, f_ref.detach(), rtol=1e-10, atol=1e-12)
+
+
+def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, **cfg):
+    system = make_system("single_pendulum")
+    raw = simulate(system, n_trajectories=n_trajectories, duration=5.0, rate=50.0, seed=seed)
+    if sigma:
+        raw = add_noise(raw, sigma, on, seed=seed + 1)
+    data = estimate_derivatives(raw, SavitzkyGolay())
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
+    ray = RayleighLibrary(system.coordinates, powers=(1, 2))
+    lag, ray, _ = clean_library(lag, ray)
+    config = FitConfig(output_error=True, bootstrap=0, **cfg)
+    problem = build_problem(data, lag, ray, {"theta_dot**2": 0.5}, config)
+    names = [problem.names[k] for k in problem.free_idx]
+    support = torch.tensor([n in TRUE_PENDULUM for n in names])
+    return problem, raw, data, config, names, support
+
+
+def _errors(problem, x):
+    coef = problem.coefficients(x)
+    return {k: float(coef[problem.names.index(k)]) / v - 1 for k, v in TRUE_PENDULUM.items()}
+
+
+def test_exact_data_bring_a_perturbed_start_back_to_the_truth():
+    problem, raw, data, config, names, support = _pendulum()
+    x = _refit(problem.G, problem.b, support, 0.0)
+    start = x.clone()
+    start[names.index("cos(theta)")] *= 1.02
+    start[names.index("theta_dot**2/2")] *= 0.7
+    assert max(abs(e) for e in _errors(problem, start).values()) > 0.25
+    x_new, report = output_error_refit(problem, start, [data], [raw], config)
+    assert report["applied"] and report["cost"] < 1e-6 * report["cost_start"]
+    assert max(abs(e) for e in _errors(problem, x_new).values()) < 1e-5
+    assert torch.equal(x_new != 0, start != 0)  # the support is kept
+    # windows of 1 s, then 2 s, then the whole 4.98 s trajectories
+    assert [st["horizon"] for st in report["stages"]] == pytest.approx([1.0, 2.0, 4.98])
+    assert [st["windows"] for st in report["stages"]] == [5 * 6, 3 * 6, 6]
+    assert report["windows"] == raw.n_trajectories
+
+
+def test_noise_on_q_the_refinement_beats_the_regression():
+    problem, raw, data, config, names, support = _pendulum(sigma=0.05, n_trajectories=10)
+    x = _refit(problem.G, problem.b, support, 0.0)
+    before = _errors(problem, x)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    after = _errors(problem, x_new)
+    assert report["applied"] and report["noise_qd"] is None
+    np.testing.assert_allclose(report["noise_q"], [0.05], rtol=0.1)
+    # the regression's damping is off by several per cent at this noise, the refit's is not
+    assert abs(after["theta_dot**2/2"]) < 0.5 * abs(before["theta_dot**2/2"])
+    assert abs(after["cos(theta)"]) < 2e-3
+    # the cost per degree of freedom of a right model is one, and the errors are within
+    # a few of the reported standard errors
+    n_res = sum(raw.q.size for _ in [0]) + 10  # q samples (+ shared window ends)
+    assert 0.8 < report["cost"] / n_res < 1.2
+    for k, e in after.items():
+        if k != "theta_dot**2":
+            assert abs(e) * TRUE_PENDULUM[k] < 4 * report["std"][k]
+
+
+def test_measured_velocities_are_fitted_too():
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, on="q_qd")
+    x = _refit(problem.G, problem.b, support, 0.0)
+    _, report = output_error_refit(problem, x, [data], [raw], config)
+    assert report["applied"]
+    np.testing.assert_allclose(report["noise_q"] + report["noise_qd"], [0.02, 0.02], rtol=0.15)
+
+
+def test_a_model_that_cannot_be_integrated_is_left_alone():
+    problem, raw, data, config, names, support = _pendulum()
+    only_gravity = torch.tensor([n == "cos(theta)" for n in names])
+    x = _refit(problem.G, problem.b, only_gravity, 0.0)
+    x_neg = x.clone()
+    # a Lagrangian without kinetic energy: M = 0 everywhere
+    problem.c_known.zero_()
+    x_new, report = output_error_refit(problem, x_neg, [data], [raw], config)
+    assert not report["applied"] and "reason" in report
+    assert torch.equal(x_new, x_neg)
+
+
+@pytest.mark.parametrize("bad", [{"output_error": "yes"}, {"output_error_horizon": 0.0},
+                                 {"output_error_iters": 0}, {"output_error_substeps": 1.5}])
+def test_bad_settings_are_rejected(bad):
+    with pytest.raises(ValueError, match="output_error"):
+        FitConfig(**bad).validate()
+
+
+def test_pipeline_reports_it_and_active_data_feed_the_torque():
+    cfg = run_config("single_pendulum", mode="active", rollout_after_train=False,
+                     noise={"sigma": 0.02, "on": "q"}, optimizer={"output_error": True})
+    run = identify(cfg)
+    oe = run.to_json()["output_error"]
+    assert oe["applied"] and "output_error" in run.timings
+    # the refined model's own uncertainties are the reported ones
+    assert run.fit.coefficient_std == oe["std"]
+    # σ = 2e-2 on q only: the regression's scale is tens of per cent low (noise in the
+    # regressors), the refined one within its uncertainty of the truth
+    coef = {**run.fit.model.lagrangian_terms(), **run.fit.model.dissipation_terms()}
+    for k, v in {"theta_dot**2": 0.5, "cos(theta)": 9.81, "theta_dot**2/2": 0.18}.items():
+        assert abs(coef[k] - v) < max(4 * oe["std"][k], 1e-3 * v)
+        assert abs(coef[k] / v - 1) < 0.02
+    off = identify(run_config("single_pendulum", rollout_after_train=False,
+                              optimizer={"bootstrap": 0}))
+    assert off.fit.output_error == {} and "output_error" not in off.timings
