@@ -265,8 +265,10 @@ class _Problem:
         return [self.simulate(b, coef.expand(len(b), -1), z) for b, z in zip(self.batches, zs)]
 
 
-def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int):
-    """(xs, zs, cost, iterations, last linearisation) of LM from (xs, zs)."""
+def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float):
+    """(xs, zs, cost, iterations, last linearisation) of LM from (xs, zs), stopped when a
+    step lowers the cost by less than ``rtol`` of it or by less than 0.01 (the residuals
+    are in noise units: a change far below a standard error)."""
     c = prob.cost(xs, zs)
     mu, lin, it = 1e-3, None, 0
     for it in range(1, iters + 1):
@@ -283,7 +285,7 @@ def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int):
                 mu = max(mu / 3, 1e-9)
                 break
             mu *= 4
-        if not taken or drop < 1e-10:
+        if not taken or drop < rtol or drop * c < 0.01:
             break
     return xs, zs, c, it, lin
 
@@ -366,8 +368,11 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
             if not stages:
                 return x, {**report, "reason": why}
             break
+        last = horizon >= top - 1e-9
+        # the shorter stages only bring the start into the optimum's basin
         xs_new, zs_new, c, it, lin = _levenberg_marquardt(prob, xs, zs,
-                                                          config.output_error_iters)
+                                                          config.output_error_iters,
+                                                          1e-10 if last else 1e-3)
         per = c / n_res
         if stages and not per <= 1.5 * stages[-1]["cost_per_sample"] + 0.5:
             stages.append({"horizon": horizon, "windows": sum(map(len, batches)),
@@ -379,7 +384,7 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
         n_par = xs.numel() + 2 * n * sum(map(len, batches))
         best = (xs.clone(), c, it, lin, sum(map(len, batches)), c / max(n_res - n_par, 1),
                 horizon)
-        if horizon >= top - 1e-9:
+        if last:
             break
         with torch.no_grad():
             for b, sim in zip(batches, prob.states(xs, zs_new)):

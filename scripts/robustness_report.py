@@ -74,15 +74,23 @@ def describe(runs: dict) -> str:
     parts = [f"anchor={cfg.get('anchor')}", f"optimizer.t_test={opt.get('t_test', 'iid')}"]
     if eiv.get("draws"):
         parts.append(f"eiv.draws={eiv['draws']}")
-    if (cfg.get("derivative") or {}).get("smooth", True) is False:
+    der = cfg.get("derivative") or {}
+    if der.get("name", "savgol") != "savgol":
+        parts.append(f"derivative={der['name']}")
+    if der.get("smooth", True) is False:
         parts.append("derivative.smooth=false")
     if opt.get("cv_rollout"):
         parts.append("optimizer.cv_rollout=true")
         if opt.get("cv_agree", 0.6) != 0.6:
             parts.append(f"optimizer.cv_agree={opt['cv_agree']}")
+    if opt.get("output_error"):
+        parts.append("optimizer.output_error=true")
     ons = sorted({key[1] for key in runs})
     if ons != ["q", "q_qd"]:
         parts.append("noise.on=" + ",".join(ons))
+    sigmas = sorted({key[2] for key in runs})
+    if sigmas != sorted(SIGMAS):
+        parts.append("noise.sigma=" + ",".join(f"{x:g}" for x in sigmas))
     return " ".join(parts)
 
 
@@ -109,34 +117,43 @@ def main() -> None:
             + "".join(f" {lab} |" for lab in labels),
             "|---|---|---|---|" + "---|" * len(labels)]
     passed = {lab: 0 for lab in labels}
+    best = {"pass": 0, "support": 0, "settings": 0}
     exact = {lab: 0 for lab in labels}
     covered = {lab: 0 for lab in labels}
     for key in settings:
         system, on, sigma = key
         row = {"system": system, "noise_on": on, "sigma": sigma}
         paper = paper_median_error(system, sigma)
-        cells = []
+        cells, verdicts = [], []
         for lab in labels:
             rs = data[lab].get(key)
             if not rs:
                 cells.append(" — |")
                 continue
             v = verdict(rs, system, sigma)
+            verdicts.append(v)
             row[lab] = v
             covered[lab] += 1
             passed[lab] += v["pass"]
             exact[lab] += not any(m.startswith("support") for m in v["misses"])
             cells.append(cell(v))
+        best["settings"] += 1
+        best["pass"] += any(v["pass"] for v in verdicts)
+        best["support"] += any(not any(m.startswith("support") for m in v["misses"])
+                               for v in verdicts)
         ptxt = "—" if paper is None else (
             "0 (exact)" if paper == 0 else f"{paper:.2g} ({0.5 * paper:.2g})")
         head.append(f"| {system} | {on} | {sigma:g} | {ptxt} |" + "".join(cells))
         out["settings"].append(row)
     out["passed"] = passed
     out["covered"] = covered
+    out["best"] = best
     variants = ["| variant | settings | meet the target | exact support in ≥ 9/10 seeds |",
                 "|---|---|---|---|"]
     variants += [f"| {lab} | `{out['variants'][lab]}` | {passed[lab]}/{covered[lab]} | "
                  f"{exact[lab]}/{covered[lab]} |" for lab in labels]
+    variants += [f"| best per setting | the best variant of each setting | "
+                 f"{best['pass']}/{best['settings']} | {best['support']}/{best['settings']} |"]
     intro = [
         "# Robustness: issue 4's target on the four Table 1 systems", "",
         f"Made by `{out['command']}` from the sweeps named there: "
