@@ -1,7 +1,8 @@
 """The diagnosis on noisy data, with and without the errors-in-variables correction.
 
 Runs the undeclared-effect cases of tests/test_diagnose.py (simulated, through the CSV path)
-at σ = 1e-2 on q, with eiv.draws = 0 and 10, and the single pendulum's Coulomb case over
+at σ = 1e-2 on q, with eiv.draws = 0 and 10 and with eiv.draws = 10 plus the output-error
+refinement (optimizer.output_error=true), and the single pendulum's Coulomb case over
 several simulation/noise seeds; prints the first step of each (effect, coordinate,
 coefficient and its error, per-sample and weak-form residual and rollout error before and
 after) and writes a Markdown table and JSON.
@@ -29,12 +30,19 @@ CASES = {"single pendulum, Coulomb": cases.coulomb_single,
          "cart pendulum, Coulomb": cases.coulomb_cart}
 
 
-def first_step(make, sigma: float, eiv: int, seed: int) -> dict:
+# (label, eiv draws, output-error refinement)
+VARIANTS = (("none", 0, False), ("eiv", 10, False), ("eiv + output error", 10, True))
+
+
+def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
     system, anchor, truth, kw = make()
+    label, eiv, oe = variant
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        d = cases._run(Path(tmp), system, sigma, anchor, eiv=eiv, seed=seed, **kw).diagnosis
-    out = {"eiv": eiv, "seed": seed, "seconds": time.perf_counter() - t0}
+        d = cases._run(Path(tmp), system, sigma, anchor, eiv=eiv, seed=seed,
+                       optimizer={"output_error": oe}, **kw).diagnosis
+    out = {"variant": label, "eiv": eiv, "output_error": oe, "seed": seed,
+           "seconds": time.perf_counter() - t0}
     if not d.steps:
         return {**out, "effect": None, "stopped_because": d.stopped_because}
     s = d.steps[0]
@@ -49,9 +57,9 @@ def first_step(make, sigma: float, eiv: int, seed: int) -> dict:
 
 def row(label: str, r: dict) -> str:
     if r["effect"] is None:
-        return f"| {label} | {r['eiv']} | {r['seed']} | nothing added | | | | | |"
+        return f"| {label} | {r['variant']} | {r['seed']} | nothing added | | | | | |"
     err = "" if r["error"] is None else f"{100 * r['error']:+.1f} %"
-    return (f"| {label} | {r['eiv']} | {r['seed']} | {r['effect']} on {r['coordinate']} | "
+    return (f"| {label} | {r['variant']} | {r['seed']} | {r['effect']} on {r['coordinate']} | "
             f"{r['coefficient']:.4g} ({r['truth']:g}) | {err} | "
             f"{r['residual_rms_before']:.3g} → {r['residual_rms_after']:.3g} | "
             f"{r['weak_residual_rms_before']:.3g} → {r['weak_residual_rms_after']:.3g} | "
@@ -68,17 +76,17 @@ def main() -> None:
     seeds = [int(s) for s in args.seeds.split(",")]
     results: dict[str, list[dict]] = {}
     for label, make in CASES.items():
-        for eiv in (0, 10):
-            r = first_step(make, args.sigma, eiv, 1)
+        for variant in VARIANTS:
+            r = first_step(make, args.sigma, variant, 1)
             results.setdefault(label, []).append(r)
             print(row(label, r), flush=True)
     spread = []
     for seed in seeds:
-        for eiv in (0, 10):
-            r = first_step(cases.coulomb_single, args.sigma, eiv, seed)
+        for variant in VARIANTS:
+            r = first_step(cases.coulomb_single, args.sigma, variant, seed)
             spread.append(r)
             print(row("single pendulum, Coulomb", r), flush=True)
-    head = ["| case | eiv.draws | seed | first step | coefficient (truth) | error | "
+    head = ["| case | correction | seed | first step | coefficient (truth) | error | "
             "per-sample residual | weak-form residual | rollout RMSE |",
             "|---|---|---|---|---|---|---|---|---|"]
     lines = ["# The diagnosis on noisy data", "",
@@ -86,17 +94,20 @@ def main() -> None:
              f"docs/diagnosis/noise.json`: the cases of `tests/test_diagnose.py` (11 simulated "
              f"trajectories of 5 s at 50 Hz, 8 to train and 3 to validate, through the CSV "
              f"path), noise σ = {args.sigma:g} on q only, the first step of the diagnosis "
-             "without and with the errors-in-variables correction (`eiv.draws=10`). Residuals "
+             "with and without corrections for the noise. Residuals "
              "and rollout errors are on the validation trajectories, on the effect's "
-             "coordinate, before → after the step.", "", "## The test cases (seed 1)", ""]
+             "coordinate, before → after the step. The corrections: none; `eiv.draws=10`; "
+             "`eiv.draws=10 optimizer.output_error=true` (every fit of the loop refined by "
+             "fitting the model's trajectories to the measured q, `lsindy_torch/output_error.py`)."
+             "", "", "## The test cases (seed 1)", ""]
     lines += head + [row(label, r) for label, rs in results.items() for r in rs]
     lines += ["", f"## The single pendulum's Coulomb term over seeds {args.seeds}", ""]
     lines += head + [row("single pendulum, Coulomb", r) for r in spread]
-    for eiv in (0, 10):
-        errs = [r["error"] for r in spread if r["eiv"] == eiv and r["effect"] == "coulomb"]
+    for label, _, _ in VARIANTS:
+        errs = [r["error"] for r in spread if r["variant"] == label and r["effect"] == "coulomb"]
         if errs:
             lines.append("")
-            lines.append(f"eiv.draws={eiv}: errors {100 * min(errs):+.1f} % … "
+            lines.append(f"{label}: errors {100 * min(errs):+.1f} % … "
                          f"{100 * max(errs):+.1f} %, mean {100 * sum(errs) / len(errs):+.1f} % "
                          f"({len(errs)} of {len(seeds)} seeds found Coulomb first).")
     text = "\n".join(lines) + "\n"

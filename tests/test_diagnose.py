@@ -104,15 +104,16 @@ def _simulate(system, sigma, n=11, forcing=None, seed=1):
     return add_noise(data, sigma, "q", seed=seed + 1)
 
 
-def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, **kw):
+def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, **kw):
     """The diagnosis of ``system``'s simulated data through the CSV path; on noisy data
     with the errors-in-variables correction (``eiv`` draws, by default 10 where σ > 0), as
-    a user with noisy data would run it."""
+    a user with noisy data would run it; ``optimizer``: settings over the defaults."""
     forcing = kw.pop("forcing", None)
     data = _simulate(system, sigma, forcing=forcing, seed=seed)
     path = tmp_path / "data.csv"
     _write_csv(data, path, "tau" if forcing is not None else None)
     cfg = _config(path, data, anchor, system.angles, **kw)
+    cfg["optimizer"].update(optimizer or {})
     draws = (10 if sigma else 0) if eiv is None else eiv
     if draws:
         cfg["eiv"] = {"draws": draws}
@@ -191,6 +192,21 @@ def test_errors_in_variables_correction_in_the_loop(tmp_path):
     assert abs(after - 0.18) < abs(before - 0.18)
     assert fixed.fits[-1].eiv["applied"]
     assert fixed.to_json()["eiv"]["draws"] == 10
+
+
+def test_output_error_refinement_in_the_loop(tmp_path):
+    """optimizer.output_error: every fit of the loop refines its coefficients on the
+    model's trajectories against the measured q (the targets are the signals before
+    smoothing). Where the regression leaves the Coulomb coefficient 8 % low at σ = 1e-2 on
+    q (seed 1, with eiv), the refinement is within 1 %; over seeds 1, 3, 5, 7 within 0.4 %
+    (docs/diagnosis/noise.md)."""
+    system, anchor, truth, kw = coulomb_single()
+    run = _run(tmp_path, system, 1e-2, anchor, optimizer={"output_error": True}, **kw)
+    d = run.diagnosis
+    assert all(f.output_error["applied"] for f in d.fits)
+    first = _check_first_step(run, "coulomb", "theta", truth["theta"], 0.01, strong_slack=0.05)
+    (std,) = first["coefficient_std"].values()
+    assert std < 0.01 * truth["theta"]  # the Gauss–Newton uncertainty of the refined fit
 
 
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])

@@ -403,9 +403,10 @@ def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e
 
 
 def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized,
-         eiv: SimexCopies | None = None) -> FitResult:
+         eiv: SimexCopies | None = None, measured=None) -> FitResult:
     """The fit of ``libs`` on ``train``; with ``eiv``, its selected terms re-estimated from
-    the errors-in-variables corrected normal equations of the same libraries."""
+    the errors-in-variables corrected normal equations of the same libraries; ``measured``:
+    ``train`` as measured, the targets of the output-error refinement (when configured)."""
     cfg = copy.copy(fit_config)
     cfg.hygiene = False
     corrected = None
@@ -413,14 +414,16 @@ def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized,
         corrected = eiv.corrected(lambda d: normal_equations([d], libs.lagrangian, libs.rayleigh,
                                                              libs.forces, cfg))
     return fit(train, libs.lagrangian, libs.rayleigh, known=known, config=cfg,
-               unpenalized=tuple(unpenalized), forces=libs.forces, corrected=corrected)
+               unpenalized=tuple(unpenalized), forces=libs.forces, corrected=corrected,
+               measured=measured)
 
 
 def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
              libraries: Libraries, known: Mapping[str, float], fit_config: FitConfig,
              config: DiagnoseConfig | None = None, angles: Sequence[bool] | None = None,
              input_coordinates: Mapping[str, str] | None = None,
-             unpenalized: Sequence[str] = (), eiv: SimexCopies | None = None) -> Diagnosis:
+             unpenalized: Sequence[str] = (), eiv: SimexCopies | None = None,
+             measured: Sequence[Trajectories] | None = None) -> Diagnosis:
     """Fit the declared model, then add significant missing effects one at a time.
 
     ``train``, ``validation``: segments with q, q̇ (and q̈, for the residual series);
@@ -429,7 +432,9 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     ``unpenalized``: declared terms the L1 penalty must not shrink (learned input gains);
     ``eiv``: re-noised copies of ``train``'s measured signals
     (:func:`~lsindy_torch.eiv.simex_copies`): every fit's selected terms are then
-    re-estimated from errors-in-variables corrected normal equations (the screen is not).
+    re-estimated from errors-in-variables corrected normal equations (the screen is not);
+    ``measured``: ``train`` as measured, before smoothing (the output-error refinement's
+    targets, ``fit_config.output_error``).
     """
     config = config or DiagnoseConfig()
     config.validate()
@@ -458,7 +463,9 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                                   config.rollout_method, fit_config=fit_config,
                                   edge=config.rollout_edge)
 
-    result = _fit(train, libraries, known, fit_config, unpenalized, eiv)
+    if measured is not None and len(measured) != len(train):
+        raise ValueError(f"measured has {len(measured)} segments, train {len(train)}")
+    result = _fit(train, libraries, known, fit_config, unpenalized, eiv, measured)
     fits = [result]
     model = result.model
     initial, initial_eval = model, ev(model)
@@ -478,7 +485,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
             effect = next(e for e in effects if e.label == cand["label"])
             trial_libs, names = libs.extend(effect)
-            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv)
+            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
+                          measured)
             new_eval = ev(result.model)
             verdict = _improves(current_eval, new_eval, effect, libs.coordinates,
                                 config.rollout_tolerance)
@@ -506,11 +514,15 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         learned = {**new_model.lagrangian_terms(), **new_model.dissipation_terms(),
                    **new_model.force_terms()}
         coefficient = {nm: learned.get(nm, 0.0) for nm in names}
+        std = best.get("std", {})
+        if result.output_error.get("applied"):
+            # the refined coefficients' own (Gauss–Newton) uncertainties, not the screen's
+            std = {nm: result.coefficient_std.get(nm, std.get(nm, 0.0)) for nm in names}
         steps.append({
             "effect": effect.name, "coordinate": effect.coordinate,
             "description": effect.description, "kind": effect.kind,
             "coefficient": coefficient,
-            "coefficient_std": best.get("std", {}),
+            "coefficient_std": std,
             "held_out_gain": best["gain"],
             "residual_rms_before": dict(zip(libs.coordinates, current_eval.residual_rms.tolist())),
             "residual_rms_after": dict(zip(libs.coordinates, new_eval.residual_rms.tolist())),

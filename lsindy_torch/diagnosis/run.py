@@ -145,6 +145,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
         # The re-noised copies come from the training signals as measured, before the
         # derivatives are estimated (see lsindy_torch/eiv.py).
         copies = simex_copies(train, diff, eiv_cfg, _seeds(int(cfg.get("seed", 0)))["eiv"])
+    measured = train if all(s.qdd is None for s in train) else None
     train, val = _differentiate(train, diff, smooth), _differentiate(val, diff, smooth)
 
     shim = SimpleNamespace(coordinates=tuple(coordinates), angles=tuple(angles))
@@ -183,7 +184,8 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     if drives:  # the delayed inputs, here too, so the report's residuals can be evaluated
         train, val = add_input_delays(train, dcfg.delays), add_input_delays(val, dcfg.delays)
     diagnosis = diagnose(train, val, libs, known, fit_config, dcfg, angles, drives,
-                         unpenalized=unpenalized, eiv=copies)
+                         unpenalized=unpenalized, eiv=copies,
+                         measured=measured if fit_config.output_error else None)
     if system is not None:
         m = diagnosis.final
         t = express_in_library(system.lagrangian, system.dissipation, m.lagrangian_library,
