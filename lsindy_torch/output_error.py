@@ -290,6 +290,194 @@ def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float):
     return xs, zs, c, it, lin
 
 
+class _Setting:
+    """What every output-error fit of one data set shares: targets, noise levels,
+    difference steps, horizons."""
+
+    def __init__(self, problem, segments, measured, config, dtype):
+        self.problem, self.config, self.dtype = problem, config, dtype
+        self.segments = list(segments)
+        self.use_qd = measured is not None and all(m.qd is not None for m in measured)
+        self.measured = self.segments if measured is None else list(measured)
+        self.sq, self.sqd = _pooled_noise(self.measured)
+        n = self.n = self.segments[0].n_dof
+        stack = lambda attr: np.concatenate([getattr(m, attr).reshape(-1, n)
+                                             for m in self.measured])
+        floor = lambda s, ref: np.maximum(s, 1e-9 * np.maximum(ref, 1e-300))
+        sig = floor(self.sq, stack("q").std(axis=0))
+        if self.use_qd:
+            sig = np.concatenate([sig, floor(self.sqd, stack("qd").std(axis=0))])
+        self.sigma = torch.as_tensor(sig, dtype=dtype)
+        spread = np.concatenate([np.concatenate([s.q, s.qd], axis=-1).reshape(-1, 2 * n)
+                                 for s in self.segments]).std(axis=0)
+        self.dz = torch.as_tensor(1e-5 * np.maximum(spread, 1e-8), dtype=dtype)
+        self.angles = getattr(problem.lagrangian, "angles", None)
+        longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in self.segments)
+        self.top = min(longest, config.output_error_horizon_max or longest)
+
+    def smoothed_states(self) -> list[torch.Tensor]:
+        return [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=self.dtype)
+                for s in self.segments]
+
+    def batches(self, horizon: float) -> list[_Batch]:
+        return [_Batch(i, seg, meas, w, self.use_qd, self.dtype)
+                for i, (seg, meas) in enumerate(zip(self.segments, self.measured))
+                for w in rollout_windows(seg, range(seg.n_trajectories), horizon, 0.0,
+                                         cover_end=True)]
+
+    def model(self, x: torch.Tensor):
+        """(support, dynamics, force library, coefficient map) of the support ``x != 0``."""
+        problem = self.problem
+        support = torch.nonzero(x != 0).flatten()
+        active = torch.nonzero(problem.coefficients(x) != 0).flatten()
+        m_l = len(problem.lagrangian)
+        h = len(problem.rayleigh) if problem.rayleigh is not None else 0
+        lag = [int(k) for k in active if k < m_l]
+        ray = [int(k) for k in active if m_l <= k < m_l + h]
+        frc = [int(k) for k in active if k >= m_l + h]
+        dyn = TermDynamics([problem.lagrangian.exprs[k] for k in lag],
+                           [problem.rayleigh.exprs[k - m_l] for k in ray],
+                           problem.lagrangian.coordinates)
+        forces = problem.forces.subset([k - m_l - h for k in frc]) if frc else None
+        order = torch.as_tensor(lag + ray + frc)
+        base = torch.zeros_like(x)
+
+        def coef_of(xs: torch.Tensor) -> torch.Tensor:
+            return problem.coefficients(base.index_put((support,), xs))[order]
+        return support, dyn, forces, coef_of
+
+    def run(self, x: torch.Tensor, z_est: list[torch.Tensor], horizons: Sequence[float] | None,
+            iters: int | None = None) -> dict:
+        """Output-error fit of the support ``x != 0`` from ``x``, the windows starting from
+        ``z_est`` (per segment ``(T, S, 2n)``, updated in place stage by stage); stages of
+        ``horizons`` (None: doubling from ``output_error_horizon``, see the module doc);
+        ``iters``: LM iterations per stage (None: ``output_error_iters``).
+        Returns {x, cost, cost_start, iterations, lin, windows, s2, horizon, stages,
+        reason?}; ``x`` None when nothing was kept."""
+        config, n = self.config, self.n
+        support, dyn, forces, coef_of = self.model(x)
+        horizon = min(config.output_error_horizon, self.top) if horizons is None else horizons[0]
+        xs = x[support].clone()
+        out: dict = {"x": None, "stages": []}
+        stages = out["stages"]
+        while True:
+            batches = self.batches(horizon)
+            if not batches:
+                return {**out, "reason": "no window of two samples or more"}
+            prob = _Problem(dyn, forces, coef_of, batches, self.sigma, n, self.angles,
+                            config.output_error_substeps, self.dz)
+            zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
+            n_res = sum(b.y.numel() for b in batches)
+            try:
+                c0 = prob.cost(xs, zs)
+            except (RuntimeError, torch.linalg.LinAlgError) as err:
+                c0, why = math.inf, f"the selected model does not integrate: {err}"
+            else:
+                why = "the selected model's rollouts blow up"
+            if not stages:
+                out["cost_start"] = c0
+            if not math.isfinite(c0):
+                if not stages:
+                    out["reason"] = why
+                break
+            last = (horizon >= self.top - 1e-9 if horizons is None
+                    else horizon == horizons[-1])
+            # the shorter stages only bring the start into the optimum's basin
+            xs_new, zs_new, c, it, lin = _levenberg_marquardt(
+                prob, xs, zs, iters or config.output_error_iters, 1e-10 if last else 1e-3)
+            per = c / n_res
+            entry = {"horizon": horizon, "windows": sum(map(len, batches)),
+                     "cost_per_sample": per, "iterations": it}
+            if stages and not per <= 1.5 * stages[-1]["cost_per_sample"] + 0.5:
+                stages.append({**entry, "kept": False})
+                break
+            stages.append({**entry, "kept": True})
+            xs = xs_new
+            n_par = xs.numel() + 2 * n * entry["windows"]
+            full = torch.zeros_like(x).index_put((support,), xs)
+            out.update({"x": full, "cost": c, "iterations": it, "lin": lin,
+                        "windows": entry["windows"], "s2": c / max(n_res - n_par, 1),
+                        "horizon": horizon, "support": support})
+            with torch.no_grad():
+                for b, sim in zip(batches, prob.states(xs, zs_new)):
+                    for j, (k, i0, i1) in enumerate(b.windows):
+                        z_est[b.seg][k, i0:i1] = sim[j]
+            if last:
+                break
+            if horizons is None:
+                # doubling, except that a last stage of nearly the whole length is not
+                # worth its cost next to the whole length itself
+                horizon = 2 * horizon if 2 * horizon <= self.top / 1.5 else self.top
+            else:
+                horizon = horizons[horizons.index(horizon) + 1]
+        return out
+
+
+def _rivals(problem: "ScaledProblem", x: torch.Tensor) -> list[tuple[int, list[int]]]:
+    """(selected Rayleigh term, the other powers of its rate) in free-term indices: the
+    damping laws that can stand in for each other (viscous q̇²/2, Coulomb |q̇|, drag
+    q̇²|q̇|/3 on the same rate)."""
+    ray = problem.rayleigh
+    if ray is None or getattr(ray, "weights", None) is None:
+        return []
+    m_l = len(problem.lagrangian)
+    free = {k: i for i, k in enumerate(problem.free_idx)}
+    w = np.asarray(ray.weights)
+    out = []
+    for j in range(len(ray)):
+        fj = free.get(m_l + j)
+        if fj is None or x[fj] == 0:
+            continue
+        alt = [free[m_l + r] for r in range(len(ray))
+               if r != j and m_l + r in free and x[free[m_l + r]] == 0
+               and np.array_equal(w[r], w[j])
+               and bool(problem.excited[free[m_l + r]])]
+        if alt:
+            out.append((fj, alt))
+    return out
+
+
+_RIVAL_ITERS = 6
+
+
+def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> tuple[dict, list]:
+    """The damping-law test: each selected Rayleigh term replaced in turn by the other
+    powers of its rate (the rival's coefficient from the regression refit of the swapped
+    support, the rest from the current fit), refit by output error over whole windows from
+    the current fit's states; a swap is kept when it lowers the cost (a negative
+    log-likelihood in noise units, same number of terms) by more than
+    ``output_error_swap_margin``."""
+    from .fit import _refit  # fit imports this module lazily
+    problem = setting.problem
+    tried = []
+    for j, alts in _rivals(problem, fitted["x"]):
+        if fitted["x"][j] == 0:
+            continue  # swapped out already
+        best = None
+        for r in alts:
+            trial = fitted["x"].clone()
+            trial[j] = 0.0
+            reg = _refit(problem.G, problem.b, (trial != 0) | (torch.arange(trial.numel()) == r),
+                         config.refit_ridge)
+            trial[r] = reg[r]
+            z = [v.clone() for v in fitted["z"]]
+            got = setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS)
+            names = [problem.names[k] for k in problem.free_idx]
+            entry = {"term": names[j], "rival": names[r], "cost": got.get("cost", math.inf),
+                     "cost_current": fitted["cost"]}
+            tried.append(entry)
+            if got["x"] is not None and (best is None or got["cost"] < best[0]["cost"]):
+                best = (got, z, entry)
+        if best is not None and best[0]["cost"] < fitted["cost"] - config.output_error_swap_margin:
+            got, z, entry = best
+            done = setting.run(got["x"], z, [fitted["horizon"]])
+            if done["x"] is not None:
+                got = done
+            entry["kept"], entry["cost"] = True, got["cost"]
+            fitted = {**got, "z": z}
+    return fitted, tried
+
+
 def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
                        segments: Sequence[Trajectories],
                        measured: Sequence[Trajectories] | None, config: "FitConfig"
@@ -297,117 +485,41 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     """The selected fit ``x`` ``(f,)`` (scaled free terms, support ``x != 0``) refined as
     the module docstring says, and a report {applied, reason?, cost_start, cost,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
-    iterations}], noise_q, noise_qd, change, std}. ``segments``: the fit's data (their
-    smoothed q, q̇ start the first windows); ``measured``: the measured signals of the same
-    trajectories (the targets, q̇ included where measured; None: ``segments``' q)."""
-    support = torch.nonzero(x != 0).flatten()
+    iterations, kept}], swaps: [{term, rival, cost, cost_current, kept?}], noise_q,
+    noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
+    first windows); ``measured``: the measured signals of the same trajectories (the
+    targets, q̇ included where measured; None: ``segments``' q)."""
     report: dict = {"applied": False}
-    if support.numel() == 0:
+    if not bool((x != 0).any()):
         return x, {**report, "reason": "empty support"}
-    segments = list(segments)
-    use_qd = measured is not None and all(m.qd is not None for m in measured)
-    measured = segments if measured is None else list(measured)
-    sq, sqd = _pooled_noise(measured)
-    n = segments[0].n_dof
-    stack = lambda attr: np.concatenate([getattr(m, attr).reshape(-1, n) for m in measured])
-    floor = lambda s, ref: np.maximum(s, 1e-9 * np.maximum(ref, 1e-300))
-    sig = floor(sq, stack("q").std(axis=0))
-    if use_qd:
-        sig = np.concatenate([sig, floor(sqd, stack("qd").std(axis=0))])
-    dtype = x.dtype
-    state_spread = np.concatenate([np.concatenate([s.q, s.qd], axis=-1).reshape(-1, 2 * n)
-                                   for s in segments]).std(axis=0)
-    dz = torch.as_tensor(1e-5 * np.maximum(state_spread, 1e-8), dtype=dtype)
-
-    coef_all = problem.coefficients(x)
-    active = torch.nonzero(coef_all != 0).flatten()
-    m_l = len(problem.lagrangian)
-    h = len(problem.rayleigh) if problem.rayleigh is not None else 0
-    lag = [int(k) for k in active if k < m_l]
-    ray = [int(k) for k in active if m_l <= k < m_l + h]
-    frc = [int(k) for k in active if k >= m_l + h]
-    dyn = TermDynamics([problem.lagrangian.exprs[k] for k in lag],
-                       [problem.rayleigh.exprs[k - m_l] for k in ray],
-                       problem.lagrangian.coordinates)
-    forces = problem.forces.subset([k - m_l - h for k in frc]) if frc else None
-    order = torch.as_tensor(lag + ray + frc)
-
-    def coef_of(xs: torch.Tensor) -> torch.Tensor:
-        full = torch.zeros_like(x).index_put((support,), xs)
-        return problem.coefficients(full)[order]
-
-    angles = getattr(problem.lagrangian, "angles", None)
-    # the states each window starts from: the smoothed data, then the previous stage's
-    z_est = [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=dtype)
-             for s in segments]
-    longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in segments)
-    top = min(longest, config.output_error_horizon_max or longest)
-    horizon = min(config.output_error_horizon, top)
-    xs = x[support].clone()
-    stages, best = [], None
-    while True:
-        batches = [_Batch(i, seg, meas, w, use_qd, dtype)
-                   for i, (seg, meas) in enumerate(zip(segments, measured))
-                   for w in rollout_windows(seg, range(seg.n_trajectories), horizon, 0.0,
-                                            cover_end=True)]
-        if not batches:
-            return x, {**report, "reason": "no window of two samples or more"}
-        prob = _Problem(dyn, forces, coef_of, batches, torch.as_tensor(sig, dtype=dtype), n,
-                        angles, config.output_error_substeps, dz)
-        zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
-        n_res = sum(b.y.numel() for b in batches)
-        try:
-            c0 = prob.cost(xs, zs)
-        except (RuntimeError, torch.linalg.LinAlgError) as err:
-            c0, why = math.inf, f"the selected model does not integrate: {err}"
-        else:
-            why = "the selected model's rollouts blow up"
-        if not stages:
-            report["cost_start"] = c0
-        if not math.isfinite(c0):
-            if not stages:
-                return x, {**report, "reason": why}
-            break
-        last = horizon >= top - 1e-9
-        # the shorter stages only bring the start into the optimum's basin
-        xs_new, zs_new, c, it, lin = _levenberg_marquardt(prob, xs, zs,
-                                                          config.output_error_iters,
-                                                          1e-10 if last else 1e-3)
-        per = c / n_res
-        if stages and not per <= 1.5 * stages[-1]["cost_per_sample"] + 0.5:
-            stages.append({"horizon": horizon, "windows": sum(map(len, batches)),
-                           "cost_per_sample": per, "iterations": it, "kept": False})
-            break
-        stages.append({"horizon": horizon, "windows": sum(map(len, batches)),
-                       "cost_per_sample": per, "iterations": it, "kept": True})
-        xs = xs_new
-        n_par = xs.numel() + 2 * n * sum(map(len, batches))
-        best = (xs.clone(), c, it, lin, sum(map(len, batches)), c / max(n_res - n_par, 1),
-                horizon)
-        if last:
-            break
-        with torch.no_grad():
-            for b, sim in zip(batches, prob.states(xs, zs_new)):
-                for j, (k, i0, i1) in enumerate(b.windows):
-                    z_est[b.seg][k, i0:i1] = sim[j]
-        # doubling, except that a last stage of nearly the whole length is not worth its
-        # cost next to the whole length itself
-        horizon = 2 * horizon if 2 * horizon <= top / 1.5 else top
-    report["stages"] = stages
-    if best is None or not best[1] < report["cost_start"]:
-        return x, {**report, "reason": "no step lowered the output error"}
-    xs, c, it, lin, windows, s2_hat, horizon = best
-    x_new = x.clone()
-    x_new[support] = xs
+    setting = _Setting(problem, segments, measured, config, x.dtype)
+    z_est = setting.smoothed_states()
+    fitted = setting.run(x, z_est, None)
+    report["stages"] = fitted["stages"]
+    report["cost_start"] = fitted.get("cost_start")
+    if fitted["x"] is None or not fitted["cost"] < fitted["cost_start"]:
+        return x, {**report, "reason": fitted.get("reason", "no step lowered the output error")}
+    if config.output_error_swaps:
+        fitted, report["swaps"] = _damping_swaps(setting, x, {**fitted, "z": z_est}, config)
+        if any(s.get("kept") for s in report["swaps"]) and fitted["horizon"] < setting.top - 1e-9:
+            # a wrong law can keep the windows short (its longer stage fails to track):
+            # with the swapped law, the horizons are extended again
+            again = setting.run(fitted["x"], fitted["z"], None)
+            report["stages_after_swaps"] = again["stages"]
+            if again["x"] is not None:
+                fitted = {**again, "z": fitted["z"]}
+    x_new = fitted["x"]
     names = problem.names
     before, after = problem.coefficients(x), problem.coefficients(x_new)
     report.update({
-        "applied": True, "cost": c, "iterations": it, "windows": windows, "horizon": horizon,
-        "noise_q": np.asarray(sq).tolist(),
-        "noise_qd": None if sqd is None or not use_qd else np.asarray(sqd).tolist(),
+        "applied": True, "cost": fitted["cost"], "iterations": fitted["iterations"],
+        "windows": fitted["windows"], "horizon": fitted["horizon"],
+        "noise_q": np.asarray(setting.sq).tolist(),
+        "noise_qd": (None if setting.sqd is None or not setting.use_qd
+                     else np.asarray(setting.sqd).tolist()),
         "change": {names[k]: float(after[k] - before[k]) for k in range(len(names))
                    if after[k] != 0 or before[k] != 0},
-        "std": _std(problem, support, x_new, lin, s2_hat)})
+        "std": _std(problem, fitted["support"], x_new, fitted["lin"], fitted["s2"])})
     return x_new, report
 
 

@@ -58,7 +58,7 @@ def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, **cfg):
         raw = add_noise(raw, sigma, on, seed=seed + 1)
     data = estimate_derivatives(raw, SavitzkyGolay())
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
-    ray = RayleighLibrary(system.coordinates, powers=(1, 2))
+    ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2))
     lag, ray, _ = clean_library(lag, ray)
     config = FitConfig(output_error=True, bootstrap=0, **cfg)
     problem = build_problem(data, lag, ray, {"theta_dot**2": 0.5}, config)
@@ -129,8 +129,30 @@ def test_a_model_that_cannot_be_integrated_is_left_alone():
     assert torch.equal(x_new, x_neg)
 
 
+def test_damping_law_swap_puts_the_viscous_law_back():
+    """The damping-law test: started from a support with Coulomb friction |θ̇| where the
+    data have viscous damping, the swap to θ̇²/2 lowers the output-error cost by far more
+    than the margin and is kept; from the true support no swap is kept."""
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
+    wrong = support.clone()
+    wrong[names.index("theta_dot**2/2")] = False
+    wrong[names.index("Abs(theta_dot)")] = True
+    x = _refit(problem.G, problem.b, wrong, 0.0)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    kept = [s for s in report["swaps"] if s.get("kept")]
+    assert [(s["term"], s["rival"]) for s in kept] == [("Abs(theta_dot)", "theta_dot**2/2")]
+    assert kept[0]["cost"] < kept[0]["cost_current"] - 100
+    assert torch.equal(x_new != 0, support)
+    assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
+    x_true = _refit(problem.G, problem.b, support, 0.0)
+    _, report = output_error_refit(problem, x_true, [data], [raw], config)
+    assert report["swaps"] and not any(s.get("kept") for s in report["swaps"])
+
+
 @pytest.mark.parametrize("bad", [{"output_error": "yes"}, {"output_error_horizon": 0.0},
-                                 {"output_error_iters": 0}, {"output_error_substeps": 1.5}])
+                                 {"output_error_iters": 0}, {"output_error_substeps": 1.5},
+                                 {"output_error_swaps": True},
+                                 {"output_error": True, "output_error_swap_margin": -1.0}])
 def test_bad_settings_are_rejected(bad):
     with pytest.raises(ValueError, match="output_error"):
         FitConfig(**bad).validate()

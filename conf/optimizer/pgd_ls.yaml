@@ -35,3 +35,5 @@ output_error_horizon: 1.0  # [s] first windows, each with its own initial state;
 output_error_horizon_max: null  # [s] up to this (null: whole trajectories)
 output_error_iters: 30     # Levenberg–Marquardt iterations at most
 output_error_substeps: 1   # RK4 steps per sample interval
+output_error_swaps: false  # true: test each selected damping law against the other powers of its rate by output error
+output_error_swap_margin: 10.0  # ... kept when the cost (noise units) falls by more than this
