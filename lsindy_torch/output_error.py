@@ -438,6 +438,7 @@ def _rivals(problem: "ScaledProblem", x: torch.Tensor) -> list[tuple[int, list[i
 
 
 _RIVAL_ITERS = 6
+_PRUNE_ITERS = 3  # removing a weak term moves the optimum little
 
 
 def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> tuple[dict, list]:
@@ -478,6 +479,54 @@ def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> 
     return fitted, tried
 
 
+def _free_t(lin, xs: torch.Tensor, s2: float) -> torch.Tensor:
+    """Gauss–Newton t-statistics ``(p,)`` of the scaled free coefficients ``xs``."""
+    H, _, blocks = lin
+    S, _ = _reduced(H, blocks, 0.0)
+    se = (torch.linalg.inv(S).diagonal().clamp_min(0) * s2).sqrt()
+    return xs / se.clamp_min(1e-300)
+
+
+def _prune(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+    """Backward elimination by likelihood: the selected terms in order of their output-error
+    |t|, each whose removal raises the cost (noise units) by less than
+    ``output_error_prune_margin`` is dropped and the rest refit; terms with t² above four
+    margins are not tried (the cost would rise by about t²), nor any after the first
+    removal rejected. A removal's cost after ``_PRUNE_ITERS`` iterations bounds its optimum
+    from above, so an accepted removal is never one the converged fit would reject; the
+    fit is converged once at the end."""
+    problem, margin = setting.problem, config.output_error_prune_margin
+    names = [problem.names[k] for k in problem.free_idx]
+    tried: list[dict] = []
+    for _ in range(int((fitted["x"] != 0).sum())):
+        support = fitted["support"]
+        t = _free_t(fitted["lin"], fitted["x"][support], fitted["s2"])
+        removed = False
+        for i in torch.argsort(t.abs()).tolist():
+            if float(t[i]) ** 2 > 4 * margin or support.numel() <= 1:
+                break
+            j = int(support[i])
+            trial = fitted["x"].clone()
+            trial[j] = 0.0
+            z = [v.clone() for v in fitted["z"]]
+            got = setting.run(trial, z, [fitted["horizon"]], _PRUNE_ITERS)
+            entry = {"term": names[j], "t": float(t[i]), "cost": got.get("cost", math.inf),
+                     "cost_current": fitted["cost"]}
+            tried.append(entry)
+            if got["x"] is not None and got["cost"] < fitted["cost"] + margin:
+                entry["kept_out"] = True
+                fitted = {**got, "z": z}
+                removed = True
+            break  # the next term has a larger |t|: after a rejection, stop
+        if not removed:
+            break
+    if any(e.get("kept_out") for e in tried):
+        done = setting.run(fitted["x"], fitted["z"], [fitted["horizon"]])
+        if done["x"] is not None:
+            fitted = {**done, "z": fitted["z"]}
+    return fitted, tried
+
+
 def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
                        segments: Sequence[Trajectories],
                        measured: Sequence[Trajectories] | None, config: "FitConfig"
@@ -485,7 +534,8 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     """The selected fit ``x`` ``(f,)`` (scaled free terms, support ``x != 0``) refined as
     the module docstring says, and a report {applied, reason?, cost_start, cost,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
-    iterations, kept}], swaps: [{term, rival, cost, cost_current, kept?}], noise_q,
+    iterations, kept}], swaps: [{term, rival, cost, cost_current, kept?}], pruned: [{term,
+    t, cost, cost_current, kept_out?}], noise_q,
     noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
     first windows); ``measured``: the measured signals of the same trajectories (the
     targets, q̇ included where measured; None: ``segments``' q)."""
@@ -508,6 +558,9 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
             report["stages_after_swaps"] = again["stages"]
             if again["x"] is not None:
                 fitted = {**again, "z": fitted["z"]}
+    if config.output_error_prune:
+        fitted, report["pruned"] = _prune(setting, {**fitted, "z": fitted.get("z", z_est)},
+                                          config)
     x_new = fitted["x"]
     names = problem.names
     before, after = problem.coefficients(x), problem.coefficients(x_new)

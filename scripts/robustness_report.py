@@ -85,6 +85,11 @@ def describe(runs: dict) -> str:
             parts.append(f"optimizer.cv_agree={opt['cv_agree']}")
     if opt.get("output_error"):
         parts.append("optimizer.output_error=true")
+    if opt.get("output_error_swaps"):
+        parts.append("optimizer.output_error_swaps=true")
+    systems = sorted({key[0] for key in runs})
+    if len(systems) < len(TABLE1):
+        parts.append("system=" + ",".join(systems))
     ons = sorted({key[1] for key in runs})
     if ons != ["q", "q_qd"]:
         parts.append("noise.on=" + ",".join(ons))
@@ -178,6 +183,19 @@ def main() -> None:
         "cross-validated rollout error (5 folds of trajectories, 2 s windows) by more than "
         "5 % and in at least `optimizer.cv_agree` (0.6) of the held-out windows (see "
         "`lsindy_torch/cv_rollout.py`): it can only add terms. "
+        "`optimizer.output_error=true` re-estimates the selected terms by output error: the "
+        "model's own RK4 trajectories fitted to the measured samples by Levenberg–Marquardt, "
+        "an initial state per window, the windows doubling from 1 s to whole trajectories "
+        "(the maximum-likelihood estimate for white noise on the measurements; see "
+        "`lsindy_torch/output_error.py`): it changes coefficients, never the support. "
+        "`optimizer.output_error_swaps=true` adds the damping-law test: each selected "
+        "Rayleigh term is replaced in turn by the other powers of its rate (|q̇|, q̇²/2, "
+        "q̇²|q̇|/3, q̇⁴/4), refit by output error, and the swap kept when the cost (a negative "
+        "log-likelihood in noise units) falls by more than 10. These two ran on a subset of "
+        "the grid (noise on q only, the levels and systems named in the variant), where the "
+        "other variants miss; the other cells of their columns are \"—\". "
+        "`derivative=kalman` estimates the derivatives by Kalman/RTS smoothing with "
+        "maximum-likelihood noise parameters instead of Savitzky–Golay. "
         "`derivative.smooth=false` feeds the measured q and q̇ to the weak form unsmoothed "
         "(run with noise on q and q̇ only: `noise.on=q_qd` on the sweep's command line). "
         "With `anchor=masses` the pivot terms (θ̇², ẋ², …) follow from the constraints, so "
@@ -190,7 +208,8 @@ def main() -> None:
         "reports nothing at that level (\"—\": not in its Table 1; at 1e-1 the paper finds no "
         "correct spherical-pendulum model), only the support part applies. A miss says by how "
         "much: the support count, and the error as a multiple of the limit. Each cell: exact "
-        "support (seeds), median error, verdict.", ""] + variants + [""]
+        "support (seeds), median error, verdict. The last summary row counts a setting as met "
+        "when any variant meets it there.", ""] + variants + [""]
     text = "\n".join(intro + head) + "\n"
     emit(text, args.out)
     if args.json:

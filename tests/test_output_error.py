@@ -149,10 +149,28 @@ def test_damping_law_swap_puts_the_viscous_law_back():
     assert report["swaps"] and not any(s.get("kept") for s in report["swaps"])
 
 
+def test_prune_drops_a_term_the_trajectories_do_not_need():
+    """Backward elimination by likelihood: a spurious position-dependent mass added to the
+    true support costs almost nothing to remove (the truth has none), the true terms cost
+    thousands of noise units, so only the spurious one goes."""
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_prune=True)
+    extra = support.clone()
+    spurious = "theta_dot**2*cos(theta)"
+    extra[names.index(spurious)] = True
+    x = _refit(problem.G, problem.b, extra, 0.0)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    out = [p["term"] for p in report["pruned"] if p.get("kept_out")]
+    assert out == [spurious]
+    assert torch.equal(x_new != 0, support)
+    assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
+
+
 @pytest.mark.parametrize("bad", [{"output_error": "yes"}, {"output_error_horizon": 0.0},
                                  {"output_error_iters": 0}, {"output_error_substeps": 1.5},
                                  {"output_error_swaps": True},
-                                 {"output_error": True, "output_error_swap_margin": -1.0}])
+                                 {"output_error": True, "output_error_swap_margin": -1.0},
+                                 {"output_error_prune": True},
+                                 {"output_error": True, "output_error_prune_margin": -2.0}])
 def test_bad_settings_are_rejected(bad):
     with pytest.raises(ValueError, match="output_error"):
         FitConfig(**bad).validate()
