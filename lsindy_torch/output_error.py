@@ -96,10 +96,13 @@ class _Compiled:
     def contract(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:
         """``(B, per)``: Σ_k coef_bk e_k(q_b, q̇_b) for ``coef`` ``(B, K)``."""
         out = q.new_zeros(q.shape[0], self.per)
+        dev = q.device
         if self.c_term.numel():
-            out = out.index_add(1, self.c_pos, coef[:, self.c_term] * self.c_val)
+            out = out.index_add(1, self.c_pos.to(dev),
+                                coef[:, self.c_term.to(dev)] * self.c_val.to(dev, q.dtype))
         if self._fn is not None:
-            out = out.index_add(1, self.v_pos, coef[:, self.v_term] * self._fn(q, qd))
+            out = out.index_add(1, self.v_pos.to(dev),
+                                coef[:, self.v_term.to(dev)] * self._fn(q, qd))
         return out
 
 
@@ -171,12 +174,12 @@ class _Batch:
     targets ``y`` ``(B, S, c)``, inputs, start times."""
 
     def __init__(self, seg_index: int, seg: Trajectories, measured: Trajectories, windows,
-                 use_qd: bool, dtype):
+                 use_qd: bool, dtype, device=None):
         self.seg = seg_index
         self.windows = windows
         ks = [k for k, _, _ in windows]
         idx = [np.arange(i0, i1) for _, i0, i1 in windows]
-        as_t = lambda a: torch.as_tensor(np.stack(a), dtype=dtype)
+        as_t = lambda a: torch.as_tensor(np.stack(a), dtype=dtype, device=device)
         self.rel = (seg.t[ks[0]][idx[0]] - seg.t[ks[0]][idx[0][0]]).tolist()
         self.t0 = as_t([seg.t[k][i[0]] for k, i in zip(ks, idx)])
         y = [measured.q[k][i] for k, i in zip(ks, idx)]
@@ -231,15 +234,15 @@ class _Problem:
         p, s2 = xs.numel(), 2 * self.n
         T = p + s2
         hx = 1e-5 * xs.abs().clamp_min(1e-3 * float(xs.abs().max().clamp_min(1e-12)))
-        dX = torch.zeros(2 * T + 1, p, dtype=xs.dtype)
-        dZ = torch.zeros(2 * T + 1, s2, dtype=xs.dtype)
+        dX = torch.zeros(2 * T + 1, p, dtype=xs.dtype, device=xs.device)
+        dZ = torch.zeros(2 * T + 1, s2, dtype=xs.dtype, device=xs.device)
         for j in range(p):
             dX[1 + j, j], dX[1 + T + j, j] = hx[j], -hx[j]
         for j in range(s2):
             dZ[1 + p + j, j], dZ[1 + T + p + j, j] = self.dz[j], -self.dz[j]
         coefs = torch.stack([self.coef_of(xs + d) for d in dX])           # (2T + 1, K)
-        H = torch.zeros(p, p, dtype=xs.dtype)
-        g = torch.zeros(p, dtype=xs.dtype)
+        H = torch.zeros(p, p, dtype=xs.dtype, device=xs.device)
+        g = torch.zeros(p, dtype=xs.dtype, device=xs.device)
         blocks = []
         steps = torch.cat([hx, self.dz])
         for b, z in zip(self.batches, zs):
@@ -307,20 +310,23 @@ class _Setting:
         sig = floor(self.sq, stack("q").std(axis=0))
         if self.use_qd:
             sig = np.concatenate([sig, floor(self.sqd, stack("qd").std(axis=0))])
-        self.sigma = torch.as_tensor(sig, dtype=dtype)
+        self.device = getattr(problem.G, "device", None)
+        self.sigma = torch.as_tensor(sig, dtype=dtype, device=self.device)
         spread = np.concatenate([np.concatenate([s.q, s.qd], axis=-1).reshape(-1, 2 * n)
                                  for s in self.segments]).std(axis=0)
-        self.dz = torch.as_tensor(1e-5 * np.maximum(spread, 1e-8), dtype=dtype)
+        self.dz = torch.as_tensor(1e-5 * np.maximum(spread, 1e-8), dtype=dtype,
+                                  device=self.device)
         self.angles = getattr(problem.lagrangian, "angles", None)
         longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in self.segments)
         self.top = min(longest, config.output_error_horizon_max or longest)
 
     def smoothed_states(self) -> list[torch.Tensor]:
-        return [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=self.dtype)
+        return [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=self.dtype,
+                                device=self.device)
                 for s in self.segments]
 
     def batches(self, horizon: float) -> list[_Batch]:
-        return [_Batch(i, seg, meas, w, self.use_qd, self.dtype)
+        return [_Batch(i, seg, meas, w, self.use_qd, self.dtype, self.device)
                 for i, (seg, meas) in enumerate(zip(self.segments, self.measured))
                 for w in rollout_windows(seg, range(seg.n_trajectories), horizon, 0.0,
                                          cover_end=True)]
@@ -339,7 +345,7 @@ class _Setting:
                            [problem.rayleigh.exprs[k - m_l] for k in ray],
                            problem.lagrangian.coordinates)
         forces = problem.forces.subset([k - m_l - h for k in frc]) if frc else None
-        order = torch.as_tensor(lag + ray + frc)
+        order = torch.as_tensor(lag + ray + frc, device=x.device)
         base = torch.zeros_like(x)
 
         def coef_of(xs: torch.Tensor) -> torch.Tensor:
@@ -458,7 +464,7 @@ def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> 
         for r in alts:
             trial = fitted["x"].clone()
             trial[j] = 0.0
-            reg = _refit(problem.G, problem.b, (trial != 0) | (torch.arange(trial.numel()) == r),
+            reg = _refit(problem.G, problem.b, (trial != 0) | (torch.arange(trial.numel(), device=trial.device) == r),
                          config.refit_ridge)
             trial[r] = reg[r]
             z = [v.clone() for v in fitted["z"]]

@@ -29,7 +29,7 @@ def wrapped_difference(q_true, q_learned, angles: Sequence[bool] | None = None) 
     S = min(a.shape[1], b.shape[1])
     d = b[:, :S] - a[:, :S]
     if angles is not None and any(angles):
-        mask = torch.as_tensor([bool(x) for x in angles])
+        mask = torch.as_tensor([bool(x) for x in angles], device=d.device)
         wrapped = d - 2.0 * math.pi * torch.ceil((d - math.pi) / (2.0 * math.pi))
         d = torch.where(mask, wrapped, d)
     return d

@@ -19,3 +19,15 @@ def test_double_pendulum_on_cuda_matches_cpu(formulation):
                                                              rel=1e-8)
     assert gpu.fit.model.dissipation_terms() == pytest.approx(
         cpu.fit.model.dissipation_terms(), rel=1e-8)
+
+
+@cuda
+def test_output_error_refinement_on_cuda_matches_cpu():
+    cfg = run_config("single_pendulum", noise={"sigma": 0.02, "on": "q"},
+                     optimizer={"output_error": True, "output_error_swaps": True,
+                                "bootstrap": 0})
+    cpu = identify(cfg)
+    gpu = identify({**cfg, "device": "cuda"})
+    assert gpu.fit.output_error["applied"]
+    assert gpu.fit.model.lagrangian_terms() == pytest.approx(cpu.fit.model.lagrangian_terms(),
+                                                             rel=1e-6)
