@@ -159,7 +159,7 @@ class FitConfig:
     # re-estimated by fitting the model's own trajectories to the measured samples, over
     # windows of output_error_horizon s (an initial state each), by Levenberg–Marquardt
     output_error: bool = False
-    output_error_horizon: float = 1.0
+    output_error_horizon: float = 0.5
     # the windows double from output_error_horizon up to this (None: whole trajectories)
     output_error_horizon_max: float | None = None
     output_error_iters: int = 30

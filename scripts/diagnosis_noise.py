@@ -30,8 +30,10 @@ CASES = {"single pendulum, Coulomb": cases.coulomb_single,
          "cart pendulum, Coulomb": cases.coulomb_cart}
 
 
-# (label, eiv draws, output-error refinement)
-VARIANTS = (("none", 0, False), ("eiv", 10, False), ("eiv + output error", 10, True))
+# (label, eiv draws, output-error refinement: None or its optimizer settings; the committed
+# numbers were made with 1 s first windows, the default when they were made)
+VARIANTS = (("none", 0, None), ("eiv", 10, None),
+            ("eiv + output error", 10, {"output_error": True, "output_error_horizon": 1.0}))
 
 
 def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
@@ -40,8 +42,8 @@ def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         d = cases._run(Path(tmp), system, sigma, anchor, eiv=eiv, seed=seed,
-                       optimizer={"output_error": oe}, **kw).diagnosis
-    out = {"variant": label, "eiv": eiv, "output_error": oe, "seed": seed,
+                       optimizer=oe or {}, **kw).diagnosis
+    out = {"variant": label, "eiv": eiv, "output_error": bool(oe), "seed": seed,
            "seconds": time.perf_counter() - t0}
     if not d.steps:
         return {**out, "effect": None, "stopped_because": d.stopped_because}
@@ -97,7 +99,7 @@ def main() -> None:
              "with and without corrections for the noise. Residuals "
              "and rollout errors are on the validation trajectories, on the effect's "
              "coordinate, before → after the step. The corrections: none; `eiv.draws=10`; "
-             "`eiv.draws=10 optimizer.output_error=true` (every fit of the loop refined by "
+             "`eiv.draws=10 optimizer.output_error=true optimizer.output_error_horizon=1` (every fit of the loop refined by "
              "fitting the model's trajectories to the measured q, `lsindy_torch/output_error.py`)."
              "", "", "## The test cases (seed 1)", ""]
     lines += head + [row(label, r) for label, rs in results.items() for r in rs]

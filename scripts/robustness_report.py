@@ -85,8 +85,12 @@ def describe(runs: dict) -> str:
             parts.append(f"optimizer.cv_agree={opt['cv_agree']}")
     if opt.get("output_error"):
         parts.append("optimizer.output_error=true")
+        if opt.get("output_error_horizon", 0.5) != 0.5:
+            parts.append(f"optimizer.output_error_horizon={opt['output_error_horizon']:g}")
     if opt.get("output_error_swaps"):
         parts.append("optimizer.output_error_swaps=true")
+    if opt.get("output_error_prune"):
+        parts.append("optimizer.output_error_prune=true")
     systems = sorted({key[0] for key in runs})
     if len(systems) < len(TABLE1):
         parts.append("system=" + ",".join(systems))

@@ -83,9 +83,9 @@ def test_exact_data_bring_a_perturbed_start_back_to_the_truth():
     assert report["applied"] and report["cost"] < 1e-6 * report["cost_start"]
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 1e-5
     assert torch.equal(x_new != 0, start != 0)  # the support is kept
-    # windows of 1 s, then 2 s, then the whole 4.98 s trajectories
-    assert [st["horizon"] for st in report["stages"]] == pytest.approx([1.0, 2.0, 4.98])
-    assert [st["windows"] for st in report["stages"]] == [5 * 6, 3 * 6, 6]
+    # windows of 0.5 s, 1 s, 2 s, then the whole 4.98 s trajectories
+    assert [st["horizon"] for st in report["stages"]] == pytest.approx([0.5, 1.0, 2.0, 4.98])
+    assert [st["windows"] for st in report["stages"]] == [10 * 6, 5 * 6, 3 * 6, 6]
     assert report["windows"] == raw.n_trajectories
 
 

@@ -31,7 +31,7 @@ cv_gain: 0.05            # a term is kept when the rollout error falls by more t
 cv_agree: 0.6             # ... and in at least this fraction of the held-out rollout windows
 cv_max_add: 3
 output_error: false      # true: refine the selected coefficients by fitting the model's trajectories to the measured samples (output_error.py)
-output_error_horizon: 1.0  # [s] first windows, each with its own initial state; then doubled
+output_error_horizon: 0.5  # [s] first windows, each with its own initial state; then doubled
 output_error_horizon_max: null  # [s] up to this (null: whole trajectories)
 output_error_iters: 30     # Levenberg–Marquardt iterations at most
 output_error_substeps: 1   # RK4 steps per sample interval
