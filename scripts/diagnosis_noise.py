@@ -30,10 +30,8 @@ CASES = {"single pendulum, Coulomb": cases.coulomb_single,
          "cart pendulum, Coulomb": cases.coulomb_cart}
 
 
-# (label, eiv draws, output-error refinement: None or its optimizer settings; the committed
-# numbers were made with 1 s first windows, the default when they were made)
-VARIANTS = (("none", 0, None), ("eiv", 10, None),
-            ("eiv + output error", 10, {"output_error": True, "output_error_horizon": 1.0}))
+# (label, eiv draws, output-error refinement: None or its optimizer settings)
+VARIANTS = (("none", 0, None), ("eiv", 10, None), ("eiv + output error", 10, {"output_error": True}))
 
 
 def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
@@ -99,7 +97,7 @@ def main() -> None:
              "with and without corrections for the noise. Residuals "
              "and rollout errors are on the validation trajectories, on the effect's "
              "coordinate, before → after the step. The corrections: none; `eiv.draws=10`; "
-             "`eiv.draws=10 optimizer.output_error=true optimizer.output_error_horizon=1` (every fit of the loop refined by "
+             "`eiv.draws=10 optimizer.output_error=true` (every fit of the loop refined by "
              "fitting the model's trajectories to the measured q, `lsindy_torch/output_error.py`)."
              "", "", "## The test cases (seed 1)", ""]
     lines += head + [row(label, r) for label, rs in results.items() for r in rs]

@@ -198,8 +198,9 @@ def test_output_error_refinement_in_the_loop(tmp_path):
     """optimizer.output_error: every fit of the loop refines its coefficients on the
     model's trajectories against the measured q (the targets are the signals before
     smoothing). Where the regression leaves the Coulomb coefficient 8 % low at σ = 1e-2 on
-    q (seed 1, with eiv), the refinement is within 1 %; over seeds 1, 3, 5, 7 within 0.4 %
-    (docs/diagnosis/noise.md)."""
+    q (seed 1, with eiv), the refinement is within 1 %; over seeds 1, 3, 5, 7, 9 within
+    −0.1 … +0.4 % (docs/diagnosis/noise.md, which also shows where it is not yet reliable:
+    the double and cart pendulum cases)."""
     system, anchor, truth, kw = coulomb_single()
     run = _run(tmp_path, system, 1e-2, anchor, optimizer={"output_error": True}, **kw)
     d = run.diagnosis
