@@ -992,15 +992,16 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
             model = ens.model
         timings["ensemble"] = time.perf_counter() - t0
     std: dict[str, float] = {}
-    if config.bootstrap:
+    if oe.get("applied") and oe.get("std"):
+        # the refined coefficients' own (Gauss–Newton) uncertainties stand for the
+        # regression's bootstrap, which is then not drawn
+        std = dict(oe["std"])
+    elif config.bootstrap:
         t0 = time.perf_counter()
         from .rows import coefficient_std  # rows imports weak_form/euler_lagrange only
         std = coefficient_std(_segments(data), model, known, config, config.bootstrap,
                               config.seed, transform=problem.transform)
         timings["uncertainty"] = time.perf_counter() - t0
-    if oe.get("applied") and oe.get("std"):
-        # the refined coefficients' own (Gauss–Newton) uncertainties replace the regression's
-        std = dict(oe["std"])
     timings["total"] = time.perf_counter() - t_start
     tr = problem.transform
     pivots = ({a.coordinate: names[p] for a, p in zip(tr.anchors, tr.pivots)}

@@ -20,7 +20,8 @@ from .library.base import Library, sympy_to_torch
 from .library.forces import TIME, ForceLibrary
 from .symbols import coordinate_symbols, to_latex
 
-__all__ = ["LagrangianModel", "SingularMassMatrixError", "CompiledDynamics"]
+__all__ = ["LagrangianModel", "SingularMassMatrixError", "CompiledDynamics",
+           "euler_lagrange_exprs"]
 
 
 class SingularMassMatrixError(ValueError):
@@ -199,6 +200,19 @@ class LagrangianModel(nn.Module):
         return torch.linalg.solve(M, force.unsqueeze(-1)).squeeze(-1)
 
 
+def euler_lagrange_exprs(lagrangian: sp.Expr, dissipation: sp.Expr, coordinates
+                         ) -> tuple[list[sp.Expr], list[sp.Expr]]:
+    """The mass matrix M = ∂²L/∂q̇² (row-major, n² entries) and the force
+    ∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂D/∂q̇ (n entries) of sympy L and D in the coordinate symbols."""
+    q, qd = coordinate_symbols(coordinates)
+    n = len(q)
+    mass = [sp.diff(lagrangian, qd[i], qd[j]) for i in range(n) for j in range(n)]
+    force = [sp.diff(lagrangian, q[i])
+             - sum(sp.diff(lagrangian, qd[i], q[j]) * qd[j] for j in range(n))
+             - sp.diff(dissipation, qd[i]) for i in range(n)]
+    return mass, force
+
+
 class CompiledDynamics:
     """q̈ = M⁻¹(τ + Q_F + ∂L/∂q − N q̇ − ∂D/∂q̇) from sympy L, D and Q_F, compiled once.
 
@@ -210,13 +224,10 @@ class CompiledDynamics:
     def __init__(self, lagrangian: sp.Expr, dissipation: sp.Expr, coordinates,
                  applied: Sequence[sp.Expr] | None = None, inputs: Sequence[str] = ()):
         self.coordinates = tuple(coordinates)
-        q, qd = coordinate_symbols(self.coordinates)
-        n = len(q)
-        M = [sp.diff(lagrangian, qd[i], qd[j]) for i in range(n) for j in range(n)]
+        n = len(self.coordinates)
+        M, force = euler_lagrange_exprs(lagrangian, dissipation, self.coordinates)
         applied = list(applied) if applied is not None else [sp.Integer(0)] * n
-        force = [sp.diff(lagrangian, q[i])
-                 - sum(sp.diff(lagrangian, qd[i], q[j]) * qd[j] for j in range(n))
-                 - sp.diff(dissipation, qd[i]) + applied[i] for i in range(n)]
+        force = [f + a for f, a in zip(force, applied)]
         self.n = n
         self.inputs = tuple(inputs)
         extra = (*(sp.Symbol(name, real=True) for name in self.inputs), TIME)

@@ -11,13 +11,12 @@ pass closest to the measured samples,
 
 with ŷ the model of coefficients c(x_S) (the fit's scaled free terms on the support S,
 through its anchor) integrated by RK4 over each window w of ``output_error_horizon``
-seconds (back to back, every trajectory cut into windows, the last one shorter, so that a chaotic system or a
-slightly wrong model is never integrated for long) from its own initial state
+seconds (back to back, every trajectory cut into windows, the last one shorter, so that a
+chaotic system or a slightly wrong model is never integrated for long) from its own initial state
 z_w = (q, q̇)(t_w0); y the measured q (and q̇ where it is measured), σ_i their noise levels
 (:func:`lsindy_torch.eiv.noise_std`). The regression's estimate and the smoothed state are
 the starting point; a Levenberg–Marquardt iteration solves the problem, the window states
-eliminated by their Schur complement (each state moves only its own window's samples), the
-Jacobians by forward-mode differentiation through the integrator.
+eliminated by their Schur complement (each state moves only its own window's samples).
 
 The support is not changed. The refinement is kept only when it converges to a finite cost
 below the start's; the report says why not otherwise. The coefficient uncertainties are
@@ -36,8 +35,8 @@ from .cv_rollout import rollout_windows
 from .data import Trajectories
 from .eiv import noise_std
 from .library.base import sympy_to_torch
+from .model import euler_lagrange_exprs
 from .rollout_metrics import wrapped_difference
-from .symbols import coordinate_symbols
 
 if TYPE_CHECKING:  # fit imports this module lazily
     from .fit import FitConfig, ScaledProblem
@@ -53,16 +52,14 @@ class TermDynamics:
 
     def __init__(self, lagrangian_exprs: Sequence[sp.Expr], rayleigh_exprs: Sequence[sp.Expr],
                  coordinates: Sequence[str]):
-        q, qd = coordinate_symbols(coordinates)
-        n = self.n = len(q)
+        n = self.n = len(coordinates)
         self.p, self.h = len(lagrangian_exprs), len(rayleigh_exprs)
         mass, force = [], []
         for e in lagrangian_exprs:
-            mass += [sp.diff(e, qd[i], qd[j]) for i in range(n) for j in range(n)]
-            force += [sp.diff(e, q[i]) - sum(sp.diff(e, qd[i], q[j]) * qd[j] for j in range(n))
-                      for i in range(n)]
+            m, f = euler_lagrange_exprs(e, sp.Integer(0), coordinates)
+            mass, force = mass + m, force + f
         for e in rayleigh_exprs:
-            force += [-sp.diff(e, qd[i]) for i in range(n)]
+            force += euler_lagrange_exprs(sp.Integer(0), e, coordinates)[1]
         self._mass = _Compiled(mass, coordinates, n * n)
         self._force = _Compiled(force, coordinates, n)
 
@@ -108,9 +105,9 @@ class _Compiled:
 
 def _spd_solve(M: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
     """M⁻¹ f for ``M`` ``(B, n, n)`` (a mass matrix: symmetric positive definite, so no
-    pivoting) and ``f`` ``(B, n)``, by Gaussian elimination in elementwise ops: under the
-    forward-mode Jacobians ``torch.linalg.solve`` of tiny batched systems costs
-    milliseconds a call, this microseconds."""
+    pivoting) and ``f`` ``(B, n)``, by Gaussian elimination in elementwise ops: on the
+    tiny batched systems of the integrator (2100 of 2 × 2 a call) ``torch.linalg.solve``
+    takes about 130 µs here, this about 40 µs."""
     n = f.shape[-1]
     A = [[M[:, i, j] for j in range(n)] for i in range(n)]
     b = [f[:, i] for i in range(n)]
@@ -447,7 +444,7 @@ _RIVAL_ITERS = 6
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
 
 
-def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> tuple[dict, list]:
+def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
     """The damping-law test: each selected Rayleigh term replaced in turn by the other
     powers of its rate (the rival's coefficient from the regression refit of the swapped
     support, the rest from the current fit), refit by output error over whole windows from
@@ -456,6 +453,7 @@ def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> 
     ``output_error_swap_margin``."""
     from .fit import _refit  # fit imports this module lazily
     problem = setting.problem
+    names = [problem.names[k] for k in problem.free_idx]
     tried = []
     for j, alts in _rivals(problem, fitted["x"]):
         if fitted["x"][j] == 0:
@@ -464,12 +462,11 @@ def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> 
         for r in alts:
             trial = fitted["x"].clone()
             trial[j] = 0.0
-            reg = _refit(problem.G, problem.b, (trial != 0) | (torch.arange(trial.numel(), device=trial.device) == r),
-                         config.refit_ridge)
-            trial[r] = reg[r]
+            swapped = trial != 0
+            swapped[r] = True
+            trial[r] = _refit(problem.G, problem.b, swapped, config.refit_ridge)[r]
             z = [v.clone() for v in fitted["z"]]
             got = setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS)
-            names = [problem.names[k] for k in problem.free_idx]
             entry = {"term": names[j], "rival": names[r], "cost": got.get("cost", math.inf),
                      "cost_current": fitted["cost"]}
             tried.append(entry)
@@ -485,11 +482,17 @@ def _damping_swaps(setting: _Setting, x: torch.Tensor, fitted: dict, config) -> 
     return fitted, tried
 
 
-def _free_t(lin, xs: torch.Tensor, s2: float) -> torch.Tensor:
-    """Gauss–Newton t-statistics ``(p,)`` of the scaled free coefficients ``xs``."""
+def _covariance(lin, s2: float) -> torch.Tensor:
+    """Gauss–Newton covariance ``(p, p)`` of the scaled free coefficients: the inverse of
+    the window states' Schur complement at the linearisation ``lin``, times ``s2``."""
     H, _, blocks = lin
     S, _ = _reduced(H, blocks, 0.0)
-    se = (torch.linalg.inv(S).diagonal().clamp_min(0) * s2).sqrt()
+    return torch.linalg.inv(S) * s2
+
+
+def _free_t(lin, xs: torch.Tensor, s2: float) -> torch.Tensor:
+    """Gauss–Newton t-statistics ``(p,)`` of the scaled free coefficients ``xs``."""
+    se = _covariance(lin, s2).diagonal().clamp_min(0).sqrt()
     return xs / se.clamp_min(1e-300)
 
 
@@ -556,7 +559,7 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     if fitted["x"] is None or not fitted["cost"] < fitted["cost_start"]:
         return x, {**report, "reason": fitted.get("reason", "no step lowered the output error")}
     if config.output_error_swaps:
-        fitted, report["swaps"] = _damping_swaps(setting, x, {**fitted, "z": z_est}, config)
+        fitted, report["swaps"] = _damping_swaps(setting, {**fitted, "z": z_est}, config)
         if any(s.get("kept") for s in report["swaps"]) and fitted["horizon"] < setting.top - 1e-9:
             # a wrong law can keep the windows short (its longer stage fails to track):
             # with the swapped law, the horizons are extended again
@@ -618,10 +621,8 @@ def _std(problem, support, x, lin, s2) -> dict[str, float]:
     the residual variance per degree of freedom ``s2``)."""
     if lin is None:
         return {}
-    H, _, blocks = lin
-    S, _ = _reduced(H, blocks, 0.0)
     try:
-        cov = torch.linalg.inv(S) * s2
+        cov = _covariance(lin, s2)
     except torch.linalg.LinAlgError:
         return {}
     base = x.clone()
