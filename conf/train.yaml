@@ -50,6 +50,7 @@ hydra:
     dir: outputs/train/${system.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+    # the overrides, cut to 200 bytes with a hash when longer (a name may have 255)
+    subdir: ${hydra.job.num}_${capped_dirname:${hydra.job.override_dirname}}
   job:
     chdir: false

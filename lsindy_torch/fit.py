@@ -168,6 +168,10 @@ class FitConfig:
     # other powers of its rate, kept when the output-error cost falls by more than the margin
     output_error_swaps: bool = False
     output_error_swap_margin: float = 10.0
+    # forward selection of damping by output error: on a rate with no damping law, the
+    # best law is added when the cost falls by more than the margin
+    output_error_add: bool = False
+    output_error_add_margin: float = 10.0
     # backward elimination by output error: a selected term is dropped when its removal
     # raises the cost (noise units) by less than the margin
     output_error_prune: bool = False
@@ -223,14 +227,16 @@ class FitConfig:
             raise ValueError(f"optimizer.cv_horizon must be > 0, cv_edge and cv_t_min >= 0 and "
                              f"cv_gain in [0, 1), cv_agree in [0, 1]; got {self.cv_horizon}, "
                              f"{self.cv_edge}, {self.cv_t_min}, {self.cv_gain}, {self.cv_agree}")
-        for key in ("output_error", "output_error_swaps", "output_error_prune"):
+        for key in ("output_error", "output_error_swaps", "output_error_add",
+                    "output_error_prune"):
             if not isinstance(getattr(self, key), bool):
                 raise ValueError(f"optimizer.{key} must be true or false, got "
                                  f"{getattr(self, key)!r}")
-        for key in ("output_error_swaps", "output_error_prune"):
+        for key in ("output_error_swaps", "output_error_add", "output_error_prune"):
             if getattr(self, key) and not self.output_error:
                 raise ValueError(f"optimizer.{key} needs optimizer.output_error=true")
-        for key in ("output_error_swap_margin", "output_error_prune_margin"):
+        for key in ("output_error_swap_margin", "output_error_add_margin",
+                    "output_error_prune_margin"):
             m = getattr(self, key)
             if isinstance(m, bool) or not isinstance(m, (int, float)) or not m >= 0:
                 raise ValueError(f"optimizer.{key} must be a number >= 0, got {m!r}")

@@ -316,6 +316,7 @@ class _Setting:
         self.angles = getattr(problem.lagrangian, "angles", None)
         longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in self.segments)
         self.top = min(longest, config.output_error_horizon_max or longest)
+        self.dt = min(float(np.median(np.diff(s.t, axis=-1))) for s in self.segments)
 
     def smoothed_states(self) -> list[torch.Tensor]:
         return [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=self.dtype,
@@ -356,7 +357,9 @@ class _Setting:
         ``horizons`` (None: doubling from ``output_error_horizon``, see the module doc);
         ``iters``: LM iterations per stage (None: ``output_error_iters``).
         Returns {x, cost, cost_start, iterations, lin, windows, s2, horizon, stages,
-        reason?}; ``x`` None when nothing was kept."""
+        first_horizon_halved?, reason?}; ``x`` None when nothing was kept. Where a first
+        window does not integrate, the automatic first horizon is halved (down to
+        ``_MIN_SAMPLES`` intervals) until every one does."""
         config, n = self.config, self.n
         support, dyn, forces, coef_of = self.model(x)
         horizon = min(config.output_error_horizon, self.top) if horizons is None else horizons[0]
@@ -379,6 +382,14 @@ class _Setting:
                 why = "the selected model's rollouts blow up"
             if not stages:
                 out["cost_start"] = c0
+            if not math.isfinite(c0) and not stages and horizons is None \
+                    and horizon / 2 >= _MIN_SAMPLES * self.dt:
+                # a window started from a bad smoothed state (a trajectory's edge at high
+                # noise) can run into a singularity (the spherical pendulum's pole) before
+                # the data pull it back: shorter first windows, until every one integrates
+                horizon /= 2
+                out["first_horizon_halved"] = out.get("first_horizon_halved", 0) + 1
+                continue
             if not math.isfinite(c0):
                 if not stages:
                     out["reason"] = why
@@ -416,70 +427,123 @@ class _Setting:
         return out
 
 
-def _rivals(problem: "ScaledProblem", x: torch.Tensor) -> list[tuple[int, list[int]]]:
-    """(selected Rayleigh term, the other powers of its rate) in free-term indices: the
-    damping laws that can stand in for each other (viscous q̇²/2, Coulomb |q̇|, drag
-    q̇²|q̇|/3 on the same rate)."""
+def _rate_groups(problem: "ScaledProblem") -> list[list[int]]:
+    """The excited Rayleigh terms in free-term indices, grouped by rate: the damping laws
+    that can stand in for each other (viscous q̇²/2, Coulomb |q̇|, drag q̇²|q̇|/3 on the
+    same rate)."""
     ray = problem.rayleigh
     if ray is None or getattr(ray, "weights", None) is None:
         return []
     m_l = len(problem.lagrangian)
     free = {k: i for i, k in enumerate(problem.free_idx)}
     w = np.asarray(ray.weights)
-    out = []
+    groups: list[list[int]] = []
+    seen: list[int] = []
     for j in range(len(ray)):
-        fj = free.get(m_l + j)
-        if fj is None or x[fj] == 0:
+        if m_l + j not in free or any(np.array_equal(w[j], w[s]) for s in seen):
             continue
-        alt = [free[m_l + r] for r in range(len(ray))
-               if r != j and m_l + r in free and x[free[m_l + r]] == 0
-               and np.array_equal(w[r], w[j])
-               and bool(problem.excited[free[m_l + r]])]
-        if alt:
-            out.append((fj, alt))
-    return out
+        seen.append(j)
+        group = [free[m_l + r] for r in range(len(ray)) if m_l + r in free
+                 and np.array_equal(w[r], w[j]) and bool(problem.excited[free[m_l + r]])]
+        if group:
+            groups.append(group)
+    return groups
 
 
+_MIN_SAMPLES = 4  # the shortest first windows, in sample intervals
 _RIVAL_ITERS = 6
+_SWAP_PASSES = 3
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
+
+
+def _trial(setting: "_Setting", fitted: dict, drop: int | None, add: int, config
+           ) -> tuple[dict, list[torch.Tensor]]:
+    """The current support with free term ``drop`` removed (None: none) and ``add`` added,
+    refit by output error for ``_RIVAL_ITERS`` iterations over the current windows from
+    the current fit's states. The rest start from the current fit and the added term from
+    the regression's coordinate step, (b_a − G_a·x) / G_aa with the others held there:
+    its best stand-in for the dropped term plus what the current fit leaves (a full
+    regression refit can move the other terms to where the model does not integrate).
+    Returns (run result, its window states)."""
+    G, b = setting.problem.G, setting.problem.b
+    trial = fitted["x"].clone()
+    if drop is not None:
+        trial[drop] = 0.0
+    start = float((b[add] - G[add] @ trial) / G[add, add].clamp_min(1e-300))
+    trial[add] = start if start != 0.0 else 1e-12  # nonzero: in the support
+    z = [v.clone() for v in fitted["z"]]
+    return setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS), z
+
+
+def _best_trial(setting, fitted, trials, names, config, tried: list):
+    """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)], each
+    logged in ``tried``; None when none integrates."""
+    best = None
+    for drop, add in trials:
+        got, z = _trial(setting, fitted, drop, add, config)
+        entry = ({"term": names[add]} if drop is None
+                 else {"term": names[drop], "rival": names[add]})
+        entry.update(cost=got.get("cost", math.inf), cost_current=fitted["cost"])
+        tried.append(entry)
+        if got["x"] is not None and (best is None or got["cost"] < best[0]["cost"]):
+            best = (got, z, entry)
+    return best
+
+
+def _accepted(setting, best, margin: float, current: float, key: str) -> dict | None:
+    """The fit of ``best`` converged (``output_error_iters``), when its cost is below the
+    current one by more than ``margin``; else None."""
+    if best is None or not best[0]["cost"] < current - margin:
+        return None
+    got, z, entry = best
+    done = setting.run(got["x"], z, [got["horizon"]])
+    if done["x"] is not None:
+        got = done
+    entry[key], entry["cost"] = True, got["cost"]
+    return {**got, "z": z}
 
 
 def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
     """The damping-law test: each selected Rayleigh term replaced in turn by the other
-    powers of its rate (the rival's coefficient from the regression refit of the swapped
-    support, the rest from the current fit), refit by output error over whole windows from
-    the current fit's states; a swap is kept when it lowers the cost (a negative
+    powers of its rate (:func:`_trial`); a swap is kept when it lowers the cost (a negative
     log-likelihood in noise units, same number of terms) by more than
-    ``output_error_swap_margin``."""
-    from .fit import _refit  # fit imports this module lazily
-    problem = setting.problem
-    names = [problem.names[k] for k in problem.free_idx]
-    tried = []
-    for j, alts in _rivals(problem, fitted["x"]):
-        if fitted["x"][j] == 0:
-            continue  # swapped out already
-        best = None
-        for r in alts:
-            trial = fitted["x"].clone()
-            trial[j] = 0.0
-            swapped = trial != 0
-            swapped[r] = True
-            trial[r] = _refit(problem.G, problem.b, swapped, config.refit_ridge)[r]
-            z = [v.clone() for v in fitted["z"]]
-            got = setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS)
-            entry = {"term": names[j], "rival": names[r], "cost": got.get("cost", math.inf),
-                     "cost_current": fitted["cost"]}
-            tried.append(entry)
-            if got["x"] is not None and (best is None or got["cost"] < best[0]["cost"]):
-                best = (got, z, entry)
-        if best is not None and best[0]["cost"] < fitted["cost"] - config.output_error_swap_margin:
-            got, z, entry = best
-            done = setting.run(got["x"], z, [fitted["horizon"]])
-            if done["x"] is not None:
-                got = done
-            entry["kept"], entry["cost"] = True, got["cost"]
-            fitted = {**got, "z": z}
+    ``output_error_swap_margin``. After a pass that kept a swap the laws are tested again
+    (at most ``_SWAP_PASSES`` passes): a law chosen while another rate's was wrong may have
+    stood in for it."""
+    names = [setting.problem.names[k] for k in setting.problem.free_idx]
+    tried: list[dict] = []
+    for _ in range(_SWAP_PASSES):
+        swapped = False
+        for group in _rate_groups(setting.problem):
+            for j in [k for k in group if fitted["x"][k] != 0]:
+                alts = [r for r in group if fitted["x"][r] == 0]
+                best = _best_trial(setting, fitted, [(j, r) for r in alts], names, config,
+                                   tried)
+                got = _accepted(setting, best, config.output_error_swap_margin,
+                                fitted["cost"], "kept")
+                if got is not None:
+                    fitted, swapped = got, True
+        if not swapped:
+            break
     return fitted, tried
+
+
+def _damping_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+    """Forward selection of damping by likelihood: on each rate with no damping law
+    selected, every law of its rate is added in turn (:func:`_trial`); the best is kept
+    when it lowers the cost by more than ``output_error_add_margin`` (one parameter more),
+    and the search repeats over the rates still without one. At high noise the regression
+    drops weak damping that the trajectories' likelihood still sees."""
+    names = [setting.problem.names[k] for k in setting.problem.free_idx]
+    tried: list[dict] = []
+    while True:
+        bare = [r for group in _rate_groups(setting.problem)
+                if not any(fitted["x"][k] != 0 for k in group) for r in group]
+        best = _best_trial(setting, fitted, [(None, r) for r in bare], names, config, tried)
+        got = _accepted(setting, best, config.output_error_add_margin, fitted["cost"], "kept")
+        if got is None:
+            return fitted, tried
+        fitted = got
 
 
 def _covariance(lin, s2: float) -> torch.Tensor:
@@ -497,7 +561,8 @@ def _free_t(lin, xs: torch.Tensor, s2: float) -> torch.Tensor:
 
 
 def _prune(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
-    """Backward elimination by likelihood: the selected terms in order of their output-error
+    """Backward elimination by likelihood: first the terms weak alone as a group
+    (:func:`_prune_group`), then the selected terms in order of their output-error
     |t|, each whose removal raises the cost (noise units) by less than
     ``output_error_prune_margin`` is dropped and the rest refit; terms with t² above four
     margins are not tried (the cost would rise by about t²), nor any after the first
@@ -507,6 +572,7 @@ def _prune(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
     problem, margin = setting.problem, config.output_error_prune_margin
     names = [problem.names[k] for k in problem.free_idx]
     tried: list[dict] = []
+    fitted = _prune_group(setting, fitted, margin, names, tried)
     for _ in range(int((fitted["x"] != 0).sum())):
         support = fitted["support"]
         t = _free_t(fitted["lin"], fitted["x"][support], fitted["s2"])
@@ -536,6 +602,32 @@ def _prune(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
     return fitted, tried
 
 
+def _prune_group(setting: _Setting, fitted: dict, margin: float, names, tried: list) -> dict:
+    """All the terms that are weak alone (t² < margin) removed at once, kept out when the
+    cost rises by less than ``margin`` per term: the same criterion as one at a time (cost
+    + margin · terms), for terms that stand in for each other along a nearly null direction
+    (the spherical pendulum's φθ̇, φ̇ sin θ, φ̇ cos θ, φ̇ sin²θ: nearly a total derivative
+    over the polar angles visited), where each one's removal alone leaves the rest out of
+    balance and the iterations short of the optimum."""
+    support = fitted["support"]
+    t = _free_t(fitted["lin"], fitted["x"][support], fitted["s2"])
+    weak = [int(support[i]) for i in torch.argsort(t.abs()).tolist() if float(t[i]) ** 2 < margin]
+    if len(weak) < 2 or len(weak) >= support.numel():
+        return fitted
+    trial = fitted["x"].clone()
+    trial[weak] = 0.0
+    z = [v.clone() for v in fitted["z"]]
+    got = setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS)
+    entry = {"term": " + ".join(names[j] for j in weak), "terms": [names[j] for j in weak],
+             "t": [float(t[(support == j).nonzero()[0, 0]]) for j in weak],
+             "cost": got.get("cost", math.inf), "cost_current": fitted["cost"]}
+    tried.append(entry)
+    if got["x"] is not None and got["cost"] < fitted["cost"] + margin * len(weak):
+        entry["kept_out"] = True
+        return {**got, "z": z}
+    return fitted
+
+
 def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
                        segments: Sequence[Trajectories],
                        measured: Sequence[Trajectories] | None, config: "FitConfig"
@@ -543,7 +635,8 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     """The selected fit ``x`` ``(f,)`` (scaled free terms, support ``x != 0``) refined as
     the module docstring says, and a report {applied, reason?, cost_start, cost,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
-    iterations, kept}], swaps: [{term, rival, cost, cost_current, kept?}], pruned: [{term,
+    iterations, kept}], added: [{term, cost, cost_current, kept?}], swaps: [{term, rival,
+    cost, cost_current, kept?}], pruned: [{term,
     t, cost, cost_current, kept_out?}], noise_q,
     noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
     first windows); ``measured``: the measured signals of the same trajectories (the
@@ -556,20 +649,25 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     fitted = setting.run(x, z_est, None)
     report["stages"] = fitted["stages"]
     report["cost_start"] = fitted.get("cost_start")
+    if "first_horizon_halved" in fitted:
+        report["first_horizon_halved"] = fitted["first_horizon_halved"]
     if fitted["x"] is None or not fitted["cost"] < fitted["cost_start"]:
         return x, {**report, "reason": fitted.get("reason", "no step lowered the output error")}
-    if config.output_error_swaps:
-        fitted, report["swaps"] = _damping_swaps(setting, {**fitted, "z": z_est}, config)
-        if any(s.get("kept") for s in report["swaps"]) and fitted["horizon"] < setting.top - 1e-9:
-            # a wrong law can keep the windows short (its longer stage fails to track):
-            # with the swapped law, the horizons are extended again
-            again = setting.run(fitted["x"], fitted["z"], None)
-            report["stages_after_swaps"] = again["stages"]
-            if again["x"] is not None:
-                fitted = {**again, "z": fitted["z"]}
+    fitted = {**fitted, "z": z_est}
+    for key, step, on in (("added", _damping_additions, config.output_error_add),
+                          ("swaps", _damping_swaps, config.output_error_swaps)):
+        if on:
+            fitted, report[key] = step(setting, fitted, config)
+    changed = any(e.get("kept") for key in ("added", "swaps") for e in report.get(key, []))
+    if changed and fitted["horizon"] < setting.top - 1e-9:
+        # a wrong or missing law can keep the windows short (its longer stage fails to
+        # track): with the new laws, the horizons are extended again
+        again = setting.run(fitted["x"], fitted["z"], None)
+        report["stages_after_swaps"] = again["stages"]
+        if again["x"] is not None:
+            fitted = {**again, "z": fitted["z"]}
     if config.output_error_prune:
-        fitted, report["pruned"] = _prune(setting, {**fitted, "z": fitted.get("z", z_est)},
-                                          config)
+        fitted, report["pruned"] = _prune(setting, fitted, config)
     x_new = fitted["x"]
     names = problem.names
     before, after = problem.coefficients(x), problem.coefficients(x_new)

@@ -47,9 +47,14 @@ def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
         return {**out, "effect": None, "stopped_because": d.stopped_because}
     s = d.steps[0]
     (value,) = s["coefficient"].values()
+    (final,) = s["coefficient_final"].values()
     c = s["coordinate"]
+    rel = lambda v: (v - truth[c]) / truth[c] if c in truth else None
     return {**out, "effect": s["effect"], "coordinate": c, "coefficient": value,
-            "truth": truth.get(c), "error": (value - truth[c]) / truth[c] if c in truth else None,
+            "truth": truth.get(c), "error": rel(value),
+            "coefficient_final": final, "error_final": rel(final),
+            "steps": [f"{t['effect']} on {t['coordinate']}" for t in d.steps],
+            "output_error_kept": d.output_error.get("kept"),
             **{k: s[k][c] for k in ("residual_rms_before", "residual_rms_after",
                                     "weak_residual_rms_before", "weak_residual_rms_after",
                                     "rollout_rmse_before", "rollout_rmse_after")}}
@@ -57,10 +62,11 @@ def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
 
 def row(label: str, r: dict) -> str:
     if r["effect"] is None:
-        return f"| {label} | {r['variant']} | {r['seed']} | nothing added | | | | | |"
-    err = "" if r["error"] is None else f"{100 * r['error']:+.1f} %"
+        return f"| {label} | {r['variant']} | {r['seed']} | nothing added | | | | | | | |"
+    pct = lambda e: "" if e is None else f"{100 * e:+.1f} %"
     return (f"| {label} | {r['variant']} | {r['seed']} | {r['effect']} on {r['coordinate']} | "
-            f"{r['coefficient']:.4g} ({r['truth']:g}) | {err} | "
+            f"{r['coefficient']:.4g} ({r['truth']:g}) | {pct(r['error'])} | "
+            f"{r['coefficient_final']:.4g}, {pct(r['error_final'])} | {'; '.join(r['steps'])} | "
             f"{r['residual_rms_before']:.3g} → {r['residual_rms_after']:.3g} | "
             f"{r['weak_residual_rms_before']:.3g} → {r['weak_residual_rms_after']:.3g} | "
             f"{r['rollout_rmse_before']:.3g} → {r['rollout_rmse_after']:.3g} |")
@@ -87,8 +93,9 @@ def main() -> None:
             spread.append(r)
             print(row("single pendulum, Coulomb", r), flush=True)
     head = ["| case | correction | seed | first step | coefficient (truth) | error | "
+            "in the final model | steps | "
             "per-sample residual | weak-form residual | rollout RMSE |",
-            "|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     lines = ["# The diagnosis on noisy data", "",
              f"Made by `python scripts/diagnosis_noise.py --out docs/diagnosis/noise.md --json "
              f"docs/diagnosis/noise.json`: the cases of `tests/test_diagnose.py` (11 simulated "
@@ -97,19 +104,25 @@ def main() -> None:
              "with and without corrections for the noise. Residuals "
              "and rollout errors are on the validation trajectories, on the effect's "
              "coordinate, before → after the step. The corrections: none; `eiv.draws=10`; "
-             "`eiv.draws=10 optimizer.output_error=true` (every fit of the loop refined by "
-             "fitting the model's trajectories to the measured q, `lsindy_torch/output_error.py`)."
-             "", "", "## The test cases (seed 1)", ""]
+             "`eiv.draws=10 optimizer.output_error=true` (the loop selects on the regression "
+             "fits, then the final model is refit with its coefficients refined by fitting "
+             "the model's trajectories to the measured q, `lsindy_torch/output_error.py`). "
+             "\"In the final model\": the first step's coefficient as it stands after the "
+             "last step (and, with output error, the refinement), and its error.",
+             "", "## The test cases (seed 1)", ""]
     lines += head + [row(label, r) for label, rs in results.items() for r in rs]
     lines += ["", f"## The single pendulum's Coulomb term over seeds {args.seeds}", ""]
     lines += head + [row("single pendulum, Coulomb", r) for r in spread]
     for label, _, _ in VARIANTS:
-        errs = [r["error"] for r in spread if r["variant"] == label and r["effect"] == "coulomb"]
-        if errs:
+        found = [r for r in spread if r["variant"] == label and r["effect"] == "coulomb"]
+        if found:
+            span = lambda key: (f"{100 * min(r[key] for r in found):+.1f} % … "
+                                f"{100 * max(r[key] for r in found):+.1f} %, mean "
+                                f"{100 * sum(r[key] for r in found) / len(found):+.1f} %")
             lines.append("")
-            lines.append(f"{label}: errors {100 * min(errs):+.1f} % … "
-                         f"{100 * max(errs):+.1f} %, mean {100 * sum(errs) / len(errs):+.1f} % "
-                         f"({len(errs)} of {len(seeds)} seeds found Coulomb first).")
+            lines.append(f"{label}: first-step errors {span('error')}; in the final model "
+                         f"{span('error_final')} ({len(found)} of {len(seeds)} seeds found "
+                         f"Coulomb first).")
     text = "\n".join(lines) + "\n"
     if args.out:
         Path(args.out).write_text(text)

@@ -87,6 +87,8 @@ def describe(runs: dict) -> str:
         parts.append("optimizer.output_error=true")
         if opt.get("output_error_horizon", 0.5) != 0.5:
             parts.append(f"optimizer.output_error_horizon={opt['output_error_horizon']:g}")
+    if opt.get("output_error_add"):
+        parts.append("optimizer.output_error_add=true")
     if opt.get("output_error_swaps"):
         parts.append("optimizer.output_error_swaps=true")
     if opt.get("output_error_prune"):
@@ -189,15 +191,21 @@ def main() -> None:
         "`lsindy_torch/cv_rollout.py`): it can only add terms. "
         "`optimizer.output_error=true` re-estimates the selected terms by output error: the "
         "model's own RK4 trajectories fitted to the measured samples by Levenberg–Marquardt, "
-        "an initial state per window, the windows doubling from 1 s to whole trajectories "
+        "an initial state per window, the windows doubling from 0.5 s (1 s where the "
+        "variant says `output_error_horizon=1`) to whole trajectories "
         "(the maximum-likelihood estimate for white noise on the measurements; see "
-        "`lsindy_torch/output_error.py`): it changes coefficients, never the support. "
-        "`optimizer.output_error_swaps=true` adds the damping-law test: each selected "
-        "Rayleigh term is replaced in turn by the other powers of its rate (|q̇|, q̇²/2, "
-        "q̇²|q̇|/3, q̇⁴/4), refit by output error, and the swap kept when the cost (a negative "
-        "log-likelihood in noise units) falls by more than 10. These two ran on a subset of "
-        "the grid (noise on q only, the levels and systems named in the variant), where the "
-        "other variants miss; the other cells of their columns are \"—\". "
+        "`lsindy_torch/output_error.py`): by itself it changes coefficients, never the "
+        "support. Three likelihood tests on top of it can change the support, each "
+        "comparing output-error costs (a negative log-likelihood in noise units) with a "
+        "margin of 10: `optimizer.output_error_add=true` adds damping on a rate that has "
+        "none (every law of the rate tried in turn, the best kept when the cost falls by "
+        "more than the margin); `optimizer.output_error_swaps=true`, the damping-law test, "
+        "replaces each selected Rayleigh term in turn by the other powers of its rate (|q̇|, "
+        "q̇²/2, q̇²|q̇|/3, q̇⁴/4) and keeps a swap that lowers the cost by more than the "
+        "margin; `optimizer.output_error_prune=true` drops selected terms, weakest |t| first, "
+        "while the cost rises by less than the margin. The output-error variants ran on a "
+        "subset of the grid (the systems, noise settings and levels named in the variant), "
+        "where the other variants miss; the other cells of their columns are \"—\". "
         "`derivative=kalman` estimates the derivatives by Kalman/RTS smoothing with "
         "maximum-likelihood noise parameters instead of Savitzky–Golay. "
         "`derivative.smooth=false` feeds the measured q and q̇ to the weak form unsmoothed "

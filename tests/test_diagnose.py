@@ -194,20 +194,38 @@ def test_errors_in_variables_correction_in_the_loop(tmp_path):
     assert fixed.to_json()["eiv"]["draws"] == 10
 
 
-def test_output_error_refinement_in_the_loop(tmp_path):
-    """optimizer.output_error: every fit of the loop refines its coefficients on the
-    model's trajectories against the measured q (the targets are the signals before
-    smoothing). Where the regression leaves the Coulomb coefficient 8 % low at σ = 1e-2 on
-    q (seed 1, with eiv), the refinement is within 1 %; over seeds 1, 3, 5, 7, 9 within
-    −0.1 … +0.4 % (docs/diagnosis/noise.md, which also shows where it is not yet reliable:
-    the double and cart pendulum cases)."""
+def test_output_error_refinement_of_the_final_model(tmp_path):
+    """optimizer.output_error: the loop selects on the regression fits, then the final
+    model is refit with its coefficients refined on the model's trajectories against the
+    measured q (the signals before smoothing). Where the regression leaves the Coulomb
+    coefficient 8 % low at σ = 1e-2 on q (seed 1, with eiv), the final model's is within
+    1 %, with a Gauss–Newton std of the right size (docs/diagnosis/noise.md has the
+    chains, where an effect refined while another was still missing came out 11 % off)."""
     system, anchor, truth, kw = coulomb_single()
     run = _run(tmp_path, system, 1e-2, anchor, optimizer={"output_error": True}, **kw)
     d = run.diagnosis
-    assert all(f.output_error["applied"] for f in d.fits)
-    first = _check_first_step(run, "coulomb", "theta", truth["theta"], 0.01, strong_slack=0.05)
-    (std,) = first["coefficient_std"].values()
-    assert std < 0.01 * truth["theta"]  # the Gauss–Newton uncertainty of the refined fit
+    assert not any(f.output_error.get("applied") for f in d.fits[:-1])
+    assert d.fits[-1].output_error["applied"] and d.output_error["kept"]
+    first = _check_first_step(run, "coulomb", "theta", truth["theta"], 0.10, strong_slack=0.05)
+    (name, value), = first["coefficient_final"].items()
+    std = first["coefficient_std_final"][name]
+    assert value == pytest.approx(truth["theta"], rel=0.01)
+    assert abs(value - truth["theta"]) < 4 * std and std < 0.01 * truth["theta"]
+    assert d.final.dissipation_terms()[name] == value
+    # the refined model rolls out no worse on the held-out trajectories
+    before, after = (np.asarray(d.output_error[k]) for k in ("rollout_rmse_before",
+                                                              "rollout_rmse_after"))
+    assert np.sum(after / before) < len(before) * 1.02
+    paths = write_diagnosis(run, tmp_path / "out")
+    payload = json.loads(paths["diagnosis"].read_text())
+    assert payload["output_error"]["kept"] is True
+    assert payload["steps"][0]["coefficient_final"] == {name: value}
+    report = paths["report"].read_text()
+    assert "Output-error refinement of the final model" in report
+    # the complete model follows whole trajectories to within the noise
+    last = d.output_error["stages"][-1]
+    assert last["kept"] and 0.8 < last["cost_per_sample"] < 1.2
+    assert "follow the training data over windows of" in report and "misses" not in report
 
 
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])

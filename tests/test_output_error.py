@@ -51,8 +51,8 @@ def test_term_dynamics_match_the_models_autograd():
     torch.testing.assert_close(f, f_ref.detach(), rtol=1e-10, atol=1e-12)
 
 
-def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, **cfg):
-    system = make_system("single_pendulum")
+def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, damping=0.18, **cfg):
+    system = make_system("single_pendulum", damping=damping)
     raw = simulate(system, n_trajectories=n_trajectories, duration=5.0, rate=50.0, seed=seed)
     if sigma:
         raw = add_noise(raw, sigma, on, seed=seed + 1)
@@ -63,7 +63,8 @@ def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, **cfg):
     config = FitConfig(output_error=True, bootstrap=0, **cfg)
     problem = build_problem(data, lag, ray, {"theta_dot**2": 0.5}, config)
     names = [problem.names[k] for k in problem.free_idx]
-    support = torch.tensor([n in TRUE_PENDULUM for n in names])
+    support = torch.tensor([n in TRUE_PENDULUM and (bool(damping) or "/" not in n)
+                            for n in names])
     return problem, raw, data, config, names, support
 
 
@@ -149,6 +150,38 @@ def test_damping_law_swap_puts_the_viscous_law_back():
     assert report["swaps"] and not any(s.get("kept") for s in report["swaps"])
 
 
+def test_damping_addition_restores_a_dropped_law():
+    """Forward selection of damping: started from the true support without its damping
+    (what the regression does at high noise), adding θ̇²/2 lowers the cost by far more than
+    the margin and wins over the other laws of the rate; from the true support the rate
+    has a law already, so nothing is tried."""
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_add=True)
+    bare = support.clone()
+    bare[names.index("theta_dot**2/2")] = False
+    x = _refit(problem.G, problem.b, bare, 0.0)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    kept = [a for a in report["added"] if a.get("kept")]
+    assert [a["term"] for a in kept] == ["theta_dot**2/2"]
+    assert kept[0]["cost"] < kept[0]["cost_current"] - 100
+    assert len(report["added"]) == 3  # the laws of θ̇ in turn, then no rate is bare
+    assert torch.equal(x_new != 0, support)
+    assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
+    x_true = _refit(problem.G, problem.b, support, 0.0)
+    _, report = output_error_refit(problem, x_true, [data], [raw], config)
+    assert report["added"] == []
+
+
+def test_no_damping_added_where_there_is_none():
+    """An undamped pendulum: on the bare rate every law is tried, and none lowers the
+    cost by the margin (each buys about one noise unit), so none is kept."""
+    problem, raw, data, config, names, support = _pendulum(
+        sigma=0.02, output_error_add=True, damping=0.0)
+    x = _refit(problem.G, problem.b, support, 0.0)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    assert len(report["added"]) == 3 and not any(a.get("kept") for a in report["added"])
+    assert torch.equal(x_new != 0, support)
+
+
 def test_prune_drops_a_term_the_trajectories_do_not_need():
     """Backward elimination by likelihood: a spurious position-dependent mass added to the
     true support costs almost nothing to remove (the truth has none), the true terms cost
@@ -170,6 +203,8 @@ def test_prune_drops_a_term_the_trajectories_do_not_need():
                                  {"output_error_swaps": True},
                                  {"output_error": True, "output_error_swap_margin": -1.0},
                                  {"output_error_prune": True},
+                                 {"output_error_add": True},
+                                 {"output_error": True, "output_error_add_margin": -1.0},
                                  {"output_error": True, "output_error_prune_margin": -2.0}])
 def test_bad_settings_are_rejected(bad):
     with pytest.raises(ValueError, match="output_error"):

@@ -131,6 +131,8 @@ class Diagnosis:
     # the errors-in-variables correction used ({draws, signals, sigma_q, sigma_qd}; empty
     # when off)
     eiv: dict = field(default_factory=dict)
+    # the output-error refinement of the final model (see diagnose; empty when off)
+    output_error: dict = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         m = self.final
@@ -158,6 +160,7 @@ class Diagnosis:
             "band_time_final": self.final_eval.band_time,
             "screens": self.screens,
             "eiv": self.eiv,
+            "output_error": self.output_error,
             "timings": self.timings,
         }
 
@@ -434,7 +437,10 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     (:func:`~lsindy_torch.eiv.simex_copies`): every fit's selected terms are then
     re-estimated from errors-in-variables corrected normal equations (the screen is not);
     ``measured``: ``train`` as measured, before smoothing (the output-error refinement's
-    targets, ``fit_config.output_error``).
+    targets, ``fit_config.output_error``). The loop selects effects on the regression fits;
+    with ``fit_config.output_error`` the final model is then refit with the refinement
+    (see :func:`_refine_final`): the output error of a model that still lacks an effect is
+    biased by it, so it is the complete model's coefficients that it estimates.
     """
     config = config or DiagnoseConfig()
     config.validate()
@@ -465,7 +471,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
 
     if measured is not None and len(measured) != len(train):
         raise ValueError(f"measured has {len(measured)} segments, train {len(train)}")
-    result = _fit(train, libraries, known, fit_config, unpenalized, eiv, measured)
+    final_config, fit_config = fit_config, _regression_only(fit_config)
+    result = _fit(train, libraries, known, fit_config, unpenalized, eiv)
     fits = [result]
     model = result.model
     initial, initial_eval = model, ev(model)
@@ -485,8 +492,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
             effect = next(e for e in effects if e.label == cand["label"])
             trial_libs, names = libs.extend(effect)
-            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
-                          measured)
+            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv)
             new_eval = ev(result.model)
             verdict = _improves(current_eval, new_eval, effect, libs.coordinates,
                                 config.rollout_tolerance)
@@ -515,9 +521,6 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                    **new_model.force_terms()}
         coefficient = {nm: learned.get(nm, 0.0) for nm in names}
         std = best.get("std", {})
-        if result.output_error.get("applied"):
-            # the refined coefficients' own (Gauss–Newton) uncertainties, not the screen's
-            std = {nm: result.coefficient_std.get(nm, std.get(nm, 0.0)) for nm in names}
         steps.append({
             "effect": effect.name, "coordinate": effect.coordinate,
             "description": effect.description, "kind": effect.kind,
@@ -541,8 +544,65 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     else:
         if config.max_steps == 0:
             stopped = "max_steps is 0: nothing screened"
+    refinement: dict = {}
+    if final_config.output_error:
+        t1 = time.perf_counter()
+        model, current_eval, refinement, refined = _refine_final(
+            train, measured, libs, known, final_config, unpenalized, eiv, model, current_eval,
+            ev, config.rollout_tolerance)
+        if refined is not None:
+            fits.append(refined)
+        timings["output_error"] = time.perf_counter() - t1
+    _final_coefficients(steps, fits[-1] if refinement.get("kept") else None, model)
     timings["total"] = time.perf_counter() - t0
     return Diagnosis(steps=steps, initial=initial, final=model, initial_eval=initial_eval,
                      final_eval=current_eval, stopped_because=stopped, screens=screens,
                      added_effects=added, fits=fits, coordinates=tuple(libs.coordinates),
-                     timings=timings, eiv=dict(eiv.info) if eiv is not None else {})
+                     timings=timings, eiv=dict(eiv.info) if eiv is not None else {},
+                     output_error=refinement)
+
+
+def _regression_only(fit_config: FitConfig) -> FitConfig:
+    """``fit_config`` without the output-error refinement and its likelihood tests."""
+    cfg = copy.copy(fit_config)
+    cfg.output_error = cfg.output_error_swaps = cfg.output_error_add = False
+    cfg.output_error_prune = False
+    return cfg
+
+
+def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig,
+                  unpenalized, eiv, model, model_eval, ev, tolerance: float):
+    """The final libraries refit with the output-error refinement against ``measured``
+    (None: ``train``'s q). The refined model replaces ``model`` when the refinement applied
+    and its held-out rollout error (sum of per-coordinate ratios, as :func:`_improves`)
+    does not rise by more than ``tolerance``. Returns (model, its evaluation, report
+    {applied, kept, reason?, cost, horizon, stages, rollout_rmse_before,
+    rollout_rmse_after}, the refined fit or None)."""
+    refined = _fit(train, libs, known, fit_config, unpenalized, eiv, measured)
+    oe = refined.output_error
+    report = {"applied": bool(oe.get("applied")), "kept": False,
+              **{k: oe[k] for k in ("reason", "cost", "horizon", "stages", "swaps", "added",
+                                    "pruned") if k in oe}}
+    if not report["applied"]:
+        return model, model_eval, report, None
+    new_eval = ev(refined.model)
+    rb, ra = model_eval.rollout_rmse, new_eval.rollout_rmse
+    report["rollout_rmse_before"] = rb.tolist()
+    report["rollout_rmse_after"] = ra.tolist()
+    ratio = float(np.sum(ra / np.maximum(rb, 1e-300)))
+    if not (np.all(np.isfinite(ra)) and ratio < rb.size * (1 + tolerance)):
+        report["reason"] = f"the refined model's held-out rollout error rose (Σ ratio {ratio:.3g})"
+        return model, model_eval, report, refined
+    report["kept"] = True
+    return refined.model, new_eval, report, refined
+
+
+def _final_coefficients(steps: list[dict], refined: FitResult | None, model) -> None:
+    """Each step's effect as it stands in the final model: ``coefficient_final`` (and,
+    where the output-error refinement was kept, its Gauss–Newton ``coefficient_std_final``)."""
+    learned = {**model.lagrangian_terms(), **model.dissipation_terms(), **model.force_terms()}
+    for s in steps:
+        s["coefficient_final"] = {nm: learned.get(nm, 0.0) for nm in s["coefficient"]}
+        if refined is not None:
+            s["coefficient_std_final"] = {nm: refined.coefficient_std.get(nm, 0.0)
+                                          for nm in s["coefficient"]}

@@ -116,16 +116,38 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _tracking(oe: dict) -> str:
+    """What the refinement's stages say of the final model: over how long windows its
+    trajectories follow the training data to within the noise (cost per sample about 1),
+    and where they stop following (a longer stage not kept: an effect still missing)."""
+    stages = oe.get("stages") or []
+    kept = [s for s in stages if s.get("kept")]
+    lost = [s for s in stages if not s.get("kept")]
+    if not kept:
+        return ""
+    text = (f" Its trajectories follow the training data over windows of "
+            f"{kept[-1]['horizon']:.3g} s (cost per sample {kept[-1]['cost_per_sample']:.3g}; "
+            f"about 1 for a model right up to the noise)")
+    if lost:
+        text += (f", not over {lost[0]['horizon']:.3g} s ({lost[0]['cost_per_sample']:.3g}): "
+                 f"the model still misses something")
+    return text + "."
+
+
 def format_steps(payload: dict) -> str:
     """The steps as a Markdown table."""
-    rows = ["| step | effect | coordinate | coefficient (± bootstrap std) | held-out gain | "
+    rows = ["| step | effect | coordinate | coefficient (± bootstrap std) | in the final model | "
+            "held-out gain | "
             "weak-form residual RMS before → after | per-sample residual RMS before → after | "
             "rollout RMSE before → after | band time [s] |",
-            "|---|---|---|---|---|---|---|---|---|"]
+            "|---|---|---|---|---|---|---|---|---|---|"]
     for k, s in enumerate(payload["steps"], 1):
         coef = ", ".join(f"{n} = {v:.4g} ± {s['coefficient_std'].get(n, float('nan')):.2g}"
                          for n, v in s["coefficient"].items())
-        rows.append(f"| {k} | {s['effect']} | {s['coordinate']} | {coef} | "
+        final_std = s.get("coefficient_std_final", {})
+        final = ", ".join(f"{v:.4g}" + (f" ± {final_std[n]:.2g}" if n in final_std else "")
+                          for n, v in s.get("coefficient_final", {}).items())
+        rows.append(f"| {k} | {s['effect']} | {s['coordinate']} | {coef} | {final} | "
                     f"{s['held_out_gain']:.3f} | {_fmt(s['weak_residual_rms_before'])} → "
                     f"{_fmt(s['weak_residual_rms_after'])} | {_fmt(s['residual_rms_before'])} → "
                     f"{_fmt(s['residual_rms_after'])} | {_fmt(s['rollout_rmse_before'])} → "
@@ -150,6 +172,15 @@ def _report_md(run, payload: dict, command: str | None) -> str:
               f"- L = `{d['final_lagrangian']}`", f"- D = `{d['final_dissipation']}`"]
     if d["final_forces"]:
         lines.append(f"- forces: `{d['final_forces']}`")
+    oe = d.get("output_error") or {}
+    if oe:
+        verdict = ("kept" if oe.get("kept") else
+                   f"not kept: {oe.get('reason', 'not applied')}")
+        lines += ["", f"Output-error refinement of the final model (Gauss–Newton std in the "
+                  f"steps' final column): {verdict}"
+                  + (f"; held-out rollout RMSE {_fmt(dict(zip(run.coordinates, oe['rollout_rmse_before'])))}"
+                     f" → {_fmt(dict(zip(run.coordinates, oe['rollout_rmse_after'])))}"
+                     if "rollout_rmse_after" in oe else "") + "." + _tracking(oe)]
     lines += ["", f"Weak-form residual RMS per coordinate (validation rows): "
               f"{_fmt(d['weak_residual_rms_initial'])} → {_fmt(d['weak_residual_rms_final'])}; "
               f"per-sample residual RMS: {_fmt(d['residual_rms_initial'])} "
