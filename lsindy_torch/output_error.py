@@ -356,7 +356,8 @@ class _Setting:
         ``z_est`` (per segment ``(T, S, 2n)``, updated in place stage by stage); stages of
         ``horizons`` (None: doubling from ``output_error_horizon``, see the module doc);
         ``iters``: LM iterations per stage (None: ``output_error_iters``).
-        Returns {x, cost, cost_start, iterations, lin, windows, s2, horizon, stages,
+        Returns {x, cost, cost_start, cost_first (the first stage's result, on the windows
+        of cost_start), iterations, lin, windows, s2, horizon, stages,
         first_horizon_halved?, reason?}; ``x`` None when nothing was kept. Where a first
         window does not integrate, the automatic first horizon is halved (down to
         ``_MIN_SAMPLES`` intervals) until every one does."""
@@ -406,6 +407,8 @@ class _Setting:
                 stages.append({**entry, "kept": False})
                 break
             stages.append({**entry, "kept": True})
+            if len(stages) == 1:
+                out["cost_first"] = c  # on the same windows as cost_start
             xs = xs_new
             n_par = xs.numel() + 2 * n * entry["windows"]
             full = torch.zeros_like(x).index_put((support,), xs)
@@ -651,7 +654,8 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     report["cost_start"] = fitted.get("cost_start")
     if "first_horizon_halved" in fitted:
         report["first_horizon_halved"] = fitted["first_horizon_halved"]
-    if fitted["x"] is None or not fitted["cost"] < fitted["cost_start"]:
+    # the later stages' costs are over fewer, longer windows: not comparable to the start's
+    if fitted["x"] is None or not fitted["cost_first"] < fitted["cost_start"]:
         return x, {**report, "reason": fitted.get("reason", "no step lowered the output error")}
     fitted = {**fitted, "z": z_est}
     for key, step, on in (("added", _damping_additions, config.output_error_add),

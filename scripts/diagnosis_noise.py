@@ -55,6 +55,8 @@ def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
             "coefficient_final": final, "error_final": rel(final),
             "steps": [f"{t['effect']} on {t['coordinate']}" for t in d.steps],
             "output_error_kept": d.output_error.get("kept"),
+            "output_error_reason": d.output_error.get("reason"),
+            "output_error_stages": d.output_error.get("stages"),
             **{k: s[k][c] for k in ("residual_rms_before", "residual_rms_after",
                                     "weak_residual_rms_before", "weak_residual_rms_after",
                                     "rollout_rmse_before", "rollout_rmse_after")}}
@@ -111,6 +113,18 @@ def main() -> None:
              "last step (and, with output error, the refinement), and its error.",
              "", "## The test cases (seed 1)", ""]
     lines += head + [row(label, r) for label, rs in results.items() for r in rs]
+    lines += ["", "The output-error refinement of the final model (seed 1): its stages (window "
+              "length: cost per sample, about 1 for a model right up to the noise) and whether "
+              "it replaced the regression's model.", ""]
+    for label, rs in results.items():
+        for r in rs:
+            if r["output_error"] and r["effect"] is not None:
+                stages = ", ".join(f"{st['horizon']:.3g} s: {st['cost_per_sample']:.3g}"
+                                   + ("" if st["kept"] else " (not kept)")
+                                   for st in r["output_error_stages"] or [])
+                verdict = ("kept" if r["output_error_kept"]
+                           else f"not kept: {r['output_error_reason']}")
+                lines.append(f"- {label}: {stages}; {verdict}.")
     lines += ["", f"## The single pendulum's Coulomb term over seeds {args.seeds}", ""]
     lines += head + [row("single pendulum, Coulomb", r) for r in spread]
     for label, _, _ in VARIANTS:

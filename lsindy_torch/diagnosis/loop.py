@@ -573,9 +573,13 @@ def _regression_only(fit_config: FitConfig) -> FitConfig:
 def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig,
                   unpenalized, eiv, model, model_eval, ev, tolerance: float):
     """The final libraries refit with the output-error refinement against ``measured``
-    (None: ``train``'s q). The refined model replaces ``model`` when the refinement applied
-    and its held-out rollout error (sum of per-coordinate ratios, as :func:`_improves`)
-    does not rise by more than ``tolerance``. Returns (model, its evaluation, report
+    (None: ``train``'s q). The refined model replaces ``model`` when the refinement applied,
+    its trajectories follow the training data over every stage up to whole trajectories
+    (else the model still lacks something, and the output error of a wrong model is no
+    better an estimate than the regression), and its held-out rollout error does not rise:
+    the sum of per-coordinate ratios (as :func:`_improves`) by no more than ``tolerance``,
+    or on no coordinate by more than that coordinate's measurement noise (differences the
+    noisy validation data cannot resolve). Returns (model, its evaluation, report
     {applied, kept, reason?, cost, horizon, stages, rollout_rmse_before,
     rollout_rmse_after}, the refined fit or None)."""
     refined = _fit(train, libs, known, fit_config, unpenalized, eiv, measured)
@@ -585,13 +589,22 @@ def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig
                                     "pruned") if k in oe}}
     if not report["applied"]:
         return model, model_eval, report, None
+    lost = [st for st in oe.get("stages", []) if not st["kept"]]
+    if lost:
+        report["reason"] = (f"its trajectories do not follow the training data over "
+                            f"{lost[0]['horizon']:.3g} s windows (cost per sample "
+                            f"{lost[0]['cost_per_sample']:.3g}): the model still lacks something")
+        return model, model_eval, report, refined
     new_eval = ev(refined.model)
     rb, ra = model_eval.rollout_rmse, new_eval.rollout_rmse
     report["rollout_rmse_before"] = rb.tolist()
     report["rollout_rmse_after"] = ra.tolist()
     ratio = float(np.sum(ra / np.maximum(rb, 1e-300)))
-    if not (np.all(np.isfinite(ra)) and ratio < rb.size * (1 + tolerance)):
-        report["reason"] = f"the refined model's held-out rollout error rose (Σ ratio {ratio:.3g})"
+    noise = np.asarray(oe.get("noise_q", np.zeros(rb.size)), dtype=float)
+    unresolved = bool(np.all(ra - rb <= noise))
+    if not (np.all(np.isfinite(ra)) and (ratio < rb.size * (1 + tolerance) or unresolved)):
+        report["reason"] = (f"the refined model's held-out rollout error rose (Σ ratio "
+                            f"{ratio:.3g}, by more than the noise)")
         return model, model_eval, report, refined
     report["kept"] = True
     return refined.model, new_eval, report, refined
