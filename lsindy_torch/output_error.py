@@ -581,7 +581,7 @@ def _prune(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
         t = _free_t(fitted["lin"], fitted["x"][support], fitted["s2"])
         removed = False
         for i in torch.argsort(t.abs()).tolist():
-            if float(t[i]) ** 2 > 4 * margin or support.numel() <= 1:
+            if abs(float(t[i])) > 2 * math.sqrt(margin) or support.numel() <= 1:
                 break
             j = int(support[i])
             trial = fitted["x"].clone()
@@ -614,7 +614,9 @@ def _prune_group(setting: _Setting, fitted: dict, margin: float, names, tried: l
     balance and the iterations short of the optimum."""
     support = fitted["support"]
     t = _free_t(fitted["lin"], fitted["x"][support], fitted["s2"])
-    weak = [int(support[i]) for i in torch.argsort(t.abs()).tolist() if float(t[i]) ** 2 < margin]
+    # |t| against the root: a term with no uncertainty has t ~ 1e300, whose square overflows
+    weak = [int(support[i]) for i in torch.argsort(t.abs()).tolist()
+            if abs(float(t[i])) < math.sqrt(margin)]
     if len(weak) < 2 or len(weak) >= support.numel():
         return fitted
     trial = fitted["x"].clone()
