@@ -18,8 +18,11 @@ z_w = (q, q̇)(t_w0); y the measured q (and q̇ where it is measured), σ_i thei
 the starting point; a Levenberg–Marquardt iteration solves the problem, the window states
 eliminated by their Schur complement (each state moves only its own window's samples).
 
-The support is not changed. The refinement is kept only when it converges to a finite cost
-below the start's; the report says why not otherwise. The coefficient uncertainties are
+By itself the refinement does not change the support; the likelihood tests on top of it
+do, each comparing costs (noise units) with a margin: damping added on rates with none
+(``output_error_add``), damping laws swapped (``output_error_swaps``), terms dropped
+(``output_error_prune``). The refinement is kept only when its first stage converges to a
+finite cost below the start's; the report says why not otherwise. The coefficient uncertainties are
 then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
 """
 from __future__ import annotations
