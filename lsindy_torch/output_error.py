@@ -462,7 +462,7 @@ _SWAP_PASSES = 3
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
 
 
-def _trial(setting: "_Setting", fitted: dict, drop: int | None, add: int, config
+def _trial(setting: "_Setting", fitted: dict, drop: int | None, add: int
            ) -> tuple[dict, list[torch.Tensor]]:
     """The current support with free term ``drop`` removed (None: none) and ``add`` added,
     refit by output error for ``_RIVAL_ITERS`` iterations over the current windows from
@@ -481,12 +481,12 @@ def _trial(setting: "_Setting", fitted: dict, drop: int | None, add: int, config
     return setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS), z
 
 
-def _best_trial(setting, fitted, trials, names, config, tried: list):
+def _best_trial(setting, fitted, trials, names, tried: list):
     """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)], each
     logged in ``tried``; None when none integrates."""
     best = None
     for drop, add in trials:
-        got, z = _trial(setting, fitted, drop, add, config)
+        got, z = _trial(setting, fitted, drop, add)
         entry = ({"term": names[add]} if drop is None
                  else {"term": names[drop], "rival": names[add]})
         entry.update(cost=got.get("cost", math.inf), cost_current=fitted["cost"])
@@ -523,8 +523,7 @@ def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]
         for group in _rate_groups(setting.problem):
             for j in [k for k in group if fitted["x"][k] != 0]:
                 alts = [r for r in group if fitted["x"][r] == 0]
-                best = _best_trial(setting, fitted, [(j, r) for r in alts], names, config,
-                                   tried)
+                best = _best_trial(setting, fitted, [(j, r) for r in alts], names, tried)
                 got = _accepted(setting, best, config.output_error_swap_margin,
                                 fitted["cost"], "kept")
                 if got is not None:
@@ -545,7 +544,7 @@ def _damping_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, l
     while True:
         bare = [r for group in _rate_groups(setting.problem)
                 if not any(fitted["x"][k] != 0 for k in group) for r in group]
-        best = _best_trial(setting, fitted, [(None, r) for r in bare], names, config, tried)
+        best = _best_trial(setting, fitted, [(None, r) for r in bare], names, tried)
         got = _accepted(setting, best, config.output_error_add_margin, fitted["cost"], "kept")
         if got is None:
             return fitted, tried
@@ -618,8 +617,8 @@ def _prune_group(setting: _Setting, fitted: dict, margin: float, names, tried: l
     support = fitted["support"]
     t = _free_t(fitted["lin"], fitted["x"][support], fitted["s2"])
     # |t| against the root: a term with no uncertainty has t ~ 1e300, whose square overflows
-    weak = [int(support[i]) for i in torch.argsort(t.abs()).tolist()
-            if abs(float(t[i])) < math.sqrt(margin)]
+    order = [i for i in torch.argsort(t.abs()).tolist() if abs(float(t[i])) < math.sqrt(margin)]
+    weak = [int(support[i]) for i in order]
     if len(weak) < 2 or len(weak) >= support.numel():
         return fitted
     trial = fitted["x"].clone()
@@ -627,7 +626,7 @@ def _prune_group(setting: _Setting, fitted: dict, margin: float, names, tried: l
     z = [v.clone() for v in fitted["z"]]
     got = setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS)
     entry = {"term": " + ".join(names[j] for j in weak), "terms": [names[j] for j in weak],
-             "t": [float(t[(support == j).nonzero()[0, 0]]) for j in weak],
+             "t": [float(t[i]) for i in order],
              "cost": got.get("cost", math.inf), "cost_current": fitted["cost"]}
     tried.append(entry)
     if got["x"] is not None and got["cost"] < fitted["cost"] + margin * len(weak):
