@@ -198,6 +198,47 @@ def test_prune_drops_a_term_the_trajectories_do_not_need():
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
 
 
+def test_prune_takes_out_terms_that_stand_in_for_each_other_together():
+    """The group removal: two spurious asymmetric forces (sin θ and sin θ cos θ; the
+    truth is symmetric) are each weak alone, so both go out in one step (the cost rises
+    by less than the margin per term) and the true support is left."""
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_prune=True)
+    extra = support.clone()
+    spurious = ["sin(theta)", "sin(theta)*cos(theta)"]
+    for term in spurious:
+        extra[names.index(term)] = True
+    x = _refit(problem.G, problem.b, extra, 0.0)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    first = report["pruned"][0]
+    assert sorted(first["terms"]) == sorted(spurious) and first.get("kept_out")
+    assert all(t * t < config.output_error_prune_margin for t in first["t"])
+    assert first["cost"] < first["cost_current"] + 2 * config.output_error_prune_margin
+    assert torch.equal(x_new != 0, support)
+    assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
+
+
+def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypatch):
+    """A rival or added term starts where the regression's quadratic ½xᵀGx − bᵀx is
+    least along its own coordinate, the other terms held at the current output-error fit
+    (and the dropped one at zero): ∂/∂x_a = (Gx − b)_a = 0 there."""
+    from lsindy_torch import output_error as oe
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
+    x = _refit(problem.G, problem.b, support, 0.0)
+    setting = oe._Setting(problem, [data], [raw], config, x.dtype)
+    z = setting.smoothed_states()
+    fitted = {**setting.run(x, z, None), "z": z}
+    drop, add = names.index("theta_dot**2/2"), names.index("Abs(theta_dot)")
+    seen = []
+    monkeypatch.setattr(setting, "run", lambda trial, *a, **k: seen.append(trial) or {})
+    oe._trial(setting, fitted, drop, add)
+    start = seen[0]
+    assert start[drop] == 0 and start[add] != 0
+    others = [k for k in range(len(names)) if k not in (drop, add)]
+    torch.testing.assert_close(start[others], fitted["x"][others], rtol=0, atol=0)
+    grad = problem.G @ start - problem.b
+    assert abs(float(grad[add])) < 1e-9 * float(problem.b.abs().max())
+
+
 @pytest.mark.parametrize("bad", [{"output_error": "yes"}, {"output_error_horizon": 0.0},
                                  {"output_error_iters": 0}, {"output_error_substeps": 1.5},
                                  {"output_error_swaps": True},
