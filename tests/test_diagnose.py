@@ -280,6 +280,18 @@ def test_cart_pendulum_coulomb_found(tmp_path, sigma):
     run = _run(tmp_path, system, sigma, anchor, **kw)
     first = run.diagnosis.steps[0]
     _check_first_step(run, "coulomb", first["coordinate"], truth[first["coordinate"]], TOLERANCE[sigma])
+    # then the other coordinate's. On noisy data this needs the rollouts' fitted starts: the
+    # cart sticks and slips, and from the smoother's q̇ (0.08 m/s off) the exact model's
+    # held-out x rollout RMSE was 0.066 against 0.040 for the viscous stand-in; from
+    # fitted starts 0.006 against 0.046 (diagnose.rollout_start)
+    steps = run.diagnosis.steps
+    assert len(steps) == 2, run.diagnosis.stopped_because
+    second = steps[1]
+    assert second["effect"] == "coulomb" and {first["coordinate"], second["coordinate"]} == {"x", "theta"}
+    (value,) = second["coefficient"].values()
+    assert abs(value / truth[second["coordinate"]] - 1) < TOLERANCE[sigma]
+    c = second["coordinate"]
+    assert second["rollout_rmse_after"][c] < second["rollout_rmse_before"][c]
 
 
 def test_train_refuses_measured_data(tmp_path):
@@ -297,3 +309,13 @@ def test_max_steps_zero_fits_the_declared_model_only(tmp_path):
     run = _run(tmp_path, system, 0.0, {"theta_dot**2": 0.5}, max_steps=0)
     assert run.diagnosis.steps == [] and run.diagnosis.screens == []
     assert "max_steps is 0" in run.diagnosis.stopped_because
+
+
+@pytest.mark.parametrize("bad", [{"max_steps": -1}, {"min_gain": 1.5}, {"horizon": 0.0},
+                                 {"rollout_edge": -0.1}, {"rollout_start": "exact"},
+                                 {"rollout_start_window": 0.0}])
+def test_bad_diagnose_settings_are_rejected(bad):
+    from lsindy_torch.diagnosis.loop import DiagnoseConfig
+    key = next(iter(bad))
+    with pytest.raises(ValueError, match=f"diagnose.{key}"):
+        DiagnoseConfig(**bad).validate()

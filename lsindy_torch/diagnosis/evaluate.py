@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..data import Trajectories
+from ..initial_state import fit_initial_state
 from ..model import LagrangianModel
 from ..rollout import interpolated_signal, rollout
 from ..rollout_metrics import rmse_per_coordinate, time_in_band
@@ -99,11 +100,15 @@ def weak_residual_rms(model: LagrangianModel, segments: Sequence[Trajectories], 
 def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], angles,
                    horizon: float, band: np.ndarray, method: str = "rk4",
                    step: float | None = None, max_seconds: float = 60.0,
-                   fit_config=None, edge: float = 0.3) -> Evaluation:
+                   fit_config=None, edge: float = 0.3, start: str = "smoothed",
+                   start_window: float = 0.5) -> Evaluation:
     """Residual and rollouts of ``model`` on ``segments`` (validation data); with
     ``fit_config``, also the RMS of its regression rows there. Each rollout starts
     ``edge`` seconds into its segment (at its first sample when the segment is shorter
-    than ``edge + horizon``)."""
+    than ``edge + horizon``), from the smoothed state there (``start="smoothed"``) or from
+    the state whose rollout fits the first ``start_window`` seconds of measured q best
+    (``"fitted"``, :func:`~lsindy_torch.initial_state.fit_initial_state`, errors scaled
+    by ``band``)."""
     residuals, rollouts, rmses, bands, status = [], [], [], [], []
     for seg in segments:
         for k in range(seg.n_trajectories):
@@ -121,7 +126,15 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
                 # a fixed step bounds the chattering instead of letting an adaptive solver
                 # shrink its step without end.
                 opts["step_size"] = step or float(np.median(np.diff(tt))) / 2
-            res = rollout(model, seg.q[k, i0], seg.qd[k, i0], tt - 0.0, u=input_function(seg, k),
+            u = input_function(seg, k)
+            q0, qd0 = seg.q[k, i0], seg.qd[k, i0]
+            if start == "fitted":
+                m = int(np.searchsorted(tt, tt[0] + start_window, side="right"))
+                if m >= 3:
+                    q0, qd0, _ = fit_initial_state(model, tt[:m], seg.q[k][keep][:m], q0, qd0,
+                                                   band, angles, u=u, method=method,
+                                                   options=opts)
+            res = rollout(model, q0, qd0, tt - 0.0, u=u,
                           method=method, options=opts, max_seconds=max_seconds)
             q_true = seg.q[k][keep]
             q_model = res.q[0].numpy()

@@ -43,6 +43,11 @@ class DiagnoseConfig:
     # rollout_edge + horizon): a smoother's q̇ at a segment's first sample is an end-point
     # estimate, its least accurate, and a rollout's error follows its initial state
     rollout_edge: float = 0.3
+    # "fitted": each validation rollout starts from the state whose rollout fits the first
+    # rollout_start_window seconds of measured q (lsindy_torch/initial_state.py);
+    # "smoothed": from the smoother's estimate, whose q̇ error friction does not let decay
+    rollout_start: str = "fitted"
+    rollout_start_window: float = 0.5
     band: float | list[float] | None = None  # tolerance; None: 10 % of each coordinate's range
     rollout_method: str = "rk4"
     n_boot: int = 200
@@ -69,6 +74,12 @@ class DiagnoseConfig:
             raise ValueError(f"diagnose.min_gain must be in (0, 1), got {self.min_gain}")
         if not self.horizon > 0:
             raise ValueError(f"diagnose.horizon must be > 0, got {self.horizon}")
+        if self.rollout_start not in ("fitted", "smoothed"):
+            raise ValueError("diagnose.rollout_start must be 'fitted' or 'smoothed', got "
+                             f"{self.rollout_start!r}")
+        if not self.rollout_start_window > 0:
+            raise ValueError("diagnose.rollout_start_window must be > 0, got "
+                             f"{self.rollout_start_window}")
         if not self.rollout_edge >= 0:
             raise ValueError(f"diagnose.rollout_edge must be >= 0, got {self.rollout_edge}")
         if not 0 <= self.rollout_tolerance < 1:
@@ -467,7 +478,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             np.maximum(0.1 * (q_all.max(axis=0) - q_all.min(axis=0)), 1e-9))
     ev = lambda m: evaluate_model(m, validation, angles, config.horizon, band,
                                   config.rollout_method, fit_config=fit_config,
-                                  edge=config.rollout_edge)
+                                  edge=config.rollout_edge, start=config.rollout_start,
+                                  start_window=config.rollout_start_window)
 
     if measured is not None and len(measured) != len(train):
         raise ValueError(f"measured has {len(measured)} segments, train {len(train)}")
