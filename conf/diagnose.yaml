@@ -52,7 +52,7 @@ diagnose:
   delays: [1, 2, 3]   # input delays tried, in samples
   horizon: 2.0        # validation rollout horizon [s]
   rollout_edge: 0.3   # rollouts start this far [s] into each validation segment (q̇ at an end point is the smoother's worst)
-  rollout_start: fitted     # fitted: from the state whose rollout fits the first rollout_start_window s of q best; smoothed: the smoother's
+  rollout_start: smoothed  # smoothed: from the smoother's state; fitted: the state whose rollout fits the first rollout_start_window s of q best
   rollout_start_window: 0.5
   band: null          # rollout tolerance; null: 10 % of each coordinate's range
   rollout_method: rk4

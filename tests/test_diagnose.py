@@ -277,13 +277,13 @@ def test_double_pendulum_coulomb_found(tmp_path, sigma):
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_cart_pendulum_coulomb_found(tmp_path, sigma):
     system, anchor, truth, kw = coulomb_cart()
-    run = _run(tmp_path, system, sigma, anchor, **kw)
+    run = _run(tmp_path, system, sigma, anchor, rollout_start="fitted", **kw)
     first = run.diagnosis.steps[0]
     _check_first_step(run, "coulomb", first["coordinate"], truth[first["coordinate"]], TOLERANCE[sigma])
     # then the other coordinate's. On noisy data this needs the rollouts' fitted starts: the
     # cart sticks and slips, and from the smoother's q̇ (0.08 m/s off) the exact model's
     # held-out x rollout RMSE was 0.066 against 0.040 for the viscous stand-in; from
-    # fitted starts 0.006 against 0.046 (diagnose.rollout_start)
+    # fitted starts 0.006 against 0.046 (diagnose.rollout_start=fitted)
     steps = run.diagnosis.steps
     assert len(steps) == 2, run.diagnosis.stopped_because
     second = steps[1]

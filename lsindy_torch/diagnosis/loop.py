@@ -46,7 +46,9 @@ class DiagnoseConfig:
     # "fitted": each validation rollout starts from the state whose rollout fits the first
     # rollout_start_window seconds of measured q (lsindy_torch/initial_state.py);
     # "smoothed": from the smoother's estimate, whose q̇ error friction does not let decay
-    rollout_start: str = "fitted"
+    # (the cart pendulum's Coulomb on x at σ = 1e-2 needs "fitted"; on the real double
+    # pendulum "fitted" rejects the step that brings the physical L: see README)
+    rollout_start: str = "smoothed"
     rollout_start_window: float = 0.5
     band: float | list[float] | None = None  # tolerance; None: 10 % of each coordinate's range
     rollout_method: str = "rk4"
