@@ -1,0 +1,7 @@
+- data=cartpole_real
+- '+inputs.force={coordinate: x, gain: 1.0}'
+- 'anchor={theta_dot**2: 0.5}'
+- system=cart_pendulum
+- diagnose.horizon=2.0
+- optimizer.output_error=true
+- threads=1

@@ -1,0 +1,5 @@
+- data=multiarm_double
+- 'anchor={th2_dot**2: 0.0015726}'
+- diagnose.horizon=5.0
+- optimizer.output_error=true
+- threads=1

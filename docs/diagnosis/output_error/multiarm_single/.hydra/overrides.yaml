@@ -1,0 +1,5 @@
+- data=multiarm_single
+- 'anchor={th1_dot**2: 0.0016654}'
+- diagnose.horizon=10.0
+- optimizer.output_error=true
+- threads=1
