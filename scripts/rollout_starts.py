@@ -1,0 +1,86 @@
+"""Validation rollouts from smoothed or fitted initial states, on the cart pendulum with
+Coulomb friction on both coordinates (the case of tests/test_diagnose.py) at σ = 1e-2 on q.
+
+Runs the diagnosis with ``diagnose.rollout_start=smoothed`` and ``=fitted`` (eiv.draws=10,
+as the test), prints each run's steps and, on the held-out segments, the rollout RMSE per
+coordinate of the exact model and of the smoothed run's final model (viscous on x) from
+both kinds of start, and writes a Markdown table.
+
+    python scripts/rollout_starts.py --out docs/diagnosis/rollout_starts.md
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))  # the case is the tests' own
+
+import test_diagnose as cases  # noqa: E402
+from lsindy_torch.diagnosis.evaluate import evaluate_model  # noqa: E402
+from lsindy_torch.library.base import ExpressionLibrary  # noqa: E402
+from lsindy_torch.model import LagrangianModel  # noqa: E402
+
+
+def exact_model(system) -> LagrangianModel:
+    """The simulator's L and D as a model: one library term per monomial."""
+    coords = list(system.coordinates)
+    lag = sp.expand(system.lagrangian).as_coefficients_dict()
+    ray = sp.expand(system.dissipation).as_coefficients_dict()
+    return LagrangianModel(ExpressionLibrary(coords, list(lag)), ExpressionLibrary(coords, list(ray)),
+                           C=[float(v) for v in lag.values()], E=[float(v) for v in ray.values()])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sigma", type=float, default=1e-2)
+    ap.add_argument("--out", default=None, help="Markdown file to write")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    system, anchor, truth, kw = cases.coulomb_cart()
+    runs, seconds = {}, {}
+    for start in ("smoothed", "fitted"):
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            runs[start] = cases._run(Path(tmp), system, args.sigma, anchor, rollout_start=start, **kw)
+        seconds[start] = time.perf_counter() - t0
+    lines = [f"# Validation rollouts from smoothed or fitted starts\n",
+             f"Made by `python scripts/rollout_starts.py --out docs/diagnosis/rollout_starts.md`: "
+             f"the cart pendulum with Coulomb friction 0.5 on x and on θ (declared: viscous only), "
+             f"σ = {args.sigma:g} on q, the case and settings of "
+             f"`tests/test_diagnose.py::test_cart_pendulum_coulomb_found` (eiv.draws=10, 8 "
+             f"training and 3 validation trajectories of 5 s at 50 Hz). Rollouts: 2 s from 0.3 s "
+             f"into each held-out segment, RK4 at half the sample step.\n",
+             "## The diagnosis\n", "| rollout_start | steps (coefficient, truth 0.5) | stopped because | time |",
+             "|---|---|---|---|"]
+    for start, run in runs.items():
+        d = run.diagnosis
+        steps = "; ".join(f"{s['effect']} on {s['coordinate']} ({next(iter(s['coefficient'].values())):.4g})"
+                          for s in d.steps)
+        lines.append(f"| {start} | {steps} | {d.stopped_because} | {seconds[start]:.0f} s |")
+    val = runs["smoothed"].validation
+    q_all = np.concatenate([s.q.reshape(-1, s.n_dof) for s in val])
+    band = np.maximum(0.1 * (q_all.max(axis=0) - q_all.min(axis=0)), 1e-9)
+    models = {"exact (Coulomb on x and θ)": exact_model(system),
+              "smoothed run's final (viscous on x)": runs["smoothed"].diagnosis.final}
+    lines += ["", "## Held-out rollout RMSE of two models from both kinds of start\n",
+              "| model | start | RMSE x | RMSE θ |", "|---|---|---|---|"]
+    for name, model in models.items():
+        for start in ("smoothed", "fitted"):
+            ev = evaluate_model(model, val, list(system.angles), 2.0, band, "rk4", start=start)
+            lines.append(f"| {name} | {start} | {ev.rollout_rmse[0]:.3g} | {ev.rollout_rmse[1]:.3g} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()
