@@ -38,6 +38,24 @@ def exact_model(system) -> LagrangianModel:
                            C=[float(v) for v in lag.values()], E=[float(v) for v in ray.values()])
 
 
+def start_errors(model, segments, clean, angles, band, edge=0.3, window=0.5):
+    """Per segment: (smoothed q̇ − true q̇, fitted q̇ − true q̇) at the rollout start, the
+    true state from the noise-free trajectory that passes through the segment's start."""
+    from lsindy_torch.initial_state import fit_initial_state
+    out = []
+    for seg in segments:
+        t = seg.t[0]
+        i0 = int(np.searchsorted(t, t[0] + edge))
+        near = [int(np.argmin(np.abs(clean.t[j] - t[i0]))) for j in range(clean.n_trajectories)]
+        j = int(np.argmin([np.abs(clean.q[j, k] - seg.q[0, i0]).sum() for j, k in enumerate(near)]))
+        true_qd = clean.qd[j, near[j]]
+        m = (t >= t[i0]) & (t <= t[i0] + window + 1e-12)
+        _, qd_fit, _ = fit_initial_state(model, t[m], seg.q[0][m], seg.q[0, i0], seg.qd[0, i0],
+                                         band, angles, options={"step_size": float(np.median(np.diff(t))) / 2})
+        out.append((seg.qd[0, i0] - true_qd, qd_fit - true_qd))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sigma", type=float, default=1e-2)
@@ -76,6 +94,13 @@ def main() -> None:
         for start in ("smoothed", "fitted"):
             ev = evaluate_model(model, val, list(system.angles), 2.0, band, "rk4", start=start)
             lines.append(f"| {name} | {start} | {ev.rollout_rmse[0]:.3g} | {ev.rollout_rmse[1]:.3g} |")
+    lines += ["", "## The start states' velocity errors (against the noise-free simulation)\n",
+              "| segment | ẋ error, smoothed | ẋ error, fitted (exact model) | θ̇ error, smoothed | θ̇ error, fitted |",
+              "|---|---|---|---|---|"]
+    clean = cases._simulate(system, 0.0, seed=1)
+    for i, (seg, err) in enumerate(zip(val, start_errors(models["exact (Coulomb on x and θ)"],
+                                                         val, clean, list(system.angles), band))):
+        lines.append(f"| {i} | {err[0][0]:+.3f} | {err[1][0]:+.3f} | {err[0][1]:+.3f} | {err[1][1]:+.3f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
