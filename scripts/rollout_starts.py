@@ -89,11 +89,14 @@ def main() -> None:
     models = {"exact (Coulomb on x and θ)": exact_model(system),
               "smoothed run's final (viscous on x)": runs["smoothed"].diagnosis.final}
     lines += ["", "## Held-out rollout RMSE of two models from both kinds of start\n",
-              "| model | start | RMSE x | RMSE θ |", "|---|---|---|---|"]
+              "| model | start | RMSE x | RMSE θ | evaluation time (one thread) |",
+              "|---|---|---|---|---|"]
     for name, model in models.items():
         for start in ("smoothed", "fitted"):
+            t0 = time.perf_counter()
             ev = evaluate_model(model, val, list(system.angles), 2.0, band, "rk4", start=start)
-            lines.append(f"| {name} | {start} | {ev.rollout_rmse[0]:.3g} | {ev.rollout_rmse[1]:.3g} |")
+            lines.append(f"| {name} | {start} | {ev.rollout_rmse[0]:.3g} | {ev.rollout_rmse[1]:.3g} "
+                         f"| {time.perf_counter() - t0:.2f} s |")
     lines += ["", "## The start states' velocity errors (against the noise-free simulation)\n",
               "| segment | ẋ error, smoothed | ẋ error, fitted (exact model) | θ̇ error, smoothed | θ̇ error, fitted |",
               "|---|---|---|---|---|"]
