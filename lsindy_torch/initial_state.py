@@ -2,9 +2,9 @@
 
 A validation rollout started from a smoother's q̇ inherits that estimate's error, and with
 friction the error does not decay: a cart that sticks and slips under Coulomb friction,
-started 0.08 m/s off (σ = 1e-2 on q at 50 Hz), breaks away at other times, and the exact
-model then rolls out worse than a viscous stand-in (the cart pendulum of
-tests/test_diagnose.py: held-out x RMSE 0.066 against 0.040). As system
+started 0.076–0.091 m/s off (σ = 1e-2 on q at 50 Hz), breaks away at other times, and the exact
+model then rolls out worse than a viscous stand-in (held-out x RMSE 0.066 against 0.040;
+from fitted starts 0.006 against 0.046: scripts/rollout_starts.py). As system
 identification tools do when they compare a model with data, the start z₀ = (q₀, q̇₀) is
 instead the one whose rollout fits the first samples best::
 
