@@ -172,6 +172,9 @@ class FitConfig:
     # best law is added when the cost falls by more than the margin
     output_error_add: bool = False
     output_error_add_margin: float = 10.0
+    # forward selection of Lagrangian terms by output error: each excluded L term in turn,
+    # the best added when the cost falls by more than output_error_add_margin
+    output_error_add_lagrangian: bool = False
     # backward elimination by output error: a selected term is dropped when its removal
     # raises the cost (noise units) by less than the margin
     output_error_prune: bool = False
@@ -228,11 +231,12 @@ class FitConfig:
                              f"cv_gain in [0, 1), cv_agree in [0, 1]; got {self.cv_horizon}, "
                              f"{self.cv_edge}, {self.cv_t_min}, {self.cv_gain}, {self.cv_agree}")
         for key in ("output_error", "output_error_swaps", "output_error_add",
-                    "output_error_prune"):
+                    "output_error_add_lagrangian", "output_error_prune"):
             if not isinstance(getattr(self, key), bool):
                 raise ValueError(f"optimizer.{key} must be true or false, got "
                                  f"{getattr(self, key)!r}")
-        for key in ("output_error_swaps", "output_error_add", "output_error_prune"):
+        for key in ("output_error_swaps", "output_error_add", "output_error_add_lagrangian",
+                    "output_error_prune"):
             if getattr(self, key) and not self.output_error:
                 raise ValueError(f"optimizer.{key} needs optimizer.output_error=true")
         for key in ("output_error_swap_margin", "output_error_add_margin",

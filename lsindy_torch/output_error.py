@@ -20,8 +20,9 @@ eliminated by their Schur complement (each state moves only its own window's sam
 
 By itself the refinement does not change the support; the likelihood tests on top of it
 do, each comparing costs (noise units) with a margin: damping added on rates with none
-(``output_error_add``), damping laws swapped (``output_error_swaps``), terms dropped
-(``output_error_prune``). The refinement is kept only when its first stage converges to a
+(``output_error_add``), Lagrangian terms added (``output_error_add_lagrangian``), damping
+laws swapped (``output_error_swaps``), terms dropped (``output_error_prune``), in that
+order. The refinement is kept only when its first stage converges to a
 finite cost below the start's; the report says why not otherwise. The coefficient uncertainties are
 then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
 """
@@ -459,6 +460,7 @@ def _rate_groups(problem: "ScaledProblem") -> list[list[int]]:
 _MIN_SAMPLES = 4  # the shortest first windows, in sample intervals
 _RIVAL_ITERS = 6
 _SWAP_PASSES = 3
+_LAGRANGIAN_PASSES = 3
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
 
 
@@ -539,16 +541,45 @@ def _damping_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, l
     when it lowers the cost by more than ``output_error_add_margin`` (one parameter more),
     and the search repeats over the rates still without one. At high noise the regression
     drops weak damping that the trajectories' likelihood still sees."""
+    def bare(fitted):
+        return [r for group in _rate_groups(setting.problem)
+                if not any(fitted["x"][k] != 0 for k in group) for r in group]
+    return _forward(setting, fitted, config.output_error_add_margin, bare, None)
+
+
+def _lagrangian_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+    """Forward selection of Lagrangian terms by likelihood: every excited L term not in the
+    support added in turn (:func:`_trial`), the best kept when it lowers the cost by more
+    than ``output_error_add_margin``, at most ``_LAGRANGIAN_PASSES`` times. At high noise the
+    regression can settle on a wrong L that no one-term removal or damping test leads back
+    from (the spherical pendulum at σ = 1e-1 with q̇ measured: no cos θ, φ̇ sin²θ, φ̇ cos θ
+    and sin²θ in its place, cost 1.41 per sample over whole trajectories); with cos θ added
+    the cost falls by 2430 noise units, and the pruning then takes out the stand-ins."""
+    problem = setting.problem
+    m_l = len(problem.lagrangian)
+
+    def excluded(fitted):
+        return [i for i, k in enumerate(problem.free_idx)
+                if k < m_l and fitted["x"][i] == 0 and bool(problem.excited[i])]
+    return _forward(setting, fitted, config.output_error_add_margin, excluded,
+                    _LAGRANGIAN_PASSES)
+
+
+def _forward(setting: _Setting, fitted: dict, margin: float, candidates, passes: int | None
+             ) -> tuple[dict, list]:
+    """Greedy forward selection: the best of ``candidates(fitted)`` (free-term indices)
+    added while it lowers the cost by more than ``margin`` (at most ``passes`` additions;
+    None: until none does). Returns (fit, every trial's report entry)."""
     names = [setting.problem.names[k] for k in setting.problem.free_idx]
     tried: list[dict] = []
-    while True:
-        bare = [r for group in _rate_groups(setting.problem)
-                if not any(fitted["x"][k] != 0 for k in group) for r in group]
-        best = _best_trial(setting, fitted, [(None, r) for r in bare], names, tried)
-        got = _accepted(setting, best, config.output_error_add_margin, fitted["cost"], "kept")
+    done = 0
+    while passes is None or done < passes:
+        best = _best_trial(setting, fitted, [(None, r) for r in candidates(fitted)], names, tried)
+        got = _accepted(setting, best, margin, fitted["cost"], "kept")
         if got is None:
-            return fitted, tried
-        fitted = got
+            break
+        fitted, done = got, done + 1
+    return fitted, tried
 
 
 def _covariance(lin, s2: float) -> torch.Tensor:
@@ -642,7 +673,8 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     """The selected fit ``x`` ``(f,)`` (scaled free terms, support ``x != 0``) refined as
     the module docstring says, and a report {applied, reason?, cost_start, cost,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
-    iterations, kept}], added: [{term, cost, cost_current, kept?}], swaps: [{term, rival,
+    iterations, kept}], added and added_lagrangian: [{term, cost, cost_current, kept?}],
+    swaps: [{term, rival,
     cost, cost_current, kept?}], pruned: [{term,
     t, cost, cost_current, kept_out?}], noise_q,
     noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
@@ -662,11 +694,13 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     if fitted["x"] is None or not fitted["cost_first"] < fitted["cost_start"]:
         return x, {**report, "reason": fitted.get("reason", "no step lowered the output error")}
     fitted = {**fitted, "z": z_est}
-    for key, step, on in (("added", _damping_additions, config.output_error_add),
-                          ("swaps", _damping_swaps, config.output_error_swaps)):
+    steps = (("added", _damping_additions, config.output_error_add),
+             ("added_lagrangian", _lagrangian_additions, config.output_error_add_lagrangian),
+             ("swaps", _damping_swaps, config.output_error_swaps))
+    for key, step, on in steps:
         if on:
             fitted, report[key] = step(setting, fitted, config)
-    changed = any(e.get("kept") for key in ("added", "swaps") for e in report.get(key, []))
+    changed = any(e.get("kept") for key, _, _ in steps for e in report.get(key, []))
     if changed and fitted["horizon"] < setting.top - 1e-9:
         # a wrong or missing law can keep the windows short (its longer stage fails to
         # track): with the new laws, the horizons are extended again

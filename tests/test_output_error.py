@@ -171,6 +171,24 @@ def test_damping_addition_restores_a_dropped_law():
     assert report["added"] == []
 
 
+def test_lagrangian_addition_restores_a_dropped_potential():
+    """Forward selection of L terms: started from the true support without gravity (a
+    wrong L the regression can settle on at high noise), adding cos θ lowers the cost by
+    far more than the margin and wins over every other excluded term; then no further
+    term buys the margin, and the true support is left."""
+    problem, raw, data, config, names, support = _pendulum(
+        sigma=0.02, output_error_add_lagrangian=True)
+    no_gravity = support.clone()
+    no_gravity[names.index("cos(theta)")] = False
+    x = _refit(problem.G, problem.b, no_gravity, 0.0)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    kept = [a for a in report["added_lagrangian"] if a.get("kept")]
+    assert [a["term"] for a in kept] == ["cos(theta)"]
+    assert kept[0]["cost"] < kept[0]["cost_current"] - 100
+    assert torch.equal(x_new != 0, support)
+    assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
+
+
 def test_no_damping_added_where_there_is_none():
     """An undamped pendulum: on the bare rate every law is tried, and none lowers the
     cost by the margin (each buys about one noise unit), so none is kept."""
@@ -245,6 +263,8 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
                                  {"output_error": True, "output_error_swap_margin": -1.0},
                                  {"output_error_prune": True},
                                  {"output_error_add": True},
+                                 {"output_error_add_lagrangian": True},
+                                 {"output_error": True, "output_error_add_lagrangian": 1},
                                  {"output_error": True, "output_error_add_margin": -1.0},
                                  {"output_error": True, "output_error_prune_margin": -2.0}])
 def test_bad_settings_are_rejected(bad):

@@ -580,6 +580,7 @@ def _regression_only(fit_config: FitConfig) -> FitConfig:
     """``fit_config`` without the output-error refinement and its likelihood tests."""
     cfg = copy.copy(fit_config)
     cfg.output_error = cfg.output_error_swaps = cfg.output_error_add = False
+    cfg.output_error_add_lagrangian = False
     cfg.output_error_prune = False
     return cfg
 
