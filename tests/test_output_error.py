@@ -151,20 +151,17 @@ def test_damping_law_swap_puts_the_viscous_law_back():
 
 
 def _restored(term, key, **cfg):
-    """The σ = 0.02 pendulum refit by output error from its true support less ``term``:
-    the report's ``key`` entries must have kept ``term`` alone, with a cost fall of more
-    than 100, and the true support must be back with its coefficients within 2 %."""
+    """The σ = 0.02 pendulum refit by output error from its true support less ``term``;
+    the true support must be back with its coefficients within 2 %. Returns (problem, raw,
+    data, config, support, report, the report's kept ``key`` entries)."""
     problem, raw, data, config, names, support = _pendulum(sigma=0.02, **cfg)
     less = support.clone()
     less[names.index(term)] = False
     x = _refit(problem.G, problem.b, less, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
-    kept = [a for a in report[key] if a.get("kept")]
-    assert [a["term"] for a in kept] == [term]
-    assert kept[0]["cost"] < kept[0]["cost_current"] - 100
     assert torch.equal(x_new != 0, support)
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
-    return problem, raw, data, config, support, report
+    return problem, raw, data, config, support, report, [a for a in report[key] if a.get("kept")]
 
 
 def test_damping_addition_restores_a_dropped_law():
@@ -172,8 +169,10 @@ def test_damping_addition_restores_a_dropped_law():
     (what the regression does at high noise), adding θ̇²/2 lowers the cost by far more than
     the margin and wins over the other laws of the rate; from the true support the rate
     has a law already, so nothing is tried."""
-    problem, raw, data, config, support, report = _restored(
+    problem, raw, data, config, support, report, kept = _restored(
         "theta_dot**2/2", "added", output_error_add=True)
+    assert [a["term"] for a in kept] == ["theta_dot**2/2"]
+    assert kept[0]["cost"] < kept[0]["cost_current"] - 100
     assert len(report["added"]) == 3  # the laws of θ̇ in turn, then no rate is bare
     x_true = _refit(problem.G, problem.b, support, 0.0)
     _, report = output_error_refit(problem, x_true, [data], [raw], config)
@@ -185,7 +184,9 @@ def test_lagrangian_addition_restores_a_dropped_potential():
     wrong L the regression can settle on at high noise), adding cos θ lowers the cost by
     far more than the margin and wins over every other excluded term; then no further
     term buys the margin, and the true support is left."""
-    _restored("cos(theta)", "added_lagrangian", output_error_add_lagrangian=True)
+    *_, kept = _restored("cos(theta)", "added_lagrangian", output_error_add_lagrangian=True)
+    assert [a["term"] for a in kept] == ["cos(theta)"]
+    assert kept[0]["cost"] < kept[0]["cost_current"] - 100
 
 
 def test_no_damping_added_where_there_is_none():
