@@ -554,7 +554,7 @@ def _lagrangian_additions(setting: _Setting, fitted: dict, config) -> tuple[dict
     regression can settle on a wrong L that no one-term removal or damping test leads back
     from (the spherical pendulum at σ = 1e-1 with q̇ measured: no cos θ, φ̇ sin²θ, φ̇ cos θ
     and sin²θ in its place, cost 1.41 per sample over whole trajectories); with cos θ added
-    the cost falls by 2430 noise units, and the pruning then takes out the stand-ins."""
+    the cost falls by 3206 noise units (seed 3), and the pruning takes out the stand-ins."""
     problem = setting.problem
     m_l = len(problem.lagrangian)
 
