@@ -175,6 +175,9 @@ class FitConfig:
     # forward selection of Lagrangian terms by output error: each excluded L term in turn,
     # the best added when the cost falls by more than output_error_add_margin
     output_error_add_lagrangian: bool = False
+    # ... only when the fit's cost per sample is above this (a right model's is about one;
+    # a misfit says the L is wrong): the trials refit whole trajectories and cost minutes
+    output_error_add_lagrangian_misfit: float = 1.1
     # backward elimination by output error: a selected term is dropped when its removal
     # raises the cost (noise units) by less than the margin
     output_error_prune: bool = False
@@ -240,7 +243,7 @@ class FitConfig:
             if getattr(self, key) and not self.output_error:
                 raise ValueError(f"optimizer.{key} needs optimizer.output_error=true")
         for key in ("output_error_swap_margin", "output_error_add_margin",
-                    "output_error_prune_margin"):
+                    "output_error_prune_margin", "output_error_add_lagrangian_misfit"):
             m = getattr(self, key)
             if isinstance(m, bool) or not isinstance(m, (int, float)) or not m >= 0:
                 raise ValueError(f"optimizer.{key} must be a number >= 0, got {m!r}")

@@ -360,7 +360,7 @@ class _Setting:
         ``z_est`` (per segment ``(T, S, 2n)``, updated in place stage by stage); stages of
         ``horizons`` (None: doubling from ``output_error_horizon``, see the module doc);
         ``iters``: LM iterations per stage (None: ``output_error_iters``).
-        Returns {x, cost, cost_start, cost_first (the first stage's result, on the windows
+        Returns {x, cost, n_res (the residuals' count), cost_start, cost_first (the first stage's result, on the windows
         of cost_start), iterations, lin, windows, s2, horizon, stages,
         first_horizon_halved?, reason?}; ``x`` None when nothing was kept. Where a first
         window does not integrate, the automatic first horizon is halved (down to
@@ -416,7 +416,7 @@ class _Setting:
             xs = xs_new
             n_par = xs.numel() + 2 * n * entry["windows"]
             full = torch.zeros_like(x).index_put((support,), xs)
-            out.update({"x": full, "cost": c, "iterations": it, "lin": lin,
+            out.update({"x": full, "cost": c, "n_res": n_res, "iterations": it, "lin": lin,
                         "windows": entry["windows"], "s2": c / max(n_res - n_par, 1),
                         "horizon": horizon, "support": support})
             with torch.no_grad():
@@ -464,33 +464,40 @@ _LAGRANGIAN_PASSES = 3
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
 
 
-def _trial(setting: "_Setting", fitted: dict, drop: int | None, add: int
-           ) -> tuple[dict, list[torch.Tensor]]:
-    """The current support with free term ``drop`` removed (None: none) and ``add`` added,
-    refit by output error for ``_RIVAL_ITERS`` iterations over the current windows from
-    the current fit's states. The rest start from the current fit and the added term from
-    the regression's coordinate step, (b_a − G_a·x) / G_aa with the others held there:
-    its best stand-in for the dropped term plus what the current fit leaves (a full
-    regression refit can move the other terms to where the model does not integrate).
-    Returns (run result, its window states)."""
+def _trial(setting: "_Setting", fitted: dict, drop: int | Sequence[int] | None,
+           add: int | None) -> tuple[dict, list[torch.Tensor]]:
+    """The current support with free term(s) ``drop`` removed (None: none) and ``add``
+    added (None: none), refit by output error for ``_RIVAL_ITERS`` iterations over the
+    current windows from the current fit's states. The rest start from the current fit and
+    the added term from the regression's coordinate step, (b_a − G_a·x) / G_aa with the
+    others held there: its best stand-in for the dropped terms plus what the current fit
+    leaves (a full regression refit can move the other terms to where the model does not
+    integrate). Returns (run result, its window states)."""
     G, b = setting.problem.G, setting.problem.b
     trial = fitted["x"].clone()
     if drop is not None:
-        trial[drop] = 0.0
-    start = float((b[add] - G[add] @ trial) / G[add, add].clamp_min(1e-300))
-    trial[add] = start if start != 0.0 else 1e-12  # nonzero: in the support
+        trial[torch.as_tensor(drop, dtype=torch.long)] = 0.0
+    if add is not None:
+        start = float((b[add] - G[add] @ trial) / G[add, add].clamp_min(1e-300))
+        trial[add] = start if start != 0.0 else 1e-12  # nonzero: in the support
     z = [v.clone() for v in fitted["z"]]
     return setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS), z
 
 
 def _best_trial(setting, fitted, trials, names, tried: list):
-    """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)], each
-    logged in ``tried``; None when none integrates."""
+    """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)] (drop: a
+    free-term index, a list of them, or None; add: an index or None), each logged in
+    ``tried``; None when none integrates."""
     best = None
     for drop, add in trials:
         got, z = _trial(setting, fitted, drop, add)
-        entry = ({"term": names[add]} if drop is None
-                 else {"term": names[drop], "rival": names[add]})
+        if drop is None:
+            entry = {"term": names[add]}
+        elif isinstance(drop, int):
+            entry = {"term": names[drop], "rival": names[add]}
+        else:
+            entry = {"terms": [names[j] for j in drop],
+                     "rival": names[add] if add is not None else None}
         entry.update(cost=got.get("cost", math.inf), cost_current=fitted["cost"])
         tried.append(entry)
         if got["x"] is not None and (best is None or got["cost"] < best[0]["cost"]):
@@ -515,14 +522,18 @@ def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]
     """The damping-law test: each selected Rayleigh term replaced in turn by the other
     powers of its rate (:func:`_trial`); a swap is kept when it lowers the cost (a negative
     log-likelihood in noise units, same number of terms) by more than
-    ``output_error_swap_margin``. After a pass that kept a swap the laws are tested again
-    (at most ``_SWAP_PASSES`` passes): a law chosen while another rate's was wrong may have
-    stood in for it."""
+    ``output_error_swap_margin``. A rate with several laws selected is first tested against
+    one law alone (:func:`_consolidated`). After a pass that kept a change the laws are
+    tested again (at most ``_SWAP_PASSES`` passes): a law chosen while another rate's was
+    wrong may have stood in for it."""
     names = [setting.problem.names[k] for k in setting.problem.free_idx]
     tried: list[dict] = []
     for _ in range(_SWAP_PASSES):
         swapped = False
         for group in _rate_groups(setting.problem):
+            got = _consolidated(setting, fitted, group, config, names, tried)
+            if got is not None:
+                fitted, swapped = got, True
             for j in [k for k in group if fitted["x"][k] != 0]:
                 alts = [r for r in group if fitted["x"][r] == 0]
                 best = _best_trial(setting, fitted, [(j, r) for r in alts], names, tried)
@@ -533,6 +544,39 @@ def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]
         if not swapped:
             break
     return fitted, tried
+
+
+def _consolidated(setting: _Setting, fitted: dict, group: list[int], config, names,
+                  tried: list) -> dict | None:
+    """A rate's a ≥ 2 selected laws replaced by each law of the rate alone, one of them or
+    another (:func:`_trial`), the best kept by the criterion of the other tests, cost +
+    ``output_error_prune_margin`` per term, with ``output_error_swap_margin`` more when the
+    law is a new one: its cost may rise by up to (a − 1) prune margins, less a swap margin
+    for a new law. None when not kept. Laws of one rate stand in for each other over the
+    rates a trajectory visits: on the spherical pendulum's nearly constant φ̇, |φ̇| and
+    φ̇²|φ̇|/3 (with a constant torque) stand in for φ̇²/2, each significant given the other,
+    so that neither a swap of one nor the removal of one finds the viscous law."""
+    selected = [k for k in group if fitted["x"][k] != 0]
+    if len(selected) < 2:
+        return None
+    a, best = len(selected), None
+    for r in group:
+        keep = r if r in selected else None
+        trial = _best_trial(setting, fitted, [([k for k in selected if k != r],
+                                               None if keep is not None else r)],
+                            names, tried)
+        if trial is None:
+            continue
+        trial[2]["law"] = names[r]
+        allowed = (config.output_error_prune_margin * (a - 1)
+                   - (0.0 if keep is not None else config.output_error_swap_margin))
+        slack = fitted["cost"] + allowed - trial[0]["cost"]
+        if slack > 0 and (best is None or slack > best[0]):
+            best = (slack, trial, allowed)
+    if best is None:
+        return None
+    _, trial, allowed = best
+    return _accepted(setting, trial, -allowed, fitted["cost"], "kept")
 
 
 def _damping_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
@@ -674,8 +718,9 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     the module docstring says, and a report {applied, reason?, cost_start, cost,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
     iterations, kept}], added and added_lagrangian: [{term, cost, cost_current, kept?}],
-    swaps: [{term, rival,
-    cost, cost_current, kept?}], pruned: [{term,
+    misfit (the cost per sample before the Lagrangian additions, which run only above
+    ``output_error_add_lagrangian_misfit``), swaps: [{term, rival, cost, cost_current,
+    kept?}, or {terms, law, rival, ...} for a rate's laws consolidated], pruned: [{term,
     t, cost, cost_current, kept_out?}], noise_q,
     noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
     first windows); ``measured``: the measured signals of the same trajectories (the
@@ -698,6 +743,11 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
              ("added_lagrangian", _lagrangian_additions, config.output_error_add_lagrangian),
              ("swaps", _damping_swaps, config.output_error_swaps))
     for key, step, on in steps:
+        if on and key == "added_lagrangian":
+            # the trials refit whole trajectories; a right L leaves no misfit to explain
+            report["misfit"] = fitted["cost"] / fitted["n_res"]
+            on = report["misfit"] > config.output_error_add_lagrangian_misfit
+            report[key] = []
         if on:
             fitted, report[key] = step(setting, fitted, config)
     changed = any(e.get("kept") for key, _, _ in steps for e in report.get(key, []))

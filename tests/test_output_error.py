@@ -150,6 +150,26 @@ def test_damping_law_swap_puts_the_viscous_law_back():
     assert report["swaps"] and not any(s.get("kept") for s in report["swaps"])
 
 
+def test_two_laws_on_one_rate_are_consolidated_into_the_viscous_one():
+    """Coulomb |θ̇| and drag θ̇²|θ̇|/3 together stand in for viscous damping; replaced by
+    θ̇²/2 alone the cost falls (one term fewer), and that is kept before any one-law swap,
+    leaving the true support."""
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
+    wrong = support.clone()
+    wrong[names.index("theta_dot**2/2")] = False
+    pair = ["Abs(theta_dot)", "theta_dot**2*Abs(theta_dot)/3"]
+    for term in pair:
+        wrong[names.index(term)] = True
+    x = _refit(problem.G, problem.b, wrong, 0.0)
+    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    kept = [s for s in report["swaps"] if s.get("kept")]
+    assert len(kept) == 1 and sorted(kept[0]["terms"]) == sorted(pair)
+    assert kept[0]["law"] == kept[0]["rival"] == "theta_dot**2/2"
+    assert kept[0]["cost"] < kept[0]["cost_current"] - config.output_error_swap_margin
+    assert torch.equal(x_new != 0, support)
+    assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
+
+
 def _restored(term, key, **cfg):
     """The σ = 0.02 pendulum refit by output error from its true support less ``term``;
     the true support must be back with its coefficients within 2 %. Returns (problem, raw,
@@ -183,10 +203,17 @@ def test_lagrangian_addition_restores_a_dropped_potential():
     """Forward selection of L terms: started from the true support without gravity (a
     wrong L the regression can settle on at high noise), adding cos θ lowers the cost by
     far more than the margin and wins over every other excluded term; then no further
-    term buys the margin, and the true support is left."""
-    *_, kept = _restored("cos(theta)", "added_lagrangian", output_error_add_lagrangian=True)
+    term buys the margin, and the true support is left. From the true support the cost
+    per sample is about one, below the misfit that starts the search: nothing is tried."""
+    problem, raw, data, config, support, report, kept = _restored(
+        "cos(theta)", "added_lagrangian", output_error_add_lagrangian=True)
     assert [a["term"] for a in kept] == ["cos(theta)"]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
+    assert report["misfit"] > 5 * config.output_error_add_lagrangian_misfit
+    x_true = _refit(problem.G, problem.b, support, 0.0)
+    _, report = output_error_refit(problem, x_true, [data], [raw], config)
+    assert 0.9 < report["misfit"] < config.output_error_add_lagrangian_misfit
+    assert report["added_lagrangian"] == []
 
 
 def test_no_damping_added_where_there_is_none():
@@ -266,6 +293,8 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
                                  {"output_error_add_lagrangian": True},
                                  {"output_error": True, "output_error_add_lagrangian": 1},
                                  {"output_error": True, "output_error_add_margin": -1.0},
+                                 {"output_error": True,
+                                  "output_error_add_lagrangian_misfit": "high"},
                                  {"output_error": True, "output_error_prune_margin": -2.0}])
 def test_bad_settings_are_rejected(bad):
     with pytest.raises(ValueError, match="output_error"):

@@ -40,5 +40,6 @@ output_error_swap_margin: 10.0  # ... kept when the cost (noise units) falls by 
 output_error_add: false    # true: on a rate with no damping law, add the law that lowers the output-error cost most
 output_error_add_margin: 10.0  # ... when it falls by more than this
 output_error_add_lagrangian: false  # true: add the excluded Lagrangian term that lowers the output-error cost most (margin as above), repeatedly
+output_error_add_lagrangian_misfit: 1.1  # ... only when the cost per sample (noise units) is above this; a right model has about 1
 output_error_prune: false  # true: drop selected terms whose removal raises the output-error cost by less than the margin
 output_error_prune_margin: 10.0
