@@ -20,9 +20,10 @@ eliminated by their Schur complement (each state moves only its own window's sam
 
 By itself the refinement does not change the support; the likelihood tests on top of it
 do, each comparing costs (noise units) with a margin: damping added on rates with none
-(``output_error_add``), Lagrangian terms added (``output_error_add_lagrangian``), damping
-laws swapped (``output_error_swaps``), terms dropped (``output_error_prune``), in that
-order. The refinement is kept only when its first stage converges to a
+(``output_error_add``), damping laws swapped (``output_error_swaps``; a rate's several laws
+consolidated into one first), Lagrangian terms added where the fit still misfits
+(``output_error_add_lagrangian``; the laws tested again after), terms dropped
+(``output_error_prune``), in that order. The refinement is kept only when its first stage converges to a
 finite cost below the start's; the report says why not otherwise. The coefficient uncertainties are
 then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
 """
@@ -355,11 +356,12 @@ class _Setting:
         return support, dyn, forces, coef_of
 
     def run(self, x: torch.Tensor, z_est: list[torch.Tensor], horizons: Sequence[float] | None,
-            iters: int | None = None) -> dict:
+            iters: int | None = None, substeps: int | None = None) -> dict:
         """Output-error fit of the support ``x != 0`` from ``x``, the windows starting from
         ``z_est`` (per segment ``(T, S, 2n)``, updated in place stage by stage); stages of
         ``horizons`` (None: doubling from ``output_error_horizon``, see the module doc);
-        ``iters``: LM iterations per stage (None: ``output_error_iters``).
+        ``iters``: LM iterations per stage (None: ``output_error_iters``); ``substeps``: RK4
+        steps per sample interval (None: ``output_error_substeps``).
         Returns {x, cost, n_res (the residuals' count), cost_start, cost_first (the first stage's result, on the windows
         of cost_start), iterations, lin, windows, s2, horizon, stages,
         first_horizon_halved?, reason?}; ``x`` None when nothing was kept. Where a first
@@ -376,7 +378,7 @@ class _Setting:
             if not batches:
                 return {**out, "reason": "no window of two samples or more"}
             prob = _Problem(dyn, forces, coef_of, batches, self.sigma, n, self.angles,
-                            config.output_error_substeps, self.dz)
+                            substeps or config.output_error_substeps, self.dz)
             zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
             n_res = sum(b.y.numel() for b in batches)
             try:
@@ -626,6 +628,21 @@ def _forward(setting: _Setting, fitted: dict, margin: float, candidates, passes:
     return fitted, tried
 
 
+def _misfit(setting: _Setting, fitted: dict, config) -> float:
+    """The fit's cost per sample (a right model's is about one), and where it is above
+    ``output_error_add_lagrangian_misfit`` that of a refit (``_RIVAL_ITERS`` iterations)
+    with twice the RK4 substeps: the integrator's own error can make the misfit (the double
+    pendulum at σ = 1e-4 on q, seed 1, true support: 1.10 per sample, 0.87 with two
+    substeps)."""
+    per = fitted["cost"] / fitted["n_res"]
+    if not per > config.output_error_add_lagrangian_misfit:
+        return per
+    z = [v.clone() for v in fitted["z"]]
+    finer = setting.run(fitted["x"], z, [fitted["horizon"]], _RIVAL_ITERS,
+                        2 * config.output_error_substeps)
+    return min(per, finer["cost"] / finer["n_res"]) if finer["x"] is not None else per
+
+
 def _covariance(lin, s2: float) -> torch.Tensor:
     """Gauss–Newton covariance ``(p, p)`` of the scaled free coefficients: the inverse of
     the window states' Schur complement at the linearisation ``lin``, times ``s2``."""
@@ -719,7 +736,7 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
     iterations, kept}], added and added_lagrangian: [{term, cost, cost_current, kept?}],
     misfit (the cost per sample before the Lagrangian additions, which run only above
-    ``output_error_add_lagrangian_misfit``), swaps: [{term, rival, cost, cost_current,
+    ``output_error_add_lagrangian_misfit``; :func:`_misfit`), swaps: [{term, rival, cost, cost_current,
     kept?}, or {terms, law, rival, ...} for a rate's laws consolidated], pruned: [{term,
     t, cost, cost_current, kept_out?}], noise_q,
     noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
@@ -739,17 +756,22 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     if fitted["x"] is None or not fitted["cost_first"] < fitted["cost_start"]:
         return x, {**report, "reason": fitted.get("reason", "no step lowered the output error")}
     fitted = {**fitted, "z": z_est}
+    # the damping laws first: a wrong one leaves a misfit that L terms would stand in for
     steps = (("added", _damping_additions, config.output_error_add),
-             ("added_lagrangian", _lagrangian_additions, config.output_error_add_lagrangian),
-             ("swaps", _damping_swaps, config.output_error_swaps))
+             ("swaps", _damping_swaps, config.output_error_swaps),
+             ("added_lagrangian", _lagrangian_additions, config.output_error_add_lagrangian))
     for key, step, on in steps:
         if on and key == "added_lagrangian":
             # the trials refit whole trajectories; a right L leaves no misfit to explain
-            report["misfit"] = fitted["cost"] / fitted["n_res"]
+            report["misfit"] = _misfit(setting, fitted, config)
             on = report["misfit"] > config.output_error_add_lagrangian_misfit
             report[key] = []
         if on:
             fitted, report[key] = step(setting, fitted, config)
+    if config.output_error_swaps and any(e.get("kept") for e in report.get("added_lagrangian", [])):
+        # with the new L, a law chosen to stand in for it may be wrong
+        fitted, again = _damping_swaps(setting, fitted, config)
+        report["swaps"] += again
     changed = any(e.get("kept") for key, _, _ in steps for e in report.get(key, []))
     if changed and fitted["horizon"] < setting.top - 1e-9:
         # a wrong or missing law can keep the windows short (its longer stage fails to

@@ -89,6 +89,8 @@ def describe(runs: dict) -> str:
             parts.append(f"optimizer.output_error_horizon={opt['output_error_horizon']:g}")
     if opt.get("output_error_add"):
         parts.append("optimizer.output_error_add=true")
+    if opt.get("output_error_add_lagrangian"):
+        parts.append("optimizer.output_error_add_lagrangian=true")
     if opt.get("output_error_swaps"):
         parts.append("optimizer.output_error_swaps=true")
     if opt.get("output_error_prune"):
@@ -202,7 +204,13 @@ def main() -> None:
         "more than the margin); `optimizer.output_error_swaps=true`, the damping-law test, "
         "replaces each selected Rayleigh term in turn by the other powers of its rate (|q̇|, "
         "q̇²/2, q̇²|q̇|/3, q̇⁴/4) and keeps a swap that lowers the cost by more than the "
-        "margin; `optimizer.output_error_prune=true` drops selected terms, weakest |t| first, "
+        "margin, and where a rate has several laws selected it first tries each law of the "
+        "rate alone (kept when the cost rises by less than the margin per law removed, less "
+        "a margin for a new law); `optimizer.output_error_add_lagrangian=true` adds excluded "
+        "Lagrangian terms, the best at a time while the cost falls by more than the margin "
+        "(at most three), run only where the cost per sample before it is above "
+        "`output_error_add_lagrangian_misfit` = 1.1 (a right model's is about 1); "
+        "`optimizer.output_error_prune=true` drops selected terms, weakest |t| first, "
         "while the cost rises by less than the margin. The output-error variants ran on a "
         "subset of the grid (the systems, noise settings and levels named in the variant), "
         "where the other variants miss; the other cells of their columns are \"—\". "
