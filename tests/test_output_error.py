@@ -51,9 +51,9 @@ def test_term_dynamics_match_the_models_autograd():
     torch.testing.assert_close(f, f_ref.detach(), rtol=1e-10, atol=1e-12)
 
 
-def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, damping=0.18, **cfg):
+def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, damping=0.18, rate=50.0, **cfg):
     system = make_system("single_pendulum", damping=damping)
-    raw = simulate(system, n_trajectories=n_trajectories, duration=5.0, rate=50.0, seed=seed)
+    raw = simulate(system, n_trajectories=n_trajectories, duration=5.0, rate=rate, seed=seed)
     if sigma:
         raw = add_noise(raw, sigma, on, seed=seed + 1)
     data = estimate_derivatives(raw, SavitzkyGolay())
@@ -197,6 +197,32 @@ def test_damping_addition_restores_a_dropped_law():
     x_true = _refit(problem.G, problem.b, support, 0.0)
     _, report = output_error_refit(problem, x_true, [data], [raw], config)
     assert report["added"] == []
+
+
+def test_the_misfit_gate_refits_with_finer_steps_where_the_integrator_makes_it():
+    """RK4's own error as the misfit: the true double pendulum on exact data at 50 Hz,
+    costed against a noise level of 1e-6, misfits by 27 per sample with one step per sample
+    interval; with two the error is 16 times smaller (fourth order), so the refit's cost
+    is at least 128 times smaller (0.10 per sample: 260 times)."""
+    from lsindy_torch import output_error as oe
+    from lsindy_torch.library.base import ExpressionLibrary
+    import sympy as sp
+    system = make_system("double_pendulum")
+    raw = simulate(system, n_trajectories=2, duration=4.0, rate=50.0, seed=1)
+    data = estimate_derivatives(raw, SavitzkyGolay())
+    lag = ExpressionLibrary(system.coordinates, [a.as_coeff_Mul()[1] for a in
+                                                 sp.Add.make_args(sp.expand(system.lagrangian))])
+    ray = RayleighLibrary(system.coordinates, powers=(1,))
+    config = FitConfig(output_error=True, bootstrap=0, output_error_add_lagrangian=True)
+    problem = build_problem(data, lag, ray, {"theta2_dot**2": 0.5}, config)
+    x = _refit(problem.G, problem.b, torch.ones(len(problem.free_idx), dtype=torch.bool), 0.0)
+    setting = oe._Setting(problem, [data], [raw], config, x.dtype)
+    setting.sigma = torch.full_like(setting.sigma, 1e-6)
+    z = setting.smoothed_states()
+    fitted = {**setting.run(x, z, None), "z": z}
+    per = fitted["cost"] / fitted["n_res"]
+    assert per > 10
+    assert oe._misfit(setting, fitted, config) < per / 128
 
 
 def test_lagrangian_addition_restores_a_dropped_potential():
