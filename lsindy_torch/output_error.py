@@ -467,21 +467,21 @@ _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
 
 
 def _trial(setting: "_Setting", fitted: dict, drop: int | Sequence[int] | None,
-           add: int | None) -> tuple[dict, list[torch.Tensor]]:
-    """The current support with free term(s) ``drop`` removed (None: none) and ``add``
-    added (None: none), refit by output error for ``_RIVAL_ITERS`` iterations over the
-    current windows from the current fit's states. The rest start from the current fit and
-    the added term from the regression's coordinate step, (b_a − G_a·x) / G_aa with the
-    others held there: its best stand-in for the dropped terms plus what the current fit
-    leaves (a full regression refit can move the other terms to where the model does not
-    integrate). Returns (run result, its window states)."""
+           add: int | Sequence[int] | None) -> tuple[dict, list[torch.Tensor]]:
+    """The current support with free term(s) ``drop`` removed (None: none) and term(s)
+    ``add`` added (None: none), refit by output error for ``_RIVAL_ITERS`` iterations over
+    the current windows from the current fit's states. The rest start from the current fit
+    and each added term from the regression's coordinate step, (b_a − G_a·x) / G_aa with
+    the others held there (in turn): its best stand-in for the dropped terms plus what the
+    current fit leaves (a full regression refit can move the other terms to where the
+    model does not integrate). Returns (run result, its window states)."""
     G, b = setting.problem.G, setting.problem.b
     trial = fitted["x"].clone()
     if drop is not None:
         trial[torch.as_tensor(drop, dtype=torch.long)] = 0.0
-    if add is not None:
-        start = float((b[add] - G[add] @ trial) / G[add, add].clamp_min(1e-300))
-        trial[add] = start if start != 0.0 else 1e-12  # nonzero: in the support
+    for a in ([] if add is None else [add] if isinstance(add, int) else add):
+        start = float((b[a] - G[a] @ trial) / G[a, a].clamp_min(1e-300))
+        trial[a] = start if start != 0.0 else 1e-12  # nonzero: in the support
     z = [v.clone() for v in fitted["z"]]
     return setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS), z
 
@@ -497,9 +497,11 @@ def _best_trial(setting, fitted, trials, names, tried: list):
             entry = {"term": names[add]}
         elif isinstance(drop, int):
             entry = {"term": names[drop], "rival": names[add]}
-        else:
+        elif add is None or isinstance(add, int):
             entry = {"terms": [names[j] for j in drop],
                      "rival": names[add] if add is not None else None}
+        else:
+            entry = {"terms": [names[j] for j in drop], "rivals": [names[a] for a in add]}
         entry.update(cost=got.get("cost", math.inf), cost_current=fitted["cost"])
         tried.append(entry)
         if got["x"] is not None and (best is None or got["cost"] < best[0]["cost"]):
@@ -545,6 +547,28 @@ def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]
                     fitted, swapped = got, True
         if not swapped:
             break
+    return fitted, tried
+
+
+def _pair_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+    """The laws of two rates swapped at once: for every pair of rates with one law each,
+    every pair of their other laws (:func:`_trial`), the best kept when it lowers the cost
+    by more than ``output_error_swap_margin``; repeated while one is kept. Run where the
+    fit still misfits after the one-law swaps (:func:`_misfit`): two wrong laws can each
+    make the other's swap look worse (the double pendulum at σ = 1e-1 on q, seed 2)."""
+    names = [setting.problem.names[k] for k in setting.problem.free_idx]
+    tried: list[dict] = []
+    for _ in range(_SWAP_PASSES):
+        single = [(g, [k for k in g if fitted["x"][k] != 0]) for g in _rate_groups(setting.problem)]
+        single = [(g, sel[0]) for g, sel in single if len(sel) == 1]
+        trials = [([j1, j2], [r1, r2])
+                  for i, (g1, j1) in enumerate(single) for g2, j2 in single[i + 1:]
+                  for r1 in g1 if r1 != j1 for r2 in g2 if r2 != j2]
+        got = _accepted(setting, _best_trial(setting, fitted, trials, names, tried),
+                        config.output_error_swap_margin, fitted["cost"], "kept")
+        if got is None:
+            break
+        fitted = got
     return fitted, tried
 
 
@@ -766,13 +790,20 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
             report["misfit"] = _misfit(setting, fitted, config)
             on = report["misfit"] > config.output_error_add_lagrangian_misfit
             report[key] = []
+            if on and config.output_error_swaps:
+                # two wrong laws leave a misfit too, that L terms would stand in for
+                fitted, report["pair_swaps"] = _pair_swaps(setting, fitted, config)
+                if any(e.get("kept") for e in report["pair_swaps"]):
+                    report["misfit"] = _misfit(setting, fitted, config)
+                    on = report["misfit"] > config.output_error_add_lagrangian_misfit
         if on:
             fitted, report[key] = step(setting, fitted, config)
     if config.output_error_swaps and any(e.get("kept") for e in report.get("added_lagrangian", [])):
         # with the new L, a law chosen to stand in for it may be wrong
         fitted, again = _damping_swaps(setting, fitted, config)
         report["swaps"] += again
-    changed = any(e.get("kept") for key, _, _ in steps for e in report.get(key, []))
+    changed = any(e.get("kept") for key in [k for k, _, _ in steps] + ["pair_swaps"]
+                  for e in report.get(key, []))
     if changed and fitted["horizon"] < setting.top - 1e-9:
         # a wrong or missing law can keep the windows short (its longer stage fails to
         # track): with the new laws, the horizons are extended again

@@ -170,6 +170,37 @@ def test_two_laws_on_one_rate_are_consolidated_into_the_viscous_one():
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
 
 
+def test_pair_swap_replaces_two_wrong_laws_at_once():
+    """Both of the cart pendulum's viscous laws replaced by Coulomb friction: the pair swap
+    tries every pair of the two rates' other laws together, and the two viscous laws win,
+    by far more than the margin; then no pair lowers the cost further."""
+    from lsindy_torch import output_error as oe
+    from lsindy_torch.library.base import ExpressionLibrary
+    import sympy as sp
+    system = make_system("cart_pendulum")
+    raw = add_noise(simulate(system, n_trajectories=3, duration=4.0, rate=50.0, seed=0),
+                    0.02, "q", seed=1)
+    data = estimate_derivatives(raw, SavitzkyGolay())
+    lag = ExpressionLibrary(system.coordinates, [a.as_coeff_Mul()[1] for a in
+                                                 sp.Add.make_args(sp.expand(system.lagrangian))])
+    ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2))
+    config = FitConfig(output_error=True, bootstrap=0, output_error_swaps=True)
+    problem = build_problem(data, lag, ray, {"theta_dot**2": 0.25}, config)
+    names = [problem.names[k] for k in problem.free_idx]
+    wrong = torch.tensor(["/" not in n or n.startswith("Abs") for n in names])
+    x = _refit(problem.G, problem.b, wrong, 0.0)
+    setting = oe._Setting(problem, [data], [raw], config, x.dtype)
+    z = setting.smoothed_states()
+    fitted = {**setting.run(x, z, None), "z": z}
+    got, tried = oe._pair_swaps(setting, fitted, config)
+    kept = [e for e in tried if e.get("kept")]
+    assert [sorted(e["rivals"]) for e in kept] == [["theta_dot**2/2", "x_dot**2/2"]]
+    assert kept[0]["cost"] < kept[0]["cost_current"] - 100
+    assert len(tried) == 2 * 4  # the 4 pairs from the wrong laws, then from the right ones
+    chosen = {names[k] for k in torch.nonzero(got["x"] != 0).flatten().tolist()}
+    assert {n for n in chosen if "/" in n} == {"theta_dot**2/2", "x_dot**2/2"}
+
+
 def _restored(term, key, **cfg):
     """The σ = 0.02 pendulum refit by output error from its true support less ``term``;
     the true support must be back with its coefficients within 2 %. Returns (problem, raw,
