@@ -574,35 +574,26 @@ def _pair_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
 
 def _consolidated(setting: _Setting, fitted: dict, group: list[int], config, names,
                   tried: list) -> dict | None:
-    """A rate's a ≥ 2 selected laws replaced by each law of the rate alone, one of them or
-    another (:func:`_trial`), the best kept by the criterion of the other tests, cost +
-    ``output_error_prune_margin`` per term, with ``output_error_swap_margin`` more when the
-    law is a new one: its cost may rise by up to (a − 1) prune margins, less a swap margin
-    for a new law. None when not kept. Laws of one rate stand in for each other over the
-    rates a trajectory visits: on the spherical pendulum's nearly constant φ̇, |φ̇| and
-    φ̇²|φ̇|/3 (with a constant torque) stand in for φ̇²/2, each significant given the other,
-    so that neither a swap of one nor the removal of one finds the viscous law."""
+    """A rate's a ≥ 2 selected laws replaced by each other law of the rate alone
+    (:func:`_trial`), the best kept by the criterion of the other tests (cost +
+    ``output_error_prune_margin`` per term, and a swap's ``output_error_swap_margin``):
+    when its cost rises by less than (a − 1) prune margins less a swap margin. None when
+    not kept. Laws of one rate stand in for each other over the rates a trajectory visits:
+    on the spherical pendulum's nearly constant φ̇, |φ̇| and φ̇²|φ̇|/3 (with a constant
+    torque) stand in for φ̇²/2, each significant given the other, so that neither a swap
+    of one nor the removal of one finds the viscous law. Removing one of the selected laws
+    alone is left to the backward elimination at the end, which sees the final support
+    (the spherical pendulum at 6e-2, seed 0: |φ̇| beside a constant torque on φ costs
+    nothing to remove, but the law left, φ̇⁴/4, then blocks the swaps that lead to the
+    viscous laws)."""
     selected = [k for k in group if fitted["x"][k] != 0]
     if len(selected) < 2:
         return None
-    a, best = len(selected), None
-    for r in group:
-        keep = r if r in selected else None
-        trial = _best_trial(setting, fitted, [([k for k in selected if k != r],
-                                               None if keep is not None else r)],
-                            names, tried)
-        if trial is None:
-            continue
-        trial[2]["law"] = names[r]
-        allowed = (config.output_error_prune_margin * (a - 1)
-                   - (0.0 if keep is not None else config.output_error_swap_margin))
-        slack = fitted["cost"] + allowed - trial[0]["cost"]
-        if slack > 0 and (best is None or slack > best[0]):
-            best = (slack, trial, allowed)
-    if best is None:
-        return None
-    _, trial, allowed = best
-    return _accepted(setting, trial, -allowed, fitted["cost"], "kept")
+    allowed = (config.output_error_prune_margin * (len(selected) - 1)
+               - config.output_error_swap_margin)
+    trials = [(selected, r) for r in group if r not in selected]
+    best = _best_trial(setting, fitted, trials, names, tried)
+    return _accepted(setting, best, -allowed, fitted["cost"], "kept")
 
 
 def _damping_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
@@ -761,7 +752,9 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     iterations, kept}], added and added_lagrangian: [{term, cost, cost_current, kept?}],
     misfit (the cost per sample before the Lagrangian additions, which run only above
     ``output_error_add_lagrangian_misfit``; :func:`_misfit`), swaps: [{term, rival, cost, cost_current,
-    kept?}, or {terms, law, rival, ...} for a rate's laws consolidated], pruned: [{term,
+    kept?}, or {terms, rival, ...} for a rate's laws consolidated], pair_swaps: [{terms,
+    rivals, cost, cost_current, kept?}] (where the misfit starts the Lagrangian
+    additions), pruned: [{term,
     t, cost, cost_current, kept_out?}], noise_q,
     noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
     first windows); ``measured``: the measured signals of the same trajectories (the

@@ -164,7 +164,7 @@ def test_two_laws_on_one_rate_are_consolidated_into_the_viscous_one():
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     kept = [s for s in report["swaps"] if s.get("kept")]
     assert len(kept) == 1 and sorted(kept[0]["terms"]) == sorted(pair)
-    assert kept[0]["law"] == kept[0]["rival"] == "theta_dot**2/2"
+    assert kept[0]["rival"] == "theta_dot**2/2"
     assert kept[0]["cost"] < kept[0]["cost_current"] - config.output_error_swap_margin
     assert torch.equal(x_new != 0, support)
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
