@@ -69,8 +69,13 @@ def describe(runs: dict) -> str:
     """The settings a sweep varied from the defaults that matter here, read from one run's
     config: anchor, t-test, errors-in-variables draws, smoothing of measured signals, the
     rollout forward step."""
-    cfg = next(iter(runs.values()))[0]["config"]
-    opt, eiv = cfg.get("optimizer") or {}, cfg.get("eiv") or {}
+    every = [r["config"] for rs in runs.values() for r in rs]
+    cfg = every[0]
+    opt, eiv = dict(cfg.get("optimizer") or {}), cfg.get("eiv") or {}
+    # a sweep whose runs the option cannot change were carried over from one without it
+    # (see the intro) names the option where any of its runs has it
+    for key in ("output_error_add_lagrangian",):
+        opt[key] = any((c.get("optimizer") or {}).get(key) for c in every)
     parts = [f"anchor={cfg.get('anchor')}", f"optimizer.t_test={opt.get('t_test', 'iid')}"]
     if eiv.get("draws"):
         parts.append(f"eiv.draws={eiv['draws']}")
@@ -223,6 +228,15 @@ def main() -> None:
         "With `anchor=masses` the pivot terms (θ̇², ẋ², …) follow from the constraints, so "
         "where a coordinate's mass is constant its coefficient is exact by construction and "
         "counts as such in the errors.", "",
+        "Carried-over runs: the tests added last act only in some runs, and every run is "
+        "deterministic (seeded), so a sweep with them reran only the runs where they can "
+        "act and copied the others' `result.json` from the sweep without them, whose code "
+        "path those runs take unchanged (two copied runs rerun gave identical coefficients). "
+        "`masses+eiv+cv+oe+all` reran 30 runs: those with two laws of one rate among the "
+        "swap step's trials, or a cost per sample above 1.09 before it, in "
+        "`masses+eiv+cv+oe+step`'s sweep; the rest are that sweep's. "
+        "`masses+eiv+cv+oe+step` reran, with the consolidation of a rate's laws, the 26 "
+        "runs of the first kind. The full sweep command gives the same results.", "",
         "Target per setting: the exact support in at least 9 of 10 seeds and a median "
         "relative coefficient error (median over seeds of each run's median over the true "
         "terms) at most half the paper's Table 1 median error. The paper's errors come from "
