@@ -23,9 +23,9 @@ do, each comparing costs (noise units) with a margin: damping added on rates wit
 (``output_error_add``), damping laws swapped (``output_error_swaps``; a rate's several laws
 consolidated into one first), Lagrangian terms added where the fit still misfits
 (``output_error_add_lagrangian``; the laws tested again after), terms dropped
-(``output_error_prune``), in that order. The refinement is kept only when its first stage converges to a
-finite cost below the start's; the report says why not otherwise. The coefficient uncertainties are
-then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
+(``output_error_prune``), in that order. The refinement is kept only when its first stage
+converges to a finite cost below the start's; the report says why not otherwise. The
+coefficient uncertainties are then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
 """
 from __future__ import annotations
 
@@ -362,8 +362,8 @@ class _Setting:
         ``horizons`` (None: doubling from ``output_error_horizon``, see the module doc);
         ``iters``: LM iterations per stage (None: ``output_error_iters``); ``substeps``: RK4
         steps per sample interval (None: ``output_error_substeps``).
-        Returns {x, cost, n_res (the residuals' count), cost_start, cost_first (the first stage's result, on the windows
-        of cost_start), iterations, lin, windows, s2, horizon, stages,
+        Returns {x, cost, n_res (the residuals' count), cost_start, cost_first (the first
+        stage's result, on the windows of cost_start), iterations, lin, windows, s2, horizon, stages,
         first_horizon_halved?, reason?}; ``x`` None when nothing was kept. Where a first
         window does not integrate, the automatic first horizon is halved (down to
         ``_MIN_SAMPLES`` intervals) until every one does."""
@@ -487,9 +487,9 @@ def _trial(setting: "_Setting", fitted: dict, drop: int | Sequence[int] | None,
 
 
 def _best_trial(setting, fitted, trials, names, tried: list):
-    """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)] (drop: a
-    free-term index, a list of them, or None; add: an index or None), each logged in
-    ``tried``; None when none integrates."""
+    """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)] (each a
+    free-term index, a list of them, or None), each logged in ``tried``; None when none
+    integrates."""
     best = None
     for drop, add in trials:
         got, z = _trial(setting, fitted, drop, add)
@@ -751,8 +751,8 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
     iterations, kept}], added and added_lagrangian: [{term, cost, cost_current, kept?}],
     misfit (the cost per sample before the Lagrangian additions, which run only above
-    ``output_error_add_lagrangian_misfit``; :func:`_misfit`), swaps: [{term, rival, cost, cost_current,
-    kept?}, or {terms, rival, ...} for a rate's laws consolidated], pair_swaps: [{terms,
+    ``output_error_add_lagrangian_misfit``; :func:`_misfit`), swaps: [{term, rival, cost,
+    cost_current, kept?}, or {terms, rival, ...} for a rate's laws consolidated], pair_swaps: [{terms,
     rivals, cost, cost_current, kept?}] (where the misfit starts the Lagrangian
     additions), pruned: [{term,
     t, cost, cost_current, kept_out?}], noise_q,
