@@ -658,6 +658,34 @@ def _misfit(setting: _Setting, fitted: dict, config) -> float:
     return min(per, finer["cost"] / finer["n_res"]) if finer["x"] is not None else per
 
 
+def _kept(entries: list[dict]) -> bool:
+    return any(e.get("kept") for e in entries)
+
+
+def _where_it_misfits(setting: _Setting, fitted: dict, config) -> tuple[dict, dict]:
+    """The tests that run only where the fit still misfits (:func:`_misfit` above
+    ``output_error_add_lagrangian_misfit``; the trials refit whole trajectories, and a
+    right L leaves no misfit to explain): pair swaps of the laws (with
+    ``output_error_swaps``: two wrong laws leave a misfit too, that L terms would stand in
+    for), then the Lagrangian additions, then the laws tested again where an L term was
+    added (a law chosen to stand in for it may be wrong). Returns (fit, report entries:
+    misfit, added_lagrangian, pair_swaps?, swaps_again?)."""
+    report: dict = {"misfit": _misfit(setting, fitted, config), "added_lagrangian": []}
+    gate = config.output_error_add_lagrangian_misfit
+    if not report["misfit"] > gate:
+        return fitted, report
+    if config.output_error_swaps:
+        fitted, report["pair_swaps"] = _pair_swaps(setting, fitted, config)
+        if _kept(report["pair_swaps"]):
+            report["misfit"] = _misfit(setting, fitted, config)
+            if not report["misfit"] > gate:
+                return fitted, report
+    fitted, report["added_lagrangian"] = _lagrangian_additions(setting, fitted, config)
+    if config.output_error_swaps and _kept(report["added_lagrangian"]):
+        fitted, report["swaps_again"] = _damping_swaps(setting, fitted, config)
+    return fitted, report
+
+
 def _covariance(lin, s2: float) -> torch.Tensor:
     """Gauss–Newton covariance ``(p, p)`` of the scaled free coefficients: the inverse of
     the window states' Schur complement at the linearisation ``lin``, times ``s2``."""
@@ -775,28 +803,17 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     fitted = {**fitted, "z": z_est}
     # the damping laws first: a wrong one leaves a misfit that L terms would stand in for
     steps = (("added", _damping_additions, config.output_error_add),
-             ("swaps", _damping_swaps, config.output_error_swaps),
-             ("added_lagrangian", _lagrangian_additions, config.output_error_add_lagrangian))
+             ("swaps", _damping_swaps, config.output_error_swaps))
     for key, step, on in steps:
-        if on and key == "added_lagrangian":
-            # the trials refit whole trajectories; a right L leaves no misfit to explain
-            report["misfit"] = _misfit(setting, fitted, config)
-            on = report["misfit"] > config.output_error_add_lagrangian_misfit
-            report[key] = []
-            if on and config.output_error_swaps:
-                # two wrong laws leave a misfit too, that L terms would stand in for
-                fitted, report["pair_swaps"] = _pair_swaps(setting, fitted, config)
-                if any(e.get("kept") for e in report["pair_swaps"]):
-                    report["misfit"] = _misfit(setting, fitted, config)
-                    on = report["misfit"] > config.output_error_add_lagrangian_misfit
         if on:
             fitted, report[key] = step(setting, fitted, config)
-    if config.output_error_swaps and any(e.get("kept") for e in report.get("added_lagrangian", [])):
-        # with the new L, a law chosen to stand in for it may be wrong
-        fitted, again = _damping_swaps(setting, fitted, config)
-        report["swaps"] += again
-    changed = any(e.get("kept") for key in [k for k, _, _ in steps] + ["pair_swaps"]
-                  for e in report.get(key, []))
+    if config.output_error_add_lagrangian:
+        fitted, more = _where_it_misfits(setting, fitted, config)
+        if "swaps_again" in more:
+            report["swaps"] += more.pop("swaps_again")
+        report.update(more)
+    changed = any(_kept(report.get(key, []))
+                  for key in ("added", "swaps", "pair_swaps", "added_lagrangian"))
     if changed and fitted["horizon"] < setting.top - 1e-9:
         # a wrong or missing law can keep the windows short (its longer stage fails to
         # track): with the new laws, the horizons are extended again
