@@ -25,6 +25,7 @@ import test_diagnose as cases  # noqa: E402
 
 CASES = {"single pendulum, Coulomb": cases.coulomb_single,
          "forced pendulum, bias (multisine amplitude 5)": cases.biased,
+         "forced pendulum, bias (multisine amplitude 1)": lambda: cases.biased(1.0),
          "pendulum, cubic stiffness": cases.stiff,
          "double pendulum, Coulomb": cases.coulomb_double,
          "cart pendulum, Coulomb": cases.coulomb_cart}

@@ -8,6 +8,8 @@ simulator's known effect and coefficient. The control has nothing undeclared.
 from __future__ import annotations
 
 import json
+import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -46,6 +48,18 @@ def stiff():
                          ["-3.0*theta**3"], angles=[True],
                          initial_conditions={"q": [[-1.5, 1.5]], "qd": [[-1, 1]]})
     return system, {"theta_dot**2": 0.5}, {"theta": 3.0}, {"trig_order": 1}
+
+
+def delayed():
+    """A forced pendulum whose actuator acts ``COMMAND_DELAY`` samples after the recorded
+    command (the CSV's input leads the applied force), declared without the delay."""
+    system = SympySystem("delayed", ["theta"], PENDULUM_L, "0.05*theta_dot**2", None,
+                         angles=[True], initial_conditions={"q": [[-2, 2]], "qd": [[-1, 1]]})
+    return system, None, {"forcing": Multisine(amplitude=5.0), "command_delay": COMMAND_DELAY,
+                          "inputs": {"tau": {"coordinate": "theta", "gain": 1.0}}}
+
+
+COMMAND_DELAY = 2  # samples (40 ms at 50 Hz)
 
 
 def coulomb_double():
@@ -104,12 +118,25 @@ def _simulate(system, sigma, n=11, forcing=None, seed=1):
     return add_noise(data, sigma, "q", seed=seed + 1)
 
 
-def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, **kw):
+def _command_leads(data, d):
+    """``data`` with its input recorded ``d`` samples before it acts: u_k = τ_{k+d} (the
+    last ``d`` samples, whose command is not known, dropped)."""
+    n = data.n_samples - d
+    cut = lambda a: None if a is None else a[:, :n]
+    return replace(data, t=data.t[:, :n], q=data.q[:, :n], qd=cut(data.qd), qdd=cut(data.qdd),
+                   tau=data.tau[:, d:])
+
+
+def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, command_delay=0,
+         **kw):
     """The diagnosis of ``system``'s simulated data through the CSV path; on noisy data
     with the errors-in-variables correction (``eiv`` draws, by default 10 where σ > 0), as
-    a user with noisy data would run it; ``optimizer``: settings over the defaults."""
+    a user with noisy data would run it; ``optimizer``: settings over the defaults;
+    ``command_delay``: samples by which the recorded input leads the applied force."""
     forcing = kw.pop("forcing", None)
     data = _simulate(system, sigma, forcing=forcing, seed=seed)
+    if command_delay:
+        data = _command_leads(data, command_delay)
     path = tmp_path / "data.csv"
     _write_csv(data, path, "tau" if forcing is not None else None)
     cfg = _config(path, data, anchor, system.angles, **kw)
@@ -236,23 +263,56 @@ def test_control_nothing_added(tmp_path, sigma):
     assert run.diagnosis.stopped_because.startswith("nothing missing")
 
 
+@pytest.mark.parametrize("sigma", [0.0, 1e-2])
+def test_forced_control_nothing_added(tmp_path, sigma):
+    """The delayed case's system with the command acting at once: the input effects
+    (delay, saturation, back-EMF) are screened, and none is added."""
+    system, anchor, kw = delayed()
+    kw["command_delay"] = 0
+    run = _run(tmp_path, system, sigma, anchor, **kw)
+    screened = {d["effect"] for d in run.diagnosis.screens[0]}
+    assert {"input_delay", "input_saturation", "back_emf"} <= screened
+    assert run.diagnosis.steps == [], run.diagnosis.steps
+    assert run.diagnosis.stopped_because.startswith("nothing missing")
+
+
 # The input fixes the scale of L. With the multisine at amplitude 1 its RMS (0.077) is a
-# fifth of the undeclared bias (0.4); at amplitude 5 it is as large.
-@pytest.mark.parametrize("sigma, amplitude", [
-    (0.0, 1.0), (1e-2, 5.0),
-    pytest.param(1e-2, 1.0, marks=pytest.mark.xfail(
-        strict=False, reason="open (issue 5): with the weak input (RMS 0.077 against the "
-        "bias's 0.4) the declared fit at σ = 1e-2 (8 training trajectories, 120 weak rows) "
-        "ends empty: the bias leaves a residual as large as the input, no refit term reaches "
-        "|t| = 10 and backward elimination removes them all (at amplitude 5 the bias is "
-        "found)"))])
+# fifth of the undeclared bias (0.4); at amplitude 5 it is as large. At amplitude 1 and
+# σ = 1e-2 the declared fit ends empty (the bias leaves a residual as large as the input,
+# and backward elimination removes every term); the screen then scores each effect on the
+# full refit of the declared library with it (0.413 for the bias).
+@pytest.mark.parametrize("sigma, amplitude", [(0.0, 1.0), (1e-2, 5.0), (1e-2, 1.0)])
 def test_forced_pendulum_bias_torque_found(tmp_path, sigma, amplitude):
     system, anchor, truth, kw = biased(amplitude)
     run = _run(tmp_path, system, sigma, anchor, **kw)
-    # At σ = 1e-2 the declared fit already carries most of the bias in a sin θ potential
-    # (0.46 cos θ ≈ 0.4 near θ = 0); taking it out for the bias leaves the per-sample
-    # residual, 0.75 of q̈ noise, 1.7 % higher, while the weak-form residual falls.
+    # At σ = 1e-2 and amplitude 5 the declared fit already carries most of the bias in a
+    # sin θ potential (0.46 cos θ ≈ 0.4 near θ = 0); taking it out for the bias leaves the
+    # per-sample residual, 0.75 of q̈ noise, 1.7 % higher, while the weak-form residual
+    # falls. At amplitude 1 the declared model is empty, so its per-sample residual holds
+    # no q̈ noise at all (it is the input alone, RMS 0.41) and the right model's (0.47, the
+    # noise M·δq̈) cannot be lower; the weak-form residual and the rollout error must fall.
+    empty = sigma and amplitude == 1.0
+    if empty:
+        assert not run.diagnosis.initial.lagrangian_terms()
     _check_first_step(run, "bias", "theta", truth["theta"], TOLERANCE[sigma],
+                      strong_slack=0.2 if empty else 0.05 if sigma else 0.0)
+
+
+@pytest.mark.parametrize("sigma", [0.0, 1e-2])
+def test_forced_pendulum_input_delay_found(tmp_path, sigma):
+    """The declared input acts at once; in the data it acts 2 samples later. The delay
+    candidates k·(u_lag<d> − u) for d = 1, 2, 3 are nearly proportional on a smooth input
+    (u_lag<d> − u ≈ −d·δt·u̇), so the variant picked need not be d = 2, but the delay it
+    implies, k·d samples, must be within 10 % of 2 (σ = 0: 1.97 with d = 3; σ = 1e-2: 1.85)."""
+    system, anchor, kw = delayed()
+    run = _run(tmp_path, system, sigma, anchor, **kw)
+    assert run.diagnosis.steps, run.diagnosis.stopped_because
+    (name,) = run.diagnosis.steps[0]["coefficient"]
+    lag = re.fullmatch(r"-tau \+ tau_lag(\d) @ theta", name)
+    assert lag, name
+    d = int(lag.group(1))
+    # the coefficient that makes k·d the true delay
+    _check_first_step(run, "input_delay", "theta", COMMAND_DELAY / d, TOLERANCE[sigma],
                       strong_slack=0.05 if sigma else 0.0)
 
 

@@ -170,17 +170,23 @@ def default_catalogue(coordinates: Sequence[str], velocity_scale: Sequence[float
             out.append(Effect("periodic", c, f"periodic force at {f:.4g} Hz (residual "
                               f"spectrum peak)", forces=[(c, sp.sin(w * t)), (c, sp.cos(w * t))]))
     for u, c in (input_coordinates or {}).items():
+        # Input effects are written as departures from the declared input term (k·(f(u) − u)
+        # beside its gain g): they leave the input's steady gain alone, so they apply where
+        # the gain is known (the anchor) as well as where it is learned, and add no scale
+        # freedom. k/g is then the fraction of the input that saturates or is delayed.
         i = coordinates.index(c)
         us = sp.Symbol(u, real=True)
         level = 0.8 * float((input_scale or {}).get(u, 1.0)) or 1.0
-        out.append(Effect("input_saturation", c, f"saturation of input {u} "
-                          f"({level:.3g}·tanh({u}/{level:.3g}))",
-                          forces=[(c, sp.Float(level) * sp.tanh(us / sp.Float(level)))],
+        out.append(Effect("input_saturation", c, f"saturation of input {u}: "
+                          f"k·({level:.3g}·tanh({u}/{level:.3g}) − {u})",
+                          forces=[(c, sp.Float(level) * sp.tanh(us / sp.Float(level)) - us)],
                           needs_inputs=(u,)))
         for d in delays:
-            out.append(Effect("input_delay", c, f"input {u} delayed by {d} sample(s)",
-                              forces=[(c, sp.Symbol(f"{u}_lag{d}", real=True))],
-                              needs_inputs=(f"{u}_lag{d}",)))
+            lagged = sp.Symbol(f"{u}_lag{d}", real=True)
+            out.append(Effect("input_delay", c, f"input {u} delayed by {d} sample(s): "
+                              f"k·({u}_lag{d} − {u}), k/gain = the delayed fraction",
+                              forces=[(c, lagged - us)], needs_inputs=(u, f"{u}_lag{d}"),
+                              variant=f"{d} sample(s)"))
         out.append(Effect("back_emf", c, f"back-EMF of the actuator driven by {u}: −k·{c}_dot",
                           forces=[(c, -qd[i])], dissipative=True))
     if include is not None:

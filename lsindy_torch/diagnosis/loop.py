@@ -9,7 +9,7 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import sympy as sp
@@ -233,8 +233,8 @@ def _catalogue(libs: Libraries, train, config: DiagnoseConfig, input_coordinates
 
 
 def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], train, val,
-            known: Mapping[str, float], fit_config: FitConfig, config: DiagnoseConfig
-            ) -> list[dict]:
+            known: Mapping[str, float], fit_config: FitConfig, config: DiagnoseConfig,
+            refit: Callable[[Effect], LagrangianModel] | None = None) -> list[dict]:
     """Every effect's held-out gain, training ΔBIC and coefficient, ranked.
 
     The regression rows (weak or strong form, as the fit used) are built once for the
@@ -250,7 +250,12 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     dissipative effect (friction, drag) has a positive coefficient. An effect whose columns
     lie in the span of the model's (and the anchor's) is skipped: it adds nothing, or only
     the scale freedom the anchor removed. Coefficient uncertainty of the best significant
-    effect: block bootstrap (:func:`~lsindy_torch.rows.bootstrap_std`)."""
+    effect: block bootstrap (:func:`~lsindy_torch.rows.bootstrap_std`).
+
+    Where the model has no free term at all (an undeclared effect as large as the known
+    force can leave the declared fit empty: nothing in it survives the elimination), S ∪
+    J_e would be the effect alone; then S is, per effect, the support of ``refit(e)``, the
+    full fit of the declared libraries with the effect added."""
     ext, cols = libs, {}
     for e in effects:
         ext, names = ext.extend(e)
@@ -286,6 +291,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     # The largest force a single model term carries on each coordinate (terms balance
     # each other, so their sum is τ, often 0): the scale against which a residual is
     # rounding (or the weak form's quadrature error).
+    known_forces = [j for j in known_idx if j >= p1 + h1]
     carried = _carried(va, base + c_known, support, n)
     scale = _carried(va, base + c_known, None, n)
     # A coordinate no term acts on (and no known force) has a zero residual whatever is
@@ -303,11 +309,21 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": "already in the model"})
             continue
-        if _collinear(G, support + list(known_idx), new):
+        sup = support
+        if refit is not None and not support:
+            m = refit(e)
+            c_e = torch.cat([m.C.detach()[:p0], m.E.detach()[:h0], m.F.detach()[:k0]])
+            sup = [j for j, c in zip(idx_cur, c_e.tolist()) if c != 0 and j not in known_idx]
+            new = [j for j in new if j not in sup]
+            if not new:
+                out.append({**entry, "gain": 0.0, "significant": False,
+                            "reason": "already in the model"})
+                continue
+        if _collinear(G, sup + list(known_idx), new):
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": "representable by terms already in the model (collinear)"})
             continue
-        x = least_squares(G, b, support + new)
+        x = least_squares(G, b, sup + new)
         # A candidate that lets the model's own terms shrink towards zero trades against
         # the anchor (the scale), whatever it fits: reject it.
         live = carried > 0  # coordinates where the model's terms carry any force at all
@@ -317,6 +333,15 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": f"trades against the anchor: the model's terms shrink to "
                                   f"{shrink:.2g} of their size (a scale change, not an effect)"})
+            continue
+        # Likewise an input effect that takes away most of a known input's force: k·(f(u)
+        # − u) with f(u) nearly proportional to u is a change of the known gain.
+        kept = _input_kept(va, x + c_known, known_forces, new) if e.needs_inputs else 1.0
+        if kept < 0.5:
+            out.append({**entry, "gain": 0.0, "significant": False,
+                        "reason": f"trades against the anchor: with it the known input's "
+                                  f"force shrinks to {kept:.2g} of its size (a gain change, "
+                                  f"not an effect)"})
             continue
         rss_tr = rss_per_coordinate(tr, x, y_tr, n)
         rss_va = rss_per_coordinate(va, x, y_va, n)
@@ -347,7 +372,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
         out.append({**entry, "gain": float(gain), "gains": dict(zip(libs.coordinates, gains)),
                     "delta_bic": float(dbic), "coefficients": dict(zip(cols[e.label], coef)),
                     "significant": bool(significant), "reason": reason,
-                    "_cols": support + new, "_new": new})
+                    "_cols": sup + new, "_new": new})
     out.sort(key=lambda d: -d["gain"])
     # Bootstrap uncertainty for the significant candidates that may be tried.
     for d in [d for d in out if d["significant"]][:config.max_tries]:
@@ -378,8 +403,33 @@ def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates
         ratio = float(np.sum(wa / np.maximum(wb, 1e-300)))
         what = "residual"
     if ratio >= len(coordinates) * (1 + tolerance):
-        return f"rejected: the refitted model's held-out {what} rose (Σ ratio {ratio:.3g})"
+        # a rollout that stopped says why (a singular mass matrix: the refit dropped or
+        # sign-flipped an inertia term)
+        stopped = sorted({s for s in after.rollout_status if s != "ok"})
+        why = f"; rollouts stopped: {', '.join(stopped)}" if stopped else ""
+        return f"rejected: the refitted model's held-out {what} rose (Σ ratio {ratio:.3g}{why})"
     return "accepted"
+
+
+def _live_terms(model: LagrangianModel) -> dict[str, float]:
+    """{name: coefficient} of every nonzero term of ``model`` (L, D and forces)."""
+    return {**model.lagrangian_terms(), **model.dissipation_terms(), **model.force_terms()}
+
+
+def _input_kept(rows, coef: torch.Tensor, known: list[int], new: list[int]) -> float:
+    """The smallest, over coordinates a known force acts on, RMS ratio of the known forces
+    with the effect's columns ``new`` added to the known forces alone (Θ columns
+    ``known``, ``new``; coefficients ``coef``)."""
+    if not known:
+        return 1.0
+    def rms(cols):
+        idx = torch.as_tensor(cols, dtype=torch.long)
+        f = rows.theta[:, idx] @ coef[idx]
+        n = int(rows.coord.max()) + 1
+        return torch.zeros(n, dtype=f.dtype).index_add(0, rows.coord, f**2).sqrt()
+    alone = rms(known)
+    live = alone > 0
+    return float((rms(known + new)[live] / alone[live]).min()) if bool(live.any()) else 1.0
 
 
 def _carried(rows, coef: torch.Tensor, cols, n: int) -> torch.Tensor:
@@ -500,7 +550,12 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         t1 = time.perf_counter()
         effects = [e for e in _catalogue(libs, train, config, input_coordinates, model)
                    if e.key not in added_keys]
-        ranked = _screen(libs, model, effects, train, validation, known, fit_config, config)
+        def refit(effect, libs=libs):
+            extended, names = libs.extend(effect)
+            return _fit(train, extended, known, fit_config, unpenalized + names).model
+
+        ranked = _screen(libs, model, effects, train, validation, known, fit_config, config,
+                         refit=refit)
         screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
         accepted = None
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
@@ -510,8 +565,14 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             new_eval = ev(result.model)
             verdict = _improves(current_eval, new_eval, effect, libs.coordinates,
                                 config.rollout_tolerance)
-            cand["after_refit"] = verdict
-            screens[-1][ranked.index(cand)]["after_refit"] = verdict
+            learned = _live_terms(result.model)
+            refit = {"coefficients": {nm: learned.get(nm, 0.0) for nm in names},
+                     "dropped": [nm for nm in _live_terms(model)
+                                 if nm not in learned and nm not in known]}
+            if verdict != "accepted" and refit["dropped"]:
+                verdict += f"; the refit dropped {', '.join(refit['dropped'])}"
+            cand.update(after_refit=verdict, refit=refit)
+            screens[-1][ranked.index(cand)].update(after_refit=verdict, refit=refit)
             if verdict == "accepted":
                 accepted = (cand, effect, trial_libs, names, result, new_eval)
                 break
@@ -531,9 +592,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         unpenalized += names
         fits.append(result)
         new_model = result.model
-        learned = {**new_model.lagrangian_terms(), **new_model.dissipation_terms(),
-                   **new_model.force_terms()}
-        coefficient = {nm: learned.get(nm, 0.0) for nm in names}
+        coefficient = best["refit"]["coefficients"]
         std = best.get("std", {})
         steps.append({
             "effect": effect.name, "coordinate": effect.coordinate,
@@ -628,7 +687,7 @@ def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig
 def _final_coefficients(steps: list[dict], refined: FitResult | None, model) -> None:
     """Each step's effect as it stands in the final model: ``coefficient_final`` (and,
     where the output-error refinement was kept, its Gauss–Newton ``coefficient_std_final``)."""
-    learned = {**model.lagrangian_terms(), **model.dissipation_terms(), **model.force_terms()}
+    learned = _live_terms(model)
     for s in steps:
         s["coefficient_final"] = {nm: learned.get(nm, 0.0) for nm in s["coefficient"]}
         if refined is not None:

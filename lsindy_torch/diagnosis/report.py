@@ -189,11 +189,15 @@ def _report_md(run, payload: dict, command: str | None) -> str:
               f"band {d['band_time_initial']:.3g} s → {d['band_time_final']:.3g} s.", ""]
     for k, screen in enumerate(d["screens"], 1):
         lines += [f"### Candidates at step {k} (best 10 by held-out gain)", "",
-                  "| effect | coordinate | held-out gain | ΔBIC | verdict |", "|---|---|---|---|---|"]
+                  "| effect | coordinate | held-out gain | ΔBIC | coefficient (screen; refit) "
+                  "| verdict |", "|---|---|---|---|---|---|"]
         for c in screen[:10]:
             dbic = c.get("delta_bic")
+            coef = ", ".join(f"{v:.4g}" for v in (c.get("coefficients") or {}).values())
+            if "refit" in c:
+                coef += "; " + ", ".join(f"{v:.4g}" for v in c["refit"]["coefficients"].values())
             lines.append(f"| {c['label']} | {c['coordinate']} | {c['gain']:.3f} | "
-                         f"{'' if dbic is None else f'{dbic:.3g}'} | {c['reason']}"
+                         f"{'' if dbic is None else f'{dbic:.3g}'} | {coef} | {c['reason']}"
                          f"{'; ' + c['after_refit'] if 'after_refit' in c else ''} |")
         lines.append("")
     lines += ["## Figures", "", "![residual vs velocity](residual_vs_velocity.png)",

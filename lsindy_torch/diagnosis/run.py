@@ -103,10 +103,9 @@ def _input_forces(cfg: Mapping, coordinates, inputs) -> tuple[ForceLibrary | Non
         gain = s.get("gain", "learn")
         if gain != "learn":
             known[f"{name} @ {coordinate}"] = float(gain)
-        else:
-            # Input effects (saturation, delay, back-EMF) only where the gain is learned: on
-            # a known force they would bring back the scale freedom the known gain removed.
-            drives[name] = coordinate
+        # Input effects (saturation, delay, back-EMF) are departures from the input term
+        # (see diagnosis/catalogue.py), so they are screened whether the gain is known or not.
+        drives[name] = coordinate
     return ForceLibrary(coordinates, terms, inputs), known, drives
 
 

@@ -76,6 +76,28 @@ optimizer:
   ensemble: 0
   ensemble_threshold: 0.8
   ensemble_support: false
+  cv_rollout: false
+  cv_folds: 5
+  cv_horizon: 2.0
+  cv_edge: 0.3
+  cv_t_min: 3.0
+  cv_candidates: 5
+  cv_gain: 0.05
+  cv_agree: 0.6
+  cv_max_add: 3
+  output_error: false
+  output_error_horizon: 0.5
+  output_error_horizon_max: null
+  output_error_iters: 30
+  output_error_substeps: 1
+  output_error_swaps: false
+  output_error_swap_margin: 10.0
+  output_error_add: false
+  output_error_add_margin: 10.0
+  output_error_add_lagrangian: false
+  output_error_add_lagrangian_misfit: 1.1
+  output_error_prune: false
+  output_error_prune_margin: 10.0
 seed: 0
 mode: passive
 anchor:
@@ -85,6 +107,11 @@ device: cpu
 threads: null
 dtype: float64
 inputs: {}
+eiv:
+  draws: 0
+  sigma_q: null
+  sigma_qd: null
+  signals: auto
 diagnose:
   max_steps: 4
   min_gain: 0.1
@@ -96,6 +123,8 @@ diagnose:
   - 3
   horizon: 10.0
   rollout_edge: 0.3
+  rollout_start: smoothed
+  rollout_start_window: 0.5
   band: null
   rollout_method: rk4
   n_boot: 200

@@ -94,6 +94,8 @@ optimizer:
   output_error_swap_margin: 10.0
   output_error_add: false
   output_error_add_margin: 10.0
+  output_error_add_lagrangian: false
+  output_error_add_lagrangian_misfit: 1.1
   output_error_prune: false
   output_error_prune_margin: 10.0
 seed: 0
