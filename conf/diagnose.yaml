@@ -50,6 +50,7 @@ diagnose:
   effects: null       # null: the whole catalogue (see lsindy_torch.diagnosis.EFFECT_NAMES)
   user_effects: []    # [{name, coordinate, kind: force|lagrangian|rayleigh, expr, dissipative}]
   delays: [1, 2, 3]   # input delays tried, in samples
+  saturation_levels: [0.5, 0.8]  # input saturation levels tried, as fractions of the input's largest |u|
   horizon: 2.0        # validation rollout horizon [s]
   rollout_edge: 0.3   # rollouts start this far [s] into each validation segment (q̇ at an end point is the smoother's worst)
   rollout_start: smoothed  # smoothed: from the smoother's state; fitted: the state whose rollout fits the first rollout_start_window s of q best

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -60,6 +60,29 @@ def delayed():
 
 
 COMMAND_DELAY = 2  # samples (40 ms at 50 Hz)
+SATURATION = 2.5   # the actuator's force s·tanh(u/s)
+
+
+@dataclass(frozen=True)
+class _Saturated:
+    """A forcing spec whose signal is ``s·tanh(inner(t)/s)``: the force of an actuator
+    that saturates at ``s``, commanded with ``inner``."""
+
+    inner: Multisine
+    s: float
+
+    def draw(self, rng, n_dof):
+        signal = self.inner.draw(rng, n_dof)
+        return lambda t: self.s * np.tanh(signal(t) / self.s)
+
+
+def saturated():
+    """A forced pendulum whose actuator saturates (force s·tanh(u/s), s = 2.5, for a
+    command u of peak 5), declared with a linear input of known gain 1."""
+    system, _, _ = delayed()
+    return system, None, {"forcing": _Saturated(Multisine(amplitude=5.0), SATURATION),
+                          "command": lambda tau: SATURATION * np.arctanh(tau / SATURATION),
+                          "inputs": {"tau": {"coordinate": "theta", "gain": 1.0}}}
 
 
 def coulomb_double():
@@ -132,11 +155,15 @@ def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, comm
     """The diagnosis of ``system``'s simulated data through the CSV path; on noisy data
     with the errors-in-variables correction (``eiv`` draws, by default 10 where σ > 0), as
     a user with noisy data would run it; ``optimizer``: settings over the defaults;
-    ``command_delay``: samples by which the recorded input leads the applied force."""
+    ``command_delay``: samples by which the recorded input leads the applied force;
+    ``command``: the recorded input as a function of the applied force."""
     forcing = kw.pop("forcing", None)
+    command = kw.pop("command", None)
     data = _simulate(system, sigma, forcing=forcing, seed=seed)
     if command_delay:
         data = _command_leads(data, command_delay)
+    if command is not None:  # the recorded input: the command behind the applied force
+        data = replace(data, tau=command(data.tau))
     path = tmp_path / "data.csv"
     _write_csv(data, path, "tau" if forcing is not None else None)
     cfg = _config(path, data, anchor, system.angles, **kw)
@@ -317,6 +344,32 @@ def test_forced_pendulum_input_delay_found(tmp_path, sigma):
 
 
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
+def test_forced_pendulum_input_saturation_found(tmp_path, sigma):
+    """The recorded command u drives a force 2.5·tanh(u/2.5); declared: u itself. The
+    saturation candidates k·(ℓ·tanh(u/ℓ) − u) have levels ℓ at fixed fractions of max |u|,
+    none exactly 2.5, so the check is on the learned input map u + k·(ℓ·tanh(u/ℓ) − u):
+    within 10 % of the true one (RMS over the recorded commands). σ = 0: ℓ = 2.27, k = 0.92,
+    1.3 % off. σ = 1e-2: ℓ = 3.64, k = 1.45, 5.2 % off; there ℓ = 2.27 is ruled out as
+    trading against the anchor (the declared fit, which scaled L up to carry the saturated
+    force with the linear input, would shrink to 0.46 of its size)."""
+    system, anchor, kw = saturated()
+    run = _run(tmp_path, system, sigma, anchor, **kw)
+    d = run.diagnosis
+    assert d.steps, d.stopped_because
+    first = d.steps[0]
+    assert (first["effect"], first["coordinate"]) == ("input_saturation", "theta"), d.screens[0][:3]
+    (name, k), = first["coefficient"].items()
+    level = float(re.fullmatch(r"-tau \+ ([0-9.e+-]+)\*tanh\(.*\) @ theta", name).group(1))
+    u = np.concatenate([s.u[..., 0].ravel() for s in run.train])
+    learned = u + k * (level * np.tanh(u / level) - u)
+    true = SATURATION * np.tanh(u / SATURATION)
+    assert np.sqrt(np.mean((learned - true) ** 2)) < 0.1 * np.sqrt(np.mean(true**2)), (level, k)
+    before, after = first["weak_residual_rms_before"], first["weak_residual_rms_after"]
+    assert after["theta"] < before["theta"]
+    assert first["rollout_rmse_after"]["theta"] < first["rollout_rmse_before"]["theta"]
+
+
+@pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_pendulum_cubic_stiffness_found(tmp_path, sigma):
     system, anchor, truth, kw = stiff()
     run = _run(tmp_path, system, sigma, anchor, **kw)
@@ -373,7 +426,8 @@ def test_max_steps_zero_fits_the_declared_model_only(tmp_path):
 
 @pytest.mark.parametrize("bad", [{"max_steps": -1}, {"min_gain": 1.5}, {"horizon": 0.0},
                                  {"rollout_edge": -0.1}, {"rollout_start": "exact"},
-                                 {"rollout_start_window": 0.0}])
+                                 {"rollout_start_window": 0.0},
+                                 {"saturation_levels": (0.5, 0.0)}])
 def test_bad_diagnose_settings_are_rejected(bad):
     from lsindy_torch.diagnosis.loop import DiagnoseConfig
     key = next(iter(bad))

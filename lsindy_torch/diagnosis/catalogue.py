@@ -110,13 +110,14 @@ def default_catalogue(coordinates: Sequence[str], velocity_scale: Sequence[float
                       delays: Sequence[int] = (1, 2, 3),
                       frequencies: Mapping[str, float] | None = None,
                       include: Sequence[str] | None = None,
-                      coulomb_smoothing: Sequence[float] = (0.02, 0.05)) -> list[Effect]:
+                      coulomb_smoothing: Sequence[float] = (0.02, 0.05),
+                      saturation_levels: Sequence[float] = (0.5, 0.8)) -> list[Effect]:
     """Every catalogue effect for ``coordinates``.
 
     ``velocity_scale`` ``(n,)``: a typical |q̇| per coordinate (RMS over the data), which
     sets the Stribeck velocity (10 % of it); ``input_coordinates``: {input name: the
-    coordinate it drives}; ``input_scale``: {input: max |u|} (the saturation level is 80 %
-    of it); ``delays``: input delays to try, in samples (the delayed copies must be data
+    coordinate it drives}; ``input_scale``: {input: max |u|} (the saturation levels tried
+    are ``saturation_levels`` times it, variants of one effect); ``delays``: input delays to try, in samples (the delayed copies must be data
     inputs named ``<u>_lag<d>``); ``frequencies``: {coordinate: residual spectrum peak [Hz]}
     for periodic forcing; ``include``: effect names to keep (default: all);
     ``coulomb_smoothing``: Coulomb friction is tried sharp and smoothed, with ε = these
@@ -176,11 +177,12 @@ def default_catalogue(coordinates: Sequence[str], velocity_scale: Sequence[float
         # freedom. k/g is then the fraction of the input that saturates or is delayed.
         i = coordinates.index(c)
         us = sp.Symbol(u, real=True)
-        level = 0.8 * float((input_scale or {}).get(u, 1.0)) or 1.0
-        out.append(Effect("input_saturation", c, f"saturation of input {u}: "
-                          f"k·({level:.3g}·tanh({u}/{level:.3g}) − {u})",
-                          forces=[(c, sp.Float(level) * sp.tanh(us / sp.Float(level)) - us)],
-                          needs_inputs=(u,)))
+        for fraction in saturation_levels:
+            level = float(fraction) * float((input_scale or {}).get(u, 1.0)) or 1.0
+            out.append(Effect("input_saturation", c, f"saturation of input {u}: "
+                              f"k·({level:.3g}·tanh({u}/{level:.3g}) − {u})",
+                              forces=[(c, sp.Float(level) * sp.tanh(us / sp.Float(level)) - us)],
+                              needs_inputs=(u,), variant=f"level {level:.3g}"))
         for d in delays:
             lagged = sp.Symbol(f"{u}_lag{d}", real=True)
             out.append(Effect("input_delay", c, f"input {u} delayed by {d} sample(s): "

@@ -38,6 +38,8 @@ class DiagnoseConfig:
     effects: list[str] | None = None  # catalogue effects to try (None: all)
     user_effects: list[dict] = field(default_factory=list)
     delays: tuple[int, ...] = (1, 2, 3)
+    # input saturation levels tried, as fractions of the input's largest |u| (training data)
+    saturation_levels: tuple[float, ...] = (0.5, 0.8)
     horizon: float = 2.0          # validation rollout horizon [s]
     # validation rollouts start this far [s] into each segment (when it is longer than
     # rollout_edge + horizon): a smoother's q̇ at a segment's first sample is an end-point
@@ -82,6 +84,9 @@ class DiagnoseConfig:
         if not self.rollout_start_window > 0:
             raise ValueError("diagnose.rollout_start_window must be > 0, got "
                              f"{self.rollout_start_window}")
+        if not all(float(f) > 0 for f in self.saturation_levels):
+            raise ValueError(f"diagnose.saturation_levels must be > 0, got "
+                             f"{list(self.saturation_levels)}")
         if not self.rollout_edge >= 0:
             raise ValueError(f"diagnose.rollout_edge must be >= 0, got {self.rollout_edge}")
         if not 0 <= self.rollout_tolerance < 1:
@@ -227,7 +232,8 @@ def _catalogue(libs: Libraries, train, config: DiagnoseConfig, input_coordinates
             u_scale[name] = float(max(np.abs(s.u[..., j]).max() for s in train))
     freqs = _spectrum_peaks(model, train, libs.coordinates) if config.spectrum_peaks else None
     effects = default_catalogue(libs.coordinates, scale, input_coordinates, u_scale,
-                                config.delays, freqs, config.effects)
+                                config.delays, freqs, config.effects,
+                                saturation_levels=config.saturation_levels)
     effects += [user_effect(spec, libs.coordinates) for spec in config.user_effects]
     return effects
 

@@ -58,6 +58,8 @@ def diagnose_config_from(cfg: Mapping) -> DiagnoseConfig:
         raise ValueError(f"unknown diagnose option(s) {unknown}; known: {sorted(fields)}")
     if "delays" in d:
         d["delays"] = tuple(int(x) for x in d["delays"] or ())
+    if "saturation_levels" in d:
+        d["saturation_levels"] = tuple(float(x) for x in d["saturation_levels"] or ())
     return DiagnoseConfig(**d)
 
 
