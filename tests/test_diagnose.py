@@ -369,6 +369,28 @@ def test_forced_pendulum_input_saturation_found(tmp_path, sigma):
     assert first["rollout_rmse_after"]["theta"] < first["rollout_rmse_before"]["theta"]
 
 
+GAIN = 2.5  # the actuator's force per unit of command
+
+
+@pytest.mark.parametrize("anchor", [{"theta_dot**2": 0.5}, "auto"])
+def test_input_gain_is_learned(tmp_path, anchor):
+    """A command u whose force is 2.5·u, declared as ``gain: learn``. With a known
+    kinetic term the gain is learned (2.5); with no anchor the first gain is set to 1 and L
+    comes out in units of the input, the truth divided by 2.5."""
+    system, _, kw = delayed()
+    kw.update(command_delay=0, command=lambda tau: tau / GAIN,
+              inputs={"tau": {"coordinate": "theta", "gain": "learn"}})
+    run = _run(tmp_path, system, 0.0, anchor, max_steps=0, **kw)
+    model = run.diagnosis.initial
+    gain = model.force_terms()["tau @ theta"]
+    scale = 1.0 if isinstance(anchor, dict) else 1.0 / GAIN
+    assert gain == pytest.approx(GAIN * scale, rel=1e-2)
+    L = model.lagrangian_terms()
+    assert L["theta_dot**2"] == pytest.approx(0.5 * scale, rel=1e-2)
+    assert L["cos(theta)"] == pytest.approx(9.81 * scale, rel=1e-2)
+    assert set(L) == {"theta_dot**2", "cos(theta)"}, L
+
+
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_pendulum_cubic_stiffness_found(tmp_path, sigma):
     system, anchor, truth, kw = stiff()
