@@ -133,6 +133,9 @@ diagnose:
   - 1
   - 2
   - 3
+  saturation_levels:
+  - 0.5
+  - 0.8
   horizon: 2.0
   rollout_edge: 0.3
   rollout_start: smoothed
