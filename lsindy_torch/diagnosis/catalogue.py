@@ -117,8 +117,9 @@ def default_catalogue(coordinates: Sequence[str], velocity_scale: Sequence[float
     ``velocity_scale`` ``(n,)``: a typical |q̇| per coordinate (RMS over the data), which
     sets the Stribeck velocity (10 % of it); ``input_coordinates``: {input name: the
     coordinate it drives}; ``input_scale``: {input: max |u|} (the saturation levels tried
-    are ``saturation_levels`` times it, variants of one effect); ``delays``: input delays to try, in samples (the delayed copies must be data
-    inputs named ``<u>_lag<d>``); ``frequencies``: {coordinate: residual spectrum peak [Hz]}
+    are ``saturation_levels`` times it, variants of one effect); ``delays``: input delays
+    to try, in samples (the delayed copies must be data inputs named ``<u>_lag<d>``);
+    ``frequencies``: {coordinate: residual spectrum peak [Hz]}
     for periodic forcing; ``include``: effect names to keep (default: all);
     ``coulomb_smoothing``: Coulomb friction is tried sharp and smoothed, with ε = these
     fractions of the velocity scale (variants of one effect; the held-out gain picks one).

@@ -556,12 +556,12 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         t1 = time.perf_counter()
         effects = [e for e in _catalogue(libs, train, config, input_coordinates, model)
                    if e.key not in added_keys]
-        def refit(effect, libs=libs):
+        def full_refit(effect, libs=libs):
             extended, names = libs.extend(effect)
             return _fit(train, extended, known, fit_config, unpenalized + names).model
 
         ranked = _screen(libs, model, effects, train, validation, known, fit_config, config,
-                         refit=refit)
+                         refit=full_refit)
         screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
         accepted = None
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
