@@ -349,9 +349,10 @@ def test_forced_pendulum_input_saturation_found(tmp_path, sigma):
     saturation candidates k·(ℓ·tanh(u/ℓ) − u) have levels ℓ at fixed fractions of max |u|,
     none exactly 2.5, so the check is on the learned input map u + k·(ℓ·tanh(u/ℓ) − u):
     within 10 % of the true one (RMS over the recorded commands). σ = 0: ℓ = 2.27, k = 0.92,
-    1.3 % off. σ = 1e-2: ℓ = 3.64, k = 1.45, 5.2 % off; there ℓ = 2.27 is ruled out as
-    trading against the anchor (the declared fit, which scaled L up to carry the saturated
-    force with the linear input, would shrink to 0.46 of its size)."""
+    1.3 % off; σ = 1e-2: ℓ = 2.27, k = 0.88, 1.0 % off. (The declared fit scales L up to
+    carry the saturated force with the linear input; the right law shrinks it back to 0.46
+    of that, so for input effects on a known input the anchor check is on the input's own
+    force, not on the model's terms.)"""
     system, anchor, kw = saturated()
     run = _run(tmp_path, system, sigma, anchor, **kw)
     d = run.diagnosis

@@ -331,11 +331,14 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
             continue
         x = least_squares(G, b, sup + new)
         # A candidate that lets the model's own terms shrink towards zero trades against
-        # the anchor (the scale), whatever it fits: reject it.
+        # the anchor (the scale), whatever it fits: reject it. Not an input effect: where
+        # the input's gain is the anchor, the declared fit scales L to the force the
+        # linear input term claims, and a right saturation law shrinks it back (the
+        # check for those is the input's own force, below).
         live = carried > 0  # coordinates where the model's terms carry any force at all
         ratio = _carried(va, x + c_known, support, n)[live] / carried[live]
         shrink = float(ratio.min()) if bool(live.any()) else 1.0
-        if shrink < 0.5:
+        if shrink < 0.5 and not (e.needs_inputs and known_forces):
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": f"trades against the anchor: the model's terms shrink to "
                                   f"{shrink:.2g} of their size (a scale change, not an effect)"})
