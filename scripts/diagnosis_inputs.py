@@ -13,12 +13,9 @@ and the effect's coordinate's rollout RMSE before and after the first step.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import tempfile
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the cases are the tests' own
@@ -27,26 +24,18 @@ import test_diagnose as cases  # noqa: E402
 
 
 def _delay(step, run) -> str:
-    (name, k), = step["coefficient"].items()
-    lag = re.search(r"_lag(\d+)", name)
-    if step["effect"] != "input_delay" or lag is None:
+    found = cases.delay_of(step)
+    if found is None:
         return ""
-    d = int(lag.group(1))
-    delay = k * d
-    return (f"k·d = {k:.3g}·{d} = {delay:.3g} samples "
-            f"({100 * (delay / cases.COMMAND_DELAY - 1):+.1f} %)")
+    d, k = found
+    return (f"k·d = {k:.3g}·{d} = {k * d:.3g} samples "
+            f"({100 * (k * d / cases.COMMAND_DELAY - 1):+.1f} %)")
 
 
 def _saturation(step, run) -> str:
-    (name, k), = step["coefficient"].items()
-    level = re.fullmatch(r"-tau \+ ([0-9.e+-]+)\*tanh\(.*\) @ theta", name)
-    if step["effect"] != "input_saturation" or level is None:
+    if step["effect"] != "input_saturation":
         return ""
-    ell = float(level.group(1))
-    u = np.concatenate([s.u[..., 0].ravel() for s in run.train])
-    learned = u + k * (ell * np.tanh(u / ell) - u)
-    true = cases.SATURATION * np.tanh(u / cases.SATURATION)
-    err = np.sqrt(np.mean((learned - true) ** 2)) / np.sqrt(np.mean(true**2))
+    ell, k, err = cases.saturation_of(step, run.train)
     return f"ℓ = {ell:.3g}, k = {k:.3g}: input map {100 * err:.1f} % off"
 
 

@@ -141,6 +141,26 @@ def _simulate(system, sigma, n=11, forcing=None, seed=1):
     return add_noise(data, sigma, "q", seed=seed + 1)
 
 
+def delay_of(step) -> tuple[int, float] | None:
+    """(d, k) of a step that added k·(tau_lag<d> − tau) on θ (the delay it implies is k·d
+    samples), else None."""
+    (name, k), = step["coefficient"].items()
+    lag = re.fullmatch(r"-tau \+ tau_lag(\d+) @ theta", name)
+    return (int(lag.group(1)), k) if step["effect"] == "input_delay" and lag else None
+
+
+def saturation_of(step, train) -> tuple[float, float, float]:
+    """(ℓ, k, error) of a step that added k·(ℓ·tanh(tau/ℓ) − tau) on θ: error is the RMS
+    of the learned input map u + k·(ℓ·tanh(u/ℓ) − u) against the true SATURATION·tanh(u/
+    SATURATION) over the recorded commands of ``train``, relative to the latter's RMS."""
+    (name, k), = step["coefficient"].items()
+    level = float(re.fullmatch(r"-tau \+ ([0-9.e+-]+)\*tanh\(.*\) @ theta", name).group(1))
+    u = np.concatenate([s.u[..., 0].ravel() for s in train])
+    learned = u + k * (level * np.tanh(u / level) - u)
+    true = SATURATION * np.tanh(u / SATURATION)
+    return level, k, float(np.sqrt(np.mean((learned - true) ** 2) / np.mean(true**2)))
+
+
 def _command_leads(data, d):
     """``data`` with its input recorded ``d`` samples before it acts: u_k = τ_{k+d} (the
     last ``d`` samples, whose command is not known, dropped)."""
@@ -334,10 +354,9 @@ def test_forced_pendulum_input_delay_found(tmp_path, sigma):
     system, anchor, kw = delayed()
     run = _run(tmp_path, system, sigma, anchor, **kw)
     assert run.diagnosis.steps, run.diagnosis.stopped_because
-    (name,) = run.diagnosis.steps[0]["coefficient"]
-    lag = re.fullmatch(r"-tau \+ tau_lag(\d) @ theta", name)
-    assert lag, name
-    d = int(lag.group(1))
+    delay = delay_of(run.diagnosis.steps[0])
+    assert delay, run.diagnosis.steps[0]["coefficient"]
+    d, _ = delay
     # the coefficient that makes k·d the true delay
     _check_first_step(run, "input_delay", "theta", COMMAND_DELAY / d, TOLERANCE[sigma],
                       strong_slack=0.05 if sigma else 0.0)
@@ -359,12 +378,8 @@ def test_forced_pendulum_input_saturation_found(tmp_path, sigma):
     assert d.steps, d.stopped_because
     first = d.steps[0]
     assert (first["effect"], first["coordinate"]) == ("input_saturation", "theta"), d.screens[0][:3]
-    (name, k), = first["coefficient"].items()
-    level = float(re.fullmatch(r"-tau \+ ([0-9.e+-]+)\*tanh\(.*\) @ theta", name).group(1))
-    u = np.concatenate([s.u[..., 0].ravel() for s in run.train])
-    learned = u + k * (level * np.tanh(u / level) - u)
-    true = SATURATION * np.tanh(u / SATURATION)
-    assert np.sqrt(np.mean((learned - true) ** 2)) < 0.1 * np.sqrt(np.mean(true**2)), (level, k)
+    level, k, error = saturation_of(first, run.train)
+    assert error < 0.1, (level, k)
     before, after = first["weak_residual_rms_before"], first["weak_residual_rms_after"]
     assert after["theta"] < before["theta"]
     assert first["rollout_rmse_after"]["theta"] < first["rollout_rmse_before"]["theta"]
