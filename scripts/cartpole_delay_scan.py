@@ -62,7 +62,8 @@ def main() -> None:
     # the window the smoother picked for each segment's q, used on its command too
     windows = [diff.tuned(s.t[0], s.q[0]).window for s in segments]
     lines = ["# Camera cart-pole: the cart equation refit with the command delayed", "",
-             "Made by `python scripts/cartpole_delay_scan.py --out docs/diagnosis/cartpole_delay.md`"
+             "Made by `python scripts/cartpole_delay_scan.py --out "
+             "docs/diagnosis/cartpole_delay.md`"
              f" (the script's docstring gives the equation). {sum(s.n_samples for s in segments)}"
              f" samples in {len(segments)} segments at δt = {dt * 1e3:.3g} ms; the command "
              f"smoothed by the same Savitzky–Golay filter as the segment's q (windows "

@@ -96,7 +96,8 @@ def main() -> None:
              "σ > 0). \"First right\": the first step is the undeclared effect (for the "
              "control: nothing is added). Rollout RMSE on θ, validation trajectories, before "
              "→ after the first step.", "",
-             "| case | σ | seed | steps | first step | rollout RMSE |", "|---|---|---|---|---|---|"]
+             "| case | σ | seed | steps | first step | rollout RMSE |",
+             "|---|---|---|---|---|---|"]
     summary = []
     for label, (make, expected, read) in CASES.items():
         for sigma in sigmas:
@@ -105,7 +106,8 @@ def main() -> None:
                 d = one(make, sigma, seed)
                 steps = d.diagnosis.steps
                 names = "; ".join(f"{s['effect']} on {s['coordinate']}" for s in steps) or "none"
-                ok = (not steps) if expected is None else bool(steps) and steps[0]["effect"] == expected
+                ok = (not steps if expected is None
+                      else bool(steps) and steps[0]["effect"] == expected)
                 right += ok
                 first = read(steps[0], d) if steps else ""
                 rollout = (f"{steps[0]['rollout_rmse_before']['theta']:.3g} → "
@@ -113,7 +115,8 @@ def main() -> None:
                 line = f"| {label} | {sigma:g} | {seed} | {names} | {first} | {rollout} |"
                 lines.append(line)
                 print(line, flush=True)
-            summary.append(f"- {label}, σ = {sigma:g}: first right in {right} of {len(seeds)} seeds.")
+            summary.append(f"- {label}, σ = {sigma:g}: first right in {right} of "
+                           f"{len(seeds)} seeds.")
     text = "\n".join(lines + ["", *summary]) + "\n"
     print("\n".join(summary))
     if args.out is not None:

@@ -339,8 +339,10 @@ def test_forced_pendulum_bias_torque_found(tmp_path, sigma, amplitude):
     # no q̈ noise at all (it is the input alone, RMS 0.41) and the right model's (0.47, the
     # noise M·δq̈) cannot be lower; the weak-form residual and the rollout error must fall.
     empty = sigma and amplitude == 1.0
-    if empty:
-        assert not run.diagnosis.initial.lagrangian_terms()
+    if empty:  # nothing but the known input: the screen scores each effect on its refit
+        initial = run.diagnosis.initial
+        assert not initial.lagrangian_terms() and not initial.dissipation_terms()
+        assert set(initial.force_terms()) == set(run.known)
     _check_first_step(run, "bias", "theta", truth["theta"], TOLERANCE[sigma],
                       strong_slack=0.2 if empty else 0.05 if sigma else 0.0)
 
@@ -398,9 +400,13 @@ def test_input_gain_is_learned(tmp_path, anchor):
               inputs={"tau": {"coordinate": "theta", "gain": "learn"}})
     run = _run(tmp_path, system, 0.0, anchor, max_steps=0, **kw)
     model = run.diagnosis.initial
-    gain = model.force_terms()["tau @ theta"]
-    scale = 1.0 if isinstance(anchor, dict) else 1.0 / GAIN
-    assert gain == pytest.approx(GAIN * scale, rel=1e-2)
+    if isinstance(anchor, dict):
+        scale = 1.0
+        assert "tau @ theta" not in run.known
+        assert model.force_terms()["tau @ theta"] == pytest.approx(GAIN, rel=1e-2)
+    else:  # the first gain is the anchor
+        scale = 1.0 / GAIN
+        assert run.known == {"tau @ theta": 1.0}
     L = model.lagrangian_terms()
     assert L["theta_dot**2"] == pytest.approx(0.5 * scale, rel=1e-2)
     assert L["cos(theta)"] == pytest.approx(9.81 * scale, rel=1e-2)

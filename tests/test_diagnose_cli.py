@@ -27,7 +27,8 @@ def test_console_script_simulated_run(tmp_path):
     assert value == pytest.approx(0.18, rel=0.1)
     assert payload["stopped_because"].startswith("nothing missing")
     report = (tmp_path / "report.md").read_text()
-    assert report.startswith("# Residual diagnosis") and "lsindy-diagnose system=single_pendulum" in report
+    assert report.startswith("# Residual diagnosis")
+    assert "lsindy-diagnose system=single_pendulum" in report
     for png in ("residual_vs_velocity", "residual_vs_position", "residual_spectrum", "rollout"):
         assert (tmp_path / f"{png}.png").stat().st_size > 1000
     # the saved final model holds the added law with its coefficient

@@ -38,7 +38,10 @@ class Effect:
     ``coordinate``: where it acts (``"x1-x2"`` for a relative rate); ``rayleigh``:
     (weights ``(n,)``, power) pairs; ``forces``: (coordinate, sympy expression) pairs;
     ``lagrangian``: sympy expressions; ``dissipative``: the coefficient must be positive
-    to be physical (friction, drag), so a negative fit is rejected.
+    to be physical (friction, drag), so a negative fit is rejected; ``needs_inputs``: the
+    data inputs its columns read, the first being the input it modifies (an input effect:
+    its anchor check is on that input's own force where the input's gain is known);
+    ``variant``: what tells it apart from other versions of the same effect.
     """
 
     name: str
@@ -63,9 +66,10 @@ class Effect:
         return f"{self.name} on {self.coordinate}" + (f" ({self.variant})" if self.variant else "")
 
     @property
-    def key(self) -> tuple[str, str]:
-        """(name, coordinate): variants of one effect share it, and only one is added."""
-        return self.name, self.coordinate
+    def key(self) -> tuple[str, str, str]:
+        """(name, coordinate, input modified): variants of one effect share it, and only
+        one is added."""
+        return self.name, self.coordinate, self.needs_inputs[0] if self.needs_inputs else ""
 
     @property
     def n_columns(self) -> int:
@@ -178,19 +182,22 @@ def default_catalogue(coordinates: Sequence[str], velocity_scale: Sequence[float
         # freedom. k/g is then the fraction of the input that saturates or is delayed.
         i = coordinates.index(c)
         us = sp.Symbol(u, real=True)
-        for fraction in saturation_levels:
-            level = float(fraction) * float((input_scale or {}).get(u, 1.0)) or 1.0
+        u_max = float((input_scale or {}).get(u, 1.0)) or 1.0
+        for level in sorted({float(f) * u_max for f in saturation_levels}):
             out.append(Effect("input_saturation", c, f"saturation of input {u}: "
                               f"k·({level:.3g}·tanh({u}/{level:.3g}) − {u})",
                               forces=[(c, sp.Float(level) * sp.tanh(us / sp.Float(level)) - us)],
-                              needs_inputs=(u,), variant=f"level {level:.3g}"))
+                              needs_inputs=(u,), variant=f"{u}, level {level:.3g}"))
         for d in delays:
             lagged = sp.Symbol(f"{u}_lag{d}", real=True)
             out.append(Effect("input_delay", c, f"input {u} delayed by {d} sample(s): "
                               f"k·({u}_lag{d} − {u}), k/gain = the delayed fraction",
                               forces=[(c, lagged - us)], needs_inputs=(u, f"{u}_lag{d}"),
-                              variant=f"{d} sample(s)"))
-        out.append(Effect("back_emf", c, f"back-EMF of the actuator driven by {u}: −k·{c}_dot",
+                              variant=f"{u}, {d} sample(s)"))
+    for c in dict.fromkeys((input_coordinates or {}).values()):
+        # one per driven coordinate: every actuator's back-EMF there is the same −k·q̇
+        i = coordinates.index(c)
+        out.append(Effect("back_emf", c, f"back-EMF of the actuator(s) on {c}: −k·{c}_dot",
                           forces=[(c, -qd[i])], dissipative=True))
     if include is not None:
         unknown = sorted(set(include) - set(EFFECT_NAMES))

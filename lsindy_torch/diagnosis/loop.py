@@ -260,12 +260,19 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
 
     Where the model has no free term at all (an undeclared effect as large as the known
     force can leave the declared fit empty: nothing in it survives the elimination), S ∪
-    J_e would be the effect alone; then S is, per effect, the support of ``refit(e)``, the
-    full fit of the declared libraries with the effect added."""
-    ext, cols = libs, {}
+    J_e would be the effect alone; then S is, per effect, the declared terms of
+    ``refit(e)``, the full fit of the declared libraries with the effect added. The gain
+    and ΔBIC still compare with the current (empty) model, so they count what those
+    declared terms explain too: every effect whose refit restores the dynamics scores
+    high, and the ranking says which restores the most. (Against S alone, an effect that
+    stands in for a declared term, sin θ as a force for the cos θ potential its refit
+    dropped, would score as if it explained the whole potential.)"""
+    ext, cols, spans = libs, {}, {}
     for e in effects:
+        before = ext.sizes()
         ext, names = ext.extend(e)
         cols[e.label] = names
+        spans[e.label] = (before, ext.sizes())
     # Column indices of names in the extended libraries (order: L | D | forces).
     all_names = (ext.lagrangian.names + (ext.rayleigh.names if ext.rayleigh is not None else [])
                  + (ext.forces.names if ext.forces is not None else []))
@@ -303,14 +310,36 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     # A coordinate no term acts on (and no known force) has a zero residual whatever is
     # added there; its equation is homogeneous, so passive data cannot fix any scale on it.
     at_floor = (rss_va0 <= config.residual_floor**2 * scale) | (scale == 0)
+
+    def own_columns(label: str) -> list[int]:
+        # the columns the effect's extend appended, in the L | D | forces ordering
+        (pb, hb, kb), (pa, ha, ka) = spans[label]
+        return ([*range(pb, pa)] + [p1 + j for j in range(hb, ha)]
+                + [p1 + h1 + j for j in range(kb, ka)])
+
+    # a column that repeats a declared term (of the same library part) is that term
+    part = lambda j: 0 if j < p1 else 1 if j < p1 + h1 else 2
+    declared = {(part(j), all_names[j]): j for j in idx_cur}
+
     out = []
     for e in effects:
-        # Names may repeat (an effect already in the model, or two effects with one term):
-        # the candidate's own columns are the last occurrences added for it.
-        new = [j for j, nm in enumerate(all_names) if nm in cols[e.label]]
-        new = [j for j in new if j not in support and j not in known_idx]
+        # Names may repeat (two effects with one term): the candidate's own columns are
+        # the ones added for it.
+        own = own_columns(e.label)
         entry = {"effect": e.name, "coordinate": e.coordinate, "label": e.label,
                  "description": e.description, "kind": e.kind, "terms": cols[e.label]}
+        repeats = [declared[(part(j), all_names[j])] for j in own
+                   if (part(j), all_names[j]) in declared]
+        if repeats:
+            # The declared model has it: in the model already, or left out by the fit's
+            # selection, which every refit repeats (screened as an effect, viscous damping
+            # the noisy declared fit left out would outrank the Coulomb law it stood for).
+            in_model = any(j in support or j in known_idx for j in repeats)
+            out.append({**entry, "gain": 0.0, "significant": False,
+                        "reason": "already in the model" if in_model else
+                        "a declared term the fit left out"})
+            continue
+        new = [j for j in own if j not in support and j not in known_idx]
         if not new:
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": "already in the model"})
@@ -325,6 +354,9 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                 out.append({**entry, "gain": 0.0, "significant": False,
                             "reason": "already in the model"})
                 continue
+        # the known force of the input an input effect modifies (its gain is the anchor)
+        own_input = [j for j in known_forces if e.needs_inputs
+                     and all_names[j] == f"{e.needs_inputs[0]} @ {e.coordinate}"]
         if _collinear(G, sup + list(known_idx), new):
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": "representable by terms already in the model (collinear)"})
@@ -338,14 +370,14 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
         live = carried > 0  # coordinates where the model's terms carry any force at all
         ratio = _carried(va, x + c_known, support, n)[live] / carried[live]
         shrink = float(ratio.min()) if bool(live.any()) else 1.0
-        if shrink < 0.5 and not (e.needs_inputs and known_forces):
+        if shrink < 0.5 and not own_input:
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": f"trades against the anchor: the model's terms shrink to "
                                   f"{shrink:.2g} of their size (a scale change, not an effect)"})
             continue
         # Likewise an input effect that takes away most of a known input's force: k·(f(u)
         # − u) with f(u) nearly proportional to u is a change of the known gain.
-        kept = _input_kept(va, x + c_known, known_forces, new) if e.needs_inputs else 1.0
+        kept = _input_kept(va, x + c_known, own_input, new)
         if kept < 0.5:
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": f"trades against the anchor: with it the known input's "
@@ -366,8 +398,10 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                    f"(< {config.residual_floor:g} of the model's force)")
             out.append({**entry, "gain": 0.0, "significant": False, "reason": why})
             continue
+        # parameters added to the current model: the effect's, and on an empty model the
+        # declared terms its refit brought
         dbic = (R * (np.log(float(rss_tr.sum())) - np.log(float(rss_tr0.sum())))
-                + len(new) * np.log(R))
+                + (len(new) + len(sup) - len(support)) * np.log(R))
         coef = [float(x[j]) for j in new]
         physical = not e.dissipative or all(c > 0 for c in coef)
         worst = min(gains)
@@ -457,8 +491,9 @@ def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e
     """Whether some column in ``new`` lies in the span of ``base`` and the other new
     columns (relative residual² of its projection below ``tol``): such an effect adds no
     freedom, or (collinear with the anchor) the scale freedom the anchor removed. Near
-    proportionalities that only hold on the data (a saturation tanh(u/s) of a bang-bang
-    command u) are caught afterwards, by the shrinking of the model's terms."""
+    proportionalities that only hold on the data are caught afterwards: by the shrinking of
+    the model's terms, or for an input effect on a known input, by the shrinking of that
+    input's own force (:func:`_input_kept`)."""
     for j in new:
         A = base + [k for k in new if k != j]
         gjj = float(G[j, j])

@@ -105,8 +105,9 @@ def _input_forces(cfg: Mapping, coordinates, inputs) -> tuple[ForceLibrary | Non
         gain = s.get("gain", "learn")
         if gain != "learn":
             known[f"{name} @ {coordinate}"] = float(gain)
-        # Input effects (saturation, delay, back-EMF) are departures from the input term
-        # (see diagnosis/catalogue.py), so they are screened whether the gain is known or not.
+        # Input effects (saturation, delay: departures from the input term, see
+        # diagnosis/catalogue.py; back-EMF: −k·q̇) add no scale freedom, so they are
+        # screened whether the gain is known or not.
         drives[name] = coordinate
     return ForceLibrary(coordinates, terms, inputs), known, drives
 
