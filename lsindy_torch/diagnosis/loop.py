@@ -339,21 +339,12 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                         "reason": "already in the model" if in_model else
                         "a declared term the fit left out"})
             continue
-        new = [j for j in own if j not in support and j not in known_idx]
-        if not new:
-            out.append({**entry, "gain": 0.0, "significant": False,
-                        "reason": "already in the model"})
-            continue
+        new = own  # appended columns: never in the support or the known terms
         sup = support
         if refit is not None and not support:
             m = refit(e)
             c_e = torch.cat([m.C.detach()[:p0], m.E.detach()[:h0], m.F.detach()[:k0]])
             sup = [j for j, c in zip(idx_cur, c_e.tolist()) if c != 0 and j not in known_idx]
-            new = [j for j in new if j not in sup]
-            if not new:
-                out.append({**entry, "gain": 0.0, "significant": False,
-                            "reason": "already in the model"})
-                continue
         # the known force of the input an input effect modifies (its gain is the anchor)
         own_input = [j for j in known_forces if e.needs_inputs
                      and all_names[j] == f"{e.needs_inputs[0]} @ {e.coordinate}"]
@@ -413,7 +404,8 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                   else "makes another coordinate worse" if worst <= -config.min_gain
                   else "BIC does not fall")
         out.append({**entry, "gain": float(gain), "gains": dict(zip(libs.coordinates, gains)),
-                    "delta_bic": float(dbic), "coefficients": dict(zip(cols[e.label], coef)),
+                    "delta_bic": float(dbic),
+                    "coefficients": dict(zip((all_names[j] for j in new), coef)),
                     "significant": bool(significant), "reason": reason,
                     "_cols": sup + new, "_new": new})
     out.sort(key=lambda d: -d["gain"])
