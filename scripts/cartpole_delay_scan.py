@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy.signal import savgol_filter
 
 from lsindy_torch.differentiation import estimate_derivatives
 from lsindy_torch.differentiation import from_config as derivative_from_config
@@ -33,13 +32,14 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "cartpole_real"
 
 
-def rows(seg, d: int, window: int):
+def rows(seg, d: int, smoother):
     """``(A (S', 5), y (S',))`` of one segment for delay ``d`` (its first d samples and
     the smoother's edges dropped)."""
     x, th = seg.q[0, :, 0], seg.q[0, :, 1]
     xd, thd = seg.qd[0, :, 0], seg.qd[0, :, 1]
     xdd, thdd = seg.qdd[0, :, 0], seg.qdd[0, :, 1]
-    u = savgol_filter(seg.u[0, :, 0], window, 3)
+    u = smoother.smooth_and_differentiate(seg.t[0], seg.u[0, :, 0])[0]
+    window = smoother.window
     A = np.column_stack([xdd, xd, thdd * np.cos(th) - thd**2 * np.sin(th), x, np.ones_like(x)])
     edge = max(d, window // 2)
     y = np.concatenate([np.full(d, np.nan), u[: u.size - d]]) if d else u
@@ -60,7 +60,8 @@ def main() -> None:
                                      smooth_velocities=smooth) for s in md.train + md.validation]
     dt = float(np.median(np.diff(segments[0].t[0])))
     # the window the smoother picked for each segment's q, used on its command too
-    windows = [diff.tuned(s.t[0], s.q[0]).window for s in segments]
+    smoothers = [diff.tuned(s.t[0], s.q[0]) for s in segments]
+    windows = [sm.window for sm in smoothers]
     lines = ["# Camera cart-pole: the cart equation refit with the command delayed", "",
              "Made by `python scripts/cartpole_delay_scan.py --out "
              "docs/diagnosis/cartpole_delay.md`"
@@ -71,7 +72,7 @@ def main() -> None:
              "| delay [samples] | delay [ms] | residual RMS [command units] | m (ẍ) | b (ẋ) |"
              " c (pole reaction) |", "|---|---|---|---|---|---|"]
     for d in range(args.max_delay + 1):
-        parts = [rows(s, d, w) for s, w in zip(segments, windows)]
+        parts = [rows(s, d, sm) for s, sm in zip(segments, smoothers)]
         A = np.vstack([p[0] for p in parts])
         y = np.concatenate([p[1] for p in parts])
         c, *_ = np.linalg.lstsq(A, y, rcond=None)

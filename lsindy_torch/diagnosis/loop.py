@@ -368,7 +368,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
             continue
         # Likewise an input effect that takes away most of a known input's force: k·(f(u)
         # − u) with f(u) nearly proportional to u is a change of the known gain.
-        kept = _input_kept(va, x + c_known, own_input, new)
+        kept = _input_kept(va, x + c_known, own_input, new, n)
         if kept < 0.5:
             out.append({**entry, "gain": 0.0, "significant": False,
                         "reason": f"trades against the anchor: with it the known input's "
@@ -451,7 +451,7 @@ def _live_terms(model: LagrangianModel) -> dict[str, float]:
     return {**model.lagrangian_terms(), **model.dissipation_terms(), **model.force_terms()}
 
 
-def _input_kept(rows, coef: torch.Tensor, known: list[int], new: list[int]) -> float:
+def _input_kept(rows, coef: torch.Tensor, known: list[int], new: list[int], n: int) -> float:
     """The smallest, over coordinates a known force acts on, RMS ratio of the known forces
     with the effect's columns ``new`` added to the known forces alone (Θ columns
     ``known``, ``new``; coefficients ``coef``)."""
@@ -460,7 +460,6 @@ def _input_kept(rows, coef: torch.Tensor, known: list[int], new: list[int]) -> f
     def rms(cols):
         idx = torch.as_tensor(cols, dtype=torch.long)
         f = rows.theta[:, idx] @ coef[idx]
-        n = int(rows.coord.max()) + 1
         return torch.zeros(n, dtype=f.dtype).index_add(0, rows.coord, f**2).sqrt()
     alone = rms(known)
     live = alone > 0
