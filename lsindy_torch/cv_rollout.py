@@ -110,13 +110,14 @@ def _window_errors(model, seg: Trajectories, traj: Sequence[int], horizon: float
 
 def cv_rollout_error(problem: "ScaledProblem", support: torch.Tensor,
                      segments: Sequence[Trajectories], config: "FitConfig",
-                     pieces: tuple[torch.Tensor, torch.Tensor]) -> dict[tuple, float]:
+                     pieces: tuple[torch.Tensor, torch.Tensor]) -> dict[tuple, float] | None:
     """The mean normalised squared rollout error of each held-out window (keyed by
     (segment, trajectory, start index)) for ``support`` ``(f,)`` (bool over the free
     terms): E(S)² of the module docstring is their mean. ``pieces``: the per-group ``G_g``
     ``(g, f, f)``, ``b_g`` ``(g, f)`` (groups are the trajectories in order, or blocks of
-    them: g a multiple of the trajectory count)."""
-    from .fit import _refit  # fit imports this module
+    them: g a multiple of the trajectory count). None when a fold has no admissible
+    refit on ``support``."""
+    from .fit import refit  # fit imports this module
     Gg, bg = pieces
     n_traj = sum(seg.n_trajectories for seg in segments)
     per = Gg.shape[0] // n_traj
@@ -132,7 +133,10 @@ def cv_rollout_error(problem: "ScaledProblem", support: torch.Tensor,
     for f in range(folds):
         held = [j for j in range(n_traj) if j % folds == f]
         train = torch.as_tensor([int(j) % folds != f for j in traj_of_group])
-        x = _refit(Gg[train].sum(0), bg[train].sum(0), support, config.refit_ridge)
+        x = refit(problem, support, config.refit_ridge, G=Gg[train].sum(0),
+                  b=bg[train].sum(0))
+        if x is None:
+            return None
         model = _model(problem, x)
         for s, seg in enumerate(segments):
             ks = [owner[j][1] for j in held if owner[j][0] == s]
@@ -156,14 +160,16 @@ def _screen(problem: "ScaledProblem", support: torch.Tensor, config: "FitConfig"
             ) -> list[tuple[int, float]]:
     """(term, |t|) of the ``cv_candidates`` free terms outside ``support`` with the largest
     |t| ≥ ``cv_t_min`` when refit on support ∪ {term}."""
-    from .fit import _refit, _t_statistics  # fit imports this module
+    from .fit import refit, t_statistics  # fit imports this module
     out = []
     for j in torch.nonzero(~support & problem.excited & (problem.weights > 0)).flatten().tolist():
         trial = support.clone()
         trial[j] = True
-        x = _refit(problem.G, problem.b, trial, config.refit_ridge)
+        x = refit(problem, trial, config.refit_ridge)
+        if x is None:
+            continue
         idx = torch.nonzero(trial).flatten()
-        t = _t_statistics(problem, x, idx).abs()
+        t = t_statistics(problem, x, idx).abs()
         tj = float(t[int((idx == j).nonzero())])
         if math.isfinite(tj) and tj >= config.cv_t_min:
             out.append((j, tj))
@@ -179,7 +185,7 @@ def rollout_forward(problem: "ScaledProblem", x: torch.Tensor,
     error_after, windows_improved}], tried: [{term, t, error, windows_improved}]} (errors
     are E of the module docstring; windows_improved the fraction of held-out windows whose
     error the term lowered)."""
-    from .fit import _refit, group_pieces  # fit imports this module
+    from .fit import group_pieces, refit  # fit imports this module
     if sum(seg.n_trajectories for seg in segments) < 2:
         return x, {"error_start": None, "error": None, "steps": [], "tried": [],
                    "reason": "cross-validation needs at least 2 trajectories"}
@@ -189,6 +195,9 @@ def rollout_forward(problem: "ScaledProblem", x: torch.Tensor,
     names = [problem.names[k] for k in problem.free_idx]
     support = x != 0
     base = cv_rollout_error(problem, support, segments, config, pieces)
+    if base is None:
+        return x, {"error_start": None, "error": None, "steps": [], "tried": [],
+                   "reason": "the selected support has no admissible refit on some fold"}
     report = {"error_start": _rms(base), "steps": [], "tried": []}
     for _ in range(config.cv_max_add):
         scored = []
@@ -196,6 +205,8 @@ def rollout_forward(problem: "ScaledProblem", x: torch.Tensor,
             trial = support.clone()
             trial[j] = True
             errs = cv_rollout_error(problem, trial, segments, config, pieces)
+            if errs is None:
+                continue
             better = _improved(errs, base)
             scored.append((_rms(errs), j, tj, better, errs))
             report["tried"].append({"term": names[j], "t": tj, "error": _rms(errs),
@@ -212,5 +223,9 @@ def rollout_forward(problem: "ScaledProblem", x: torch.Tensor,
     error = _rms(base)
     report["error"] = error
     if report["steps"]:
-        x = _refit(problem.G, problem.b, support, config.refit_ridge)
+        x_new = refit(problem, support, config.refit_ridge)
+        if x_new is None:
+            report["reason"] = "the added terms leave no admissible refit on all the data"
+        else:
+            x = x_new
     return x, report

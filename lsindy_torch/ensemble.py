@@ -51,7 +51,8 @@ import torch
 
 from .data import Trajectories
 from .euler_lagrange import NormalEquations
-from .fit import (FitConfig, _phase1, _problem_inputs, _refit, _select, anchor_transform,
+from .fit import (FitConfig, InadmissibleError, _phase1, _problem_inputs, _select,
+                  admissibility_for, anchor_transform, refit,
                   scale_problem)
 from .library.base import Library
 from .library.forces import ForceLibrary
@@ -273,9 +274,16 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
                          f"{stats.n_groups}")
     timings["groups"] = time.perf_counter() - t0
 
+    admissibility = []  # one constraint for every draw: the samples are the same
+
     def problem(ne: NormalEquations):
-        return scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
+        prob = scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
                              warn=False, transform=transform)
+        if config.admissible:
+            if not admissibility:
+                admissibility.append(admissibility_for(segments, prob, anchor, config))
+            prob.admissibility = admissibility[0]
+        return prob
 
     t0 = time.perf_counter()
     counts = bootstrap_counts(stats.n_groups, n_models, seed)
@@ -301,7 +309,12 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
     # the unpenalised terms, which every draw keeps by decision; refit on all the data.
     keep = (n_sel >= threshold * n_models - 1e-9).to(full.excited.device)
     keep = (keep & full.excited) | ((full.weights == 0) & full.excited)
-    x = _refit(full.G, full.b, keep, config.refit_ridge)
+    x = refit(full, keep, config.refit_ridge)
+    if x is None:
+        raise InadmissibleError(
+            f"the stability-selected support ({int(keep.sum())} terms at inclusion "
+            f"probability {threshold}) has no physically admissible refit on all the data; "
+            f"keep the BIC-selected fit (optimizer.ensemble_support=false)")
     x = torch.where(keep, x, torch.zeros_like(x))
     coef = full.coefficients(x)
     p = len(lagrangian)

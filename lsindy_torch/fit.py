@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .admissibility import Admissibility
 from .anchor import AnchorTransform, MassAnchor, as_anchors
 from .data import Trajectories
 from .euler_lagrange import NormalEquations, accumulate_normal_equations
@@ -59,7 +60,8 @@ if TYPE_CHECKING:
     from .ensemble import EnsembleResult
 
 __all__ = ["FitConfig", "FitResult", "fit", "resolve_known_terms", "IllConditionedWarning",
-           "build_problem", "scale_problem", "ScaledProblem"]
+           "build_problem", "scale_problem", "ScaledProblem", "refit", "InadmissibleError", "t_statistics",
+           "admissibility_for"]
 
 
 class IllConditionedWarning(UserWarning):
@@ -182,6 +184,9 @@ class FitConfig:
     # raises the cost (noise units) by less than the margin
     output_error_prune: bool = False
     output_error_prune_margin: float = 10.0
+    # every refit constrained to admissible models: M(q) = ∂²L/∂q̇² ⪰ 1e-3·m_ref·I and
+    # q̇ᵀ∂D/∂q̇ ≥ 0 at every sample (see admissibility.py); False: plain least squares
+    admissible: bool = True
     device: str = "cpu"
     dtype: str = "float64"
     seed: int = 0
@@ -215,6 +220,9 @@ class FitConfig:
                              f"inclusion probability), got {self.ensemble_threshold!r}")
         if self.t_test not in ("iid", "cluster"):
             raise ValueError(f"optimizer.t_test must be 'iid' or 'cluster', got {self.t_test!r}")
+        if not isinstance(self.admissible, bool):
+            raise ValueError(f"optimizer.admissible must be true or false, got "
+                             f"{self.admissible!r}")
         if not isinstance(self.polish, bool):
             raise ValueError(f"optimizer.polish must be true or false, got {self.polish!r}")
         if not isinstance(self.ensemble_support, bool):
@@ -301,6 +309,9 @@ class FitResult:
     # the output-error refinement (config.output_error; see output_error.py): {applied,
     # reason?, cost_start, cost, iterations, windows, change, std}
     output_error: dict = field(default_factory=dict)
+    # where the model stands on the data (admissibility.py): {min_mass_eigenvalue,
+    # min_power, mass_margin, admissible}
+    admissibility: dict = field(default_factory=dict)
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -389,6 +400,8 @@ class ScaledProblem:
     # per-group (trajectory or block) pieces of G and b, ``(g, f, f)`` and ``(g, f)``, summing
     # to them: set for cluster-robust t-statistics (FitConfig.t_test = "cluster")
     groups: "tuple[torch.Tensor, torch.Tensor] | None" = None
+    # the per-sample admissibility constraint of every refit (None: unconstrained)
+    admissibility: "Admissibility | None" = None
 
     @property
     def names(self) -> list[str]:
@@ -592,7 +605,20 @@ def _refit(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float
     return x
 
 
-def _t_statistics(problem: ScaledProblem, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+def refit(problem: ScaledProblem, support: torch.Tensor, ridge: float = 0.0,
+          G: torch.Tensor | None = None, b: torch.Tensor | None = None
+          ) -> torch.Tensor | None:
+    """The refit on ``support`` of ``problem`` (or of the statistics ``G``, ``b`` in its
+    scaling, e.g. one fold's): least squares under the problem's admissibility
+    constraint, None when no admissible coefficients exist on the support."""
+    G = problem.G if G is None else G
+    b = problem.b if b is None else b
+    if problem.admissibility is None:
+        return _refit(G, b, support, ridge)
+    return problem.admissibility.refit(problem, support, ridge, G=G, b=b)
+
+
+def t_statistics(problem: ScaledProblem, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """t-statistics x̂_k / se_k of a least-squares refit on ``idx``.
 
     Without ``problem.groups``: se² = σ̂² (G⁻¹)_kk / R with σ̂² the residual variance on
@@ -649,10 +675,11 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
     # they are in the model by decision, not by selection.
     keep = (problem.weights == 0) & problem.excited
     support = (support & problem.excited) | keep
-    x = torch.zeros_like(problem.b)
+    x = refit(problem, support, config.refit_ridge)
+    if x is None:  # no admissible model on this support: not a candidate
+        return None
     threshold = None
     for _ in range(config.max_refit_passes):
-        x = _refit(problem.G, problem.b, support, config.refit_ridge)
         if threshold is None:
             # Relative to the larger of RMS(y) and the largest term's contribution: with a
             # known input, y = τ can be much smaller than the terms that balance each other.
@@ -661,19 +688,28 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
         new_support = ((x.abs() > threshold) & support) | keep
         if bool((new_support == support).all()):
             break
-        support = new_support
+        x_new = refit(problem, new_support, config.refit_ridge)
+        if x_new is None:  # the small terms keep the model admissible: they stay
+            break
+        support, x = new_support, x_new
     if config.t_min is not None:
+        # terms whose removal leaves no admissible model are needed, whatever their t
+        needed = torch.zeros_like(support)
         while bool(support.any()):
-            x = _refit(problem.G, problem.b, support, config.refit_ridge)
             idx = torch.nonzero(support).flatten()
-            t = _t_statistics(problem, x, idx).abs()
-            t = torch.where(keep[idx], torch.full_like(t, math.inf), t)
+            t = t_statistics(problem, x, idx).abs()
+            t = torch.where(keep[idx] | needed[idx], torch.full_like(t, math.inf), t)
             j = int(torch.argmin(t))
             if (float(t[j]) >= config.t_min or not math.isfinite(float(t[j]))
                     or problem.sigma(x) <= problem.exact_rms):
                 break
-            support[idx[j]] = False
-        x = _refit(problem.G, problem.b, support, config.refit_ridge)
+            trial = support.clone()
+            trial[idx[j]] = False
+            x_new = refit(problem, trial, config.refit_ridge)
+            if x_new is None:
+                needed[idx[j]] = True
+                continue
+            support, x = trial, x_new
     return torch.where(support, x, torch.zeros_like(x))
 
 
@@ -688,6 +724,10 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
         t0 = time.perf_counter()
         x_c = _prune_refit(problem, cand.pop("support"), config)
         cand["refit_s"] = time.perf_counter() - t0
+        if x_c is None:
+            cand.update(n_terms=None, bic=None, admissible=False)
+            seen.append(cand)
+            continue
         score = problem.bic(x_c)
         cand.update(n_terms=int((x_c != 0).sum()), bic=score)
         seen.append(cand)
@@ -705,7 +745,18 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
         last = support
         if config.path_patience and repeats >= config.path_patience:
             break
+    if best is None:
+        raise InadmissibleError(
+            "no support of the library gives a physically admissible model on these data "
+            "(a mass matrix ∂²L/∂q̇² positive definite at every sample, with a margin of "
+            "1e-3 of the anchor's mass, and dissipative Rayleigh forces): the library needs "
+            "a kinetic term in every coordinate's velocity, and the anchor must fix the "
+            "scale (optimizer.admissible=false fits without the constraint)")
     return best[1], best[2], seen
+
+
+class InadmissibleError(ValueError):
+    """No coefficients on any candidate support make an admissible model."""
 
 
 def model_from_coefficients(problem: ScaledProblem, coef: torch.Tensor) -> LagrangianModel:
@@ -735,7 +786,12 @@ def _corrected_refit(problem: ScaledProblem, corrected, x: torch.Tensor, config:
     if float(ev.min()) <= 1e-10 * float(ev.max().clamp_min(1e-300)):
         return x, {"applied": False, "reason": f"corrected Gram not positive definite on the "
                                                f"support (least eigenvalue {float(ev.min()):.3g})"}
-    x_c = _refit(pc.G, pc.b, support, config.refit_ridge) / pc.scale * problem.scale
+    pc.admissibility = problem.admissibility
+    x_c = refit(pc, support, config.refit_ridge)
+    if x_c is None:
+        return x, {"applied": False, "reason": "no admissible model on the support from the "
+                                               "corrected normal equations"}
+    x_c = x_c / pc.scale * problem.scale
     names = problem.names
     before, after = problem.coefficients(x), problem.coefficients(x_c)
     change = {names[k]: float(after[k] - before[k]) for k in range(m)
@@ -870,6 +926,29 @@ def scale_problem(ne, lagrangian: Library, rayleigh: Library | None,
                          cond, forces, transform)
 
 
+def admissibility_for(segments: Sequence[Trajectories], problem: ScaledProblem,
+                      anchor: "MassAnchor | Sequence[MassAnchor] | None", config: FitConfig
+                      ) -> Admissibility:
+    """The admissibility constraint of ``problem`` on the samples of ``segments``, with
+    m_ref the anchor's mass: the least mean mass of the mass anchors, else the mean largest
+    eigenvalue of the known terms' mass matrix, else (a known input fixed the scale) that
+    of the least squares on every term (see admissibility.py)."""
+    adm = Admissibility.build(segments, problem.lagrangian, problem.rayleigh,
+                              dtype=getattr(torch, config.dtype),
+                              device=torch.device(config.device))
+    anchors = as_anchors(anchor)
+    if anchors:
+        adm.m_known = min(a.value for a in anchors)
+    elif len(adm.kinetic):
+        known = torch.zeros_like(problem.c_known)
+        p = len(problem.lagrangian)
+        known[:p] = problem.c_known[:p]
+        m_known = float(torch.linalg.eigvalsh(adm.mass(known))[:, -1].mean())
+        adm.m_known = m_known if m_known > 0 else None
+    adm.set_reference(problem)
+    return adm
+
+
 def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                   rayleigh: Library | None, known: Mapping[str, float], config: FitConfig,
                   unpenalized: tuple[str, ...] = (), timings: dict | None = None,
@@ -899,6 +978,10 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
     timings["theta"] = time.perf_counter() - t0
     problem = scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
                             transform=transform)
+    if config.admissible:
+        t0 = time.perf_counter()
+        problem.admissibility = admissibility_for(segments, problem, anchor, config)
+        timings["admissibility"] = time.perf_counter() - t0
     if stats is not None:
         t0 = time.perf_counter()
         problem.groups = group_pieces(segments, problem, config, stats)
@@ -1019,6 +1102,8 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
     tr = problem.transform
     pivots = ({a.coordinate: names[p] for a, p in zip(tr.anchors, tr.pivots)}
               if tr is not None else {})
+    admissible = (problem.admissibility.report(coef).as_dict()
+                  if problem.admissibility is not None else {})
     return FitResult(model=model, hygiene=report, known=known, anchor=as_anchors(anchor),
                      anchor_pivot=pivots, lam=lam, sigma_hat=sigma,
                      residual_rms=problem.residual_rms(coef), phase1=info,
@@ -1027,4 +1112,4 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                      condition=problem.condition, coefficient_std=std,
                      inclusion_probability=dict(ens.inclusion_probability) if ens else {},
                      ensemble_std=dict(ens.std) if ens else {}, ensemble=ens, eiv=eiv,
-                     cv_rollout=cv, output_error=oe)
+                     cv_rollout=cv, output_error=oe, admissibility=admissible)

@@ -202,6 +202,7 @@ class _Problem:
         self.dyn, self.forces, self.coef_of, self.batches = dyn, forces, coef_of, batches
         self.sigma, self.n, self.angles, self.substeps, self.dz = (sigma, n, angles,
                                                                    substeps, dz)
+        self.admissible = None  # xs ↦ bool, the constraint LM steps keep (see _Setting)
 
     def simulate(self, b: _Batch, coef: torch.Tensor, z0: torch.Tensor, reps: int = 1):
         rep = lambda v: None if v is None else v.repeat(reps, *([1] * (v.dim() - 1)))
@@ -284,7 +285,8 @@ def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float):
             x_try = xs + dx
             z_try = [z + dz for z, dz in zip(zs, dzs)]
             c_try = prob.cost(x_try, z_try)
-            if c_try < c:
+            # a step that leaves the admissible set is no step (admissibility.py)
+            if c_try < c and (prob.admissible is None or prob.admissible(x_try)):
                 drop = (c - c_try) / max(c, 1e-300)
                 xs, zs, c, taken = x_try, z_try, c_try, True
                 mu = max(mu / 3, 1e-9)
@@ -334,6 +336,19 @@ class _Setting:
                 for w in rollout_windows(seg, range(seg.n_trajectories), horizon, 0.0,
                                          cover_end=True)]
 
+    def admissible(self, support: torch.Tensor):
+        """``xs ↦ bool``: the model of coefficients ``xs`` on ``support`` is admissible on
+        the data (None: the problem has no constraint)."""
+        adm = self.problem.admissibility
+        if adm is None:
+            return None
+        base = torch.zeros_like(self.problem.b)
+
+        def check(xs: torch.Tensor) -> bool:
+            coef = self.problem.coefficients(base.index_put((support,), xs.to(base.dtype)))
+            return adm.report(coef).admissible
+        return check
+
     def model(self, x: torch.Tensor):
         """(support, dynamics, force library, coefficient map) of the support ``x != 0``."""
         problem = self.problem
@@ -379,6 +394,7 @@ class _Setting:
                 return {**out, "reason": "no window of two samples or more"}
             prob = _Problem(dyn, forces, coef_of, batches, self.sigma, n, self.angles,
                             substeps or config.output_error_substeps, self.dz)
+            prob.admissible = self.admissible(support)
             zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
             n_res = sum(b.y.numel() for b in batches)
             try:

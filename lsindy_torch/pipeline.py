@@ -116,6 +116,10 @@ class RunResult:
             "inclusion_probability": self.fit.inclusion_probability,
             "ensemble_std": self.fit.ensemble_std,
             "residual_rms": self.fit.residual_rms,
+            # M(q) = ∂²L/∂q̇² positive definite (with margin) and D dissipative on the data
+            "min_mass_eigenvalue": self.fit.admissibility.get("min_mass_eigenvalue"),
+            "admissible": self.fit.admissibility.get("admissible"),
+            "admissibility": self.fit.admissibility,
             "condition_number": self.fit.condition,
             "lambda": self.fit.lam,
             "sigma_hat": self.fit.sigma_hat,

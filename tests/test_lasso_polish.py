@@ -110,7 +110,7 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
     term), and the cluster-robust t-statistics equal a sandwich computed independently
     from the per-group least-squares scores."""
     from lsindy_torch.anchor import MassAnchor
-    from lsindy_torch.fit import _segments, _t_statistics, build_problem, group_pieces
+    from lsindy_torch.fit import _segments, t_statistics, build_problem, group_pieces
     from lsindy_torch.library.hygiene import clean_library
     from lsindy_torch.noise import add_noise
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
@@ -133,9 +133,9 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
     # build_problem attached the pieces already (cluster config); they must be these
     torch.testing.assert_close(problem.groups[0], Gg)
     problem.groups = None
-    iid = _t_statistics(problem, x, idx)
+    iid = t_statistics(problem, x, idx)
     problem.groups = (Gg, bg)
-    cluster = _t_statistics(problem, x, idx)
+    cluster = t_statistics(problem, x, idx)
     # independent: scores as per-group gradients, the sandwich by explicit sums
     H_inv = torch.linalg.inv(problem.G[idx][:, idx])
     scores = [Gg[g][idx][:, idx] @ x[idx] - bg[g][idx] for g in range(Gg.shape[0])]

@@ -178,18 +178,28 @@ def test_ensemble_draws_meet_the_constraint():
 
 
 def test_one_mass_per_coordinate_rules_out_the_centre_of_mass_lagrangian():
-    """Cart pendulum, σ = 6e-2 on q and q̇: with one anchor the fit settles on the
-    degenerate L ≈ ¾ (ẋ + ⅓ θ̇ cos θ)² of the centre of mass (gravity lost, singular mass
-    matrix); a mean mass per coordinate (anchor=masses) excludes it."""
-    one = identify(run_config("cart_pendulum", anchor="mass",
-                              noise={"sigma": 6e-2, "on": "q_qd"}))
-    every = identify(run_config("cart_pendulum", anchor="masses",
-                                noise={"sigma": 6e-2, "on": "q_qd"}))
-    assert "cos(theta)" not in one.fit.model.lagrangian_terms()
-    M = one.fit.model  # mass matrix ≈ singular: det / (M_xx M_θθ) small at θ = 0
-    L = M.lagrangian_terms()
+    """Cart pendulum, σ = 6e-2 on q and q̇: with one anchor and no admissibility constraint
+    the fit settles on the degenerate L ≈ ¾ (ẋ + ⅓ θ̇ cos θ)² of the centre of mass
+    (gravity lost, singular mass matrix); the constraint (the default) excludes it, and so
+    does a mean mass per coordinate (anchor=masses)."""
+    noise = {"sigma": 6e-2, "on": "q_qd"}
+    free = identify(run_config("cart_pendulum", anchor="mass", noise=noise,
+                               optimizer={"name": "apgd", "admissible": False}))
+    one = identify(run_config("cart_pendulum", anchor="mass", noise=noise))
+    every = identify(run_config("cart_pendulum", anchor="masses", noise=noise))
+    assert "cos(theta)" not in free.fit.model.lagrangian_terms()
+    L = free.fit.model.lagrangian_terms()  # mass matrix ≈ singular: det / (M_xx M_θθ) at θ = 0
     det = 2 * L["x_dot**2"] * 2 * (L["theta_dot**2"] + L.get("theta_dot**2*cos(theta)**2", 0))
     assert det - L["theta_dot*x_dot*cos(theta)"] ** 2 < 0.1 * det
+    assert free.fit.admissibility == {}
+    # the constrained fit: M positive definite at every sample by the model's own autograd
+    # mass matrix, with the margin 1e-3 of the anchor's mass (1.5 kg)
+    q = torch.as_tensor(one.data.flat("q"))
+    qd = torch.as_tensor(one.data.flat("qd"))
+    lam = torch.linalg.eigvalsh(one.fit.model.mass_matrix(q, qd).detach()).min()
+    assert float(lam) >= 1e-3 * 1.5 * (1 - 1e-6)
+    assert one.fit.admissibility["admissible"]
+    assert abs(one.fit.admissibility["min_mass_eigenvalue"] - float(lam)) < 1e-8
     assert every.metrics()["exact_support"]
     assert every.metrics()["max_rel_coef_error"] < 0.1
     assert set(every.to_json()["anchor"]["pivot"]) == {"x", "theta"}

@@ -16,6 +16,7 @@ max_iter: 5000
 polish: true             # end each lasso solve with the exact active-set minimiser
 tol: 1.0e-6
 hygiene: true
+admissible: true         # every refit constrained to a positive definite mass matrix and dissipative D on the data (admissibility.py)
 condition_limit: 1.0e10   # warn (IllConditionedWarning) above this condition number of the scaled Gram
 bootstrap: 200           # block-bootstrap draws over trajectories for coefficient_std (0: off)
 ensemble: 0              # bagged fits for inclusion probabilities (0: off; see docs/ensemble.md)

@@ -176,6 +176,9 @@ class Diagnosis:
             "rollout_rmse_final": rm(self.final_eval),
             "band_time_initial": self.initial_eval.band_time,
             "band_time_final": self.final_eval.band_time,
+            "admissibility_initial": self.fits[0].admissibility if self.fits else {},
+            "admissibility_final": next((f.admissibility for f in reversed(self.fits)
+                                         if f.model is self.final), {}),
             "screens": self.screens,
             "eiv": self.eiv,
             "output_error": self.output_error,
@@ -644,6 +647,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             "rollout_rmse_before": dict(zip(libs.coordinates, current_eval.rollout_rmse.tolist())),
             "rollout_rmse_after": dict(zip(libs.coordinates, new_eval.rollout_rmse.tolist())),
             "band_time_before": current_eval.band_time, "band_time_after": new_eval.band_time,
+            "admissibility": result.admissibility,
             "seconds": time.perf_counter() - t1,
         })
         added.append(effect.label)
