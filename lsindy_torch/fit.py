@@ -312,6 +312,11 @@ class FitResult:
     # where the model stands on the data (admissibility.py): {min_mass_eigenvalue,
     # min_power, mass_margin, admissible}
     admissibility: dict = field(default_factory=dict)
+    # condition number of the scaled Gram matrix on the final support, and the largest
+    # RMS generalised force of one term relative to the data's (RMS of y = τ − Θ_K c_K):
+    # terms that cancel each other (a back-EMF of −2e12 against a viscous +1e12) show here
+    support_condition: float = 1.0
+    contribution_ratio: float = 0.0
 
 
 def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
@@ -759,6 +764,17 @@ class InadmissibleError(ValueError):
     """No coefficients on any candidate support make an admissible model."""
 
 
+def _support_spread(problem: ScaledProblem, x: torch.Tensor) -> tuple[float, float]:
+    """(condition number of G on the support of ``x``, max |x̃_k| / RMS(y)): x̃_k is the
+    RMS generalised force of term k (columns are scaled to unit RMS)."""
+    idx = torch.nonzero(x).flatten()
+    if idx.numel() == 0:
+        return 1.0, 0.0
+    ev = torch.linalg.eigvalsh(0.5 * (problem.G[idx][:, idx] + problem.G[idx][:, idx].T))
+    cond = math.inf if float(ev[0]) <= 0 else float(ev[-1] / ev[0])
+    return cond, float(x[idx].abs().max()) / max(problem.rms_y, 1e-300)
+
+
 def model_from_coefficients(problem: ScaledProblem, coef: torch.Tensor) -> LagrangianModel:
     """The model of physical coefficients ``coef`` ``(m,)`` over ``problem``'s libraries."""
     p = len(problem.lagrangian)
@@ -1104,6 +1120,7 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
               if tr is not None else {})
     admissible = (problem.admissibility.report(coef).as_dict()
                   if problem.admissibility is not None else {})
+    support_condition, contribution = _support_spread(problem, x)
     return FitResult(model=model, hygiene=report, known=known, anchor=as_anchors(anchor),
                      anchor_pivot=pivots, lam=lam, sigma_hat=sigma,
                      residual_rms=problem.residual_rms(coef), phase1=info,
@@ -1112,4 +1129,5 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
                      condition=problem.condition, coefficient_std=std,
                      inclusion_probability=dict(ens.inclusion_probability) if ens else {},
                      ensemble_std=dict(ens.std) if ens else {}, ensemble=ens, eiv=eiv,
-                     cv_rollout=cv, output_error=oe, admissibility=admissible)
+                     cv_rollout=cv, output_error=oe, admissibility=admissible,
+                     support_condition=support_condition, contribution_ratio=contribution)

@@ -183,6 +183,27 @@ def fit_config_from(cfg: Mapping) -> FitConfig:
                      device=cfg.get("device", "cpu"), dtype=cfg.get("dtype", "float64"), **opt)
 
 
+def mass_anchors_from(anchor_cfg: Mapping) -> list[MassAnchor]:
+    """``anchor={mass: {<coordinate>: <mean mass>}, pivot: <term> | {<coordinate>: <term>}}``
+    as mass anchors (one per listed coordinate)."""
+    masses, pivot = anchor_cfg.get("mass"), anchor_cfg.get("pivot")
+    extra = sorted(set(anchor_cfg) - {"mass", "pivot"})
+    if not isinstance(masses, Mapping) or not masses or extra:
+        raise ValueError("anchor: a mass anchor is anchor={mass: {<coordinate>: <mean mass>}} "
+                         "(e.g. anchor='{mass: {x: 1.5}}'), optionally with pivot: <term>"
+                         + (f"; unknown key(s) {extra}" if extra else ""))
+    out = []
+    for c, v in masses.items():
+        try:
+            value = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"anchor.mass.{c} must be a number (a mean generalised mass), "
+                             f"got {v!r}") from None
+        out.append(MassAnchor(str(c), value, pivot.get(c) if isinstance(pivot, Mapping)
+                              else pivot))
+    return out
+
+
 def _kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) -> dict[str, float]:
     """The first library term that is quadratic in velocities and in the true L."""
     for name, degree in zip(lagrangian.names, lagrangian.velocity_degree()):
@@ -296,9 +317,7 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
         mass_anchor = _true_mass_anchors(truth, lagrangian, data, config,
                                          every=anchor_cfg == "masses")
     elif isinstance(anchor_cfg, Mapping) and "mass" in anchor_cfg:
-        pivot = anchor_cfg.get("pivot")
-        mass_anchor = [MassAnchor(str(c), float(v), pivot.get(c) if isinstance(pivot, Mapping)
-                                  else pivot) for c, v in anchor_cfg["mass"].items()]
+        mass_anchor = mass_anchors_from(anchor_cfg)
     elif isinstance(anchor_cfg, Mapping):
         known.update({str(k): float(v) for k, v in anchor_cfg.items()})
     timings["library"] = time.perf_counter() - t0

@@ -16,6 +16,7 @@ import sympy as sp
 import torch
 
 from ..data import Trajectories
+from ..anchor import MassAnchor
 from ..eiv import SimexCopies
 from ..fit import FitConfig, FitResult, fit, normal_equations
 from ..library import ExpressionLibrary, RayleighLibrary
@@ -433,6 +434,15 @@ def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates
     on = [coordinates.index(c) for c in effect.coordinate.split("-") if c in coordinates]
     if not all(wa[i] < wb[i] for i in on):
         return "rejected: the refitted model's held-out residual did not fall on " + effect.coordinate
+    stopped = sorted({s for s in after.rollout_status if s != "ok"})
+    if stopped:
+        # a rollout that stops (a singular mass matrix, a blow-up) scores nothing: it must
+        # not pass as an error equal to the model it replaces
+        return f"rejected: the refitted model's held-out rollouts stopped ({', '.join(stopped)})"
+    rose = [c for i, c in enumerate(coordinates) if not wa[i] <= wb[i] * (1 + tolerance)]
+    if rose:
+        return (f"rejected: the refitted model's held-out residual rose on {', '.join(rose)} "
+                f"(by more than {tolerance:.0%})")
     rb, ra = before.rollout_rmse, after.rollout_rmse
     if np.all(np.isfinite(rb)) and np.all(np.isfinite(ra)) and rb.size == len(coordinates):
         ratio = float(np.sum(ra / np.maximum(rb, 1e-300)))
@@ -441,12 +451,27 @@ def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates
         ratio = float(np.sum(wa / np.maximum(wb, 1e-300)))
         what = "residual"
     if ratio >= len(coordinates) * (1 + tolerance):
-        # a rollout that stopped says why (a singular mass matrix: the refit dropped or
-        # sign-flipped an inertia term)
-        stopped = sorted({s for s in after.rollout_status if s != "ok"})
-        why = f"; rollouts stopped: {', '.join(stopped)}" if stopped else ""
-        return f"rejected: the refitted model's held-out {what} rose (Σ ratio {ratio:.3g}{why})"
+        return f"rejected: the refitted model's held-out {what} rose (Σ ratio {ratio:.3g})"
     return "accepted"
+
+
+# a term carrying more than this multiple of the data's RMS force is out of proportion:
+# only a partner of opposite sign can cancel it (the same column twice, nearly)
+CONTRIBUTION_LIMIT = 1e3
+
+
+def _well_posed(result: FitResult, fit_config: FitConfig) -> str | None:
+    """Why the refit ``result`` cannot be trusted, or None: ill-conditioned on its support
+    (condition number above ``optimizer.condition_limit``), or a term out of proportion to
+    the data's forces."""
+    if not result.support_condition <= fit_config.condition_limit:
+        return (f"rejected: the refit is ill-conditioned on its support (condition number "
+                f"{result.support_condition:.3g} > optimizer.condition_limit "
+                f"{fit_config.condition_limit:.3g}): its terms cannot be told apart")
+    if not result.contribution_ratio <= CONTRIBUTION_LIMIT:
+        return (f"rejected: a term of the refit carries {result.contribution_ratio:.3g} times "
+                f"the data's RMS force (terms cancelling each other)")
+    return None
 
 
 def _live_terms(model: LagrangianModel) -> dict[str, float]:
@@ -507,7 +532,7 @@ def _collinear(G: torch.Tensor, base: list[int], new: list[int], tol: float = 1e
 
 
 def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized,
-         eiv: SimexCopies | None = None, measured=None) -> FitResult:
+         eiv: SimexCopies | None = None, measured=None, anchor=None) -> FitResult:
     """The fit of ``libs`` on ``train``; with ``eiv``, its selected terms re-estimated from
     the errors-in-variables corrected normal equations of the same libraries; ``measured``:
     ``train`` as measured, the targets of the output-error refinement (when configured)."""
@@ -519,7 +544,7 @@ def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized,
                                                              libs.forces, cfg))
     return fit(train, libs.lagrangian, libs.rayleigh, known=known, config=cfg,
                unpenalized=tuple(unpenalized), forces=libs.forces, corrected=corrected,
-               measured=measured)
+               measured=measured, anchor=anchor or None)
 
 
 def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
@@ -527,7 +552,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
              config: DiagnoseConfig | None = None, angles: Sequence[bool] | None = None,
              input_coordinates: Mapping[str, str] | None = None,
              unpenalized: Sequence[str] = (), eiv: SimexCopies | None = None,
-             measured: Sequence[Trajectories] | None = None) -> Diagnosis:
+             measured: Sequence[Trajectories] | None = None,
+             anchor: Sequence[MassAnchor] = ()) -> Diagnosis:
     """Fit the declared model, then add significant missing effects one at a time.
 
     ``train``, ``validation``: segments with q, q̇ (and q̈, for the residual series);
@@ -538,7 +564,10 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     (:func:`~lsindy_torch.eiv.simex_copies`): every fit's selected terms are then
     re-estimated from errors-in-variables corrected normal equations (the screen is not);
     ``measured``: ``train`` as measured, before smoothing (the output-error refinement's
-    targets, ``fit_config.output_error``). The loop selects effects on the regression fits;
+    targets, ``fit_config.output_error``); ``anchor``: mass anchors (a mean generalised
+    mass per listed coordinate, :class:`~lsindy_torch.anchor.MassAnchor`) fixing the scale
+    in every fit, besides or instead of ``known`` (the screen holds their pivot terms at
+    the current fit's values). The loop selects effects on the regression fits;
     with ``fit_config.output_error`` the final model is then refit with the refinement
     (see :func:`_refine_final`): the output error of a model that still lacks an effect is
     biased by it, so it is the complete model's coefficients that it estimates.
@@ -574,7 +603,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     if measured is not None and len(measured) != len(train):
         raise ValueError(f"measured has {len(measured)} segments, train {len(train)}")
     final_config, fit_config = fit_config, _regression_only(fit_config)
-    result = _fit(train, libraries, known, fit_config, unpenalized, eiv)
+    result = _fit(train, libraries, known, fit_config, unpenalized, eiv, anchor=anchor)
     fits = [result]
     model = result.model
     initial, initial_eval = model, ev(model)
@@ -590,19 +619,21 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                    if e.key not in added_keys]
         def full_refit(effect, libs=libs):
             extended, names = libs.extend(effect)
-            return _fit(train, extended, known, fit_config, unpenalized + names).model
+            return _fit(train, extended, known, fit_config, unpenalized + names,
+                        anchor=anchor).model
 
-        ranked = _screen(libs, model, effects, train, validation, known, fit_config, config,
-                         refit=full_refit)
+        ranked = _screen(libs, model, effects, train, validation,
+                         _screen_known(known, fits[-1]), fit_config, config, refit=full_refit)
         screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
         accepted = None
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
             effect = next(e for e in effects if e.label == cand["label"])
             trial_libs, names = libs.extend(effect)
-            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv)
+            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
+                          anchor=anchor)
             new_eval = ev(result.model)
-            verdict = _improves(current_eval, new_eval, effect, libs.coordinates,
-                                config.rollout_tolerance)
+            verdict = _well_posed(result, fit_config) or _improves(
+                current_eval, new_eval, effect, libs.coordinates, config.rollout_tolerance)
             learned = _live_terms(result.model)
             refit = {"coefficients": {nm: learned.get(nm, 0.0) for nm in names},
                      "dropped": [nm for nm in _live_terms(model)
@@ -661,7 +692,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         t1 = time.perf_counter()
         model, current_eval, refinement, refined = _refine_final(
             train, measured, libs, known, final_config, unpenalized, eiv, model, current_eval,
-            ev, config.rollout_tolerance)
+            ev, config.rollout_tolerance, anchor)
         if refined is not None:
             fits.append(refined)
         timings["output_error"] = time.perf_counter() - t1
@@ -674,6 +705,17 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                      output_error=refinement)
 
 
+def _screen_known(known: Mapping[str, float], result: FitResult) -> dict[str, float]:
+    """The terms the screen holds on the right: ``known``, and the pivots of the fit's
+    mass anchors at their fitted values (the anchor fixes them given the other terms; an
+    effect screened against a free pivot could trade the scale away)."""
+    out = dict(known)
+    learned = _live_terms(result.model)
+    for term in result.anchor_pivot.values():
+        out[term] = learned.get(term, 0.0)
+    return out
+
+
 def _regression_only(fit_config: FitConfig) -> FitConfig:
     """``fit_config`` without the output-error refinement and its likelihood tests."""
     cfg = copy.copy(fit_config)
@@ -684,7 +726,7 @@ def _regression_only(fit_config: FitConfig) -> FitConfig:
 
 
 def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig,
-                  unpenalized, eiv, model, model_eval, ev, tolerance: float):
+                  unpenalized, eiv, model, model_eval, ev, tolerance: float, anchor=()):
     """The final libraries refit with the output-error refinement against ``measured``
     (None: ``train``'s q). The refined model replaces ``model`` when the refinement applied,
     its trajectories follow the training data over every stage up to whole trajectories
@@ -695,7 +737,7 @@ def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig
     noisy validation data cannot resolve). Returns (model, its evaluation, report
     {applied, kept, reason?, cost, horizon, stages, rollout_rmse_before,
     rollout_rmse_after}, the refined fit or None)."""
-    refined = _fit(train, libs, known, fit_config, unpenalized, eiv, measured)
+    refined = _fit(train, libs, known, fit_config, unpenalized, eiv, measured, anchor)
     oe = refined.output_error
     report = {"applied": bool(oe.get("applied")), "kept": False,
               **{k: oe[k] for k in ("reason", "cost", "horizon", "stages", "swaps", "added",

@@ -156,20 +156,36 @@ def format_steps(payload: dict) -> str:
     return "\n".join(rows)
 
 
+def _admissibility_line(adm: dict | None) -> str:
+    """One line on the mass matrix and D over the fitted data (admissibility.py)."""
+    if not adm:
+        return "- admissibility: not checked (optimizer.admissible=false)"
+    verdict = "admissible" if adm["admissible"] else "**not admissible**"
+    return (f"- {verdict}: least eigenvalue of M(q) = ∂²L/∂q̇² over the data "
+            f"{adm['min_mass_eigenvalue']:.4g} (margin {adm['mass_margin']:.3g}); least "
+            f"dissipated power q̇ᵀ∂D/∂q̇ {adm['min_power']:.3g}")
+
+
 def _report_md(run, payload: dict, command: str | None) -> str:
     d = payload
     lines = ["# Residual diagnosis", ""]
     if command:
         lines += ["Made by:", "", f"    {command}", ""]
+    anchor = run.config.get("anchor")
+    masses = (f"; mass anchors (mean ∂²L/∂q̇²): {dict(anchor['mass'])}"
+              if isinstance(anchor, dict) and "mass" in anchor else "")
     lines += [f"Data: `{json.dumps(run.source.get('files', run.source.get('simulated', '')))}`; "
-              f"coordinates {list(run.coordinates)}; anchor / known terms: {run.known}.", "",
+              f"coordinates {list(run.coordinates)}; anchor / known terms: {run.known}"
+              f"{masses}.", "",
               "## Declared model (fitted)", "",
-              f"- L = `{d['initial_lagrangian']}`", f"- D = `{d['initial_dissipation']}`"]
+              f"- L = `{d['initial_lagrangian']}`", f"- D = `{d['initial_dissipation']}`",
+              _admissibility_line(d.get("admissibility_initial"))]
     if d["initial_forces"]:
         lines.append(f"- forces: `{d['initial_forces']}`")
     lines += ["", "## Steps", "", format_steps(d) if d["steps"] else "No effect was added.", "",
               f"**Stopped because:** {d['stopped_because']}", "", "## Final model", "",
-              f"- L = `{d['final_lagrangian']}`", f"- D = `{d['final_dissipation']}`"]
+              f"- L = `{d['final_lagrangian']}`", f"- D = `{d['final_dissipation']}`",
+              _admissibility_line(d.get("admissibility_final"))]
     if d["final_forces"]:
         lines.append(f"- forces: `{d['final_forces']}`")
     oe = d.get("output_error") or {}

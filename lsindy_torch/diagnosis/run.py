@@ -27,7 +27,8 @@ from ..library.hygiene import clean_library
 from ..measured import load_measured
 from ..metrics import express_in_library
 from ..noise import add_noise
-from ..pipeline import _kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from
+from ..pipeline import (_kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from,
+                        mass_anchors_from)
 from ..simulate import simulate
 from .rest import split_at_rest
 from .loop import DiagnoseConfig, Diagnosis, Libraries, add_input_delays, diagnose
@@ -166,7 +167,10 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
                                system.angles)
         truth = {"lagrangian": t.lagrangian, "dissipation": t.dissipation,
                  "dissipation_expr": str(system.dissipation)}
-    if isinstance(anchor, Mapping):
+    masses = []
+    if isinstance(anchor, Mapping) and "mass" in anchor:
+        masses = mass_anchors_from(anchor)
+    elif isinstance(anchor, Mapping):
         known.update({str(k): float(v) for k, v in anchor.items()})
     elif anchor == "auto" and not known and all(s.tau is None for s in train):
         if system is None:
@@ -187,7 +191,8 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
         train, val = add_input_delays(train, dcfg.delays), add_input_delays(val, dcfg.delays)
     diagnosis = diagnose(train, val, libs, known, fit_config, dcfg, angles, drives,
                          unpenalized=unpenalized, eiv=copies,
-                         measured=measured if fit_config.output_error else None)
+                         measured=measured if fit_config.output_error else None,
+                         anchor=masses)
     if system is not None:
         m = diagnosis.final
         t = express_in_library(system.lagrangian, system.dissipation, m.lagrangian_library,
