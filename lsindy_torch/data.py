@@ -47,6 +47,10 @@ class Trajectories:
     coordinates: Sequence[str] = field(default_factory=tuple)
     u: np.ndarray | None = None
     inputs: Sequence[str] = field(default_factory=tuple)
+    # (T, S, n) bool, False where a coordinate is held (a cart stuck by static friction
+    # while its pole swings): that coordinate's equation rows over those samples are cut
+    # from the regression, the other coordinates' kept. None: every row counts.
+    moving: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         q = np.asarray(self.q, dtype=np.float64)
@@ -83,6 +87,12 @@ class Trajectories:
             self.inputs = tuple(self.inputs)
         elif self.inputs:
             raise ValueError("Trajectories.inputs is set but u is None")
+        if self.moving is not None:
+            moving = np.asarray(self.moving, dtype=bool)
+            if moving.shape != (T, S, n):
+                raise ValueError(f"Trajectories.moving has shape {moving.shape}, expected "
+                                 f"{(T, S, n)}")
+            self.moving = moving
         if S >= 2:
             dt = np.diff(self.t, axis=1)
             if (dt <= 0).any():
@@ -122,7 +132,8 @@ class Trajectories:
         """The trajectories at ``index`` (a new container)."""
         pick = lambda a: None if a is None else a[index]
         return replace(self, t=self.t[index], q=self.q[index], qd=pick(self.qd),
-                       qdd=pick(self.qdd), tau=pick(self.tau), u=pick(self.u))
+                       qdd=pick(self.qdd), tau=pick(self.tau), u=pick(self.u),
+                       moving=pick(self.moving))
 
     def flat_inputs(self) -> np.ndarray | None:
         """``u`` stacked over trajectories: ``(T*S, n_u)``."""

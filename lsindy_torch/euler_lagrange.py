@@ -128,11 +128,13 @@ class NormalEquations:
 def accumulate_normal_equations(lagrangian: Library, rayleigh: Library | None,
                                 q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
                                 tau: torch.Tensor | None = None, chunk_size: int = 50_000,
-                                forces=None) -> NormalEquations:
+                                forces=None, moving: torch.Tensor | None = None
+                                ) -> NormalEquations:
     """ΘᵀΘ, Θᵀτ and τᵀτ built chunk by chunk over samples, so memory does not grow with N.
 
     ``forces``: optional callable ``(slice) -> (N_chunk, n, f)`` giving extra force columns
-    for the samples in the slice (generalised forces with learned gains).
+    for the samples in the slice (generalised forces with learned gains). ``moving``
+    ``(N, n)`` bool: the rows of coordinates held at a sample (False) are left out.
     """
     N = q.shape[0]
     ne = None
@@ -142,6 +144,9 @@ def accumulate_normal_equations(lagrangian: Library, rayleigh: Library | None,
         theta = regression_matrix(lagrangian, rayleigh, q[sl], qd[sl], qdd[sl], extra)
         theta = theta.reshape(-1, theta.shape[-1])
         y = tau[sl].reshape(-1) if tau is not None else torch.zeros_like(theta[:, 0])
+        if moving is not None:
+            keep = moving[sl].reshape(-1)
+            theta, y = theta[keep], y[keep]
         if ne is None:
             ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
         ne.add(theta, y)

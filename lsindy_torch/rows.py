@@ -55,6 +55,9 @@ def _strong_block(lagrangian, rayleigh, seg: Trajectories, idx: np.ndarray, sl: 
     X = X.reshape(len(idx), -1, X.shape[-1])
     Y = (flat(seg.tau).reshape(len(idx), -1) if seg.tau is not None
          else torch.zeros(X.shape[:2], dtype=dtype, device=device))
+    if seg.moving is not None:  # rows of held coordinates zeroed (kept in place, in order)
+        held = ~torch.as_tensor(seg.moving[idx][:, sl], device=device).reshape(len(idx), -1)
+        X, Y = X.masked_fill(held[..., None], 0.0), Y.masked_fill(held, 0.0)
     return X, Y
 
 

@@ -184,9 +184,11 @@ def _weak_batches(lagrangian: Library, rayleigh: Library | None, data, form: Wea
     trajectories share one relative time grid (simulated data), one set of test functions
     serves a whole group; otherwise each trajectory takes its own.
 
-    Yields ``(members, m0, M, theta, y)``: the trajectory indices of the block, the index of
-    its first window and the number of windows per trajectory, Θ ``(T_b, M_b, n, m)`` and
-    y ``(T_b, M_b, n)``.
+    Yields ``(members, m0, M, theta, y, cut)``: the trajectory indices of the block, the
+    index of its first window and the number of windows per trajectory, Θ ``(T_b, M_b, n,
+    m)`` and y ``(T_b, M_b, n)``, and ``cut`` ``(T_b, M_b, n)`` (bool): the rows of a
+    coordinate whose window touches a sample where it is held (``data.moving`` False),
+    zeroed in Θ and y (None when nothing is held).
     """
     if data.qd is None:
         raise ValueError("the weak form needs velocities: measure or estimate q̇ first")
@@ -206,7 +208,13 @@ def _weak_batches(lagrangian: Library, rayleigh: Library | None, data, form: Wea
                 theta, y = _weak_block(lagrangian, rayleigh, forces, V, dV, pick(data.q),
                                        pick(data.qd), pick(data.tau), pick(data.u),
                                        pick(data.t))
-                yield idx, m0, M, theta, y
+                cut = None
+                if data.moving is not None:
+                    held = as_t(~data.moving[idx][:, sl])                      # (T_b, S_b, n)
+                    cut = torch.einsum("ms,tsi->tmi", (V != 0).to(held.dtype), held) > 0
+                    theta = theta.masked_fill(cut[..., None], 0.0)
+                    y = y.masked_fill(cut, 0.0)
+                yield idx, m0, M, theta, y, cut
             m0 += V.shape[0]
 
 
@@ -219,12 +227,15 @@ def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | No
     :func:`_weak_batches`, so memory does not grow with the recording's length or the
     number of trajectories."""
     ne = None
-    for _, _, _, theta, y in _weak_batches(lagrangian, rayleigh, data, form, dtype, device,
-                                           forces, chunk_size):
-        theta = theta.reshape(-1, theta.shape[-1])
+    for _, _, _, theta, y, cut in _weak_batches(lagrangian, rayleigh, data, form, dtype,
+                                                device, forces, chunk_size):
+        theta, y = theta.reshape(-1, theta.shape[-1]), y.reshape(-1)
+        if cut is not None:
+            keep = ~cut.reshape(-1)
+            theta, y = theta[keep], y[keep]
         if ne is None:
             ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
-        ne.add(theta, y.reshape(-1))
+        ne.add(theta, y)
     return ne
 
 
@@ -244,8 +255,8 @@ def weak_group_normal_equations(lagrangian: Library, rayleigh: Library | None, d
     gram = rhs = None
     yy = torch.zeros(g_total, dtype=dtype, device=device)
     counts = torch.zeros(g_total, dtype=torch.int64)
-    for members, m0, M, theta, y in _weak_batches(lagrangian, rayleigh, data, form, dtype,
-                                                  device, forces, chunk_size):
+    for members, m0, M, theta, y, cut in _weak_batches(lagrangian, rayleigh, data, form,
+                                                       dtype, device, forces, chunk_size):
         rows = torch.arange(m0 * n, (m0 + theta.shape[1]) * n)
         block = (rows * blocks) // (M * n)
         idx = torch.as_tensor(members)
@@ -262,7 +273,9 @@ def weak_group_normal_equations(lagrangian: Library, rayleigh: Library | None, d
             gram.index_add_(0, gid, torch.einsum("tri,trj->tij", Xb, Xb))
             rhs.index_add_(0, gid, torch.einsum("tri,tr->ti", Xb, Yb))
             yy.index_add_(0, gid, (Yb * Yb).sum(dim=1))
-            counts.index_add_(0, gid.cpu(), torch.full((len(idx),), int(sel.sum())))
+            live = (torch.full((len(idx),), int(sel.sum())) if cut is None else
+                    (~cut.reshape(cut.shape[0], -1)[:, sel.cpu()]).sum(dim=1).cpu())
+            counts.index_add_(0, gid.cpu(), live)
     return gram, rhs, yy, counts
 
 
@@ -273,8 +286,8 @@ def weak_rows_all(lagrangian: Library, rayleigh: Library | None, data, form: Wea
     in the order :func:`weak_rows` gives them, built in the blocks of :func:`_weak_batches`."""
     thetas = [[] for _ in range(data.n_trajectories)]
     ys = [[] for _ in range(data.n_trajectories)]
-    for members, _, _, theta, y in _weak_batches(lagrangian, rayleigh, data, form, dtype,
-                                                 "cpu", forces, chunk_size):
+    for members, _, _, theta, y, _ in _weak_batches(lagrangian, rayleigh, data, form, dtype,
+                                                    "cpu", forces, chunk_size):
         for j, k in enumerate(members):
             thetas[k].append(theta[j].reshape(-1, theta.shape[-1]))
             ys[k].append(y[j].reshape(-1))
