@@ -129,9 +129,18 @@ class AdmissibilityReport:
     margin: float
     admissible: bool
 
+    @property
+    def on_bound(self) -> bool:
+        """The mass constraint is active: least squares alone would have taken a mass
+        matrix below the margin (singular or indefinite somewhere on the data), so the
+        data do not hold the kinetic energy up by themselves (an undeclared effect, or too
+        little excitation, pulls towards a degenerate L)."""
+        return self.admissible and self.min_mass_eigenvalue <= self.margin * (1 + 1e-3)
+
     def as_dict(self) -> dict:
         return {"min_mass_eigenvalue": self.min_mass_eigenvalue, "min_power": self.min_power,
-                "mass_margin": self.margin, "admissible": self.admissible}
+                "mass_margin": self.margin, "admissible": self.admissible,
+                "on_bound": self.on_bound}
 
 
 @dataclass

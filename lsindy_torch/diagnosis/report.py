@@ -161,9 +161,16 @@ def _admissibility_line(adm: dict | None) -> str:
     if not adm:
         return "- admissibility: not checked (optimizer.admissible=false)"
     verdict = "admissible" if adm["admissible"] else "**not admissible**"
-    return (f"- {verdict}: least eigenvalue of M(q) = ∂²L/∂q̇² over the data "
+    line = (f"- {verdict}: least eigenvalue of M(q) = ∂²L/∂q̇² over the data "
             f"{adm['min_mass_eigenvalue']:.4g} (margin {adm['mass_margin']:.3g}); least "
             f"dissipated power q̇ᵀ∂D/∂q̇ {adm['min_power']:.3g}")
+    if adm.get("on_bound"):
+        line += (". **The mass-matrix constraint is active**: least squares alone would "
+                 "take a singular or indefinite mass matrix here, so the data do not hold "
+                 "the kinetic energy up by themselves (an undeclared effect pulls towards a "
+                 "degenerate L, or the data excite it too little); this model's terms are "
+                 "not to be trusted until an effect is added or more anchors are given")
+    return line
 
 
 def _report_md(run, payload: dict, command: str | None) -> str:
