@@ -671,11 +671,14 @@ def group_pieces(segments: Sequence[Trajectories], problem: ScaledProblem,
     return G_free / torch.outer(s, s), b_free / s
 
 
-def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig) -> torch.Tensor:
+def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig,
+                 held: list | None = None) -> torch.Tensor | None:
     """Phase 2: least squares on the support, then drop terms contributing less than
     ``support_threshold`` · max(RMS(y), largest contribution) and refit, until the support
     is stable; then, if
-    ``t_min`` is set, drop the least significant term while its |t| < t_min."""
+    ``t_min`` is set, drop the least significant term while its |t| < t_min. None when the
+    support has no admissible refit; ``held`` (a list) receives the free-term indices kept
+    with |t| < t_min only because without them no refit is admissible."""
     # Unpenalised terms (a learned input gain, an effect the diagnosis added) are kept:
     # they are in the model by decision, not by selection.
     keep = (problem.weights == 0) & problem.excited
@@ -715,6 +718,8 @@ def _prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfi
                 needed[idx[j]] = True
                 continue
             support, x = trial, x_new
+        if held is not None:
+            held.extend(int(k) for k in torch.nonzero(needed & support).flatten())
     return torch.where(support, x, torch.zeros_like(x))
 
 
@@ -727,8 +732,11 @@ def _select(problem: ScaledProblem, candidates, config: FitConfig, callback=None
     best, seen, last, repeats = None, [], None, 0
     for cand in candidates:
         t0 = time.perf_counter()
-        x_c = _prune_refit(problem, cand.pop("support"), config)
+        held: list[int] = []
+        x_c = _prune_refit(problem, cand.pop("support"), config, held)
         cand["refit_s"] = time.perf_counter() - t0
+        if held:
+            cand["held_by_admissibility"] = [problem.names[problem.free_idx[k]] for k in held]
         if x_c is None:
             cand.update(n_terms=None, bic=None, admissible=False)
             seen.append(cand)
@@ -1122,6 +1130,11 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
               if tr is not None else {})
     admissible = (problem.admissibility.report(coef).as_dict()
                   if problem.admissibility is not None else {})
+    if admissible:
+        # terms the t-test would drop but admissibility needs: the data alone do not
+        # hold the kinetic energy up
+        admissible["held_terms"] = [n for n in chosen.get("held_by_admissibility", [])
+                                    if coef[names.index(n)] != 0]
     support_condition, contribution = _support_spread(problem, x)
     return FitResult(model=model, hygiene=report, known=known, anchor=as_anchors(anchor),
                      anchor_pivot=pivots, lam=lam, sigma_hat=sigma,

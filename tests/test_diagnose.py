@@ -335,14 +335,20 @@ def test_forced_pendulum_bias_torque_found(tmp_path, sigma, amplitude):
     # At σ = 1e-2 and amplitude 5 the declared fit already carries most of the bias in a
     # sin θ potential (0.46 cos θ ≈ 0.4 near θ = 0); taking it out for the bias leaves the
     # per-sample residual, 0.75 of q̈ noise, 1.7 % higher, while the weak-form residual
-    # falls. At amplitude 1 the declared model is empty, so its per-sample residual holds
-    # no q̈ noise at all (it is the input alone, RMS 0.41) and the right model's (0.47, the
-    # noise M·δq̈) cannot be lower; the weak-form residual and the rollout error must fall.
+    # falls. At amplitude 1 nothing of the declared library survives the elimination but
+    # the inertia the admissibility bound holds up (the empty L has no mass matrix): a
+    # degenerate model, on the bound, said so in the repair record. Its per-sample residual
+    # holds almost no q̈ noise (it is nearly the input alone, RMS 0.41) and the right
+    # model's (0.47, the noise M·δq̈) cannot be lower; the weak-form residual and the
+    # rollout error must fall.
     empty = sigma and amplitude == 1.0
     if empty:  # nothing but the known input: the screen scores each effect on its refit
         initial = run.diagnosis.initial
-        assert not initial.lagrangian_terms() and not initial.dissipation_terms()
+        assert set(initial.lagrangian_terms()) == {"theta_dot**2"}
+        assert not initial.dissipation_terms()
         assert set(initial.force_terms()) == set(run.known)
+        assert run.diagnosis.fits[0].admissibility["held_terms"] == ["theta_dot**2"]
+        assert "held only by the admissibility" in run.diagnosis.repair["problem"]
     _check_first_step(run, "bias", "theta", truth["theta"], TOLERANCE[sigma],
                       strong_slack=0.2 if empty else 0.05 if sigma else 0.0)
 

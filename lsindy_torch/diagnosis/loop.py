@@ -152,6 +152,9 @@ class Diagnosis:
     eiv: dict = field(default_factory=dict)
     # the output-error refinement of the final model (see diagnose; empty when off)
     output_error: dict = field(default_factory=dict)
+    # a degenerate declared model and its repair before screening: {problem, tried?,
+    # repaired, lagrangian?, dissipation?}; empty when the declared model was sound
+    repair: dict = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         m = self.final
@@ -178,6 +181,7 @@ class Diagnosis:
             "band_time_initial": self.initial_eval.band_time,
             "band_time_final": self.final_eval.band_time,
             "admissibility_initial": self.fits[0].admissibility if self.fits else {},
+            "repair": self.repair,
             "admissibility_final": next((f.admissibility for f in reversed(self.fits)
                                          if f.model is self.final), {}),
             "screens": self.screens,
@@ -244,7 +248,8 @@ def _catalogue(libs: Libraries, train, config: DiagnoseConfig, input_coordinates
 
 def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], train, val,
             known: Mapping[str, float], fit_config: FitConfig, config: DiagnoseConfig,
-            refit: Callable[[Effect], LagrangianModel] | None = None) -> list[dict]:
+            refit: Callable[[Effect], LagrangianModel] | None = None,
+            degenerate: bool = False) -> list[dict]:
     """Every effect's held-out gain, training ΔBIC and coefficient, ranked.
 
     The regression rows (weak or strong form, as the fit used) are built once for the
@@ -270,7 +275,9 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     declared terms explain too: every effect whose refit restores the dynamics scores
     high, and the ranking says which restores the most. (Against S alone, an effect that
     stands in for a declared term, sin θ as a force for the cos θ potential its refit
-    dropped, would score as if it explained the whole potential.)"""
+    dropped, would score as if it explained the whole potential.) So too where the current
+    model is degenerate (``degenerate``: its inertia held up only by the admissibility
+    constraint, say): its terms are no dynamics to screen against."""
     ext, cols, spans = libs, {}, {}
     for e in effects:
         before = ext.sizes()
@@ -345,7 +352,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
             continue
         new = own  # appended columns: never in the support or the known terms
         sup = support
-        if refit is not None and not support:
+        if refit is not None and (not support or degenerate):
             m = refit(e)
             c_e = torch.cat([m.C.detach()[:p0], m.E.detach()[:h0], m.F.detach()[:k0]])
             sup = [j for j, c in zip(idx_cur, c_e.tolist()) if c != 0 and j not in known_idx]
@@ -357,6 +364,19 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                         "reason": "representable by terms already in the model (collinear)"})
             continue
         x = least_squares(G, b, sup + new)
+        # Declared terms the effect makes insignificant are swapped out (a bias the
+        # declared fit carried in sin θ terms): the screen then scores the effect against
+        # what the refit with it would keep, where that explains more held-out residual.
+        swapped = _swapped_out(G, b, float(y_tr @ y_tr), R, sup, new, fit_config.t_min)
+        if swapped != sup:
+            x_s = least_squares(G, b, swapped + new)
+            on_i = [libs.coordinates.index(c) for c in e.coordinate.split("-")
+                    if c in libs.coordinates] or list(range(n))
+            g_full = ((rss_va0 - rss_per_coordinate(va, x, y_va, n)) / rss_va0)[on_i].max()
+            g_swap = ((rss_va0 - rss_per_coordinate(va, x_s, y_va, n)) / rss_va0)[on_i].max()
+            if float(g_swap) > float(g_full):
+                entry["swapped_out"] = [all_names[j] for j in sup if j not in swapped]
+                sup, x = swapped, x_s
         # A candidate that lets the model's own terms shrink towards zero trades against
         # the anchor (the scale), whatever it fits: reject it. Not an input effect: where
         # the input's gain is the anchor, the declared fit scales L to the force the
@@ -477,6 +497,30 @@ def _well_posed(result: FitResult, fit_config: FitConfig) -> str | None:
 def _live_terms(model: LagrangianModel) -> dict[str, float]:
     """{name: coefficient} of every nonzero term of ``model`` (L, D and forces)."""
     return {**model.lagrangian_terms(), **model.dissipation_terms(), **model.force_terms()}
+
+
+def _swapped_out(G: torch.Tensor, b: torch.Tensor, yy: float, R: int, sup: list[int],
+                 new: list[int], t_min: float | None) -> list[int]:
+    """``sup`` less the terms that, beside the effect's columns ``new``, are not significant:
+    backward elimination of the least significant term of ``sup`` while its iid
+    t-statistic on the training rows (normal equations ``G``, ``b``, ``yy`` = yᵀy over
+    ``R`` rows) is below ``t_min``; ``new`` always stays."""
+    if t_min is None or not sup:
+        return list(sup)
+    sup = list(sup)
+    while sup:
+        cols = sup + list(new)
+        x = least_squares(G, b, cols)
+        idx = torch.as_tensor(cols)
+        rss = max(float(yy - 2 * b @ x + x @ (G @ x)), 0.0)
+        s2 = rss / max(R - len(cols), 1)
+        var = torch.diagonal(torch.linalg.pinv(G[idx][:, idx]))[:len(sup)].clamp_min(0) * s2
+        t = x[idx[:len(sup)]].abs() / var.sqrt().clamp_min(1e-300)
+        j = int(torch.argmin(t))
+        if float(t[j]) >= t_min:
+            break
+        sup.pop(j)
+    return sup
 
 
 def _input_kept(rows, coef: torch.Tensor, known: list[int], new: list[int], n: int) -> float:
@@ -608,6 +652,25 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     model = result.model
     initial, initial_eval = model, ev(model)
     current_eval = initial_eval
+    repair: dict = {}
+    problem = _degeneracy(result, initial_eval)
+    if problem is not None:
+        # Repaired before anything is screened: effects scored against a degenerate L
+        # score against the wrong dynamics.
+        repair = {"problem": problem}
+        widened = _chain_widened(libraries, angles)
+        if widened is not None:
+            r2 = _fit(train, widened, known, fit_config, unpenalized, eiv, anchor=anchor)
+            e2 = ev(r2.model)
+            left = _degeneracy(r2, e2)
+            repair.update(tried="the declared dissipation widened to the relative rates of "
+                                "the chain", repaired=left is None,
+                          lagrangian=sp.sstr(r2.model.lagrangian_expr(4), full_prec=False),
+                          dissipation=sp.sstr(r2.model.dissipation_expr(4), full_prec=False))
+            if left is None:
+                libraries, result, model, current_eval = widened, r2, r2.model, e2
+                fits.append(r2)
+        repair.setdefault("repaired", False)
     timings["initial_fit"] = time.perf_counter() - t0
     steps, screens, added, added_keys = [], [], [], set()
     unpenalized = list(unpenalized)
@@ -623,7 +686,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                         anchor=anchor).model
 
         ranked = _screen(libs, model, effects, train, validation,
-                         _screen_known(known, fits[-1]), fit_config, config, refit=full_refit)
+                         _screen_known(known, fits[-1]), fit_config, config, refit=full_refit,
+                         degenerate=_degeneracy(fits[-1], current_eval) is not None)
         screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
         accepted = None
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
@@ -697,12 +761,18 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             fits.append(refined)
         timings["output_error"] = time.perf_counter() - t1
     _final_coefficients(steps, fits[-1] if refinement.get("kept") else None, model)
+    final_fit = next((f for f in reversed(fits) if f.model is model), None)
+    left = _degeneracy(final_fit, current_eval) if final_fit is not None else None
+    if left is not None and stopped.startswith("nothing missing"):
+        # nothing can be missing from a model that is not a physical one yet
+        stopped = (f"the model is still degenerate ({left}); no effect lifted it, so "
+                   f"nothing is claimed missing: {stopped[len('nothing missing: '):]}")
     timings["total"] = time.perf_counter() - t0
     return Diagnosis(steps=steps, initial=initial, final=model, initial_eval=initial_eval,
                      final_eval=current_eval, stopped_because=stopped, screens=screens,
                      added_effects=added, fits=fits, coordinates=tuple(libs.coordinates),
                      timings=timings, eiv=dict(eiv.info) if eiv is not None else {},
-                     output_error=refinement)
+                     output_error=refinement, repair=repair)
 
 
 def _screen_known(known: Mapping[str, float], result: FitResult) -> dict[str, float]:
@@ -714,6 +784,46 @@ def _screen_known(known: Mapping[str, float], result: FitResult) -> dict[str, fl
     for term in result.anchor_pivot.values():
         out[term] = learned.get(term, 0.0)
     return out
+
+
+def _degeneracy(result: FitResult, evaluation: Evaluation) -> str | None:
+    """Why a fitted model is no physical model to screen against, or None: not
+    admissible, its mass matrix on the admissibility bound (least squares alone would take
+    it singular), or every held-out rollout stopping."""
+    adm = result.admissibility
+    if adm and not adm.get("admissible", True):
+        return (f"its mass matrix is not positive definite on the data (least eigenvalue "
+                f"{adm['min_mass_eigenvalue']:.3g}) or its dissipation function gives power")
+    if adm.get("on_bound"):
+        return (f"its mass matrix sits on the admissibility bound (least eigenvalue "
+                f"{adm['min_mass_eigenvalue']:.3g} = the margin): least squares alone would "
+                f"take it singular")
+    if adm.get("held_terms"):
+        return (f"its terms {', '.join(adm['held_terms'])} are held only by the "
+                f"admissibility constraint (their t-statistics are below t_min): the data "
+                f"alone do not hold its kinetic energy up")
+    status = evaluation.rollout_status
+    if status and all(s != "ok" for s in status):
+        return f"every held-out rollout stops ({', '.join(sorted(set(status)))})"
+    return None
+
+
+def _chain_widened(libs: Libraries, angles) -> Libraries | None:
+    """``libs`` with Rayleigh terms on the relative rates of a chain (q̇_i − q̇_{i−1}, the
+    rate of a joint between two links given in absolute angles) at the powers declared, or
+    None where there is nothing to widen (one coordinate, not all angles, no Rayleigh
+    library of rates, or those rates already there)."""
+    ray, n = libs.rayleigh, len(libs.coordinates)
+    if n < 2 or ray is None or not hasattr(ray, "weights") or not all(angles):
+        return None
+    terms = [(tuple(float(v) for v in w), int(p)) for w, p in zip(ray.weights, ray.powers)]
+    eye = np.eye(n)
+    chain = [tuple(float(v) for v in eye[i] - eye[i - 1]) for i in range(1, n)]
+    have = set(terms) | {(tuple(-v for v in w), p) for w, p in terms}
+    new = [(c, p) for c in chain for p in sorted({p for _, p in terms}) if (c, p) not in have]
+    if not new:
+        return None
+    return replace(libs, rayleigh=RayleighLibrary(libs.coordinates, terms=terms + new))
 
 
 def _regression_only(fit_config: FitConfig) -> FitConfig:

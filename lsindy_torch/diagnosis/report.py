@@ -189,6 +189,17 @@ def _report_md(run, payload: dict, command: str | None) -> str:
               _admissibility_line(d.get("admissibility_initial"))]
     if d["initial_forces"]:
         lines.append(f"- forces: `{d['initial_forces']}`")
+    rp = d.get("repair") or {}
+    if rp:
+        # said first: nothing screened against a degenerate model means anything
+        lines.insert(lines.index("## Declared model (fitted)"),
+                     f"**The declared model is degenerate:** {rp['problem']}. "
+                     + (f"Repair: {rp['tried']}: "
+                        + ("done; the loop screened against the repaired model "
+                           f"L = `{rp['lagrangian']}`, D = `{rp['dissipation']}`."
+                           if rp["repaired"] else "it did not lift the degeneracy.")
+                        if "tried" in rp else "No repair applies to these libraries.")
+                     + "\n")
     lines += ["", "## Steps", "", format_steps(d) if d["steps"] else "No effect was added.", "",
               f"**Stopped because:** {d['stopped_because']}", "", "## Final model", "",
               f"- L = `{d['final_lagrangian']}`", f"- D = `{d['final_dissipation']}`",
