@@ -56,7 +56,8 @@ cart while the pole swings) is intended: issue 19 studies it.
 
 Initial states (seeded, ``numpy.random.default_rng(seed)``, trajectory k uses the k-th
 draws): cart-pole x0 ~ U[−0.5, 0.5] m, θ0 = ±U[0.4, 1] rad, ẋ0 = ±U[0.3, 1.5] m/s,
-θ̇0 ~ U[−1, 1] rad/s (the cart sticks on about 40 % of the samples of cartpole_coulomb); double pendulum θ1 ~ U[−1.2, 1.2], θ2 − θ1 ~ U[−1, 1] rad, θ̇1, θ̇2 ~
+θ̇0 ~ U[−1, 1] rad/s (with seed 0 the cart of cartpole_coulomb is stuck on about 19 % of the samples, the elbow of
+double_coulomb on about 50 %); double pendulum θ1 ~ U[−1.2, 1.2], θ2 − θ1 ~ U[−1, 1] rad, θ̇1, θ̇2 ~
 U[−1.5, 1.5] rad/s; pendulum θ0 ~ U[−1.5, 1.5] rad, θ̇0 ~ U[−1, 1] rad/s.
 
 Noise: ``sigma`` (absolute, in rad, m, rad/s, m/s) Gaussian, independent per channel
@@ -439,12 +440,15 @@ class Built:
 
 def build_case(name: str, sigma: float = 0.0, seed: int = 0, n_traj: int = 16,
                duration: float = 10.0, rate: float = 50.0, out_dir: str | Path | None = None,
-               **overrides) -> Built:
+               exact: dict | None = None, **overrides) -> Built:
     """Simulate ``name``, add noise ``sigma`` (seeded by ``seed``), and write
     ``<out_dir>/<name>_s<sigma>.csv`` with a ``.json`` beside it (truth, settings, seeds)
-    when ``out_dir`` is given. The same seed gives the same trajectories at every σ."""
+    when ``out_dir`` is given. The same seed gives the same trajectories at every σ
+    (``exact``: those trajectories, from :func:`simulate_case` with the same arguments, to
+    skip simulating them again)."""
     case = CASES[name]
-    exact = simulate_case(case, n_traj, duration, rate, seed, **overrides)
+    if exact is None:
+        exact = simulate_case(case, n_traj, duration, rate, seed, **overrides)
     data = add_noise(exact, sigma, seed)
     settings = {"case": name, "description": case.description, "sigma": sigma, "seed": seed,
                 "n_traj": n_traj, "duration": duration, "rate": rate,
@@ -475,9 +479,10 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0)
     args = ap.parse_args()
     for name in args.cases.split(","):
+        exact = simulate_case(name, args.n_traj, args.duration, args.rate, args.seed)
         for sigma in (float(s) for s in args.sigmas.split(",")):
             b = build_case(name, sigma, args.seed, args.n_traj, args.duration, args.rate,
-                           args.out)
+                           args.out, exact=exact)
             extra = {k: v for k, v in b.settings.items() if k.endswith("stick_fraction")}
             print(f"{b.path} {extra}", flush=True)
 

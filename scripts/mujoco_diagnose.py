@@ -1,0 +1,311 @@
+"""The diagnosis baseline on the MuJoCo test sets: ``lsindy-diagnose`` on every case and σ.
+
+Builds the sets of scripts/mujoco_sets.py (16 trajectories × 10 s at 50 Hz, seed 0, at
+σ = 0 and 1e-2 by default) into ``--out``, runs the installed ``lsindy-diagnose`` console
+script on each (one process at a time, ``threads=1``), and writes a JSON summary and a
+markdown report: per case the exact command, the declared fit, the steps (effect,
+coordinate, coefficient against the truth), and min over the data of λ_min of the mass
+matrix M(q) = ∂²L/∂q̇² of the declared and the final model (evaluated from the L the run
+wrote: the declared L as printed in diagnosis.json, 4 significant digits; the final L from
+its full-precision terms; on every sample of the set that was fitted, train and validation).
+
+Each case has anchor variants, run in order. A variant that crashes is recorded (its exit
+status and the last line of its error) and the next one is run; every variant that runs is
+reported, the first one being the case's baseline.
+
+    python scripts/mujoco_diagnose.py --out outputs/mujoco_baseline \
+        --report docs/diagnosis/mujoco_baseline.md          # about 15 minutes on one core
+
+Smaller, for a quick look: ``--n-traj 8 --duration 5 --cases pendulum_bias --sigmas 0``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib.util
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import sympy as sp
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("mujoco_sets", ROOT / "scripts" / "mujoco_sets.py")
+ms = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = ms
+_spec.loader.exec_module(ms)
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.6g}"
+
+
+def variants(name: str) -> list[tuple[str, list[str]]]:
+    """(label, extra overrides) per anchor variant of case ``name``, in the order run."""
+    case = ms.CASES[name]
+    t = ms.truth(case)
+    kin, mass = t["kinetic"], t["mass_diagonal_constant"]
+    first, second = case.coordinates[0], case.coordinates[-1]
+    if case.system == "pendulum":
+        return [("known input gain 1", [])]
+    k1, k2 = f"{first}_dot**2", f"{second}_dot**2"
+    return [
+        (f"mass anchor on {first}", [f"anchor={{mass: {{{first}: {_fmt(mass[first])}}}}}"]),
+        (f"kinetic anchor {k1}", [f"anchor={{{k1}: {_fmt(kin[k1])}}}"]),
+        (f"kinetic anchors {k1}, {k2}",
+         [f"anchor={{{k1}: {_fmt(kin[k1])}, {k2}: {_fmt(kin[k2])}}}"]),
+    ]
+
+
+def base_overrides(name: str, path: Path) -> list[str]:
+    case = ms.CASES[name]
+    cols = ms.columns(case)
+    lst = lambda xs: "[" + ",".join(xs) + "]"
+    out = ["data=measured", f"data.path={os.path.relpath(path, ROOT)}", f"data.coordinates={lst(cols['coordinates'])}",
+           f"data.velocities={lst(cols['velocities'])}", "data.trajectory=traj",
+           f"data.angles={lst(cols['angles'])}", "data.split.by=trajectory",
+           "data.split.validation=0.25"]
+    if cols["inputs"]:
+        out += [f"data.inputs={lst(cols['inputs'])}",
+                f"+inputs.tau={{coordinate: {case.coordinates[0]}, gain: 1.0}}"]
+    if case.system == "double":
+        # a chain: the declared viscous damping on the joint rates θ̇1, θ̇2 − θ̇1 (the truth's)
+        out.append("library.rayleigh.rates=relative")
+    return out + ["threads=1"]
+
+
+def _quote(arg: str) -> str:
+    return f"'{arg}'" if re.search(r"[\s{}\[\]*]", arg) else arg
+
+
+def _read_csv(path: Path, coords: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    q = np.array([[float(r[c]) for c in coords] for r in rows])
+    qd = np.array([[float(r[f"{c}_dot"]) for c in coords] for r in rows])
+    return q, qd
+
+
+def lambda_min(lagrangian: str | dict, coords: list[str], q: np.ndarray, qd: np.ndarray
+               ) -> float:
+    """min over the samples of the smallest eigenvalue of ∂²L/∂q̇²."""
+    qs = [sp.Symbol(c, real=True) for c in coords]
+    vs = [sp.Symbol(f"{c}_dot", real=True) for c in coords]
+    local = {str(s): s for s in qs + vs}
+    if isinstance(lagrangian, dict):
+        L = sum(sp.Float(v) * sp.sympify(k, locals=local) for k, v in lagrangian.items())
+    else:
+        L = sp.sympify(lagrangian, locals=local)
+    n = len(coords)
+    H = sp.hessian(L, vs)
+    args = [q[:, i] for i in range(n)] + [qd[:, i] for i in range(n)]
+    M = np.empty((q.shape[0], n, n))
+    for i in range(n):
+        for j in range(n):
+            f = sp.lambdify(qs + vs, H[i, j], "numpy")
+            M[:, i, j] = np.broadcast_to(np.asarray(f(*args), dtype=float), q.shape[0])
+    return float(np.linalg.eigvalsh(M)[:, 0].min())
+
+
+def _first_step_vs_truth(step: dict | None, case) -> str:
+    if step is None:
+        return "nothing added" + (" (right: a control)" if case.effect is None else "")
+    (key, value), = list(step["coefficient"].items())[:1] or [("", float("nan"))]
+    label = f"{step['effect']} on {step['coordinate']}: {key} = {value:.4g}"
+    if case.effect is None:
+        return label + " (wrong: the control has nothing undeclared)"
+    right = step["effect"] == case.effect and step["coordinate"] == case.effect_coordinate
+    if step["effect"] == "input_delay":
+        lag = re.search(r"tau_lag(\d+)", key)
+        d = int(lag.group(1)) if lag else 0
+        implied = value * d
+        return (label + f" → delay k·d = {implied:.3g} samples vs truth "
+                f"{case.delay_samples} ({100 * (implied / case.delay_samples - 1):+.1f} %)")
+    verdict = "right effect" if right else f"wrong (truth: {case.effect} on {case.effect_coordinate})"
+    if right:
+        return label + (f" vs truth {case.effect_value:g} "
+                        f"({100 * (value / case.effect_value - 1):+.1f} %), {verdict}")
+    return label + f", {verdict}"
+
+
+def run_one(name: str, sigma: float, path: Path, out: Path, label: str, extra: list[str]
+            ) -> dict:
+    case = ms.CASES[name]
+    slug = re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_")
+    run_dir = out / "runs" / f"{name}_s{sigma:g}" / slug
+    overrides = base_overrides(name, path) + extra + [
+        f"hydra.run.dir={os.path.relpath(run_dir, ROOT)}"]
+    exe = Path(sys.executable).parent / "lsindy-diagnose"
+    command = "lsindy-diagnose " + " ".join(_quote(a) for a in overrides[:-1])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "1"}
+    start = time.perf_counter()
+    proc = subprocess.run([str(exe), *overrides], capture_output=True, text=True, env=env,
+                          cwd=ROOT)
+    rec = {"case": name, "sigma": sigma, "variant": label, "command": command,
+           "run_dir": str(run_dir), "returncode": proc.returncode,
+           "seconds": round(time.perf_counter() - start, 1)}
+    if proc.returncode != 0:
+        err = [line for line in proc.stderr.strip().splitlines() if line.strip()]
+        where = [line.strip() for line in err if line.strip().startswith("File ")]
+        rec["error"] = err[-1] if err else "(no message)"
+        rec["raised_at"] = where[-1].replace(f"{ROOT}/", "") if where else None
+        return rec
+    d = json.loads((run_dir / "diagnosis.json").read_text())
+    q, qd = _read_csv(path, list(case.coordinates))
+    coords = list(case.coordinates)
+    lam0 = lambda_min(d["initial_lagrangian"], coords, q, qd)
+    lam1 = lambda_min(d["final_terms"]["lagrangian"], coords, q, qd)
+    anchor_mass = max(ms.truth(case)["mass_diagonal_constant"].values())
+    steps = d["steps"]
+    rec.update(
+        declared={"L": d["initial_lagrangian"], "D": d["initial_dissipation"],
+                  "forces": d["initial_forces"]},
+        final={"L": d["final_lagrangian"], "D": d["final_dissipation"],
+               "forces": d["final_forces"]},
+        steps=[{k: s[k] for k in ("effect", "coordinate", "coefficient", "held_out_gain",
+                                  "rollout_rmse_before", "rollout_rmse_after")}
+               for s in steps],
+        first=_first_step_vs_truth(steps[0] if steps else None, case),
+        stopped_because=d["stopped_because"],
+        rollout_rmse_initial=d["rollout_rmse_initial"], rollout_rmse_final=d["rollout_rmse_final"],
+        lambda_min_declared=lam0, lambda_min_final=lam1,
+        admissible_final=bool(lam1 >= 1e-3 * anchor_mass),
+        rest=d["data"].get("rest"))
+    return rec
+
+
+def _short(expr: str, limit: int = 400) -> str:
+    return expr if len(expr) <= limit else expr[:limit] + " …"
+
+
+def report(records: list[dict], args) -> str:
+    lines = ["# Diagnosis baseline on MuJoCo data", "",
+             f"Made by `python scripts/mujoco_diagnose.py --out {args.out} --report "
+             f"{args.report}` at commit `{_commit()}` (lsindy-diagnose defaults except what "
+             "each command states). The sets are simulated by MuJoCo "
+             f"(scripts/mujoco_sets.py: the MJCF, parameters, seeds; {args.n_traj} "
+             f"trajectories × {args.duration:g} s at {args.rate:g} Hz, seed {args.seed}, the "
+             "last 25 % of the trajectories held out; q and q̇ recorded, σ on both), "
+             "independent of the package's simulator; tests/test_mujoco_sets.py checks them "
+             "against the closed-form L and D.", "",
+             "λ_min: min over every sample of the set of the smallest eigenvalue of "
+             "M(q) = ∂²L/∂q̇² (declared: from the L printed in diagnosis.json, 4 digits; "
+             "final: full precision). Admissible: λ_min ≥ 1e-3 × the largest true diagonal "
+             "mass (issue 19's margin). Truth per case: see the sections below.", "",
+             "| case | σ | anchor | declared fit | first added (vs truth) | steps | "
+             "λ_min declared → final | admissible | stop |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        if r["returncode"] != 0:
+            lines.append(f"| {r['case']} | {r['sigma']:g} | {r['variant']} | **crashed** "
+                         f"(rc {r['returncode']}): `{r['error'][:160]}` | | | | | |")
+            continue
+        decl = f"L = {_short(r['declared']['L'], 120)}; D = {r['declared']['D']}"
+        lines.append(
+            f"| {r['case']} | {r['sigma']:g} | {r['variant']} | {decl} | {r['first']} | "
+            f"{len(r['steps'])} | {r['lambda_min_declared']:.3g} → {r['lambda_min_final']:.3g}"
+            f" | {'yes' if r['admissible_final'] else 'no'} | {r['stopped_because'][:90]} |")
+    by_case: dict[str, list[dict]] = {}
+    for r in records:
+        by_case.setdefault(r["case"], []).append(r)
+    for name, recs in by_case.items():
+        case = ms.CASES[name]
+        t = ms.truth(case)
+        lines += ["", f"## {name}: {case.description}", "",
+                  f"Truth: L = {t['lagrangian']}; D = {t['dissipation']}"
+                  + (f"; bias +{case.bias:g} N·m not in the recorded input" if case.bias else "")
+                  + (f"; the command acts {case.delay_samples} samples late"
+                     if case.delay_samples else "")
+                  + (f"; undeclared: {case.effect} on {case.effect_coordinate}"
+                     f" = {case.effect_value:g}" if case.effect else "; a control")
+                  + (f". Exact data: {recs[0]['stuck']}" if recs[0].get("stuck") else ""), ""]
+        for r in recs:
+            lines += [f"### σ = {r['sigma']:g}, {r['variant']}", "", "    " + r["command"], ""]
+            if r["returncode"] != 0:
+                lines += [f"Crashed (exit status {r['returncode']}): `{r['error']}`"
+                          + (f", raised at `{r['raised_at']}`" if r.get("raised_at") else ""), ""]
+                continue
+            lines += [f"- Declared fit: L = {_short(r['declared']['L'])}; "
+                      f"D = {r['declared']['D']}; forces {r['declared']['forces']}",
+                      f"- Steps: " + ("; ".join(
+                          f"{s['effect']} on {s['coordinate']} {s['coefficient']} (held-out "
+                          f"gain {s['held_out_gain']:.3g})" for s in r["steps"]) or "none"),
+                      f"- First step vs truth: {r['first']}",
+                      f"- Final: L = {_short(r['final']['L'])}; D = {r['final']['D']}; "
+                      f"forces {r['final']['forces']}",
+                      f"- λ_min of M over the data: declared {r['lambda_min_declared']:.4g}, "
+                      f"final {r['lambda_min_final']:.4g} "
+                      f"({'positive definite' if r['lambda_min_final'] > 0 else 'NOT positive definite'})",
+                      f"- Rollout RMSE (validation): declared {_rounded(r['rollout_rmse_initial'])}"
+                      f" → final {_rounded(r['rollout_rmse_final'])}",
+                      f"- Stopped: {r['stopped_because']}",
+                      f"- Samples cut at rest: {r['rest']}", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _rounded(d: dict) -> str:
+    return "{" + ", ".join(f"{k}: {v:.3g}" for k, v in d.items()) + "}"
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, cwd=ROOT).stdout.strip()
+    except OSError:
+        return "?"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("outputs/mujoco_baseline"))
+    ap.add_argument("--report", type=Path, default=None)
+    ap.add_argument("--cases", default="cartpole_coulomb,cartpole_clean,double_coulomb,"
+                                       "double_clean,pendulum_bias,pendulum_delay")
+    ap.add_argument("--sigmas", default="0,0.01")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-traj", type=int, default=16)
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=50.0)
+    ap.add_argument("--variants", default=None,
+                    help="comma-separated variant indices to run (default: all)")
+    args = ap.parse_args()
+    shown = args.out
+    args.out = args.out.resolve()
+    records = []
+    sigmas = [float(s) for s in args.sigmas.split(",")]
+    for name in args.cases.split(","):
+        exact = ms.simulate_case(name, args.n_traj, args.duration, args.rate, args.seed)
+        stuck = None
+        if ms.CASES[name].system == "cartpole":
+            stuck = f"the cart is stuck (|ẋ| < 5e-3) on {100 * ms.stick_fraction(exact):.1f} % of the samples"
+        elif ms.CASES[name].system == "double":
+            rel = {"qd": exact["qd"][..., 1:] - exact["qd"][..., :1]}
+            stuck = (f"the elbow is stuck (|θ̇2 − θ̇1| < 5e-3) on "
+                     f"{100 * ms.stick_fraction(rel):.1f} % of the samples")
+        for sigma in sigmas:
+            data = ms.add_noise(exact, sigma, args.seed)
+            path = ms.write_csv(name, data, args.out / "sets" / f"{name}_s{sigma:g}.csv")
+            chosen = variants(name)
+            if args.variants:
+                keep = {int(i) for i in args.variants.split(",")}
+                chosen = [v for i, v in enumerate(chosen) if i in keep]
+            for label, extra in chosen:
+                rec = run_one(name, sigma, path, args.out, label, extra)
+                rec["stuck"] = stuck
+                records.append(rec)
+                print(json.dumps({k: rec.get(k) for k in ("case", "sigma", "variant",
+                      "returncode", "seconds", "first", "lambda_min_declared",
+                      "lambda_min_final", "error")}), flush=True)
+                (args.out / "summary.json").write_text(json.dumps(records, indent=1) + "\n")
+    if args.report:
+        args.out = shown
+        args.report.write_text(report(records, args))
+        print(f"wrote {args.report}")
+
+
+if __name__ == "__main__":
+    main()
