@@ -112,6 +112,31 @@ def lambda_min(lagrangian: str | dict, coords: list[str], q: np.ndarray, qd: np.
     return float(np.linalg.eigvalsh(M)[:, 0].min())
 
 
+def rollout_status(run_dir: Path, path: Path, case, start: float = 0.3,
+                   horizon: float = 2.0) -> dict[str, int] | None:
+    """Passive cases: the final model (run_dir/model.pt) rolled out from the validation
+    trajectories' recorded state at ``start`` s for ``horizon`` s; {status: count}."""
+    if case.system == "pendulum":
+        return None  # its forces read the recorded (and delayed) inputs
+    from lsindy_torch.checkpoint import load_checkpoint
+    from lsindy_torch.rollout import rollout
+
+    model, _ = load_checkpoint(run_dir)
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    traj = np.array([int(float(r["traj"])) for r in rows])
+    t = np.array([float(r["t"]) for r in rows])
+    q, qd = _read_csv(path, list(case.coordinates))
+    ids = np.unique(traj)
+    counts: dict[str, int] = {}
+    for k in ids[len(ids) - max(1, round(0.25 * len(ids))):]:
+        i = int(np.nonzero((traj == k) & (t >= start - 1e-9))[0][0])
+        grid = np.arange(0.0, horizon + 1e-9, 0.02)
+        res = rollout(model, q[i], qd[i], grid)
+        counts[res.status] = counts.get(res.status, 0) + 1
+    return counts
+
+
 def _first_step_vs_truth(step: dict | None, case) -> str:
     if step is None:
         return "nothing added" + (" (right: a control)" if case.effect is None else "")
@@ -173,17 +198,61 @@ def run_one(name: str, sigma: float, path: Path, out: Path, label: str, extra: l
         first=_first_step_vs_truth(steps[0] if steps else None, case),
         stopped_because=d["stopped_because"],
         rollout_rmse_initial=d["rollout_rmse_initial"], rollout_rmse_final=d["rollout_rmse_final"],
+        band_time_initial=d["band_time_initial"], band_time_final=d["band_time_final"],
         lambda_min_declared=lam0, lambda_min_final=lam1,
         admissible_final=bool(lam1 >= 1e-3 * anchor_mass),
+        final_rollouts=rollout_status(run_dir, path, case),
         rest=d["data"].get("rest"))
     return rec
+
+
+def verdict(rec: dict) -> str:
+    """Issue 19's point 6 for one run: the right effect first, on the right coordinate,
+    within 10 %, the final model admissible, the held-out rollout error falling; nothing
+    added to a control. "meets" or the failed criteria."""
+    if rec["returncode"] != 0:
+        return "crashed"
+    case = ms.CASES[rec["case"]]
+    fails = []
+    steps = rec["steps"]
+    if case.effect is None:
+        if steps:
+            fails.append(f"added {steps[0]['effect']} on {steps[0]['coordinate']}")
+    elif not steps:
+        fails.append("nothing added")
+    else:
+        s = steps[0]
+        if (s["effect"], s["coordinate"]) != (case.effect, case.effect_coordinate):
+            fails.append("wrong first effect")
+        else:
+            key, value = next(iter(s["coefficient"].items()))
+            if case.effect == "input_delay":
+                lag = re.search(r"tau_lag(\d+)", key)
+                value = value * (int(lag.group(1)) if lag else 0)
+            if abs(value / case.effect_value - 1) > 0.1:
+                fails.append("coefficient off by > 10 %")
+        if not sum(rec["rollout_rmse_final"].values()) < sum(rec["rollout_rmse_initial"].values()):
+            fails.append("rollout error not falling")
+    if not rec["admissible_final"]:
+        fails.append("final M not positive definite" if rec["lambda_min_final"] <= 0
+                     else "final λ_min below the margin")
+    return "meets" if not fails else "; ".join(fails)
+
+
+NOTES_BEGIN, NOTES_END = "<!-- notes: kept when the report is rewritten -->", "<!-- /notes -->"
 
 
 def _short(expr: str, limit: int = 400) -> str:
     return expr if len(expr) <= limit else expr[:limit] + " …"
 
 
-def report(records: list[dict], args) -> str:
+def report(records: list[dict], args, previous: str = "") -> str:
+    """The markdown report; a hand-written block between NOTES_BEGIN and NOTES_END in
+    ``previous`` (the report being replaced) is kept."""
+    notes = [NOTES_BEGIN, NOTES_END]
+    if NOTES_BEGIN in previous and NOTES_END in previous:
+        notes = [NOTES_BEGIN + previous.split(NOTES_BEGIN, 1)[1].split(NOTES_END, 1)[0]
+                 + NOTES_END]
     lines = ["# Diagnosis baseline on MuJoCo data", "",
              f"Made by `python scripts/mujoco_diagnose.py --out {args.out} --report "
              f"{args.report}` at commit `{_commit()}` (lsindy-diagnose defaults except what "
@@ -197,24 +266,33 @@ def report(records: list[dict], args) -> str:
              "M(q) = ∂²L/∂q̇² (declared: from the L printed in diagnosis.json, 4 digits; "
              "final: full precision). Admissible: λ_min ≥ 1e-3 × the largest true diagonal "
              "mass (issue 19's margin). Truth per case: see the sections below.", "",
+             "Issue 19 (point 6): the right effect first, on the right coordinate, within "
+             "10 %, the final model admissible, the held-out rollout error falling; nothing "
+             "added to a control.", "", *notes, "",
              "| case | σ | anchor | declared fit | first added (vs truth) | steps | "
-             "λ_min declared → final | admissible | stop |", "|---|---|---|---|---|---|---|---|---|"]
+             "λ_min declared → final | issue 19 | stop |", "|---|---|---|---|---|---|---|---|---|"]
     for r in records:
         if r["returncode"] != 0:
             lines.append(f"| {r['case']} | {r['sigma']:g} | {r['variant']} | **crashed** "
-                         f"(rc {r['returncode']}): `{r['error'][:160]}` | | | | | |")
+                         f"(rc {r['returncode']}): `{r['error'][:160]}` | | | | crashed | |")
             continue
         decl = f"L = {_short(r['declared']['L'], 120)}; D = {r['declared']['D']}"
         lines.append(
             f"| {r['case']} | {r['sigma']:g} | {r['variant']} | {decl} | {r['first']} | "
             f"{len(r['steps'])} | {r['lambda_min_declared']:.3g} → {r['lambda_min_final']:.3g}"
-            f" | {'yes' if r['admissible_final'] else 'no'} | {r['stopped_because'][:90]} |")
+            f" | {verdict(r)} | {r['stopped_because'][:90]} |")
     by_case: dict[str, list[dict]] = {}
     for r in records:
         by_case.setdefault(r["case"], []).append(r)
     for name, recs in by_case.items():
         case = ms.CASES[name]
         t = ms.truth(case)
+        lam_true = {}
+        for r in recs:
+            csv_path = ROOT / r["command"].split("data.path=", 1)[1].split()[0]
+            if csv_path.exists() and r["sigma"] not in lam_true:
+                q, qd = _read_csv(csv_path, list(case.coordinates))
+                lam_true[r["sigma"]] = lambda_min(t["lagrangian"], list(case.coordinates), q, qd)
         lines += ["", f"## {name}: {case.description}", "",
                   f"Truth: L = {t['lagrangian']}; D = {t['dissipation']}"
                   + (f"; bias +{case.bias:g} N·m not in the recorded input" if case.bias else "")
@@ -222,7 +300,9 @@ def report(records: list[dict], args) -> str:
                      if case.delay_samples else "")
                   + (f"; undeclared: {case.effect} on {case.effect_coordinate}"
                      f" = {case.effect_value:g}" if case.effect else "; a control")
-                  + (f". Exact data: {recs[0]['stuck']}" if recs[0].get("stuck") else ""), ""]
+                  + (f". Exact data: {recs[0]['stuck']}" if recs[0].get("stuck") else "")
+                  + ". λ_min of the true M over the data: " + ", ".join(
+                      f"{v:.4g} (σ = {k:g})" for k, v in lam_true.items()), ""]
         for r in recs:
             lines += [f"### σ = {r['sigma']:g}, {r['variant']}", "", "    " + r["command"], ""]
             if r["returncode"] != 0:
@@ -241,10 +321,26 @@ def report(records: list[dict], args) -> str:
                       f"final {r['lambda_min_final']:.4g} "
                       f"({'positive definite' if r['lambda_min_final'] > 0 else 'NOT positive definite'})",
                       f"- Rollout RMSE (validation): declared {_rounded(r['rollout_rmse_initial'])}"
-                      f" → final {_rounded(r['rollout_rmse_final'])}",
+                      f" → final {_rounded(r['rollout_rmse_final'])}; time in band "
+                      f"{_band(r, 'initial')} → {_band(r, 'final')} s of "
+                      f"{_horizon(r):g} s"
+                      + (f"; the final model's rollouts from the validation states at 0.3 s: "
+                         f"{r['final_rollouts']}" if r.get("final_rollouts") else ""),
                       f"- Stopped: {r['stopped_because']}",
                       f"- Samples cut at rest: {r['rest']}", ""]
     return "\n".join(lines) + "\n"
+
+
+def _band(r: dict, which: str) -> str:
+    key = f"band_time_{which}"
+    if key not in r:  # a summary written before the field was recorded
+        r[key] = json.loads((Path(r["run_dir"]) / "diagnosis.json").read_text())[key]
+    return f"{r[key]:.2g}"
+
+
+def _horizon(r: dict) -> float:
+    path = Path(r["run_dir"]) / "diagnosis.json"
+    return float(json.loads(path.read_text())["config"]["diagnose"]["horizon"])
 
 
 def _rounded(d: dict) -> str:
@@ -270,12 +366,29 @@ def main() -> None:
     ap.add_argument("--n-traj", type=int, default=16)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=50.0)
+    ap.add_argument("--append", action="store_true",
+                    help="add to (or replace in) the runs of an existing <out>/summary.json")
+    ap.add_argument("--from-summary", action="store_true",
+                    help="only rewrite --report from <out>/summary.json (no runs)")
     ap.add_argument("--variants", default=None,
                     help="comma-separated variant indices to run (default: all)")
     args = ap.parse_args()
     shown = args.out
     args.out = args.out.resolve()
+    if args.from_summary:
+        records = json.loads((args.out / "summary.json").read_text())
+        for r in records:  # fields added after the summary was written
+            if r["returncode"] == 0 and "final_rollouts" not in r:
+                csv_path = ROOT / r["command"].split("data.path=", 1)[1].split()[0]
+                r["final_rollouts"] = rollout_status(Path(r["run_dir"]), csv_path,
+                                                     ms.CASES[r["case"]])
+        (args.out / "summary.json").write_text(json.dumps(records, indent=1) + "\n")
+        args.out = shown
+        _write_report(records, args)
+        return
     records = []
+    if args.append and (args.out / "summary.json").exists():
+        records = json.loads((args.out / "summary.json").read_text())
     sigmas = [float(s) for s in args.sigmas.split(",")]
     for name in args.cases.split(","):
         exact = ms.simulate_case(name, args.n_traj, args.duration, args.rate, args.seed)
@@ -296,14 +409,20 @@ def main() -> None:
             for label, extra in chosen:
                 rec = run_one(name, sigma, path, args.out, label, extra)
                 rec["stuck"] = stuck
-                records.append(rec)
+                same = lambda r: (r["case"], r["sigma"], r["variant"]) == (name, sigma, label)
+                records = [r for r in records if not same(r)] + [rec]
                 print(json.dumps({k: rec.get(k) for k in ("case", "sigma", "variant",
                       "returncode", "seconds", "first", "lambda_min_declared",
                       "lambda_min_final", "error")}), flush=True)
                 (args.out / "summary.json").write_text(json.dumps(records, indent=1) + "\n")
+    args.out = shown
+    _write_report(records, args)
+
+
+def _write_report(records: list[dict], args) -> None:
     if args.report:
-        args.out = shown
-        args.report.write_text(report(records, args))
+        previous = args.report.read_text() if args.report.exists() else ""
+        args.report.write_text(report(records, args, previous))
         print(f"wrote {args.report}")
 
 
