@@ -47,10 +47,10 @@ class Trajectories:
     coordinates: Sequence[str] = field(default_factory=tuple)
     u: np.ndarray | None = None
     inputs: Sequence[str] = field(default_factory=tuple)
-    # (T, S, n) bool, False where a coordinate is held (a cart stuck by static friction
-    # while its pole swings): that coordinate's equation rows over those samples are cut
-    # from the regression, the other coordinates' kept. None: every row counts.
-    moving: np.ndarray | None = None
+    # (T, S, n): per sample the unit weight vector of a rate held by static friction (a
+    # cart stuck on its slide while its pole swings: e_x), zeros where none is; the
+    # equations are projected off it there (see held_rates.py). None: nothing held.
+    held: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         q = np.asarray(self.q, dtype=np.float64)
@@ -87,12 +87,9 @@ class Trajectories:
             self.inputs = tuple(self.inputs)
         elif self.inputs:
             raise ValueError("Trajectories.inputs is set but u is None")
-        if self.moving is not None:
-            moving = np.asarray(self.moving, dtype=bool)
-            if moving.shape != (T, S, n):
-                raise ValueError(f"Trajectories.moving has shape {moving.shape}, expected "
-                                 f"{(T, S, n)}")
-            self.moving = moving
+        if self.held is not None:
+            self.held = _check_array("held", np.asarray(self.held, dtype=np.float64),
+                                     (T, S, n))
         if S >= 2:
             dt = np.diff(self.t, axis=1)
             if (dt <= 0).any():
@@ -133,7 +130,7 @@ class Trajectories:
         pick = lambda a: None if a is None else a[index]
         return replace(self, t=self.t[index], q=self.q[index], qd=pick(self.qd),
                        qdd=pick(self.qdd), tau=pick(self.tau), u=pick(self.u),
-                       moving=pick(self.moving))
+                       held=pick(self.held))
 
     def flat_inputs(self) -> np.ndarray | None:
         """``u`` stacked over trajectories: ``(T*S, n_u)``."""

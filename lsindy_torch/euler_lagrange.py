@@ -128,13 +128,14 @@ class NormalEquations:
 def accumulate_normal_equations(lagrangian: Library, rayleigh: Library | None,
                                 q: torch.Tensor, qd: torch.Tensor, qdd: torch.Tensor,
                                 tau: torch.Tensor | None = None, chunk_size: int = 50_000,
-                                forces=None, moving: torch.Tensor | None = None
+                                forces=None, held: torch.Tensor | None = None
                                 ) -> NormalEquations:
     """ΘᵀΘ, Θᵀτ and τᵀτ built chunk by chunk over samples, so memory does not grow with N.
 
     ``forces``: optional callable ``(slice) -> (N_chunk, n, f)`` giving extra force columns
-    for the samples in the slice (generalised forces with learned gains). ``moving``
-    ``(N, n)`` bool: the rows of coordinates held at a sample (False) are left out.
+    for the samples in the slice (generalised forces with learned gains). ``held``
+    ``(N, n)``: the unit rate held at each sample (zeros: none); each sample's equations are
+    projected off it (:mod:`lsindy_torch.held_rates`).
     """
     N = q.shape[0]
     ne = None
@@ -144,10 +145,16 @@ def accumulate_normal_equations(lagrangian: Library, rayleigh: Library | None,
         theta = regression_matrix(lagrangian, rayleigh, q[sl], qd[sl], qdd[sl], extra)
         theta = theta.reshape(-1, theta.shape[-1])
         y = tau[sl].reshape(-1) if tau is not None else torch.zeros_like(theta[:, 0])
-        if moving is not None:
-            keep = moving[sl].reshape(-1)
-            theta, y = theta[keep], y[keep]
+        if held is not None:
+            from .held_rates import sample_projectors
+            n = q.shape[1]
+            P = sample_projectors(held[sl].to(theta.dtype))                  # (N_c, n, n)
+            theta = torch.einsum("sij,sjk->sik", P, theta.reshape(-1, n, theta.shape[-1]))
+            y = torch.einsum("sij,sj->si", P, y.reshape(-1, n)).reshape(-1)
+            theta = theta.reshape(-1, theta.shape[-1])
         if ne is None:
             ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
         ne.add(theta, y)
+        if held is not None:
+            ne.n_rows -= int((held[sl].abs().sum(-1) > 0).sum())
     return ne

@@ -849,8 +849,7 @@ def normal_equations(segments: list[Trajectories], lagrangian: Library,
                 lagrangian, rayleigh, as_t(data.flat("q")), as_t(data.flat("qd")),
                 as_t(data.flat("qdd")), as_t(data.flat("tau")) if data.tau is not None else None,
                 chunk_size=config.chunk_size, forces=extra,
-                moving=(torch.as_tensor(data.moving.reshape(-1, data.n_dof), device=device)
-                        if data.moving is not None else None))
+                held=as_t(data.flat("held")) if data.held is not None else None)
         total = ne if total is None else total.merge(ne)
     return total
 

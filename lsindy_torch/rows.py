@@ -20,6 +20,7 @@ import torch
 
 from .data import Trajectories
 from .euler_lagrange import regression_matrix
+from .held_rates import sample_projectors
 from .weak_form import WeakForm, weak_rows_all
 
 __all__ = ["Rows", "design_rows", "least_squares", "rss_per_coordinate", "bootstrap_std",
@@ -55,9 +56,11 @@ def _strong_block(lagrangian, rayleigh, seg: Trajectories, idx: np.ndarray, sl: 
     X = X.reshape(len(idx), -1, X.shape[-1])
     Y = (flat(seg.tau).reshape(len(idx), -1) if seg.tau is not None
          else torch.zeros(X.shape[:2], dtype=dtype, device=device))
-    if seg.moving is not None:  # rows of held coordinates zeroed (kept in place, in order)
-        held = ~torch.as_tensor(seg.moving[idx][:, sl], device=device).reshape(len(idx), -1)
-        X, Y = X.masked_fill(held[..., None], 0.0), Y.masked_fill(held, 0.0)
+    if seg.held is not None:  # projected off the held rate, in place (held_rates.py)
+        n = seg.n_dof
+        P = sample_projectors(flat(seg.held))                                 # (N_b, n, n)
+        X = torch.einsum("sij,sjk->sik", P, X.reshape(-1, n, X.shape[-1])).reshape(X.shape)
+        Y = torch.einsum("sij,sj->si", P, Y.reshape(-1, n)).reshape(Y.shape)
     return X, Y
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .held_rates import window_projectors
 from .euler_lagrange import NormalEquations, unit_jvps
 from .library.base import Library
 
@@ -186,9 +187,9 @@ def _weak_batches(lagrangian: Library, rayleigh: Library | None, data, form: Wea
 
     Yields ``(members, m0, M, theta, y, cut)``: the trajectory indices of the block, the
     index of its first window and the number of windows per trajectory, Θ ``(T_b, M_b, n,
-    m)`` and y ``(T_b, M_b, n)``, and ``cut`` ``(T_b, M_b, n)`` (bool): the rows of a
-    coordinate whose window touches a sample where it is held (``data.moving`` False),
-    zeroed in Θ and y (None when nothing is held).
+    m)`` and y ``(T_b, M_b, n)``, and ``removed`` ``(T_b, M_b)``: the rank each window's
+    rows lost to a rate held in it (``data.held``; the rows are projected off it, see
+    :mod:`lsindy_torch.held_rates`), or None when nothing is held.
     """
     if data.qd is None:
         raise ValueError("the weak form needs velocities: measure or estimate q̇ first")
@@ -208,13 +209,12 @@ def _weak_batches(lagrangian: Library, rayleigh: Library | None, data, form: Wea
                 theta, y = _weak_block(lagrangian, rayleigh, forces, V, dV, pick(data.q),
                                        pick(data.qd), pick(data.tau), pick(data.u),
                                        pick(data.t))
-                cut = None
-                if data.moving is not None:
-                    held = as_t(~data.moving[idx][:, sl])                      # (T_b, S_b, n)
-                    cut = torch.einsum("ms,tsi->tmi", (V != 0).to(held.dtype), held) > 0
-                    theta = theta.masked_fill(cut[..., None], 0.0)
-                    y = y.masked_fill(cut, 0.0)
-                yield idx, m0, M, theta, y, cut
+                removed = None
+                if data.held is not None:
+                    P, removed = window_projectors(pick(data.held), V)
+                    theta = torch.einsum("tmij,tmjk->tmik", P, theta)
+                    y = torch.einsum("tmij,tmj->tmi", P, y)
+                yield idx, m0, M, theta, y, removed
             m0 += V.shape[0]
 
 
@@ -227,15 +227,14 @@ def accumulate_weak_normal_equations(lagrangian: Library, rayleigh: Library | No
     :func:`_weak_batches`, so memory does not grow with the recording's length or the
     number of trajectories."""
     ne = None
-    for _, _, _, theta, y, cut in _weak_batches(lagrangian, rayleigh, data, form, dtype,
-                                                device, forces, chunk_size):
+    for _, _, _, theta, y, removed in _weak_batches(lagrangian, rayleigh, data, form, dtype,
+                                                    device, forces, chunk_size):
         theta, y = theta.reshape(-1, theta.shape[-1]), y.reshape(-1)
-        if cut is not None:
-            keep = ~cut.reshape(-1)
-            theta, y = theta[keep], y[keep]
         if ne is None:
             ne = NormalEquations.zeros(theta.shape[-1], theta.dtype, theta.device)
         ne.add(theta, y)
+        if removed is not None:  # projected rows count by the rank they keep
+            ne.n_rows -= int(removed.sum())
     return ne
 
 
@@ -255,8 +254,8 @@ def weak_group_normal_equations(lagrangian: Library, rayleigh: Library | None, d
     gram = rhs = None
     yy = torch.zeros(g_total, dtype=dtype, device=device)
     counts = torch.zeros(g_total, dtype=torch.int64)
-    for members, m0, M, theta, y, cut in _weak_batches(lagrangian, rayleigh, data, form,
-                                                       dtype, device, forces, chunk_size):
+    for members, m0, M, theta, y, removed in _weak_batches(lagrangian, rayleigh, data, form,
+                                                           dtype, device, forces, chunk_size):
         rows = torch.arange(m0 * n, (m0 + theta.shape[1]) * n)
         block = (rows * blocks) // (M * n)
         idx = torch.as_tensor(members)
@@ -273,8 +272,10 @@ def weak_group_normal_equations(lagrangian: Library, rayleigh: Library | None, d
             gram.index_add_(0, gid, torch.einsum("tri,trj->tij", Xb, Xb))
             rhs.index_add_(0, gid, torch.einsum("tri,tr->ti", Xb, Yb))
             yy.index_add_(0, gid, (Yb * Yb).sum(dim=1))
-            live = (torch.full((len(idx),), int(sel.sum())) if cut is None else
-                    (~cut.reshape(cut.shape[0], -1)[:, sel.cpu()]).sum(dim=1).cpu())
+            live = torch.full((len(idx),), int(sel.sum()))
+            if removed is not None:  # rows of window w are rows w·n .. w·n + n − 1
+                win = sel.reshape(-1, n)[:, 0].cpu()
+                live = live - removed[:, win].sum(dim=1).round().to(torch.int64).cpu()
             counts.index_add_(0, gid.cpu(), live)
     return gram, rhs, yy, counts
 

@@ -1,4 +1,5 @@
-"""Cutting out the intervals where a system sits at rest (stuck by static friction).
+"""Cutting out the intervals where a system sits at rest (stuck by static friction), and
+marking the joints that stick while the rest moves.
 
 At rest the friction force is whatever holds the system (|F| ≤ μ_s), not μ·sign(q̇): the
 Coulomb model says nothing there. Worse, the velocity estimated from noisy positions is
@@ -7,14 +8,17 @@ which attenuates the fitted friction coefficient (−14 % on the single pendulum
 σ = 1e-2 on q, when a trajectory stopped). Those samples carry no information on any
 term but the static balance, so the diagnosis drops them and fits on the moving pieces.
 
-A coordinate is held at a sample when, over a window of ``window`` seconds centred on it,
-its measured position stays within ``k`` noise standard deviations (max − min ≤ k·σ̂, σ̂
-from :func:`~lsindy_torch.differentiation.tv.estimate_noise_std`), and on exact data
-(σ̂ = 0) when it does not change at all. Where every coordinate is held the system is at
-rest and the samples are cut out. Where only some are (a cart stuck on its slide while its
-pole swings), the held coordinates' equation rows are cut there (``Trajectories.moving``)
-and the others' kept: the stuck cart's equation holds an unknown static friction force,
-the pole's equation is as informative as ever.
+A rate r = w·q (a coordinate, w = e_j, or where both are angles the joint between two
+consecutive links, w = e_i − e_{i−1}) is held at a sample when, over a window of
+``window`` seconds centred on it, r stays within ``k`` of its noise standard deviations
+(max − min ≤ k·σ̂_r, σ̂ from :func:`~lsindy_torch.differentiation.tv.estimate_noise_std`)
+or within ``floor`` of its range over the trajectory (on exact data a regularised
+friction law lets a stuck joint creep). Where every coordinate is held the system is at
+rest and the samples are cut out. Where a joint is held while the rest moves (a cart stuck
+on its slide while its pole swings, an elbow stuck while the arm swings as one body), the
+equations are projected off that rate there (``Trajectories.held``, see
+:mod:`lsindy_torch.held_rates`): the stuck joint's unknown static force leaves, the rest
+of what the sample says stays.
 """
 from __future__ import annotations
 
@@ -26,7 +30,18 @@ import numpy as np
 from ..data import Trajectories
 from ..differentiation.tv import estimate_noise_std
 
-__all__ = ["rest_mask", "held_mask", "split_at_rest"]
+__all__ = ["rest_mask", "held_mask", "joint_rates", "split_at_rest"]
+
+FLOOR = 1e-3  # of a rate's range over its trajectory: a held joint's creep on exact data
+
+
+def joint_rates(n: int, angles: Sequence[bool] | None = None) -> np.ndarray:
+    """``(r, n)``: the rates whose sticking is looked for: every coordinate, and the joints
+    between consecutive angles (absolute angles of a chain)."""
+    eye = np.eye(n)
+    angles = [False] * n if angles is None else list(angles)
+    chain = [eye[i] - eye[i - 1] for i in range(1, n) if angles[i] and angles[i - 1]]
+    return np.stack(list(eye) + chain)
 
 
 def rest_mask(t: np.ndarray, q: np.ndarray, window: float, k: float = 6.0) -> np.ndarray:
@@ -34,20 +49,25 @@ def rest_mask(t: np.ndarray, q: np.ndarray, window: float, k: float = 6.0) -> np
     return held_mask(t, q, window, k).all(axis=1)
 
 
-def held_mask(t: np.ndarray, q: np.ndarray, window: float, k: float = 6.0) -> np.ndarray:
-    """``(S, n)`` True where coordinate j of ``q`` ``(S, n)`` is held (see the module doc)."""
+def held_mask(t: np.ndarray, q: np.ndarray, window: float, k: float = 6.0,
+              rates: np.ndarray | None = None, floor: float = 0.0) -> np.ndarray:
+    """``(S, r)`` True where rate j of ``rates`` ``(r, n)`` (default: the coordinates) is
+    held in the trajectory ``q`` ``(S, n)`` (see the module doc)."""
+    rates = np.eye(q.shape[1]) if rates is None else np.asarray(rates, dtype=float)
     S = t.shape[0]
     if S < 8:
-        return np.zeros(q.shape, dtype=bool)
+        return np.zeros((S, rates.shape[0]), dtype=bool)
     sigma = estimate_noise_std(t, q)
-    span = np.ptp(q, axis=0)
-    tol = np.maximum(k * sigma, 1e-12 * np.maximum(span, 1.0))
+    r_all = q @ rates.T                                            # (S, r)
+    sig_r = np.sqrt((rates**2) @ (sigma**2))
+    span = np.ptp(r_all, axis=0)
+    tol = np.maximum(np.maximum(k * sig_r, floor * span), 1e-12 * np.maximum(span, 1.0))
     half = window / 2
     lo = np.searchsorted(t, t - half, side="left")
     hi = np.searchsorted(t, t + half, side="right")
-    held = np.zeros(q.shape, dtype=bool)
-    for j in range(q.shape[1]):
-        x = q[:, j]
+    held = np.zeros((S, rates.shape[0]), dtype=bool)
+    for j in range(rates.shape[0]):
+        x = r_all[:, j]
         rng = np.array([x[a:b].max() - x[a:b].min() for a, b in zip(lo, hi)])
         held[:, j] = rng <= tol[j]
     return held
@@ -67,29 +87,48 @@ def _pieces(mask: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
+def _rate_name(w: np.ndarray, coordinates: Sequence[str]) -> str:
+    terms = [(c, v) for c, v in zip(coordinates, w) if v]
+    if len(terms) == 1:
+        return terms[0][0]
+    return "-".join(c for c, v in sorted(terms, key=lambda cv: -cv[1]))
+
+
 def split_at_rest(segments: Sequence[Trajectories], window: float, min_duration: float,
-                  k: float = 6.0) -> tuple[list[Trajectories], dict]:
+                  k: float = 6.0, angles: Sequence[bool] | None = None,
+                  floor: float = FLOOR) -> tuple[list[Trajectories], dict]:
     """Every trajectory of ``segments`` with its rest intervals cut out: one segment per
-    moving piece at least ``min_duration`` long, with ``moving`` False where one of its
-    coordinates is held (only there). Returns the pieces and a summary (samples kept and
-    dropped, and per coordinate the kept samples whose rows are cut as held)."""
+    moving piece at least ``min_duration`` long, with ``held`` set where one joint rate
+    (:func:`joint_rates`) is held (only there). Returns the pieces and a summary (samples
+    kept and dropped, and per held rate the kept samples projected off it)."""
     out: list[Trajectories] = []
     kept = dropped = 0
-    coords = segments[0].coordinates if segments else ()
-    held_rows = dict.fromkeys(coords, 0)
+    if not segments:
+        return out, {"samples_kept": 0, "samples_dropped_at_rest": 0, "samples_held": {}}
+    coords = segments[0].coordinates
+    rates = joint_rates(len(coords), angles)
+    names = [_rate_name(w, coords) for w in rates]
+    held_rows = dict.fromkeys(names, 0)
+    n = len(coords)
     for seg in segments:
         for k_traj in range(seg.n_trajectories):
             one = seg.select(slice(k_traj, k_traj + 1))
             t = one.t[0]
-            held = held_mask(t, one.q[0], window, k)
-            mask = held.all(axis=1)
+            held = held_mask(t, one.q[0], window, k, rates, floor)      # (S, r)
+            # at rest as before: within the noise (a creeping system is not cut out)
+            mask = held_mask(t, one.q[0], window, k).all(axis=1)
+            held &= ~mask[:, None]
             for a, b in _pieces(mask):
                 if b - a >= 2 and t[b - 1] - t[a] >= min_duration:
                     piece = _slice(one, a, b)
-                    if held[a:b].any():
-                        piece = replace(piece, moving=~held[None, a:b])
-                        for j, c in enumerate(coords):
-                            held_rows[c] += int(held[a:b, j].sum())
+                    h = held[a:b]
+                    if h.any():
+                        first = np.where(h.any(axis=1), h.argmax(axis=1), -1)
+                        w = np.where(first[:, None] >= 0, rates[np.maximum(first, 0)], 0.0)
+                        w = w / np.maximum(np.linalg.norm(w, axis=1, keepdims=True), 1e-300)
+                        piece = replace(piece, held=w[None])
+                        for j, name in enumerate(names):
+                            held_rows[name] += int((first == j).sum())
                     out.append(piece)
                     kept += b - a
                 else:
@@ -102,4 +141,4 @@ def split_at_rest(segments: Sequence[Trajectories], window: float, min_duration:
 def _slice(one: Trajectories, a: int, b: int) -> Trajectories:
     cut = lambda x: None if x is None else x[:, a:b]
     return replace(one, t=one.t[:, a:b], q=one.q[:, a:b], qd=cut(one.qd), qdd=cut(one.qdd),
-                   tau=cut(one.tau), u=cut(one.u), moving=cut(one.moving))
+                   tau=cut(one.tau), u=cut(one.u), held=cut(one.held))

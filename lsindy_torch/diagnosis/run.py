@@ -134,8 +134,8 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     dcfg = diagnose_config_from(cfg)
     if dcfg.drop_rest:
         window = fit_config.weak_window
-        train, rest_train = split_at_rest(train, window, 2 * window, dcfg.rest_k)
-        val, rest_val = split_at_rest(val, window, 2 * window, dcfg.rest_k)
+        train, rest_train = split_at_rest(train, window, 2 * window, dcfg.rest_k, angles)
+        val, rest_val = split_at_rest(val, window, 2 * window, dcfg.rest_k, angles)
         source = {**source, "rest": {"train": rest_train, "validation": rest_val}}
         if not train or not val:
             raise ValueError("after cutting out the intervals at rest no moving piece of "
