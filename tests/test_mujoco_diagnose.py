@@ -8,9 +8,10 @@ the known input gain for the forced ones). Each must meet the issue's criteria
 coefficient within 10 %, the final model admissible (λ_min of M over the data ≥ 1e-3 × the
 mass scale), the held-out rollout error falling; nothing added to a control.
 
-The passive multi-DOF cases fail at the current code (docs/diagnosis/mujoco_baseline.md:
-the mass anchor raises TypeError, and with kinetic anchors M is indefinite) and are marked
-xfail (not strict) until issue 19's points 1-4 land. Slow: about 30 s per run."""
+Before the admissibility constraint the passive multi-DOF cases failed
+(docs/diagnosis/mujoco_baseline.md: the mass anchor raised TypeError, and with kinetic
+anchors M was indefinite); docs/diagnosis/mujoco.md has the runs at the current code.
+Slow: about 30 s to 2 min per run; one small cart-pole set runs in the default suite."""
 from __future__ import annotations
 
 import importlib.util
@@ -21,13 +22,9 @@ import pytest
 
 pytest.importorskip("mujoco", reason="mujoco is not installed (it is in the dev extra)")
 
-pytestmark = pytest.mark.slow
-
 DRIVER = Path(__file__).resolve().parents[1] / "scripts" / "mujoco_diagnose.py"
-ISSUE = "issue 19: the passive multi-DOF cases fail at the current code (mujoco_baseline.md)"
-CASES = [pytest.param(name, marks=pytest.mark.xfail(reason=ISSUE, strict=False))
-         for name in ("cartpole_coulomb", "cartpole_clean", "double_coulomb", "double_clean")]
-CASES += ["pendulum_bias", "pendulum_delay", "pendulum_forced"]
+CASES = ["cartpole_coulomb", "cartpole_clean", "double_coulomb", "double_clean",
+         "pendulum_bias", "pendulum_delay", "pendulum_forced"]
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +36,21 @@ def driver():
     return module
 
 
+def test_a_small_stuck_cart_through_the_console_script(driver, tmp_path):
+    """The passive MuJoCo cart-pole whose cart sticks (Coulomb 0.4 N on the slide,
+    undeclared), 8 × 6 s at σ = 1e-2, one mass anchor (1.5 kg on x): Coulomb on x first,
+    within 10 %, the final model admissible, the held-out rollout error falling."""
+    ms = driver.ms
+    built = ms.build_case("cartpole_coulomb", sigma=1e-2, seed=0, n_traj=8, duration=6.0,
+                          out_dir=tmp_path / "sets")
+    label, extra = driver.variants("cartpole_coulomb")[0]
+    assert extra == ["anchor={mass: {x: 1.5}}"]
+    rec = driver.run_one("cartpole_coulomb", 1e-2, built.path, tmp_path, label, extra)
+    assert rec["returncode"] == 0, rec.get("error")
+    assert driver.verdict(rec) == "meets", (rec["first"], rec["stopped_because"])
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 @pytest.mark.parametrize("name", CASES)
 def test_diagnose_mujoco_case(driver, tmp_path, name, sigma):
