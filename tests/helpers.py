@@ -30,3 +30,17 @@ def run_config(system: str, **overrides) -> dict:
         else:
             cfg[key] = value
     return cfg
+
+
+def load_script(name: str):
+    """The module ``scripts/<name>.py`` (scripts/ is not a package), registered in
+    ``sys.modules`` under ``name`` (dataclasses look their module up there)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module

@@ -3,24 +3,18 @@ one noise level and one PySINDy method, in a few seconds. Skipped without the op
 ``peers`` extra (pysindy)."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
 
+from helpers import load_script
+
 pytest.importorskip("pysindy")
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "compare_pysindy.py"
 
 
 @pytest.fixture(scope="module")
 def compare():
-    spec = importlib.util.spec_from_file_location("compare_pysindy", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script("compare_pysindy")
 
 
 def test_library_sizes(compare):

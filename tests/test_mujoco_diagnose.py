@@ -14,26 +14,20 @@ anchors M was indefinite); docs/diagnosis/mujoco.md has the runs at the current 
 Slow: about 30 s to 2 min per run; one small cart-pole set runs in the default suite."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import pytest
 
+from helpers import load_script
+
 pytest.importorskip("mujoco", reason="mujoco is not installed (it is in the dev extra)")
 
-DRIVER = Path(__file__).resolve().parents[1] / "scripts" / "mujoco_diagnose.py"
 CASES = ["cartpole_coulomb", "cartpole_clean", "double_coulomb", "double_clean",
          "pendulum_bias", "pendulum_delay", "pendulum_forced"]
 
 
 @pytest.fixture(scope="module")
 def driver():
-    spec = importlib.util.spec_from_file_location("mujoco_diagnose", DRIVER)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_script("mujoco_diagnose")
 
 
 def test_a_small_stuck_cart_through_the_console_script(driver, tmp_path):

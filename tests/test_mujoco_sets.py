@@ -9,12 +9,11 @@ against the right truth. The oracle is the closed-form L and D given to
 q̇·∂L/∂q̇ − L), and hand-written geometry. Skipped without mujoco (the ``dev`` extra)."""
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+
+from helpers import load_script
 
 pytest.importorskip("mujoco", reason="mujoco is not installed (it is in the dev extra)")
 import mujoco  # noqa: E402
@@ -22,16 +21,11 @@ import mujoco  # noqa: E402
 from lsindy_torch.measured import load_measured  # noqa: E402
 from lsindy_torch.systems.generic import SympySystem  # noqa: E402
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "mujoco_sets.py"
 
 
 @pytest.fixture(scope="module")
 def ms():
-    spec = importlib.util.spec_from_file_location("mujoco_sets", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script("mujoco_sets")
 
 
 def _oracle(ms, name, dissipation=True, bias=0.0, **params):
