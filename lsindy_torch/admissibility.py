@@ -28,7 +28,6 @@ set, so the loop ends at its constrained minimiser; a support whose cuts are inf
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -121,7 +120,7 @@ def constrained_lstsq(G: np.ndarray, b: np.ndarray, A: np.ndarray, h: np.ndarray
 @dataclass
 class AdmissibilityReport:
     """Where a coefficient vector stands: the least eigenvalue of M over the data
-    (``min_mass_eigenvalue``), the least dissipated power per unit |q̇|² (``min_power``),
+    (``min_mass_eigenvalue``), the least dissipated power q̇ᵀ∂D/∂q̇ (``min_power``),
     the margin ε it had to meet, and the verdict."""
 
     min_mass_eigenvalue: float

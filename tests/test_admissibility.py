@@ -6,13 +6,12 @@ Oracles: the cart pendulum's closed-form mass matrix, the Rayleigh terms' closed
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.admissibility import (Admissibility, constrained_lstsq, dissipated_power,
+from lsindy_torch.admissibility import (constrained_lstsq, dissipated_power,
                                         velocity_hessians)
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
 from lsindy_torch.fit import FitConfig, InadmissibleError, build_problem, fit, refit

@@ -109,7 +109,6 @@ def split_at_rest(segments: Sequence[Trajectories], window: float, min_duration:
     rates = joint_rates(len(coords), angles)
     names = [_rate_name(w, coords) for w in rates]
     held_rows = dict.fromkeys(names, 0)
-    n = len(coords)
     for seg in segments:
         for k_traj in range(seg.n_trajectories):
             one = seg.select(slice(k_traj, k_traj + 1))
