@@ -80,6 +80,7 @@ optimizer:
   polish: true
   tol: 1.0e-06
   hygiene: true
+  admissible: true
   condition_limit: 10000000000.0
   bootstrap: 200
   ensemble: 0
