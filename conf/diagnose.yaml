@@ -20,6 +20,9 @@ device: cpu
 # problems and steadier on a shared machine (BENCHMARKS.md)
 threads: null
 dtype: float64
+# true: a user error (bad config, data or checkpoint) shows its traceback too (as does
+# HYDRA_FULL_ERROR=1); by default it is one line, error: <message>, with exit code 2
+debug: false
 # measured inputs acting on a coordinate: {column: {coordinate: <name>, gain: learn | value}}
 inputs: {}
 # the declared model: viscous damping only (the diagnosis looks for the rest)

@@ -12,6 +12,9 @@ checkpoint: ???       # model.pt or the run directory holding it
 source: validation
 data_file: null
 output_dir: null      # null: the checkpoint's directory
+# true: a user error (bad config, data or checkpoint) shows its traceback too (as does
+# HYDRA_FULL_ERROR=1); by default it is one line, error: <message>, with exit code 2
+debug: false
 
 hydra:
   run:

@@ -23,6 +23,9 @@ mode: passive
 anchor: mass
 # partial prior knowledge (Eq. 15): {term name: known coefficient}, moved to the right side
 known: {}
+# measured data only: inputs acting on a coordinate, {column: {coordinate: <name>, gain:
+# learn | value}} (as for lsindy-diagnose); e.g. '+inputs.u={coordinate: x, gain: 1.0}'
+inputs: {}
 # errors-in-variables correction (lsindy_torch/eiv.py): the selected terms re-estimated from
 # normal equations of the measured signals corrected by simulation–extrapolation (SIMEX):
 # `draws` copies with the noise added once more (0: off); sigma_q / sigma_qd: the noise
@@ -44,6 +47,9 @@ rollout_after_train: true
 # skip a run whose directory already holds its outputs for this same config (so a sweep
 # restarted with the same hydra.sweep.dir resumes); false reruns everything
 resume: true
+# true: a user error (bad config, data or checkpoint) shows its traceback too (as does
+# HYDRA_FULL_ERROR=1); by default it is one line, error: <message>, with exit code 2
+debug: false
 
 hydra:
   run:

@@ -20,10 +20,12 @@ from typing import Any, Mapping
 
 import torch
 
+from .errors import UserError
+
 __all__ = ["ConfigError", "check_config"]
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A config value is invalid; ``field`` is its dotted name."""
 
     def __init__(self, field: str, message: str):
@@ -100,7 +102,8 @@ def check_config(cfg: Mapping) -> None:
     _check_derivative(cfg, samples if (measured or sigma > 0) else None)
     _check_optimizer(cfg, span)
     _check_eiv(cfg)
-    libraries = _check_library(cfg, system) if system is not None else None
+    # on measured data the libraries are built on the data's coordinates, not the system's
+    libraries = _check_library(cfg, system) if system is not None and not measured else None
     _check_anchor_and_known(cfg, mode, libraries, measured)
 
 

@@ -47,6 +47,7 @@ from torch import nn
 
 from .anchor import AnchorTransform, MassAnchor, as_anchors
 from .data import Trajectories
+from .errors import DataError, UserError
 from .euler_lagrange import NormalEquations, accumulate_normal_equations
 from .library.base import Library
 from .library.forces import ForceLibrary
@@ -188,81 +189,81 @@ class FitConfig:
 
     def validate(self) -> None:
         if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"optimizer.name must be one of {sorted(OPTIMIZERS)}, got "
-                             f"{self.optimizer!r}")
+            raise UserError(f"optimizer.name must be one of {sorted(OPTIMIZERS)}, got "
+                            f"{self.optimizer!r}")
         if self.penalty not in ("path", "scaled_lasso", "fixed"):
-            raise ValueError(f"optimizer.penalty must be 'path', 'scaled_lasso' or 'fixed', got "
-                             f"{self.penalty!r}")
+            raise UserError(f"optimizer.penalty must be 'path', 'scaled_lasso' or 'fixed', got "
+                            f"{self.penalty!r}")
         if self.penalty == "fixed" and (self.lam is None or self.lam < 0):
-            raise ValueError("optimizer.lam must be a non-negative number when penalty='fixed'")
+            raise UserError("optimizer.lam must be a non-negative number when penalty='fixed'")
         for key in ("support_threshold", "refit_ridge", "lambda_floor"):
             if getattr(self, key) < 0:
-                raise ValueError(f"optimizer.{key} must be non-negative, got {getattr(self, key)}")
+                raise UserError(f"optimizer.{key} must be non-negative, got {getattr(self, key)}")
         if self.formulation not in ("strong", "weak"):
-            raise ValueError(f"optimizer.formulation must be 'strong' or 'weak', got "
-                             f"{self.formulation!r}")
+            raise UserError(f"optimizer.formulation must be 'strong' or 'weak', got "
+                            f"{self.formulation!r}")
         if self.max_iter < 1:
-            raise ValueError(f"optimizer.max_iter must be at least 1, got {self.max_iter}")
+            raise UserError(f"optimizer.max_iter must be at least 1, got {self.max_iter}")
         if self.bootstrap < 0:
-            raise ValueError(f"optimizer.bootstrap must be >= 0, got {self.bootstrap}")
+            raise UserError(f"optimizer.bootstrap must be >= 0, got {self.bootstrap}")
         if isinstance(self.ensemble, bool) or not isinstance(self.ensemble, int) \
                 or self.ensemble < 0 or self.ensemble == 1:
-            raise ValueError(f"optimizer.ensemble must be 0 (off) or an integer of at least 2 "
-                             f"(the number of bagged models), got {self.ensemble!r}")
+            raise UserError(f"optimizer.ensemble must be 0 (off) or an integer of at least 2 "
+                            f"(the number of bagged models), got {self.ensemble!r}")
         if isinstance(self.ensemble_threshold, bool) or not isinstance(
                 self.ensemble_threshold, (int, float)) or not 0 < self.ensemble_threshold <= 1:
-            raise ValueError(f"optimizer.ensemble_threshold must be a number in (0, 1] (an "
-                             f"inclusion probability), got {self.ensemble_threshold!r}")
+            raise UserError(f"optimizer.ensemble_threshold must be a number in (0, 1] (an "
+                            f"inclusion probability), got {self.ensemble_threshold!r}")
         if self.t_test not in ("iid", "cluster"):
-            raise ValueError(f"optimizer.t_test must be 'iid' or 'cluster', got {self.t_test!r}")
+            raise UserError(f"optimizer.t_test must be 'iid' or 'cluster', got {self.t_test!r}")
         if not isinstance(self.polish, bool):
-            raise ValueError(f"optimizer.polish must be true or false, got {self.polish!r}")
+            raise UserError(f"optimizer.polish must be true or false, got {self.polish!r}")
         if not isinstance(self.ensemble_support, bool):
-            raise ValueError(f"optimizer.ensemble_support must be true or false, got "
-                             f"{self.ensemble_support!r}")
+            raise UserError(f"optimizer.ensemble_support must be true or false, got "
+                            f"{self.ensemble_support!r}")
         if not isinstance(self.cv_rollout, bool):
-            raise ValueError(f"optimizer.cv_rollout must be true or false, got "
-                             f"{self.cv_rollout!r}")
+            raise UserError(f"optimizer.cv_rollout must be true or false, got "
+                            f"{self.cv_rollout!r}")
         for key in ("cv_folds", "cv_candidates", "cv_max_add"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or v < (2 if key == "cv_folds" else 1):
-                raise ValueError(f"optimizer.{key} must be an integer of at least "
+                raise UserError(f"optimizer.{key} must be an integer of at least "
                                  f"{2 if key == 'cv_folds' else 1}, got {v!r}")
         if not self.cv_horizon > 0 or self.cv_edge < 0 or self.cv_t_min < 0 \
                 or not 0 <= self.cv_gain < 1 or not 0 <= self.cv_agree <= 1:
-            raise ValueError(f"optimizer.cv_horizon must be > 0, cv_edge and cv_t_min >= 0 and "
-                             f"cv_gain in [0, 1), cv_agree in [0, 1]; got {self.cv_horizon}, "
-                             f"{self.cv_edge}, {self.cv_t_min}, {self.cv_gain}, {self.cv_agree}")
+            raise UserError(f"optimizer.cv_horizon must be > 0, cv_edge and cv_t_min >= 0 and "
+                            f"cv_gain in [0, 1), cv_agree in [0, 1]; got {self.cv_horizon}, "
+                            f"{self.cv_edge}, {self.cv_t_min}, {self.cv_gain}, {self.cv_agree}")
         for key in ("output_error", "output_error_swaps", "output_error_add",
                     "output_error_add_lagrangian", "output_error_prune"):
             if not isinstance(getattr(self, key), bool):
-                raise ValueError(f"optimizer.{key} must be true or false, got "
-                                 f"{getattr(self, key)!r}")
+                raise UserError(f"optimizer.{key} must be true or false, got "
+                                f"{getattr(self, key)!r}")
         for key in ("output_error_swaps", "output_error_add", "output_error_add_lagrangian",
                     "output_error_prune"):
             if getattr(self, key) and not self.output_error:
-                raise ValueError(f"optimizer.{key} needs optimizer.output_error=true")
+                raise UserError(f"optimizer.{key} needs optimizer.output_error=true")
         for key in ("output_error_swap_margin", "output_error_add_margin",
                     "output_error_prune_margin", "output_error_add_lagrangian_misfit"):
             m = getattr(self, key)
             if isinstance(m, bool) or not isinstance(m, (int, float)) or not m >= 0:
-                raise ValueError(f"optimizer.{key} must be a number >= 0, got {m!r}")
+                raise UserError(f"optimizer.{key} must be a number >= 0, got {m!r}")
         for key in ("output_error_iters", "output_error_substeps"):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"optimizer.{key} must be an integer of at least 1, got {v!r}")
+                raise UserError(f"optimizer.{key} must be an integer of at least 1, got {v!r}")
         if isinstance(self.output_error_horizon, bool) or not isinstance(
                 self.output_error_horizon, (int, float)) or not self.output_error_horizon > 0:
-            raise ValueError(f"optimizer.output_error_horizon must be a number > 0 (seconds), "
-                             f"got {self.output_error_horizon!r}")
+            raise UserError(f"optimizer.output_error_horizon must be a number > 0 (seconds), "
+                            f"got {self.output_error_horizon!r}")
         hm = self.output_error_horizon_max
         if hm is not None and (isinstance(hm, bool) or not isinstance(hm, (int, float))
                                or not hm >= self.output_error_horizon):
-            raise ValueError(f"optimizer.output_error_horizon_max must be null or a number of "
-                             f"at least output_error_horizon, got {hm!r}")
+            raise UserError(f"optimizer.output_error_horizon_max must be null or a number of "
+                            f"at least output_error_horizon, got {hm!r}")
         if self.ensemble_support and not self.ensemble:
-            raise ValueError("optimizer.ensemble_support needs an ensemble: set "
-                             "optimizer.ensemble to at least 2 (it is 0)")
+            raise UserError("optimizer.ensemble_support needs an ensemble: set "
+                            "optimizer.ensemble to at least 2 (it is 0)")
 
 
 @dataclass
@@ -351,8 +352,8 @@ def _validate(segments: list[Trajectories], n_columns: int, weak: bool = False,
                              f"have no input signals (Trajectories.u is None)")
     rows = sum(d.n_trajectories * d.n_samples * d.n_dof for d in segments)
     if rows < n_columns:
-        raise ValueError(f"fewer samples than candidate terms: {rows} equation rows "
-                         f"(trajectories × samples × coordinates) for {n_columns} terms")
+        raise DataError(f"fewer samples than candidate terms: {rows} equation rows "
+                        f"(trajectories × samples × coordinates) for {n_columns} terms")
 
 
 @dataclass
@@ -546,6 +547,12 @@ def _phase1(problem: ScaledProblem, config: FitConfig, callback, history: list[d
     n = problem.b.shape[0]
     x = torch.zeros(n, dtype=problem.b.dtype, device=problem.b.device)
     lam_max = problem.lam_max
+    if not lam_max > 0:
+        # Θᵀy = 0: nothing to explain (constant signals, or inputs / known terms that are
+        # all zero); the λ path would start at 0 and fail with an obscure message.
+        raise DataError("the data carry no signal to fit: every library column is "
+                        "orthogonal to the right-hand side (constant signals, or an all-zero "
+                        "input / known term?); check that the coordinates move")
     floor = config.lambda_floor * lam_max
     if config.penalty == "fixed":
         x, info = _lasso(problem, float(config.lam), x, config, callback)
@@ -790,10 +797,10 @@ def _problem_inputs(data: "Trajectories | Sequence[Trajectories]", lagrangian: L
     m = p + h + (len(forces) if forces is not None else 0)
     _validate(segments, m, config.formulation == "weak", forces)
     if all(d.tau is None for d in segments) and not known and not as_anchors(anchor):
-        raise ValueError("passive data fix L only up to a scale: anchor it with a known term "
-                         "(known={'theta_dot**2': 0.5}, say), a mean mass "
-                         "(anchor=MassAnchor('theta', 1.0)), a known input tau, or the gain "
-                         "of a measured input (known={'u @ x': 1.0})")
+        raise UserError("passive data fix L only up to a scale: anchor it with a known term "
+                        "(known={'theta_dot**2': 0.5}, say), a mean mass "
+                        "(anchor=MassAnchor('theta', 1.0)), a known input tau, or the gain "
+                        "of a measured input (known={'u @ x': 1.0})")
     known_idx = resolve_known_terms(known, lagrangian, rayleigh, forces)
     unpen = resolve_known_terms({n: 0.0 for n in unpenalized}, lagrangian, rayleigh, forces)
     return segments, forces, known_idx, list(unpen)
@@ -893,8 +900,8 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
     else:
         ne = normal_equations(segments, lagrangian, rayleigh, forces, config)
     if config.formulation == "weak" and ne.n_rows < m:
-        raise ValueError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
-                         f"(windows × coordinates) for {m} terms; shorten weak_window")
+        raise DataError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
+                        f"(windows × coordinates) for {m} terms; shorten weak_window")
     transform, known_idx = anchor_transform(anchor, segments, lagrangian, m, known_idx, config)
     timings["theta"] = time.perf_counter() - t0
     problem = scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,

@@ -20,7 +20,7 @@ Processing order (the reason for each step is in its function):
 8. ``split`` into train / validation;
 9. check every resulting segment against ``min_duration`` / ``derivative_window``.
 
-Every error is a ValueError naming the file, the column and the row. Rows are **1-based data
+Every error is a :class:`MeasuredDataError` (a ``ValueError``) naming the file, the column and the row. Rows are **1-based data
 rows, the header not counted** (data row 1 is the first line after the header, i.e. row 2 in
 a spreadsheet); CSV messages also give the file line. NPZ rows are array index + 1.
 """
@@ -29,6 +29,8 @@ from __future__ import annotations
 import csv
 import keyword
 import math
+import re
+import warnings
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -39,8 +41,14 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from .data import Trajectories
+from .errors import DataError
 
-__all__ = ["MeasuredData", "load_measured", "SPEC_KEYS"]
+__all__ = ["MeasuredData", "MeasuredDataError", "AngleWarning", "load_measured", "SPEC_KEYS"]
+
+class MeasuredDataError(DataError):
+    """A measured data file or its ``data`` config cannot be used; the message names the
+    file, column and 1-based data row where they apply."""
+
 
 #: Keys a measured ``data`` config may have (anything else is an error: a misspelt
 #: ``angle:`` would otherwise silently leave an angle wrapped).
@@ -50,6 +58,9 @@ SPEC_KEYS = frozenset({
     "min_duration", "derivative_window",
 })
 _SPLIT_KEYS = frozenset({"by", "validation"})
+#: ``split.validation: auto`` (conf/data/measured.yaml's default) holds out this fraction:
+#: the last segments where there are several, else the end of the one segment's time
+AUTO_VALIDATION = 0.25
 _AUTO_TOLERANCE = 0.01  # resample="auto" acts when a step differs from the median by > 1 %
 _FILE_TYPES = (".csv", ".npz")
 
@@ -123,22 +134,22 @@ def _str_list(spec: dict, key: str, required: bool = False) -> tuple[str, ...] |
     value = spec.get(key)
     if value is None:
         if required:
-            raise ValueError(f"data.{key} is required (a list of column names)")
+            raise MeasuredDataError(f"data.{key} is required (a list of column names)")
         return None
     if isinstance(value, str):
         value = [value]
     if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ValueError(f"data.{key} must be a list of column names, got {value!r}")
+        raise MeasuredDataError(f"data.{key} must be a list of column names, got {value!r}")
     if len(set(value)) != len(value):
-        raise ValueError(f"data.{key} names a column twice: {value}")
+        raise MeasuredDataError(f"data.{key} names a column twice: {value}")
     return tuple(value)
 
 
 def _number(spec: dict, key: str, value: Any, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f"data.{key} must be a finite number, got {value!r}")
+        raise MeasuredDataError(f"data.{key} must be a finite number, got {value!r}")
     if positive and value <= 0:
-        raise ValueError(f"data.{key} must be positive, got {value!r}")
+        raise MeasuredDataError(f"data.{key} must be positive, got {value!r}")
     return float(value)
 
 
@@ -146,15 +157,15 @@ def _column_map(spec: dict, key: str, allowed: Sequence[str]) -> dict[str, float
     """``offset`` / ``scale``: {column: number}, columns among those read as numbers."""
     value = spec.get(key) or {}
     if not isinstance(value, dict):
-        raise ValueError(f"data.{key} must be a mapping {{column: value}}, got {value!r}")
+        raise MeasuredDataError(f"data.{key} must be a mapping {{column: value}}, got {value!r}")
     out = {}
     for col, v in value.items():
         if col not in allowed:
-            raise ValueError(f"data.{key} names column {col!r}, which is not a column the loader "
-                             f"reads; the columns read are {list(allowed)}")
+            raise MeasuredDataError(f"data.{key} names column {col!r}, which is not a column the loader "
+                                    f"reads; the columns read are {list(allowed)}")
         out[col] = _number(spec, f"{key}.{col}", v)
         if key == "scale" and out[col] == 0:
-            raise ValueError(f"data.scale.{col} is 0, which would erase the column")
+            raise MeasuredDataError(f"data.scale.{col} is 0, which would erase the column")
     return out
 
 
@@ -166,19 +177,19 @@ def _names(spec: dict, coordinates: tuple[str, ...]) -> tuple[str, ...]:
     if names is None:
         names, source = coordinates, "data.coordinates (no data.names given)"
     if len(names) != len(coordinates):
-        raise ValueError(f"data.names has {len(names)} names for {len(coordinates)} "
-                         f"coordinates {list(coordinates)}")
+        raise MeasuredDataError(f"data.names has {len(names)} names for {len(coordinates)} "
+                                f"coordinates {list(coordinates)}")
     for n in names:
         if not n.isidentifier() or keyword.iskeyword(n):
-            raise ValueError(f"coordinate name {n!r} from {source} is not a valid Python "
-                             f"identifier; set data.names to rename the coordinates")
+            raise MeasuredDataError(f"coordinate name {n!r} from {source} is not a valid Python "
+                                    f"identifier; set data.names to rename the coordinates")
     if "t" in names:  # the package's time symbol (systems.base.TIME)
-        raise ValueError(f"coordinate name 't' from {source} is the time symbol; rename it "
-                         f"in data.names")
+        raise MeasuredDataError(f"coordinate name 't' from {source} is the time symbol; rename it "
+                                f"in data.names")
     clash = set(names) & {f"{n}_dot" for n in names}
     if clash:
-        raise ValueError(f"coordinate names {sorted(clash)} clash with the velocity symbols "
-                         f"(<name>_dot) of other coordinates; rename them in data.names")
+        raise MeasuredDataError(f"coordinate names {sorted(clash)} clash with the velocity symbols "
+                                f"(<name>_dot) of other coordinates; rename them in data.names")
     return tuple(names)
 
 
@@ -192,8 +203,8 @@ def _angles(spec: dict, coordinates: tuple[str, ...], names: tuple[str, ...]) ->
         elif a in names:
             flags[names.index(a)] = True
         else:
-            raise ValueError(f"data.angles names {a!r}, which is not one of the coordinates "
-                             f"{list(coordinates)}")
+            raise MeasuredDataError(f"data.angles names {a!r}, which is not one of the coordinates "
+                                    f"{list(coordinates)}")
     return tuple(flags)
 
 
@@ -202,15 +213,15 @@ def _windows(spec: dict) -> tuple[tuple[float, float], ...] | None:
     if value is None:
         return None
     if not isinstance(value, list) or not value:
-        raise ValueError(f"data.windows must be a non-empty list of [t_start, t_end], "
-                         f"got {value!r}")
+        raise MeasuredDataError(f"data.windows must be a non-empty list of [t_start, t_end], "
+                                f"got {value!r}")
     out = []
     for w in value:
         if not isinstance(w, list) or len(w) != 2:
-            raise ValueError(f"data.windows entry {w!r} must be [t_start, t_end]")
+            raise MeasuredDataError(f"data.windows entry {w!r} must be [t_start, t_end]")
         a, b = (_number(spec, "windows", x) for x in w)
         if not a < b:
-            raise ValueError(f"data.windows entry {w!r}: t_start must be below t_end")
+            raise MeasuredDataError(f"data.windows entry {w!r}: t_start must be below t_end")
         out.append((a, b))
     return tuple(out)
 
@@ -220,8 +231,8 @@ def _resample_mode(spec: dict) -> float | str | None:
     if value is None or value == "auto":
         return value
     if isinstance(value, str):
-        raise ValueError(f"data.resample must be null, a time step in seconds or 'auto', "
-                         f"got {value!r}")
+        raise MeasuredDataError(f"data.resample must be null, a time step in seconds or 'auto', "
+                                f"got {value!r}")
     return _number(spec, "resample", value, positive=True)
 
 
@@ -230,61 +241,68 @@ def _downsample(spec: dict) -> int:
     if value is None:
         return 1
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"data.downsample must be an integer stride >= 1, got {value!r}")
+        raise MeasuredDataError(f"data.downsample must be an integer stride >= 1, got {value!r}")
     return value
 
 
 def _split(spec: dict) -> tuple[str | None, Any]:
     value = spec.get("split") or {}
     if not isinstance(value, dict):
-        raise ValueError(f"data.split must be a mapping {{by, validation}}, got {value!r}")
+        raise MeasuredDataError(f"data.split must be a mapping {{by, validation}}, got {value!r}")
     unknown = set(value) - _SPLIT_KEYS
     if unknown:
-        raise ValueError(f"data.split has unknown keys {sorted(unknown)}; "
-                         f"allowed: {sorted(_SPLIT_KEYS)}")
+        raise MeasuredDataError(f"data.split has unknown keys {sorted(unknown)}; "
+                                f"allowed: {sorted(_SPLIT_KEYS)}")
     validation = value.get("validation")
     # only null / [] mean "no validation": a bare 0 could be meant as segment 0 or t = 0
     if validation is None or validation == []:
         return None, None
     by = value.get("by")
+    if validation == "auto" or by == "auto":
+        # by auto: trajectories where there are several, else time (see _split_validation)
+        fraction = AUTO_VALIDATION if validation == "auto" else _fraction(validation)
+        if fraction is None:
+            raise MeasuredDataError(f"data.split.validation for by=auto must be auto or a "
+                                    f"fraction in (0, 1), got {validation!r}")
+        return "auto", fraction
     if by not in ("trajectory", "time"):
-        raise ValueError(f"data.split.by must be 'trajectory' or 'time', got {by!r}")
+        raise MeasuredDataError(f"data.split.by must be 'trajectory' or 'time', got {by!r}")
     return by, validation
 
 
 def _parse_spec(spec: Mapping) -> _Spec:
     if not isinstance(spec, Mapping):
-        raise ValueError(f"the data config must be a mapping, got {type(spec).__name__}")
+        raise MeasuredDataError(f"the data config must be a mapping, got {type(spec).__name__}")
     s = _plain(spec)
     unknown = set(s) - SPEC_KEYS
     if unknown:
-        raise ValueError(f"data has unknown keys {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
+        raise MeasuredDataError(f"data has unknown keys {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
     if s.get("kind", "measured") != "measured":
-        raise ValueError(f"data.kind must be 'measured' for load_measured, got {s['kind']!r}")
+        raise MeasuredDataError(f"data.kind must be 'measured' for load_measured, got {s['kind']!r}")
     paths = s.get("path")
     paths = [paths] if isinstance(paths, str) else paths
     if not paths or not isinstance(paths, list) or not all(isinstance(p, str) for p in paths):
-        raise ValueError(f"data.path must be a file name or a list of them, got {s.get('path')!r}")
+        raise MeasuredDataError(f"data.path must be a file name or a list of them, got {s.get('path')!r}")
     time = s.get("time")
     if not isinstance(time, str):
-        raise ValueError(f"data.time must be the name of the time column, got {time!r}")
+        raise MeasuredDataError(f"data.time must be the name of the time column, got {time!r}")
     coordinates = _str_list(s, "coordinates", required=True)
     if not coordinates:
-        raise ValueError("data.coordinates is empty: name at least one position column")
+        raise MeasuredDataError("data.coordinates is empty: name at least one position column")
     velocities = _str_list(s, "velocities")
     if velocities is not None and len(velocities) != len(coordinates):
-        raise ValueError(f"data.velocities has {len(velocities)} columns for "
-                         f"{len(coordinates)} coordinates (same order as coordinates)")
+        raise MeasuredDataError(f"data.velocities has {len(velocities)} columns for "
+                                f"{len(coordinates)} coordinates (same order as coordinates)")
     inputs = _str_list(s, "inputs") or ()
     trajectory = s.get("trajectory")
     if trajectory is not None and not isinstance(trajectory, str):
-        raise ValueError(f"data.trajectory must be a column name or null, got {trajectory!r}")
+        raise MeasuredDataError(f"data.trajectory must be a column name or null, got {trajectory!r}")
     used = [time, *coordinates, *(velocities or ()), *inputs]
     used += [trajectory] if trajectory else []
     dup = sorted({c for c in used if used.count(c) > 1})
     if dup:
-        raise ValueError(f"columns {dup} are used for two roles (time, coordinates, "
-                         f"velocities, inputs, trajectory must be distinct)")
+        raise MeasuredDataError(f"columns {dup} are used for two roles (time, coordinates, "
+                                f"velocities, inputs, trajectory must be distinct)")
     names = _names(s, coordinates)
     numeric = (time, *coordinates, *(velocities or ()), *inputs)
     min_duration = max(_number(s, "min_duration", s.get("min_duration") or 0.0),
@@ -334,24 +352,24 @@ class _Table:
 
 def _check_path(path: Path, label: str) -> None:
     if not path.exists():
-        raise ValueError(f"{label}: data file does not exist (relative paths are relative to "
-                         f"the working directory {Path.cwd()})")
+        raise MeasuredDataError(f"{label}: data file does not exist (relative paths are relative to "
+                                f"the working directory {Path.cwd()})")
     if not path.is_file():
-        raise ValueError(f"{label}: is not a file")
+        raise MeasuredDataError(f"{label}: is not a file")
     if path.suffix.lower() not in _FILE_TYPES:
-        raise ValueError(f"{label}: unknown file type {path.suffix!r}; supported: "
-                         f"{', '.join(_FILE_TYPES)} (CSV with a header row, or NPZ of 1-D arrays "
-                         f"named like columns)")
+        raise MeasuredDataError(f"{label}: unknown file type {path.suffix!r}; supported: "
+                                f"{', '.join(_FILE_TYPES)} (CSV with a header row, or NPZ of 1-D arrays "
+                                f"named like columns)")
     if path.stat().st_size == 0:
-        raise ValueError(f"{label}: file is empty")
+        raise MeasuredDataError(f"{label}: file is empty")
 
 
 def _missing(rows: _Rows, wanted: Sequence[str], available: Sequence[str]) -> None:
     missing = [c for c in wanted if c not in available]
     if missing:
         what = "column" if rows.kind == "csv" else "array"
-        raise ValueError(f"{rows.file}: missing {what}(s) {missing}; the file has "
-                         f"{list(available)}")
+        raise MeasuredDataError(f"{rows.file}: missing {what}(s) {missing}; the file has "
+                                f"{list(available)}")
 
 
 def _to_float(values: Sequence[str], rows: _Rows, column: str) -> np.ndarray:
@@ -365,7 +383,7 @@ def _to_float(values: Sequence[str], rows: _Rows, column: str) -> np.ndarray:
             float(v)
         except ValueError:
             what = "is empty" if not str(v).strip() else f"holds {v!r}, which is not a number"
-            raise ValueError(f"{rows.one(i, column)} {what}") from None
+            raise MeasuredDataError(f"{rows.one(i, column)} {what}") from None
     raise AssertionError("unreachable")  # pragma: no cover
 
 
@@ -374,11 +392,60 @@ def _check_finite(table: _Table, names: Sequence[str]) -> None:
         bad = np.flatnonzero(~np.isfinite(table.columns[name]))
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"{table.rows.one(i, name)} is {float(table.columns[name][i])} "
-                             f"(NaN and inf are not allowed)")
+            raise MeasuredDataError(f"{table.rows.one(i, name)} is "
+                                    f"{float(table.columns[name][i])} (NaN and inf are not allowed)")
+
+
+#: largest |value| accepted (after offset / scale): beyond it a value is a logging, unit or
+#: parsing error, and would otherwise poison the fit or pass for a signal at rest
+PLAUSIBLE_MAX = 1e12
+
+
+def _check_range(table: _Table, names: Sequence[str], spec: _Spec) -> None:
+    for name in names:
+        bad = np.flatnonzero(np.abs(table.columns[name]) > PLAUSIBLE_MAX)
+        if bad.size:
+            i = int(bad[0])
+            scaled = " after data.offset / data.scale" if (name in spec.offset
+                                                            or name in spec.scale) else ""
+            raise MeasuredDataError(
+                f"{table.rows.one(i, name)} is {float(table.columns[name][i]):.6g}{scaled}, "
+                f"beyond the plausible range |x| <= {PLAUSIBLE_MAX:.0e}: a logging, unit or "
+                f"parsing error? Fix or drop the row (or rescale the column with data.scale)")
+
+
+#: leading bytes of compressed / binary formats a .csv name sometimes hides
+_MAGIC = {b"\x1f\x8b": "gzip-compressed (gunzip it first)", b"PK\x03\x04": "a zip archive",
+          b"BZh": "bzip2-compressed (bunzip2 it first)",
+          b"\xfd7zXZ\x00": "xz-compressed (unxz it first)",
+          b"\x28\xb5\x2f\xfd": "zstd-compressed (unzstd it first)"}
+
+
+def _check_text(path: Path, label: str) -> None:
+    """A CSV must be UTF-8 text: name a compressed or binary file instead of letting the
+    CSV reader fail with a raw UnicodeDecodeError."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    for magic, what in _MAGIC.items():
+        if head.startswith(magic):
+            raise MeasuredDataError(f"{label}: is not UTF-8 text: it looks {what}; a CSV must "
+                                    f"be plain text")
+    if b"\x00" in head:
+        raise MeasuredDataError(f"{label}: is not UTF-8 text (it holds NUL bytes: a binary "
+                                f"file?); a CSV must be plain text")
 
 
 def _read_csv(path: Path, label: str, spec: _Spec) -> _Table:
+    _check_text(path, label)
+    try:
+        return _parse_csv(path, label, spec)
+    except UnicodeDecodeError as err:
+        raise MeasuredDataError(f"{label}: is not UTF-8 text (byte {err.start} cannot be "
+                                f"decoded: {err.reason}); save the CSV as UTF-8, or check that "
+                                f"it is not compressed or binary") from None
+
+
+def _parse_csv(path: Path, label: str, spec: _Spec) -> _Table:
     # utf-8-sig: spreadsheets often write a byte-order mark before the header
     with open(path, newline="", encoding="utf-8-sig") as f:
         reader = csv.reader(f)
@@ -387,23 +454,23 @@ def _read_csv(path: Path, label: str, spec: _Spec) -> _Table:
             if header:  # leading blank lines are skipped
                 break
         if not header:
-            raise ValueError(f"{label}: file is empty (no header row)")
+            raise MeasuredDataError(f"{label}: file is empty (no header row)")
         header = [h.strip() for h in header]
         dup = sorted({h for h in header if header.count(h) > 1})
         if dup:
-            raise ValueError(f"{label}: the header names columns {dup} more than once")
+            raise MeasuredDataError(f"{label}: the header names columns {dup} more than once")
         data, lines = [], []
         for row in reader:
             if not row:  # a blank line (e.g. at the end of the file) holds no data
                 continue
             if len(row) != len(header):
-                raise ValueError(f"{label}: data row {len(data) + 1} (1-based, header not "
-                                 f"counted; file line {reader.line_num}) has {len(row)} fields, "
-                                 f"the header has {len(header)}")
+                raise MeasuredDataError(f"{label}: data row {len(data) + 1} (1-based, header not "
+                                        f"counted; file line {reader.line_num}) has {len(row)} fields, "
+                                        f"the header has {len(header)}")
             data.append(row)
             lines.append(reader.line_num)
     if not data:
-        raise ValueError(f"{label}: file has a header but no data rows")
+        raise MeasuredDataError(f"{label}: file has a header but no data rows")
     rows = _Rows(label, "csv", np.asarray(lines))
     _missing(rows, [*spec.numeric, *([spec.trajectory] if spec.trajectory else [])], header)
     index = {h: k for k, h in enumerate(header)}
@@ -413,8 +480,8 @@ def _read_csv(path: Path, label: str, spec: _Spec) -> _Table:
         labels = np.array([r[index[spec.trajectory]].strip() for r in data])
         empty = np.flatnonzero(labels == "")
         if empty.size:
-            raise ValueError(f"{rows.one(int(empty[0]), spec.trajectory)} is empty "
-                             f"(every row needs a trajectory value)")
+            raise MeasuredDataError(f"{rows.one(int(empty[0]), spec.trajectory)} is empty "
+                                    f"(every row needs a trajectory value)")
     return _Table(rows, columns, labels, len(data))
 
 
@@ -424,7 +491,7 @@ def _npz_column(arrays: dict, name: str, rows: _Rows) -> np.ndarray:
     if a.ndim == 2 and a.shape[1] == 1:
         a = a[:, 0]
     if a.ndim != 1:
-        raise ValueError(f"{rows.file}: array {name!r} has shape {a.shape}, expected 1-D (N,)")
+        raise MeasuredDataError(f"{rows.file}: array {name!r} has shape {a.shape}, expected 1-D (N,)")
     return a
 
 
@@ -433,20 +500,20 @@ def _read_npz(path: Path, label: str, spec: _Spec) -> _Table:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
-        raise ValueError(f"{label}: cannot be read as an NPZ archive ({err})") from None
+        raise MeasuredDataError(f"{label}: cannot be read as an NPZ archive ({err})") from None
     if not arrays:
-        raise ValueError(f"{label}: file is empty (the archive holds no arrays)")
+        raise MeasuredDataError(f"{label}: file is empty (the archive holds no arrays)")
     rows = _Rows(label, "npz")
     used = [*spec.numeric, *([spec.trajectory] if spec.trajectory else [])]
     _missing(rows, used, list(arrays))
     cols = {c: _npz_column(arrays, c, rows) for c in used}
     lengths = {c: len(a) for c, a in cols.items()}
     if len(set(lengths.values())) > 1:
-        raise ValueError(f"{label}: arrays have mismatched lengths {lengths}; every used array "
-                         f"must have one entry per row")
+        raise MeasuredDataError(f"{label}: arrays have mismatched lengths {lengths}; every used array "
+                                f"must have one entry per row")
     n = next(iter(lengths.values()))
     if n == 0:
-        raise ValueError(f"{label}: file is empty (the arrays have no rows)")
+        raise MeasuredDataError(f"{label}: file is empty (the arrays have no rows)")
     columns = {}
     for c in spec.numeric:
         a = cols[c]
@@ -456,13 +523,13 @@ def _read_npz(path: Path, label: str, spec: _Spec) -> _Table:
             columns[c] = _to_float([str(v, "utf-8") if isinstance(v, bytes) else str(v)
                                     for v in a.tolist()], rows, c)
         else:
-            raise ValueError(f"{label}: array {c!r} has dtype {a.dtype}, which is not numeric")
+            raise MeasuredDataError(f"{label}: array {c!r} has dtype {a.dtype}, which is not numeric")
     labels = cols[spec.trajectory] if spec.trajectory else None
     if labels is not None and labels.dtype.kind == "f":
         bad = np.flatnonzero(~np.isfinite(labels))
         if bad.size:
-            raise ValueError(f"{rows.one(int(bad[0]), spec.trajectory)} is {labels[bad[0]]!r} "
-                             f"(a trajectory value must be finite)")
+            raise MeasuredDataError(f"{rows.one(int(bad[0]), spec.trajectory)} is {labels[bad[0]]!r} "
+                                    f"(a trajectory value must be finite)")
     return _Table(rows, columns, labels, n)
 
 
@@ -477,6 +544,7 @@ def _read(path_str: str, spec: _Spec) -> _Table:
         if col in spec.offset or col in spec.scale:
             table.columns[col] = ((table.columns[col] + spec.offset.get(col, 0.0))
                                   * spec.scale.get(col, 1.0))
+    _check_range(table, spec.numeric, spec)
     return table
 
 
@@ -546,9 +614,9 @@ def _check_time(t: np.ndarray, start: int, rows: _Rows, column: str) -> None:
     if bad.size:
         k = int(bad[0]) + 1
         what = "duplicates" if step[k - 1] == 0 else "is below"
-        raise ValueError(f"{rows.one(start + k, column)}: time {float(t[k])!r} {what} the "
-                         f"previous row's {float(t[k - 1])!r}; time must increase strictly within "
-                         f"a trajectory (mark separate trajectories with data.trajectory)")
+        raise MeasuredDataError(f"{rows.one(start + k, column)}: time {float(t[k])!r} {what} the "
+                                f"previous row's {float(t[k - 1])!r}; time must increase strictly within "
+                                f"a trajectory (mark separate trajectories with data.trajectory)")
 
 
 def _segments(table: _Table, spec: _Spec) -> list[_Segment]:
@@ -572,6 +640,52 @@ def _segments(table: _Table, spec: _Spec) -> list[_Segment]:
     return out
 
 
+def _check_moving(segments: list[_Segment], spec: _Spec) -> None:
+    """A coordinate with one value in every row carries no dynamics: the fit would only
+    meet an all-zero regression (and fail with an obscure numerical message)."""
+    for i, (column, name) in enumerate(zip(spec.coordinates, spec.names)):
+        values = np.concatenate([seg.q[:, i] for seg in segments])
+        if values.size and float(np.ptp(values)) == 0.0:
+            files = sorted({seg.rows.file for seg in segments})
+            raise MeasuredDataError(
+                f"{', '.join(files)}: coordinate column {column!r} is constant ({values[0]:.6g} "
+                f"in every row): a constant signal carries no dynamics to identify; check the "
+                f"column, or drop it from data.coordinates")
+
+
+class AngleWarning(UserWarning):
+    """A coordinate that looks like an angle is not listed in ``data.angles``."""
+
+
+_ANGLE_WORD = re.compile(r"(theta|th|phi|psi|alpha|beta|gamma|angle|ang|yaw|pitch|roll)\d*")
+_ANGLE_UNIT = frozenset({"rad", "deg", "radian", "radians", "degree", "degrees"})
+
+
+def _looks_like_angle(name: str) -> bool:
+    """theta, th1, phi_2, arm_angle, q1_rad, ...: a word of the name is an angle's name or
+    an angle's unit."""
+    words = [w for w in re.split(r"[^a-z0-9]+", name.lower()) if w]
+    return any(_ANGLE_WORD.fullmatch(w) or w in _ANGLE_UNIT for w in words)
+
+
+def _warn_angles(segments: list[_Segment], spec: _Spec) -> None:
+    """An angle not declared in ``data.angles`` is fitted with polynomials in it instead of
+    sin / cos terms (and is not unwrapped): on a pendulum that shows up as a spurious cubic
+    stiffness. A name that looks like an angle, or a range beyond 2π (an unwrapped
+    rotation), gets a warning; declared angles and lengths are left alone."""
+    for i, (column, is_angle) in enumerate(zip(spec.coordinates, spec.angles)):
+        if is_angle:
+            continue
+        span = float(np.ptp(np.concatenate([seg.q[:, i] for seg in segments])))
+        why = ("its name looks like an angle" if _looks_like_angle(column) else
+               f"its range {span:.3g} exceeds 2π" if span > 2 * math.pi else None)
+        if why is not None:
+            warnings.warn(f"data.coordinates: {column!r} is not in data.angles but {why}; if "
+                          f"it is an angle, add it (data.angles=[{column}]) so that it is "
+                          f"unwrapped and fitted with sin / cos terms", AngleWarning,
+                          stacklevel=3)
+
+
 def _cut_windows(segments: list[_Segment], windows) -> list[_Segment]:
     """Each window of each segment becomes its own segment (windows outside a segment give
     nothing there; a window matching no sample anywhere is an error)."""
@@ -588,8 +702,8 @@ def _cut_windows(segments: list[_Segment], windows) -> list[_Segment]:
     empty = [list(w) for w in windows if w not in used]
     if empty:
         spans = sorted({(float(s.t[0]), float(s.t[-1])) for s in segments})
-        raise ValueError(f"data.windows {empty} contain no samples of any trajectory; the "
-                         f"trajectories span t = {spans}")
+        raise MeasuredDataError(f"data.windows {empty} contain no samples of any trajectory; the "
+                                f"trajectories span t = {spans}")
     return out
 
 
@@ -641,6 +755,12 @@ def _split_validation(segments: list[_Segment], spec: _Spec
     by, v = spec.split_by, spec.validation
     if by is None:
         return segments, []
+    if by == "auto":
+        # Whole trajectories held out test the model on new initial conditions; with one
+        # recording only, its end is the only data the fit has not seen.
+        if len(segments) > 1:
+            return _split_by_segment(segments, v)
+        return _split_by_time(segments, {"fraction": v})
     if by == "trajectory":
         return _split_by_segment(segments, v)
     return _split_by_time(segments, v)
@@ -654,7 +774,7 @@ def _fraction(v: Any) -> float | None:
             return None
         v = v["fraction"]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1:
-        raise ValueError(f"data.split.validation fraction must lie in (0, 1), got {v!r}")
+        raise MeasuredDataError(f"data.split.validation fraction must lie in (0, 1), got {v!r}")
     return float(v)
 
 
@@ -662,24 +782,24 @@ def _split_by_segment(segments: list[_Segment], v: Any) -> tuple[list[_Segment],
     n = len(segments)
     if isinstance(v, list):
         if not all(isinstance(i, int) and not isinstance(i, bool) for i in v):
-            raise ValueError(f"data.split.validation must list segment indices, got {v!r}")
+            raise MeasuredDataError(f"data.split.validation must list segment indices, got {v!r}")
         bad = [i for i in v if not -n <= i < n]
         if bad:
-            raise ValueError(f"data.split.validation indices {bad} are out of range for "
-                             f"{n} segments")
+            raise MeasuredDataError(f"data.split.validation indices {bad} are out of range for "
+                                    f"{n} segments")
         chosen = {i % n for i in v}
     elif isinstance(v, float) or isinstance(v, dict):
         f = _fraction(v)
         if f is None:
-            raise ValueError(f"data.split.validation for by=trajectory must be a list of "
-                             f"segment indices, a fraction or {{fraction: f}}, got {v!r}")
+            raise MeasuredDataError(f"data.split.validation for by=trajectory must be a list of "
+                                    f"segment indices, a fraction or {{fraction: f}}, got {v!r}")
         k = max(1, round(f * n))  # at least one segment, the last ones
         chosen = set(range(n - k, n))
     else:
-        raise ValueError(f"data.split.validation for by=trajectory must be a list of segment "
-                         f"indices (e.g. [{v!r}]) or a fraction in (0, 1), got {v!r}")
+        raise MeasuredDataError(f"data.split.validation for by=trajectory must be a list of segment "
+                                f"indices (e.g. [{v!r}]) or a fraction in (0, 1), got {v!r}")
     if len(chosen) >= n:
-        raise ValueError(f"data.split.validation takes all {n} segments; none is left to train on")
+        raise MeasuredDataError(f"data.split.validation takes all {n} segments; none is left to train on")
     train = [s for i, s in enumerate(segments) if i not in chosen]
     return train, [s for i, s in enumerate(segments) if i in chosen]
 
@@ -692,14 +812,14 @@ def _split_by_time(segments: list[_Segment], v: Any) -> tuple[list[_Segment], li
     if isinstance(v, dict):
         f = _fraction(v)
         if f is None:
-            raise ValueError(f"data.split.validation for by=time must be a time, {{time: t}} "
-                             f"or {{fraction: f}}, got {v!r}")
+            raise MeasuredDataError(f"data.split.validation for by=time must be a time, {{time: t}} "
+                                    f"or {{fraction: f}}, got {v!r}")
         cut = lambda s: s.t[-1] - f * (s.t[-1] - s.t[0])
     elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
         cut = lambda s: float(v)
     else:
-        raise ValueError(f"data.split.validation for by=time must be a time, {{time: t}} or "
-                         f"{{fraction: f}}, got {v!r}")
+        raise MeasuredDataError(f"data.split.validation for by=time must be a time, {{time: t}} or "
+                                f"{{fraction: f}}, got {v!r}")
     train, validation = [], []
     for s in segments:
         late = s.t >= cut(s)
@@ -710,8 +830,8 @@ def _split_by_time(segments: list[_Segment], v: Any) -> tuple[list[_Segment], li
     if not train or not validation:
         spans = [(float(s.t[0]), float(s.t[-1])) for s in segments]
         part = "training" if not train else "validation"
-        raise ValueError(f"data.split.validation = {v!r} leaves no {part} data; the segments "
-                         f"span t = {spans}")
+        raise MeasuredDataError(f"data.split.validation = {v!r} leaves no {part} data; the segments "
+                                f"span t = {spans}")
     return train, validation
 
 
@@ -720,10 +840,10 @@ def _check_duration(seg: _Segment, minimum: float, part: str) -> None:
     windowed smoother / weak form, at least the window's length."""
     duration = float(seg.t[-1] - seg.t[0])
     if seg.t.size < 2 or duration < minimum:
-        raise ValueError(f"{seg.describe()} ({part}) is too short: {seg.t.size} sample(s), "
-                         f"{duration:.6g} s (t = {float(seg.t[0]):.6g}-{float(seg.t[-1]):.6g} s); "
-                         f"it needs at least 2 samples and {minimum:.6g} s (data.min_duration / "
-                         f"data.derivative_window). Widen or drop the window, or change the split")
+        raise MeasuredDataError(f"{seg.describe()} ({part}) is too short: {seg.t.size} sample(s), "
+                                f"{duration:.6g} s (t = {float(seg.t[0]):.6g}-{float(seg.t[-1]):.6g} s); "
+                                f"it needs at least 2 samples and {minimum:.6g} s (data.min_duration / "
+                                f"data.derivative_window). Widen or drop the window, or change the split")
 
 
 def _record(seg: _Segment) -> dict:
@@ -777,6 +897,8 @@ def load_measured(spec: Mapping) -> MeasuredData:
     """
     s = _parse_spec(spec)
     segments = [seg for p in s.paths for seg in _segments(_read(p, s), s)]
+    _check_moving(segments, s)
+    _warn_angles(segments, s)
     segments = _cut_windows(segments, s.windows)
     segments, resample_record = _resample(segments, s.resample)
     if s.downsample > 1:

@@ -42,6 +42,7 @@ from .data import Trajectories
 from .differentiation import estimate_derivatives
 from .differentiation import from_config as derivative_from_config
 from .eiv import EIVConfig, simex_normal_equations
+from .errors import UserError
 from .fit import FitConfig, FitResult, fit, normal_equations
 from .forcing import Multisine
 from .library import PolynomialTrigLibrary, RayleighLibrary
@@ -71,6 +72,14 @@ class RunResult:
     # the errors-in-variables refit: {draws, sigma_q, sigma_qd, applied, change | reason}
     # ({} when eiv.draws = 0 or the data are exact)
     eiv: dict = field(default_factory=dict)
+    # measured data: what was read (lsindy_torch.measured.MeasuredData.source); None: simulated
+    source: dict | None = None
+
+    @property
+    def name(self) -> str:
+        """The system's name; "measured" for measured data (the config's ``system`` is then
+        only the source of library settings)."""
+        return "measured" if self.source is not None else self.config["system"]["name"]
 
     def metrics(self) -> dict[str, Any]:
         learned = {**self.fit.model.lagrangian_terms(), **self.fit.model.dissipation_terms()}
@@ -88,7 +97,7 @@ class RunResult:
     def to_json(self) -> dict[str, Any]:
         m = self.fit.model
         out = {
-            "system": self.config["system"]["name"],
+            "system": self.name,
             "mode": self.config.get("mode", "passive"),
             "noise_sigma": float(self.config.get("noise", {}).get("sigma", 0.0)),
             "noise_on": self.config.get("noise", {}).get("on", "q_qd"),
@@ -106,6 +115,8 @@ class RunResult:
         if self.fit.anchor:
             out["anchor"] = {"mass": {a.coordinate: a.value for a in self.fit.anchor},
                              "pivot": dict(self.fit.anchor_pivot)}
+        if self.source is not None:
+            out["data"] = self.source
         if self.truth is not None:
             out["true_lagrangian"] = self.truth.lagrangian
             out["true_dissipation"] = self.truth.dissipation
@@ -174,7 +185,7 @@ def fit_config_from(cfg: Mapping) -> FitConfig:
     fields = FitConfig.__dataclass_fields__
     unknown = sorted(set(opt) - set(fields))
     if unknown:
-        raise ValueError(f"unknown optimizer option(s) {unknown}; known: {sorted(fields)}")
+        raise UserError(f"unknown optimizer option(s) {unknown}; known: {sorted(fields)}")
     return FitConfig(optimizer=name, seed=int(cfg.get("seed", 0)),
                      device=cfg.get("device", "cpu"), dtype=cfg.get("dtype", "float64"), **opt)
 
@@ -184,7 +195,7 @@ def _kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) ->
     for name, degree in zip(lagrangian.names, lagrangian.velocity_degree()):
         if name in truth.lagrangian and degree == 2:
             return {name: truth.lagrangian[name]}
-    raise ValueError("anchor=auto found no kinetic term of the true Lagrangian in the library; "
+    raise UserError("anchor=auto found no kinetic term of the true Lagrangian in the library; "
                      "give anchor={term: value}")
 
 
@@ -236,15 +247,14 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     """
     check_config(cfg)
     if (cfg.get("data") or {}).get("kind") == "measured":
-        raise ValueError("data.kind=measured: lsindy-train simulates its data; fit measured "
-                         "data with lsindy-diagnose (diagnose.max_steps=0 fits the declared "
-                         "model alone) or lsindy_torch.diagnosis.run.run_diagnosis")
+        from .measured_fit import identify_measured  # it builds on this module
+        return identify_measured(cfg, callback=callback)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     seeds = _seeds(int(cfg.get("seed", 0)))
     mode = cfg.get("mode", "passive")
     if mode not in ("passive", "active"):
-        raise ValueError(f"mode must be 'passive' or 'active', got {mode!r}")
+        raise UserError(f"mode must be 'passive' or 'active', got {mode!r}")
 
     t0 = time.perf_counter()
     system = build_system(cfg)
@@ -254,7 +264,7 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
         f = dict(d.get("forcing") or {"kind": "multisine"})
         kind = f.pop("kind", "multisine")
         if kind != "multisine":
-            raise ValueError(f"data.forcing.kind must be 'multisine', got {kind!r}")
+            raise UserError(f"data.forcing.kind must be 'multisine', got {kind!r}")
         forcing = Multisine(**f)
     data = simulate(system, n_trajectories=int(d.get("n_trajectories", 20)),
                     duration=float(d.get("duration", 5.0)), rate=float(d.get("rate", 50.0)),
@@ -340,7 +350,7 @@ def _fmt(terms: Mapping[str, float], std: Mapping[str, float] | None = None,
 def format_comparison(run: RunResult) -> str:
     """A plain-text report: learned L and D next to the truth, support and errors."""
     m = run.fit.model
-    lines = [f"system: {run.config['system']['name']}   mode: {run.config.get('mode', 'passive')}"
+    lines = [f"system: {run.name}   mode: {run.config.get('mode', 'passive')}"
              f"   noise sigma: {run.config.get('noise', {}).get('sigma', 0.0)}"
              f"   seed: {run.config.get('seed', 0)}"]
     for a in run.fit.anchor:
@@ -376,7 +386,7 @@ def write_outputs(run: RunResult, run_dir: str | Path) -> dict[str, Path]:
     if run.truth is not None:
         truth = {"lagrangian": run.truth.lagrangian, "dissipation": run.truth.dissipation}
     save_checkpoint(paths["model"], run.fit.model, run.system.angles, run.known,
-                    config=run.config, extra={"system": run.config["system"]["name"],
+                    config=run.config, extra={"system": run.name,
                                               "truth": truth})
     payload = json.dumps(run.to_json(), indent=2, sort_keys=False, default=_json_default)
     atomic_write_bytes(paths["result"], lambda fh: fh.write(payload.encode()))

@@ -37,7 +37,8 @@ from torchdiffeq import odeint
 
 from .model import CompiledDynamics, LagrangianModel, SingularMassMatrixError
 
-__all__ = ["rollout", "RolloutResult", "interpolated_signal", "ADAPTIVE_METHODS", "FIXED_METHODS"]
+__all__ = ["rollout", "RolloutResult", "status_line", "interpolated_signal", "ADAPTIVE_METHODS",
+           "FIXED_METHODS"]
 
 ADAPTIVE_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 FIXED_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4", "explicit_adams", "implicit_adams")
@@ -221,6 +222,15 @@ def interpolated_signal(t, values) -> Callable:
         w = (s - float(grid[i - 1])) / float(grid[i] - grid[i - 1])
         return (1 - w) * v[:, i - 1] + w * v[:, i]
     return f
+
+
+def status_line(res: RolloutResult) -> str:
+    """``"ok"``, or ``"stopped: <reason> at t = <time> s"`` for a rollout that ended early
+    (``res.status`` as reason: blow_up, singular_mass_matrix, step_limit), as records and
+    summaries show it."""
+    if res.ok:
+        return "ok"
+    return f"stopped: {res.status} at t = {res.t_reached:.4g} s"
 
 
 def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
+from .errors import UserError
+
 __all__ = ["RUN_FIELDS", "GROUP_KEYS", "NoRunsError", "SweepSummary", "collect", "summarize",
            "format_table", "format_failures", "format_markdown", "write_csv",
            "plot_support_recovery", "plot_coefficient_error", "write_summary"]
@@ -29,13 +31,17 @@ __all__ = ["RUN_FIELDS", "GROUP_KEYS", "NoRunsError", "SweepSummary", "collect",
 # One CSV row per run, in this column order.
 RUN_FIELDS = ("system", "mode", "noise_on", "noise_sigma", "seed", "exact_support",
               "true_positives", "false_positives", "false_negatives", "max_rel_coef_error",
-              "median_rel_coef_error", "residual_rms", "total_time_s", "run_dir")
+              "median_rel_coef_error", "residual_rms", "total_time_s", "rollout_status",
+              "run_dir")
+#: written by lsindy-train into a run directory after its last stage (see
+#: lsindy_torch.cli.train.finished_run): a run without it did not finish every stage
+COMPLETE_MARKER = "complete.json"
 GROUP_KEYS = ("system", "mode", "noise_on", "noise_sigma")
 OUTPUT_NAMES = {"markdown": "summary.md", "csv": "summary.csv",
                 "support_plot": "support_recovery.png", "error_plot": "coefficient_error.png"}
 
 
-class NoRunsError(ValueError):
+class NoRunsError(UserError):
     """The directory holds no run at all (no result.json, error.json or .hydra/ run dir)."""
 
 
@@ -85,8 +91,36 @@ def _row(result: dict, run_dir: str) -> dict[str, Any]:
         "median_rel_coef_error": _number(result.get("median_rel_coef_error")),
         "residual_rms": _number(result.get("residual_rms")),
         "total_time_s": _number((result.get("timings") or {}).get("total")),
+        "rollout_status": _rollout_status(result),
         "run_dir": run_dir,
     }
+
+
+def _rollout_status(result: dict) -> str | None:
+    """The after-training rollout's status ("ok", "stopped: ... at t = ...", "error"), or
+    None when the run had none."""
+    rollout = result.get("rollout")
+    return None if not isinstance(rollout, dict) else str(rollout.get("status", "?"))
+
+
+def _unfinished(result: dict, here: Path) -> bool:
+    """A run that has ``result.json`` but did not finish every stage: no completion marker,
+    and configured for a rollout that never wrote its record (interrupted during it). Runs
+    of older versions wrote no marker; their complete records still count as finished."""
+    if (here / COMPLETE_MARKER).exists():
+        return False
+    config = result.get("config") if isinstance(result.get("config"), dict) else {}
+    return bool(config.get("rollout_after_train")) and "rollout" not in result
+
+
+def _rollout_failure(row: dict, result: dict, here: Path, rel: str) -> dict | None:
+    """A finished identification whose rollout stopped or failed: listed with the failures
+    (its RMSE is not an RMSE of a complete rollout), its row stays in the table."""
+    status = row["rollout_status"]
+    if status is None or status == "ok":
+        return None
+    message = str((result.get("rollout") or {}).get("message", ""))
+    return _failure(here, rel, "rollout failed", f"{status}: {message}")
 
 
 def _hydra_overrides(run_dir: Path) -> list[str]:
@@ -110,7 +144,10 @@ def _failure(run_dir: Path, rel: str, status: str, error: str, overrides=None) -
 def collect(sweep_dir: str | Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Walk ``sweep_dir`` recursively: one row per ``result.json``, one failure per
     ``error.json`` without a ``result.json`` (status "failed"), per run directory with
-    ``.hydra/`` but neither file (status "incomplete"), and per unreadable ``result.json``.
+    ``.hydra/`` but neither file (status "incomplete"), per ``result.json`` of a run
+    interrupted during its rollout (no completion marker, no rollout record: "incomplete"),
+    per unreadable ``result.json``, and per finished run whose rollout stopped early or
+    failed (status "rollout failed"; its row stays in the table, its coefficients are valid).
 
     ``run_dir`` is relative to ``sweep_dir`` ("." for the directory itself), so the summary
     stays valid when a sweep is moved. Raises ``NotADirectoryError`` for a missing directory.
@@ -126,10 +163,20 @@ def collect(sweep_dir: str | Path) -> tuple[list[dict[str, Any]], list[dict[str,
         rel = here.relative_to(root).as_posix()
         if "result.json" in filenames:
             try:
-                rows.append(_row(json.loads((here / "result.json").read_text()), rel))
+                result = json.loads((here / "result.json").read_text())
+                row = _row(result, rel)
             except (OSError, ValueError, AttributeError) as exc:
                 failures.append(_failure(here, rel, "unreadable",
                                          f"result.json: {type(exc).__name__}: {exc}"))
+                continue
+            if _unfinished(result, here):
+                failures.append(_failure(here, rel, "incomplete", "result.json without its "
+                                         "rollout record (interrupted during the rollout)"))
+                continue
+            rows.append(row)
+            failed = _rollout_failure(row, result, here, rel)
+            if failed is not None:
+                failures.append(failed)
         elif "error.json" in filenames:
             try:
                 err = json.loads((here / "error.json").read_text())
@@ -228,12 +275,28 @@ def format_failures(failures: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def count_failures(failures: list[dict[str, Any]]) -> dict[str, int]:
+    """``{"failed", "incomplete", "rollout failed"}`` counts; a run whose identification
+    finished but whose rollout failed counts as finished (its row is in the table) and under
+    "rollout failed", not as failed."""
+    n = {"incomplete": 0, "rollout failed": 0}
+    for f in failures:
+        if f["status"] in n:
+            n[f["status"]] += 1
+    return {**n, "failed": len(failures) - sum(n.values())}
+
+
+def rollout_note(counts: dict[str, int]) -> str:
+    k = counts["rollout failed"]
+    return f" ({k} with a failed rollout)" if k else ""
+
+
 def format_markdown(sweep_dir, rows, failures, groups) -> str:
     """``summary.md``: counts, the grouped table, then the failed runs with their error."""
-    n_failed = sum(f["status"] != "incomplete" for f in failures)
-    n_incomplete = len(failures) - n_failed
+    counts = count_failures(failures)
     parts = [f"# Sweep summary: `{sweep_dir}`", "",
-             f"{len(rows)} finished runs, {n_failed} failed, {n_incomplete} incomplete.", "",
+             f"{len(rows)} finished runs{rollout_note(counts)}, {counts['failed']} failed, "
+             f"{counts['incomplete']} incomplete.", "",
              "Per (system, mode, noise on, σ): the fraction of runs with exactly the true "
              "support, the mean true/false positive/negative counts, and the relative "
              "coefficient errors over the true terms.", ""]

@@ -43,7 +43,8 @@ def main() -> None:
                                "rollout": {}, "output_dir": str(run_dir)})
         name = f"rollout_{system}_sigma{args.sigma:g}.png"
         shutil.copy(run_dir / "rollout.png", out / name)
-        rmse = ", ".join(f"{k} {v:.2e}" for k, v in payload["rmse"].items())
+        errors = payload["rmse"] if payload["rmse"] is not None else payload["rmse_until_stop"]
+        rmse = ", ".join(f"{k} {v:.2e}" for k, v in errors.items())
         if payload["status"] != "ok":  # the RMSE covers only the part that was reached
             rmse = f"{payload['message']} (RMSE up to there: {rmse})"
         lines.append(f"| {system} | {run.metrics()['exact_support']} | {payload['status']} | "

@@ -451,16 +451,6 @@ def test_cart_pendulum_coulomb_found(tmp_path, sigma):
     assert second["rollout_rmse_after"][c] < second["rollout_rmse_before"][c]
 
 
-def test_train_refuses_measured_data(tmp_path):
-    from lsindy_torch.pipeline import identify
-    from helpers import run_config
-    cfg = run_config("single_pendulum")
-    cfg["data"] = {"kind": "measured", "path": str(tmp_path / "x.csv"), "time": "t",
-                   "coordinates": ["theta"]}
-    with pytest.raises(ValueError, match="lsindy-diagnose"):
-        identify(cfg)
-
-
 def test_max_steps_zero_fits_the_declared_model_only(tmp_path):
     system = make_system("single_pendulum", damping_kind="coulomb", damping=0.18)
     run = _run(tmp_path, system, 0.0, {"theta_dot**2": 0.5}, max_steps=0)

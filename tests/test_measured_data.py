@@ -18,6 +18,9 @@ from omegaconf import OmegaConf
 
 from lsindy_torch.measured import SPEC_KEYS, MeasuredData, load_measured
 
+# the synthetic swings name their angle th without always declaring it
+pytestmark = pytest.mark.filterwarnings("ignore::lsindy_torch.measured.AngleWarning")
+
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf" / "data"
 DATA = REPO.parent / "shared" / "data"
@@ -322,9 +325,10 @@ def test_template_config_documents_every_key_and_loads(swing, tmp_path):
     path, _ = swing
     cfg = OmegaConf.merge(template, {"path": str(path), "coordinates": ["th"]})
     d = load_measured(OmegaConf.to_container(cfg))
-    assert d.train[0].n_samples == 200
+    # the template's split holds out validation data: one file, so its last 25 % of time
+    assert d.train[0].n_samples == 150 and d.validation[0].n_samples == 50
     # a DictConfig itself is accepted too (its lists are Sequences)
-    assert load_measured(cfg).train[0].n_samples == 200
+    assert load_measured(cfg).train[0].n_samples == 150
 
 
 def test_unknown_key_is_an_error(swing):

@@ -62,7 +62,7 @@ def test_collect_rows_and_failures(fake_sweep):
                    "noise_sigma": 0.0, "seed": 2, "exact_support": False, "true_positives": 2,
                    "false_positives": 2, "false_negatives": 1, "max_rel_coef_error": 0.5,
                    "median_rel_coef_error": 0.1, "residual_rms": 1e-3, "total_time_s": 1.5,
-                   "run_dir": "a/2_s"}
+                   "rollout_status": None, "run_dir": "a/2_s"}
     assert [(f["run_dir"], f["status"]) for f in failures] == [("b/1_d", "failed"),
                                                                ("b/2_d", "incomplete")]
     assert failures[0]["error"] == "ValueError: boom"
@@ -174,9 +174,9 @@ def test_cli_exit_codes(fake_sweep, tmp_path, capsys):
     assert "| system | mode |" in out and "Failed runs (2)" in out and "ValueError: boom" in out
     assert str(tmp_path / "o" / "summary.csv") in out
     (tmp_path / "empty").mkdir()
-    assert summary_main([str(tmp_path / "empty")]) == 1
+    assert summary_main([str(tmp_path / "empty")]) == 2
     assert "no runs found" in capsys.readouterr().err
-    assert summary_main([str(tmp_path / "missing")]) == 1
+    assert summary_main([str(tmp_path / "missing")]) == 2
     assert "not a directory" in capsys.readouterr().err
 
 

@@ -1,5 +1,6 @@
 # Measured data from CSV / NPZ files (template; read by lsindy_torch.measured.load_measured).
-# Use as data=measured with data.path=... data.time=... data.coordinates=[...] overrides,
+# Selected by data.path=... alone (lsindy-train / lsindy-diagnose data.path=rig.csv
+# data.coordinates=[...]), or as data=measured with overrides,
 # or copy this file to conf/data/<name>.yaml (see multiarm_single, multiarm_double,
 # cartpole_real). Rows in error messages are 1-based data rows, the header not counted.
 
@@ -42,14 +43,16 @@ resample: null
 # keep every k-th sample (after resampling); e.g. 10 turns 1 kHz into 100 Hz
 downsample: 1
 # train / validation split (null validation: everything is training data)
+#   validation: auto (default) -> the last 25 % of the segments (at least one) where there
+#                     are several, else the last 25 % of the one segment's time
 #   by: trajectory -> validation: [segment indices] | a fraction in (0, 1) (the last
 #                     segments, at least one) | {fraction: f}
 #   by: time       -> validation: t (samples at t >= t are validation) | {time: t} |
 #                     {fraction: f} (the last f of each segment's duration). A bare number is
 #                     always a time here, since 0.5 could mean either.
 split:
-  by: trajectory
-  validation: null
+  by: auto
+  validation: auto
 # every segment (train and validation) must last at least this long [s] and have >= 2 samples
 min_duration: 0.0
 # optional [s]: the differentiator's / weak form's window; a segment shorter is an error

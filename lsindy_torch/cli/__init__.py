@@ -1,8 +1,12 @@
 """Thin Hydra entry points (the only modules that import Hydra)."""
 from __future__ import annotations
 
+import functools
 import hashlib
-from typing import Mapping
+import os
+import sys
+import warnings
+from typing import Any, Callable, Mapping
 
 from omegaconf import OmegaConf
 
@@ -38,3 +42,107 @@ def apply_threads(container: Mapping) -> None:
     if threads is not None:
         import torch
         torch.set_num_threads(int(threads))
+
+
+# ---- user errors: one line, exit code 2 ------------------------------------------------
+USER_ERROR_EXIT = 2
+_TRUE = ("true", "1", "yes", "on")
+
+
+def _debug_requested(argv) -> bool:
+    """A traceback was asked for: ``HYDRA_FULL_ERROR=1`` or a ``debug=true`` override."""
+    if os.environ.get("HYDRA_FULL_ERROR", "").lower() in _TRUE:
+        return True
+    for arg in argv:
+        key, _, value = arg.lstrip("+~").partition("=")
+        if key == "debug" and value.lower() in _TRUE:
+            return True
+    return False
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    """Our :class:`~lsindy_torch.errors.UserError` and Hydra / OmegaConf config errors (a
+    misspelt key, a missing ``???`` value, a bad override): all fixable by the user. Any
+    other exception is a bug and keeps its traceback."""
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from ..errors import UserError
+    return isinstance(exc, (UserError, HydraException, OmegaConfBaseException))
+
+
+def one_line(exc: BaseException) -> str:
+    """The message of ``exc`` (and of the OmegaConf error Hydra wraps) on one line."""
+    parts = [str(exc)]
+    cause = exc.__cause__
+    if cause is not None and str(cause) and str(cause) not in parts[0]:
+        parts.append(str(cause))
+    lines = [ln.strip() for p in parts for ln in p.splitlines() if ln.strip()]
+    return "; ".join(lines) or type(exc).__name__
+
+
+def select_measured_data(argv: list[str]) -> list[str]:
+    """``data.path=...`` without a ``data=`` choice means measured data: add ``data=measured``
+    so that the measured keys exist (else Hydra refuses ``data.path`` as "not in struct")."""
+    keys = [a.lstrip("+~").partition("=")[0] for a in argv]
+    if "data.path" in keys and "data" not in keys:
+        return [*argv, "data=measured"]
+    return list(argv)
+
+
+class _WithoutJobFailureLine:
+    """``sys.stderr`` without Hydra's "Error executing job with overrides: [...]" line (it
+    writes it straight to stderr above a failed job's error): the one-line error, or the
+    traceback, below it says more, and the overrides are the command the user just typed."""
+
+    PREFIX = "Error executing job with overrides"
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        if text.startswith(self.PREFIX):
+            return len(text)
+        return self._stream.write(text)
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """``warning: <message>``: a console user needs the message, not the source line."""
+    return f"warning: {message}\n"
+
+
+def report_user_errors(main: Callable[[], Any], measured_by_path: bool = False
+                       ) -> Callable[[], Any]:
+    """Wrap a console script's ``main``: a user error is printed as ``error: <message>`` on
+    stderr with exit code 2, without a traceback (unless asked for, see
+    :func:`_debug_requested`); anything else propagates with its full traceback.
+
+    Hydra is told to re-raise (``HYDRA_FULL_ERROR=1`` for this process) so that its own
+    config errors reach this wrapper instead of being printed by Hydra with exit code 1.
+    ``measured_by_path``: see :func:`select_measured_data`."""
+    @functools.wraps(main)
+    def wrapped(*args, **kwargs):
+        stderr, sys.stderr = sys.stderr, _WithoutJobFailureLine(sys.stderr)
+        formatwarning, warnings.formatwarning = warnings.formatwarning, _one_line_warning
+        debug = _debug_requested(sys.argv[1:])
+        if measured_by_path:
+            sys.argv[1:] = select_measured_data(sys.argv[1:])
+        full_error = os.environ.get("HYDRA_FULL_ERROR")
+        os.environ["HYDRA_FULL_ERROR"] = "1"
+        try:
+            return main(*args, **kwargs)
+        except Exception as exc:  # noqa: BLE001 -- sorted into user errors and bugs
+            if debug or not _is_user_error(exc):
+                raise
+            print(f"error: {one_line(exc)}", file=stderr)
+            sys.exit(USER_ERROR_EXIT)
+        finally:
+            sys.stderr, warnings.formatwarning = stderr, formatwarning
+            if full_error is None:
+                os.environ.pop("HYDRA_FULL_ERROR", None)
+            else:
+                os.environ["HYDRA_FULL_ERROR"] = full_error
+    return wrapped

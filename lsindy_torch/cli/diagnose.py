@@ -16,14 +16,14 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from ..diagnosis.report import write_diagnosis
-from . import apply_threads
+from . import apply_threads, report_user_errors
 from ..diagnosis.run import run_diagnosis
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 @hydra.main(config_path=CONF_DIR, config_name="diagnose", version_base=None)
-def main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> None:
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     apply_threads(container)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
@@ -37,6 +37,9 @@ def main(cfg: DictConfig) -> None:
     print(d.stopped_because)
     print(f"wrote {paths['report']} and {paths['diagnosis']}", file=sys.stderr)
 
+
+# the console script: user errors as one line (see lsindy_torch.cli.report_user_errors)
+main = report_user_errors(hydra_main, measured_by_path=True)
 
 if __name__ == "__main__":
     main()

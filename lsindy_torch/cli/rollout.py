@@ -28,12 +28,16 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from . import report_user_errors
+
 from ..checkpoint import atomic_write_bytes, load_checkpoint
 from ..data import Trajectories
+from ..errors import UserError
 from ..forcing import make_forcing
+from ..measured_rollout import measured_payload
 from ..pipeline import _seeds, build_system
 from ..plots import rollout_figure
-from ..rollout import RolloutResult, rollout
+from ..rollout import RolloutResult, rollout, status_line
 from ..rollout_metrics import energy_drift, rmse_per_coordinate, time_in_band
 from ..simulate import simulate
 
@@ -132,15 +136,22 @@ def load_trajectories(path, coordinates, horizon=None) -> Trajectories:
     """Trajectories from an npz (``t`` ``(S,)`` or ``(T, S)``, ``q``, ``qd`` ``(T, S, n)`` or
     ``(S, n)``, optional ``tau``), cut to ``t[0] + horizon``; all share one time grid."""
     if not path:
-        raise ValueError("source=file needs data_file=<npz with t, q, qd[, tau]>")
-    with np.load(Path(path)) as f:
+        raise UserError("source=file needs data_file=<npz with t, q, qd[, tau]>")
+    if not Path(path).is_file():
+        raise UserError(f"data_file {path} does not exist or is not a file")
+    try:
+        archive = np.load(Path(path), allow_pickle=False)
+    except Exception as exc:  # noqa: BLE001 -- any unreadable file is the user's to fix
+        raise UserError(f"data_file {path} cannot be read as an npz archive "
+                        f"({type(exc).__name__}: {exc})") from None
+    with archive as f:
         missing = {"t", "q", "qd"} - set(f.files)
         if missing:
-            raise ValueError(f"data_file {path} lacks {sorted(missing)} (has {f.files})")
+            raise UserError(f"data_file {path} lacks {sorted(missing)} (has {f.files})")
         data = Trajectories(t=f["t"], q=f["q"], qd=f["qd"],
                             tau=f["tau"] if "tau" in f.files else None, coordinates=coordinates)
     if not np.allclose(data.t, data.t[:1], rtol=0, atol=1e-12):
-        raise ValueError(f"data_file {path}: the trajectories must share one time grid")
+        raise UserError(f"data_file {path}: the trajectories must share one time grid")
     if horizon is not None:
         keep = int(np.sum(data.t[0] - data.t[0, 0] <= float(horizon) + 1e-9))
         data = Trajectories(t=data.t[:, :keep], q=data.q[:, :keep], qd=data.qd[:, :keep],
@@ -159,48 +170,76 @@ def _per_coordinate(values: torch.Tensor, coordinates) -> dict[str, float]:
     return {c: float(v) for c, v in zip(coordinates, values)}
 
 
-def run_rollout(cfg: Mapping) -> dict[str, Any]:
-    """Run the command for a plain config mapping; writes the outputs, returns the payload."""
-    if cfg.get("checkpoint") in (None, "", "???"):
-        raise ValueError("checkpoint=<run dir or model.pt> is required")
-    source = cfg.get("source", "validation")
-    if source not in SOURCES:
-        raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
-    settings = dict(cfg.get("rollout") or {})
-    ckpt = Path(cfg["checkpoint"])
-    model, meta = load_checkpoint(ckpt)
+def _errors(truth: Trajectories, res: RolloutResult, angles, coords, key: str) -> dict:
+    """``{key: RMSE per coordinate}`` for a complete rollout. A stopped one gets ``key:
+    None`` and the error over the time it reached under ``<key>_until_stop``: an RMSE over
+    the few samples before a stop at t = 0 would be ~0 and rank the run as the best."""
+    rmse = _per_coordinate(rmse_per_coordinate(truth.q, res.q, angles), coords)
+    if res.ok:
+        return {key: rmse}
+    return {key: None, f"{key}_until_stop": rmse}
+
+
+def _simulated_payload(model, meta: Mapping, cfg: Mapping, settings: Mapping):
+    """The payload fields and the figure's series for a checkpoint of simulated data: the
+    truth re-simulated from the run's system (see the module docstring)."""
     run_cfg = meta["config"]
     system = build_system(run_cfg)
     coords, angles = list(model.coordinates), list(meta["angles"])
-
     train_truth, train = training_window(model, system, run_cfg, settings)
     val_truth, val, forced = validation_window(model, system, run_cfg, cfg)
 
     t_val = torch.as_tensor(val_truth.t[0])
     band = time_in_band(t_val, val_truth.q, val.q, settings.get("tolerance", 0.1), angles)
     drift = None
-    if _conservative(system, forced):
+    if _conservative(system, forced) and val.ok:
+        # (over a part of the horizon only, a drift is not comparable with a complete one)
         value = float(energy_drift(model, val.q, val.qd).max())
         drift = value if math.isfinite(value) else None
     payload = {
-        "status": val.status, "message": val.message, "t_reached": val.t_reached,
+        "status": status_line(val), "message": val.message, "t_reached": val.t_reached,
         "horizon": float(t_val[-1] - t_val[0]),
-        "method": settings.get("method", "dopri5"), "rtol": float(settings.get("rtol", 1e-8)),
-        "atol": float(settings.get("atol", 1e-10)), "source": source,
-        "rmse": _per_coordinate(rmse_per_coordinate(val_truth.q, val.q, angles), coords),
-        "rmse_train": _per_coordinate(rmse_per_coordinate(train_truth.q, train.q, angles), coords),
+        **_errors(val_truth, val, angles, coords, "rmse"),
+        **_errors(train_truth, train, angles, coords, "rmse_train"),
         "time_in_band": [float(v) for v in band],
-        "tolerance": settings.get("tolerance", 0.1),
         "energy_drift": drift,
         "n_initial_conditions": int(val.q.shape[0]),
-        "train_status": train.status, "train_message": train.message,
-        "system": run_cfg.get("system", {}).get("name"), "coordinates": coords,
+        "train_status": status_line(train), "train_message": train.message,
+        "train_t_reached": train.t_reached,
+        "system": run_cfg.get("system", {}).get("name"),
+    }
+    series = (train_truth.t[0], train_truth.q[0], train.q[0], t_val, val_truth.q[0], val.q[0])
+    return payload, series
+
+
+def run_rollout(cfg: Mapping) -> dict[str, Any]:
+    """Run the command for a plain config mapping; writes the outputs, returns the payload."""
+    if cfg.get("checkpoint") in (None, "", "???"):
+        raise UserError("checkpoint=<run dir or model.pt> is required")
+    source = cfg.get("source", "validation")
+    if source not in SOURCES:
+        raise UserError(f"source must be one of {SOURCES}, got {source!r}")
+    settings = dict(cfg.get("rollout") or {})
+    ckpt = Path(cfg["checkpoint"])
+    model, meta = load_checkpoint(ckpt)
+    coords, angles = list(model.coordinates), list(meta["angles"])
+    if ((meta["config"].get("data") or {}).get("kind")) == "measured":
+        if source != "validation":
+            raise UserError("a checkpoint fitted to measured data is rolled out on its own "
+                            "validation segments: leave source=validation")
+        values, series = measured_payload(model, meta["config"], settings)
+        source = "measured"
+    else:
+        values, series = _simulated_payload(model, meta, cfg, settings)
+    payload = {
+        "method": settings.get("method", "dopri5"), "rtol": float(settings.get("rtol", 1e-8)),
+        "atol": float(settings.get("atol", 1e-10)), "source": source,
+        "tolerance": settings.get("tolerance", 0.1), **values, "coordinates": coords,
         "checkpoint": str(ckpt), "data_file": cfg.get("data_file") if source == "file" else None,
     }
     out_dir = Path(cfg.get("output_dir") or (ckpt if ckpt.is_dir() else ckpt.parent))
     paths = {"json": out_dir / "rollout.json", "figure": out_dir / "rollout.png"}
-    rollout_figure(train_truth.t[0], train_truth.q[0], train.q[0], t_val, val_truth.q[0],
-                   val.q[0], coords, paths["figure"], angles=angles,
+    rollout_figure(*series, coords, paths["figure"], angles=angles,
                    title=f"{payload['system']}: truth (solid) and learned model (dashed)")
     text = json.dumps(payload, indent=2)
     atomic_write_bytes(paths["json"], lambda fh: fh.write(text.encode()))
@@ -210,26 +249,33 @@ def run_rollout(cfg: Mapping) -> dict[str, Any]:
 
 def format_summary(p: Mapping) -> str:
     """A few lines for the terminal."""
-    fmt = lambda d: ", ".join(f"{k} {v:.3g}" for k, v in d.items())
-    drift = "n/a (truth dissipative or forced)" if p["energy_drift"] is None \
-        else f"{p['energy_drift']:.3g}"
+    def fmt(key):
+        if p.get(key) is not None:
+            return ", ".join(f"{k} {v:.3g}" for k, v in p[key].items())
+        until = ", ".join(f"{k} {v:.3g}" for k, v in p[f"{key}_until_stop"].items())
+        return f"none (rollout stopped; until the stop: {until})"
+    drift = f"{p['energy_drift']:.3g}" if p["energy_drift"] is not None else \
+        "n/a (rollout stopped)" if p["status"] != "ok" else "n/a (truth dissipative or forced)"
     return "\n".join([
         f"rollout of {p['checkpoint']} ({p['system']}), source {p['source']}, "
         f"{p['n_initial_conditions']} initial condition(s), {p['method']} rtol {p['rtol']:g} "
         f"atol {p['atol']:g}",
         f"validation [{p['status']}]: {p['message']}",
-        f"  RMSE: {fmt(p['rmse'])};  time in band ±{p['tolerance']}: "
+        f"  RMSE: {fmt('rmse')};  time in band ±{p['tolerance']}: "
         + ", ".join(f"{v:.3g}" for v in p["time_in_band"]) + f" s of {p['horizon']:.3g} s",
         f"  energy drift: {drift}",
-        f"training window [{p['train_status']}]: RMSE {fmt(p['rmse_train'])}",
+        f"training window [{p['train_status']}]: RMSE {fmt('rmse_train')}",
         f"wrote {p['paths']['json']} and {p['paths']['figure']}"])
 
 
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="rollout")
-def main(cfg: DictConfig) -> None:
+def hydra_main(cfg: DictConfig) -> None:
     payload = run_rollout(OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True))
     print(format_summary(payload))
 
+
+# the console script: user errors as one line (see lsindy_torch.cli.report_user_errors)
+main = report_user_errors(hydra_main)
 
 if __name__ == "__main__":
     main()

@@ -2,13 +2,14 @@
 
 In a sweep (``-m``) a failing run writes ``error.json`` (the error, its traceback and the
 run's overrides) into its run directory and the sweep goes on; a single run re-raises. A run
-whose directory already holds its outputs for the same config is skipped, so an interrupted
-sweep resumes when started again with the same ``hydra.sweep.dir`` (``resume=false``
-reruns everything).
+whose directory already holds its outputs for the same config, and the completion marker
+written after its last stage, is skipped, so an interrupted sweep resumes when started
+again with the same ``hydra.sweep.dir`` (``resume=false`` reruns everything).
 """
 from __future__ import annotations
 
 import json
+import sys
 import traceback
 from pathlib import Path
 
@@ -17,9 +18,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from . import apply_threads
+from . import apply_threads, report_user_errors
 from ..checkpoint import atomic_write_bytes
 from ..pipeline import format_comparison, identify, write_outputs
+from ..summary import COMPLETE_MARKER
 from .rollout import run_rollout
 from ..tensorboard_logger import make_logger
 
@@ -28,17 +30,39 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 def finished_run(run_dir: Path, container: dict) -> bool:
-    """True when ``run_dir`` already holds this very run's outputs (same composed config),
-    so a resumed sweep (same ``hydra.sweep.dir``) can skip it."""
+    """True when ``run_dir`` already holds this very run's outputs (same composed config)
+    and every stage it was configured for finished, so a resumed sweep (same
+    ``hydra.sweep.dir``) can skip it. The completion marker is written last (atomically):
+    a run killed during its after-training rollout has ``result.json`` and ``model.pt`` but
+    no marker, and is run again."""
     result, model = run_dir / "result.json", run_dir / "model.pt"
-    if not (result.exists() and model.exists()):
+    if not (result.exists() and model.exists() and (run_dir / COMPLETE_MARKER).exists()):
         return False
     try:
         from ..checkpoint import load_checkpoint
         _, meta = load_checkpoint(model)
-    except Exception:  # noqa: BLE001 -- an unreadable checkpoint means: run it again
+        marker = json.loads((run_dir / COMPLETE_MARKER).read_text())
+    except Exception:  # noqa: BLE001 -- an unreadable checkpoint or marker means: run it again
         return False
-    return meta.get("config") == container
+    return meta.get("config") == container and set(marker.get("stages", ())) >= set(
+        configured_stages(container))
+
+
+def configured_stages(container: dict) -> list[str]:
+    """The stages a run of ``container`` goes through (recorded in the completion marker)."""
+    stages = ["identify"]
+    if container.get("rollout_after_train", False):
+        stages.append("rollout")
+    return stages
+
+
+def write_complete(run_dir: Path, container: dict) -> Path:
+    """The completion marker: written after every other output, so that its presence
+    means the run finished all of :func:`configured_stages`."""
+    path = Path(run_dir) / COMPLETE_MARKER
+    text = json.dumps({"stages": configured_stages(container)}, indent=2)
+    atomic_write_bytes(path, lambda fh: fh.write(text.encode()))
+    return path
 
 
 def write_error(run_dir: Path, exc: BaseException, overrides: list[str]) -> Path:
@@ -48,6 +72,12 @@ def write_error(run_dir: Path, exc: BaseException, overrides: list[str]) -> Path
                "traceback": traceback.format_exc()}
     atomic_write_bytes(path, lambda fh: fh.write(json.dumps(payload, indent=2).encode()))
     return path
+
+
+# the rollout's fields copied into result.json ("rollout"); the *_until_stop ones only
+# appear when the rollout stopped early (see lsindy_torch.cli.rollout)
+ROLLOUT_KEYS = ("status", "message", "t_reached", "rmse", "rmse_until_stop", "rmse_train",
+                "rmse_train_until_stop", "train_status", "time_in_band", "energy_drift")
 
 
 def rollout_after_train(container: dict, paths: dict) -> Path | None:
@@ -60,12 +90,15 @@ def rollout_after_train(container: dict, paths: dict) -> Path | None:
         payload = run_rollout({"checkpoint": str(paths["model"]), "source": "validation",
                                "rollout": container.get("rollout") or {},
                                "output_dir": str(result_path.parent)})
-        summary = {k: payload.get(k) for k in ("status", "message", "t_reached", "rmse",
-                                                "rmse_train", "time_in_band", "energy_drift")}
+        summary = {k: payload[k] for k in ROLLOUT_KEYS if k in payload}
         figure = result_path.parent / "rollout.png"
+        if summary["status"] != "ok":
+            print(f"warning: the validation rollout {summary['status']} "
+                  f"({summary['message']}); result.json records rmse = null and the error "
+                  f"up to the stop as rmse_until_stop", file=sys.stderr)
     except Exception as exc:  # noqa: BLE001
         summary, figure = {"status": "error", "message": f"{type(exc).__name__}: {exc}"}, None
-        print(f"rollout failed: {summary['message']}")
+        print(f"warning: rollout failed: {summary['message']}", file=sys.stderr)
     result = json.loads(result_path.read_text())
     result["rollout"] = summary
     text = json.dumps(result, indent=2)
@@ -74,7 +107,7 @@ def rollout_after_train(container: dict, paths: dict) -> Path | None:
 
 
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="train")
-def main(cfg: DictConfig) -> float | None:
+def hydra_main(cfg: DictConfig) -> float | None:
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
     container = OmegaConf.to_container(cfg, resolve=True)
@@ -82,6 +115,8 @@ def main(cfg: DictConfig) -> float | None:
     if container.get("resume", True) and finished_run(run_dir, container):
         print(f"skipping {run_dir}: already finished with this config (resume=false reruns)")
         return None
+    # a rerun in place is unfinished until it writes the marker again
+    (run_dir / COMPLETE_MARKER).unlink(missing_ok=True)
     logger = None
     try:
         logger = make_logger(container.get("logger"), run_dir)
@@ -102,9 +137,13 @@ def main(cfg: DictConfig) -> float | None:
     finally:
         if logger is not None:
             logger.close()
+    write_complete(run_dir, container)
     print(f"wrote {paths['model']} and {paths['result']}")
     return run.fit.residual_rms
 
+
+# the console script: user errors as one line (see lsindy_torch.cli.report_user_errors)
+main = report_user_errors(hydra_main, measured_by_path=True)
 
 if __name__ == "__main__":
     main()

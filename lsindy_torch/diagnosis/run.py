@@ -12,19 +12,19 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any, Mapping
 
 import numpy as np
 
 from ..data import Trajectories
-from ..differentiation import estimate_derivatives
 from ..differentiation import from_config as derivative_from_config
 from ..eiv import EIVConfig, simex_copies
-from ..library.forces import ForceLibrary
+from ..errors import DataError, UserError
 from ..library.hygiene import clean_library
-from ..measured import load_measured
+from ..measured_fit import (check_long_enough, differentiate, input_forces,
+                            measured_segments, missing_anchor_error)
 from ..metrics import express_in_library
 from ..noise import add_noise
 from ..pipeline import _kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from
@@ -55,19 +55,12 @@ def diagnose_config_from(cfg: Mapping) -> DiagnoseConfig:
     fields = DiagnoseConfig.__dataclass_fields__
     unknown = sorted(set(d) - set(fields))
     if unknown:
-        raise ValueError(f"unknown diagnose option(s) {unknown}; known: {sorted(fields)}")
+        raise UserError(f"unknown diagnose option(s) {unknown}; known: {sorted(fields)}")
     if "delays" in d:
         d["delays"] = tuple(int(x) for x in d["delays"] or ())
     if "saturation_levels" in d:
         d["saturation_levels"] = tuple(float(x) for x in d["saturation_levels"] or ())
     return DiagnoseConfig(**d)
-
-
-def _differentiate(segments: list[Trajectories], diff, smooth: bool) -> list[Trajectories]:
-    # Measured velocities are kept; q̈ (and q̇ where missing) are estimated per segment.
-    return [estimate_derivatives(replace(s, qdd=None), diff, smooth_positions=smooth,
-                                 smooth_velocities=smooth) if s.qdd is None or s.qd is None
-            else s for s in segments]
 
 
 def _simulated(cfg: Mapping):
@@ -86,30 +79,17 @@ def _simulated(cfg: Mapping):
     return system, [train], [val], system.coordinates, tuple(system.angles), (), source
 
 
-def _input_forces(cfg: Mapping, coordinates, inputs) -> tuple[ForceLibrary | None, dict, dict]:
-    """The declared input terms: ForceLibrary, known gains, {input: coordinate}."""
-    spec = dict(cfg.get("inputs") or {})
-    if not spec:
-        return None, {}, {}
-    terms, known, drives = [], {}, {}
-    for name, s in spec.items():
-        if name not in inputs:
-            raise ValueError(f"inputs.{name}: the data have no input {name!r}; inputs: "
-                             f"{list(inputs)}")
-        s = dict(s or {})
-        coordinate = s.get("coordinate")
-        if coordinate not in coordinates:
-            raise ValueError(f"inputs.{name}.coordinate must be one of {list(coordinates)}, "
-                             f"got {coordinate!r}")
-        terms.append((coordinate, name))
-        gain = s.get("gain", "learn")
-        if gain != "learn":
-            known[f"{name} @ {coordinate}"] = float(gain)
-        # Input effects (saturation, delay: departures from the input term, see
-        # diagnosis/catalogue.py; back-EMF: −k·q̇) add no scale freedom, so they are
-        # screened whether the gain is known or not.
-        drives[name] = coordinate
-    return ForceLibrary(coordinates, terms, inputs), known, drives
+def _check_pieces(train: list[Trajectories], val: list[Trajectories], need: float) -> None:
+    """Name the two causes that would otherwise surface as "nothing moving is left after
+    cutting out the rest": no validation data at all, and segments all shorter than the
+    weak form's window (``need`` s: the rest detector keeps pieces of two windows)."""
+    if not val:
+        raise DataError("no validation data: the diagnosis screens each effect against "
+                        "held-out data; set data.split (e.g. data.split.by=time "
+                        "data.split.validation='{fraction: 0.25}'), or give several "
+                        "trajectories (the last ones are held out)")
+    for part, group in (("training", train), ("validation", val)):
+        check_long_enough(group, need, part, "twice optimizer.weak_window")
 
 
 def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
@@ -118,8 +98,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     data_cfg = dict(cfg.get("data") or {})
     system = None
     if data_cfg.get("kind") == "measured":
-        data_cfg.pop("n_validation", None)  # a simulated-protocol key of diagnose.yaml
-        md = load_measured(data_cfg)
+        md = measured_segments(cfg)
         train, val = md.train, md.validation
         coordinates, angles, inputs, source = md.coordinates, md.angles, md.inputs, md.source
     else:
@@ -131,13 +110,14 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
         # library terms that stand in for it, and nothing is found (tests/test_diagnose.py).
         fit_config.t_test = "iid"
     dcfg = diagnose_config_from(cfg)
+    _check_pieces(train, val, 2 * fit_config.weak_window)
     if dcfg.drop_rest:
         window = fit_config.weak_window
         train, rest_train = split_at_rest(train, window, 2 * window, dcfg.rest_k)
         val, rest_val = split_at_rest(val, window, 2 * window, dcfg.rest_k)
         source = {**source, "rest": {"train": rest_train, "validation": rest_val}}
         if not train or not val:
-            raise ValueError("after cutting out the intervals at rest no moving piece of "
+            raise DataError("after cutting out the intervals at rest no moving piece of "
                              f"{2 * window:g} s is left in the training or validation data; "
                              "set diagnose.drop_rest=false")
     diff, smooth = derivative_from_config(cfg.get("derivative"))
@@ -148,7 +128,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
         # derivatives are estimated (see lsindy_torch/eiv.py).
         copies = simex_copies(train, diff, eiv_cfg, _seeds(int(cfg.get("seed", 0)))["eiv"])
     measured = train if all(s.qdd is None for s in train) else None
-    train, val = _differentiate(train, diff, smooth), _differentiate(val, diff, smooth)
+    train, val = differentiate(train, diff, smooth), differentiate(val, diff, smooth)
 
     shim = SimpleNamespace(coordinates=tuple(coordinates), angles=tuple(angles))
     if system is None:
@@ -157,7 +137,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     lagrangian, rayleigh = build_libraries(cfg, shim)
     lagrangian, rayleigh, _ = clean_library(lagrangian, rayleigh, n_states=fit_config.hygiene_states,
                                             seed=fit_config.seed)
-    forces, known, drives = _input_forces(cfg, coordinates, inputs)
+    forces, known, drives = input_forces(cfg, coordinates, inputs)
     known.update({str(k): float(v) for k, v in (cfg.get("known") or {}).items()})
     anchor = cfg.get("anchor", "auto")
     truth = None
@@ -176,9 +156,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
                 first = forces.names[0]
                 known[first] = 1.0
             else:
-                raise ValueError("measured passive data fix L only up to a scale: give "
-                                 "anchor={term: value} (a known inertia, say) or an input "
-                                 "with a known gain (inputs.<u>.gain)")
+                raise missing_anchor_error(lagrangian, coordinates, inputs)
         else:
             known.update(_kinetic_anchor(t, lagrangian))
     libs = Libraries(lagrangian, rayleigh, forces, tuple(coordinates), tuple(inputs))
