@@ -134,8 +134,9 @@ def _check_system(cfg: Mapping, required: bool):
     """The system built as the pipeline builds it (None when absent and not required)."""
     from .systems import SYSTEMS, make_system
 
-    if "system" not in cfg and not required:
-        return None
+    section = cfg.get("system")
+    if not required and not (isinstance(section, Mapping) and section.get("name")):
+        return None  # measured data: a system section may only carry library settings
     s = _section(cfg, "system")
     name = s.get("name")
     if name not in SYSTEMS:

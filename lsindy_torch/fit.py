@@ -319,7 +319,7 @@ def resolve_known_terms(known: Mapping[str, float], lagrangian: Library,
             except ValueError:
                 offset += len(lib)
         else:
-            raise ValueError(
+            raise UserError(
                 f"known/anchor term {name!r} is not in the library (after hygiene); "
                 f"Lagrangian terms: {', '.join(lagrangian.names)}"
                 + (f"; dissipation terms: {', '.join(rayleigh.names)}" if rayleigh else "")

@@ -84,7 +84,11 @@ DIAGNOSE_CASES = {
 }
 
 
-@pytest.mark.parametrize("case", DIAGNOSE_CASES)
+SLOW = {"missing_file"}  # the same kind as a missing checkpoint; -m slow runs it
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW else c
+                                  for c in DIAGNOSE_CASES])
 def test_diagnose_bad_data(files, tmp_path, case):
     name, extra, named = DIAGNOSE_CASES[case]
     out = _run("lsindy-diagnose", f"data.path={files / name}", *MEASURED, *extra,
@@ -99,21 +103,25 @@ def test_missing_anchor_lists_the_choices(files, tmp_path):
                        "gain")
 
 
-@pytest.mark.parametrize("args,named", [
-    (["optimizer.nope=1"], ["optimizer.nope"]),
-    (["noise.sigma=-0.1"], ["noise.sigma", "-0.1"]),
-], ids=["unknown_key", "bad_value"])
-def test_train_bad_config(tmp_path, args, named):
-    out = _run("lsindy-train", *args, "logger=none", f"hydra.run.dir={tmp_path}")
+@pytest.mark.parametrize("script,args,named", [
+    ("lsindy-train", ["optimizer.nope=1", "logger=none"], ["optimizer.nope"]),
+    pytest.param("lsindy-train", ["noise.sigma=-0.1", "logger=none"], ["noise.sigma", "-0.1"],
+                 marks=pytest.mark.slow),
+    ("lsindy-diagnose", ["derivative.name=nope"], ["derivative.name", "'nope'"]),
+    ("lsindy-rollout", ["checkpoint=x.pt", "rollout.method=nope"], ["rollout.method"]),
+], ids=["unknown_key", "bad_value", "diagnose_bad_value", "rollout_bad_value"])
+def test_bad_config(tmp_path, script, args, named):
+    out = _run(script, *args, f"hydra.run.dir={tmp_path}")
     _assert_user_error(out, *named)
 
 
-def test_rollout_missing_and_corrupt_checkpoints(files, tmp_path):
-    out = _run("lsindy-rollout", f"checkpoint={files / 'nope.pt'}", f"hydra.run.dir={tmp_path}")
-    _assert_user_error(out, "nope.pt", "does not exist")
-    out = _run("lsindy-rollout", f"checkpoint={files / 'corrupt.pt'}",
-               f"hydra.run.dir={tmp_path}")
-    _assert_user_error(out, "corrupt.pt", "cannot be read")
+@pytest.mark.parametrize("name,named", [
+    ("corrupt.pt", ["corrupt.pt", "cannot be read"]),
+    pytest.param("nope.pt", ["nope.pt", "does not exist"], marks=pytest.mark.slow),
+], ids=["corrupt", "missing"])
+def test_rollout_bad_checkpoint(files, tmp_path, name, named):
+    out = _run("lsindy-rollout", f"checkpoint={files / name}", f"hydra.run.dir={tmp_path}")
+    _assert_user_error(out, *named)
 
 
 def test_rollout_refuses_a_malicious_checkpoint(files, tmp_path):
@@ -128,11 +136,13 @@ def test_summary_bad_directories(files):
     _assert_user_error(_run("lsindy-summary"), "sweep_dir", "--help")
 
 
-def test_traceback_on_request(files, tmp_path):
+@pytest.mark.parametrize("how", ["debug", pytest.param("env", marks=pytest.mark.slow)])
+def test_traceback_on_request(files, tmp_path, how):
     args = ["lsindy-rollout", f"checkpoint={files / 'nope.pt'}", f"hydra.run.dir={tmp_path}"]
-    for out in (_run(*args, "debug=true"), _run(*args, env={"HYDRA_FULL_ERROR": "1"})):
-        assert out.returncode == 1 and "Traceback" in out.stderr
-        assert "CheckpointError" in out.stderr
+    out = _run(*args, "debug=true") if how == "debug" else \
+        _run(*args, env={"HYDRA_FULL_ERROR": "1"})
+    assert out.returncode == 1 and "Traceback" in out.stderr
+    assert "CheckpointError" in out.stderr and "does not exist" in out.stderr
 
 
 # ---- the wrapper itself, in process -----------------------------------------------------

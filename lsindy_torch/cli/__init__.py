@@ -77,7 +77,8 @@ def one_line(exc: BaseException) -> str:
     cause = exc.__cause__
     if cause is not None and str(cause) and str(cause) not in parts[0]:
         parts.append(str(cause))
-    lines = [ln.strip() for p in parts for ln in p.splitlines() if ln.strip()]
+    text = "\n".join(parts).split("Config search path:")[0]  # Hydra's: long, rarely useful
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     return "; ".join(lines) or type(exc).__name__
 
 

@@ -37,7 +37,7 @@ from ..forcing import make_forcing
 from ..measured_rollout import measured_payload
 from ..pipeline import _seeds, build_system
 from ..plots import rollout_figure
-from ..rollout import RolloutResult, rollout, status_line
+from ..rollout import ADAPTIVE_METHODS, FIXED_METHODS, RolloutResult, rollout, status_line
 from ..rollout_metrics import energy_drift, rmse_per_coordinate, time_in_band
 from ..simulate import simulate
 
@@ -212,6 +212,23 @@ def _simulated_payload(model, meta: Mapping, cfg: Mapping, settings: Mapping):
     return payload, series
 
 
+def _check_settings(settings: Mapping) -> None:
+    """The ``rollout.*`` values a user sets, checked before anything is integrated."""
+    method = settings.get("method", "dopri5")
+    if method not in ADAPTIVE_METHODS + FIXED_METHODS:
+        raise UserError(f"rollout.method must be one of {ADAPTIVE_METHODS + FIXED_METHODS}, "
+                        f"got {method!r}")
+    for key in ("horizon", "rate", "rtol", "atol", "max_state"):
+        value = settings.get(key)
+        if value is not None and not (isinstance(value, (int, float)) and value > 0):
+            raise UserError(f"rollout.{key} must be a number > 0, got {value!r}")
+    tol = settings.get("tolerance", 0.1)
+    values = tol if isinstance(tol, (list, tuple)) else [tol]
+    if not all(isinstance(v, (int, float)) and v > 0 for v in values):
+        raise UserError(f"rollout.tolerance must be a number > 0 or one per coordinate, "
+                        f"got {tol!r}")
+
+
 def run_rollout(cfg: Mapping) -> dict[str, Any]:
     """Run the command for a plain config mapping; writes the outputs, returns the payload."""
     if cfg.get("checkpoint") in (None, "", "???"):
@@ -220,6 +237,7 @@ def run_rollout(cfg: Mapping) -> dict[str, Any]:
     if source not in SOURCES:
         raise UserError(f"source must be one of {SOURCES}, got {source!r}")
     settings = dict(cfg.get("rollout") or {})
+    _check_settings(settings)
     ckpt = Path(cfg["checkpoint"])
     model, meta = load_checkpoint(ckpt)
     coords, angles = list(model.coordinates), list(meta["angles"])

@@ -18,6 +18,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..config_checks import check_config
 from ..data import Trajectories
 from ..differentiation import from_config as derivative_from_config
 from ..eiv import EIVConfig, simex_copies
@@ -95,6 +96,7 @@ def _check_pieces(train: list[Trajectories], val: list[Trajectories], need: floa
 def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     """Load or simulate the data, fit the declared model and run the diagnosis loop."""
     cfg = copy.deepcopy(dict(cfg))
+    check_config(cfg)  # as lsindy-train does: a bad value fails in milliseconds, named
     data_cfg = dict(cfg.get("data") or {})
     system = None
     if data_cfg.get("kind") == "measured":
