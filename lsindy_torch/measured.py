@@ -20,9 +20,10 @@ Processing order (the reason for each step is in its function):
 8. ``split`` into train / validation;
 9. check every resulting segment against ``min_duration`` / ``derivative_window``.
 
-Every error is a :class:`MeasuredDataError` (a ``ValueError``) naming the file, the column and the row. Rows are **1-based data
-rows, the header not counted** (data row 1 is the first line after the header, i.e. row 2 in
-a spreadsheet); CSV messages also give the file line. NPZ rows are array index + 1.
+Every error is a :class:`MeasuredDataError` (a ``ValueError``) naming the file, the column
+and the row. Rows are **1-based data rows, the header not counted** (data row 1 is the first
+line after the header, i.e. row 2 in a spreadsheet); CSV messages also give the file line.
+NPZ rows are array index + 1.
 """
 from __future__ import annotations
 
@@ -161,7 +162,8 @@ def _column_map(spec: dict, key: str, allowed: Sequence[str]) -> dict[str, float
     out = {}
     for col, v in value.items():
         if col not in allowed:
-            raise MeasuredDataError(f"data.{key} names column {col!r}, which is not a column the loader "
+            raise MeasuredDataError(f"data.{key} names column {col!r}, which is not a column "
+                                    f"the loader "
                                     f"reads; the columns read are {list(allowed)}")
         out[col] = _number(spec, f"{key}.{col}", v)
         if key == "scale" and out[col] == 0:
@@ -276,13 +278,16 @@ def _parse_spec(spec: Mapping) -> _Spec:
     s = _plain(spec)
     unknown = set(s) - SPEC_KEYS
     if unknown:
-        raise MeasuredDataError(f"data has unknown keys {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
+        raise MeasuredDataError(f"data has unknown keys {sorted(unknown)}; allowed: "
+                                f"{sorted(SPEC_KEYS)}")
     if s.get("kind", "measured") != "measured":
-        raise MeasuredDataError(f"data.kind must be 'measured' for load_measured, got {s['kind']!r}")
+        raise MeasuredDataError(f"data.kind must be 'measured' for load_measured, got "
+                                f"{s['kind']!r}")
     paths = s.get("path")
     paths = [paths] if isinstance(paths, str) else paths
     if not paths or not isinstance(paths, list) or not all(isinstance(p, str) for p in paths):
-        raise MeasuredDataError(f"data.path must be a file name or a list of them, got {s.get('path')!r}")
+        raise MeasuredDataError(f"data.path must be a file name or a list of them, got "
+                                f"{s.get('path')!r}")
     time = s.get("time")
     if not isinstance(time, str):
         raise MeasuredDataError(f"data.time must be the name of the time column, got {time!r}")
@@ -296,7 +301,8 @@ def _parse_spec(spec: Mapping) -> _Spec:
     inputs = _str_list(s, "inputs") or ()
     trajectory = s.get("trajectory")
     if trajectory is not None and not isinstance(trajectory, str):
-        raise MeasuredDataError(f"data.trajectory must be a column name or null, got {trajectory!r}")
+        raise MeasuredDataError(f"data.trajectory must be a column name or null, got "
+                                f"{trajectory!r}")
     used = [time, *coordinates, *(velocities or ()), *inputs]
     used += [trajectory] if trajectory else []
     dup = sorted({c for c in used if used.count(c) > 1})
@@ -352,13 +358,15 @@ class _Table:
 
 def _check_path(path: Path, label: str) -> None:
     if not path.exists():
-        raise MeasuredDataError(f"{label}: data file does not exist (relative paths are relative to "
+        raise MeasuredDataError(f"{label}: data file does not exist (relative paths are "
+                                f"relative to "
                                 f"the working directory {Path.cwd()})")
     if not path.is_file():
         raise MeasuredDataError(f"{label}: is not a file")
     if path.suffix.lower() not in _FILE_TYPES:
         raise MeasuredDataError(f"{label}: unknown file type {path.suffix!r}; supported: "
-                                f"{', '.join(_FILE_TYPES)} (CSV with a header row, or NPZ of 1-D arrays "
+                                f"{', '.join(_FILE_TYPES)} (CSV with a header row, or NPZ of "
+                                f"1-D arrays "
                                 f"named like columns)")
     if path.stat().st_size == 0:
         raise MeasuredDataError(f"{label}: file is empty")
@@ -393,7 +401,8 @@ def _check_finite(table: _Table, names: Sequence[str]) -> None:
         if bad.size:
             i = int(bad[0])
             raise MeasuredDataError(f"{table.rows.one(i, name)} is "
-                                    f"{float(table.columns[name][i])} (NaN and inf are not allowed)")
+                                    f"{float(table.columns[name][i])} (NaN and inf are not "
+                                    f"allowed)")
 
 
 #: largest |value| accepted (after offset / scale): beyond it a value is a logging, unit or
@@ -414,11 +423,13 @@ def _check_range(table: _Table, names: Sequence[str], spec: _Spec) -> None:
                 f"parsing error? Fix or drop the row (or rescale the column with data.scale)")
 
 
-#: leading bytes of compressed / binary formats a .csv name sometimes hides
-_MAGIC = {b"\x1f\x8b": "gzip-compressed (gunzip it first)", b"PK\x03\x04": "a zip archive",
-          b"BZh": "bzip2-compressed (bunzip2 it first)",
-          b"\xfd7zXZ\x00": "xz-compressed (unxz it first)",
-          b"\x28\xb5\x2f\xfd": "zstd-compressed (unzstd it first)"}
+#: leading bytes of compressed / binary / UTF-16 files that a .csv name sometimes hides
+_MAGIC = {b"\x1f\x8b": "gzip-compressed data (gunzip it first)", b"PK\x03\x04": "a zip archive",
+          b"BZh": "bzip2-compressed data (bunzip2 it first)",
+          b"\xfd7zXZ\x00": "xz-compressed data (unxz it first)",
+          b"\x28\xb5\x2f\xfd": "zstd-compressed data (unzstd it first)",
+          b"\xff\xfe": "UTF-16 text (save it as UTF-8)",
+          b"\xfe\xff": "UTF-16 text (save it as UTF-8)"}
 
 
 def _check_text(path: Path, label: str) -> None:
@@ -428,8 +439,8 @@ def _check_text(path: Path, label: str) -> None:
         head = f.read(1 << 16)
     for magic, what in _MAGIC.items():
         if head.startswith(magic):
-            raise MeasuredDataError(f"{label}: is not UTF-8 text: it looks {what}; a CSV must "
-                                    f"be plain text")
+            raise MeasuredDataError(f"{label}: is not UTF-8 text: it looks like {what}; a CSV "
+                                    f"must be plain UTF-8 text")
     if b"\x00" in head:
         raise MeasuredDataError(f"{label}: is not UTF-8 text (it holds NUL bytes: a binary "
                                 f"file?); a CSV must be plain text")
@@ -465,7 +476,8 @@ def _parse_csv(path: Path, label: str, spec: _Spec) -> _Table:
                 continue
             if len(row) != len(header):
                 raise MeasuredDataError(f"{label}: data row {len(data) + 1} (1-based, header not "
-                                        f"counted; file line {reader.line_num}) has {len(row)} fields, "
+                                        f"counted; file line {reader.line_num}) has {len(row)} "
+                                        f"fields, "
                                         f"the header has {len(header)}")
             data.append(row)
             lines.append(reader.line_num)
@@ -491,7 +503,8 @@ def _npz_column(arrays: dict, name: str, rows: _Rows) -> np.ndarray:
     if a.ndim == 2 and a.shape[1] == 1:
         a = a[:, 0]
     if a.ndim != 1:
-        raise MeasuredDataError(f"{rows.file}: array {name!r} has shape {a.shape}, expected 1-D (N,)")
+        raise MeasuredDataError(f"{rows.file}: array {name!r} has shape {a.shape}, expected 1-D "
+                                f"(N,)")
     return a
 
 
@@ -509,7 +522,8 @@ def _read_npz(path: Path, label: str, spec: _Spec) -> _Table:
     cols = {c: _npz_column(arrays, c, rows) for c in used}
     lengths = {c: len(a) for c, a in cols.items()}
     if len(set(lengths.values())) > 1:
-        raise MeasuredDataError(f"{label}: arrays have mismatched lengths {lengths}; every used array "
+        raise MeasuredDataError(f"{label}: arrays have mismatched lengths {lengths}; every used "
+                                f"array "
                                 f"must have one entry per row")
     n = next(iter(lengths.values()))
     if n == 0:
@@ -523,12 +537,14 @@ def _read_npz(path: Path, label: str, spec: _Spec) -> _Table:
             columns[c] = _to_float([str(v, "utf-8") if isinstance(v, bytes) else str(v)
                                     for v in a.tolist()], rows, c)
         else:
-            raise MeasuredDataError(f"{label}: array {c!r} has dtype {a.dtype}, which is not numeric")
+            raise MeasuredDataError(f"{label}: array {c!r} has dtype {a.dtype}, which is not "
+                                    f"numeric")
     labels = cols[spec.trajectory] if spec.trajectory else None
     if labels is not None and labels.dtype.kind == "f":
         bad = np.flatnonzero(~np.isfinite(labels))
         if bad.size:
-            raise MeasuredDataError(f"{rows.one(int(bad[0]), spec.trajectory)} is {labels[bad[0]]!r} "
+            raise MeasuredDataError(f"{rows.one(int(bad[0]), spec.trajectory)} is "
+                                    f"{labels[bad[0]]!r} "
                                     f"(a trajectory value must be finite)")
     return _Table(rows, columns, labels, n)
 
@@ -615,7 +631,8 @@ def _check_time(t: np.ndarray, start: int, rows: _Rows, column: str) -> None:
         k = int(bad[0]) + 1
         what = "duplicates" if step[k - 1] == 0 else "is below"
         raise MeasuredDataError(f"{rows.one(start + k, column)}: time {float(t[k])!r} {what} the "
-                                f"previous row's {float(t[k - 1])!r}; time must increase strictly within "
+                                f"previous row's {float(t[k - 1])!r}; time must increase "
+                                f"strictly within "
                                 f"a trajectory (mark separate trajectories with data.trajectory)")
 
 
@@ -796,10 +813,12 @@ def _split_by_segment(segments: list[_Segment], v: Any) -> tuple[list[_Segment],
         k = max(1, round(f * n))  # at least one segment, the last ones
         chosen = set(range(n - k, n))
     else:
-        raise MeasuredDataError(f"data.split.validation for by=trajectory must be a list of segment "
+        raise MeasuredDataError(f"data.split.validation for by=trajectory must be a list of "
+                                f"segment "
                                 f"indices (e.g. [{v!r}]) or a fraction in (0, 1), got {v!r}")
     if len(chosen) >= n:
-        raise MeasuredDataError(f"data.split.validation takes all {n} segments; none is left to train on")
+        raise MeasuredDataError(f"data.split.validation takes all {n} segments; none is left to "
+                                f"train on")
     train = [s for i, s in enumerate(segments) if i not in chosen]
     return train, [s for i, s in enumerate(segments) if i in chosen]
 
@@ -812,7 +831,8 @@ def _split_by_time(segments: list[_Segment], v: Any) -> tuple[list[_Segment], li
     if isinstance(v, dict):
         f = _fraction(v)
         if f is None:
-            raise MeasuredDataError(f"data.split.validation for by=time must be a time, {{time: t}} "
+            raise MeasuredDataError(f"data.split.validation for by=time must be a time, "
+                                    f"{{time: t}} "
                                     f"or {{fraction: f}}, got {v!r}")
         cut = lambda s: s.t[-1] - f * (s.t[-1] - s.t[0])
     elif isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
@@ -830,7 +850,8 @@ def _split_by_time(segments: list[_Segment], v: Any) -> tuple[list[_Segment], li
     if not train or not validation:
         spans = [(float(s.t[0]), float(s.t[-1])) for s in segments]
         part = "training" if not train else "validation"
-        raise MeasuredDataError(f"data.split.validation = {v!r} leaves no {part} data; the segments "
+        raise MeasuredDataError(f"data.split.validation = {v!r} leaves no {part} data; the "
+                                f"segments "
                                 f"span t = {spans}")
     return train, validation
 
@@ -841,9 +862,12 @@ def _check_duration(seg: _Segment, minimum: float, part: str) -> None:
     duration = float(seg.t[-1] - seg.t[0])
     if seg.t.size < 2 or duration < minimum:
         raise MeasuredDataError(f"{seg.describe()} ({part}) is too short: {seg.t.size} sample(s), "
-                                f"{duration:.6g} s (t = {float(seg.t[0]):.6g}-{float(seg.t[-1]):.6g} s); "
-                                f"it needs at least 2 samples and {minimum:.6g} s (data.min_duration / "
-                                f"data.derivative_window). Widen or drop the window, or change the split")
+                                f"{duration:.6g} s (t = "
+                                f"{float(seg.t[0]):.6g}-{float(seg.t[-1]):.6g} s); "
+                                f"it needs at least 2 samples and {minimum:.6g} s "
+                                f"(data.min_duration / "
+                                f"data.derivative_window). Widen or drop the window, or change "
+                                f"the split")
 
 
 def _record(seg: _Segment) -> dict:

@@ -5,7 +5,9 @@ The config is a nested mapping (what Hydra composes from ``conf/``, turned into 
 containers by the entry point; this module never imports Hydra)::
 
     system:     {name, params, initial_conditions, library: {poly_order, trig_order}}
-    data:       {n_trajectories, duration, rate, forcing}
+    data:       {n_trajectories, duration, rate, forcing}, or measured data ({kind:
+                measured, path, ...}, conf/data/measured.yaml: identified by
+                lsindy_torch.measured_fit, without truth)
     mode:       passive | active
     anchor:     auto | mass | masses | {term: coefficient}
                 | {mass: {coordinate: value, ...}, pivot: term or {coordinate: term}} | null
@@ -196,7 +198,7 @@ def _kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) ->
         if name in truth.lagrangian and degree == 2:
             return {name: truth.lagrangian[name]}
     raise UserError("anchor=auto found no kinetic term of the true Lagrangian in the library; "
-                     "give anchor={term: value}")
+                    "give anchor={term: value}")
 
 
 def _true_mass_anchors(truth: TruthInLibrary, lagrangian, data, config: FitConfig,

@@ -44,8 +44,14 @@ def finished_run(run_dir: Path, container: dict) -> bool:
         marker = json.loads((run_dir / COMPLETE_MARKER).read_text())
     except Exception:  # noqa: BLE001 -- an unreadable checkpoint or marker means: run it again
         return False
-    return meta.get("config") == container and set(marker.get("stages", ())) >= set(
-        configured_stages(container))
+    return _same_run(meta.get("config") or {}, container) and set(
+        marker.get("stages", ())) >= set(configured_stages(container))
+
+
+def _same_run(stored: dict, container: dict) -> bool:
+    """The same composed config, ``debug`` aside (it only changes how errors are shown)."""
+    strip = lambda c: {k: v for k, v in c.items() if k != "debug"}
+    return strip(stored) == strip(container)
 
 
 def configured_stages(container: dict) -> list[str]:
