@@ -4,8 +4,8 @@ after-training rollout when the checkpoint's ``data.kind`` is measured).
 There is no simulator to re-run: the truth is the recording itself. The run's data config
 (stored in the checkpoint) is loaded again, the derivatives estimated as for the fit, and
 the model rolled out from each validation segment's smoothed state (the training segments
-where the split held nothing out), ``rollout.horizon`` seconds or to the segment's end,
-with the measured inputs fed in. The training window is the first training segment.
+where the split held nothing out) ``rollout.edge`` seconds in, ``rollout.horizon`` seconds
+or to the segment's end, with the measured inputs fed in. The training window is the first training segment.
 """
 from __future__ import annotations
 
@@ -24,10 +24,13 @@ __all__ = ["measured_payload"]
 
 
 def _one(model, seg, settings: Mapping) -> tuple[np.ndarray, np.ndarray, RolloutResult]:
-    """``(t, q_data, rollout)`` from the first sample of ``seg`` over the horizon."""
+    """``(t, q_data, rollout)`` of ``seg`` over the horizon, from ``rollout.edge`` seconds
+    in where the segment is long enough (a smoother's q̇ at an end point is its worst)."""
     t = seg.t[0]
-    keep = t <= t[0] + float(settings.get("horizon", 5.0)) + 1e-12
-    res = rollout(model, seg.q[0, 0], seg.qd[0, 0], t[keep], u=input_function(seg),
+    horizon, edge = float(settings.get("horizon", 5.0)), float(settings.get("edge", 0.3))
+    i0 = int(np.searchsorted(t, t[0] + edge)) if t[-1] - t[0] > edge + horizon else 0
+    keep = (t >= t[i0]) & (t <= t[i0] + horizon + 1e-12)
+    res = rollout(model, seg.q[0, i0], seg.qd[0, i0], t[keep], u=input_function(seg),
                   method=str(settings.get("method", "dopri5")),
                   rtol=float(settings.get("rtol", 1e-8)), atol=float(settings.get("atol", 1e-10)),
                   max_state=float(settings.get("max_state", 1e6)),

@@ -9,3 +9,4 @@ n_validation: 1       # validation initial conditions, rolled out as one batch
 max_state: 1.0e6      # |q|, |q_dot| at or above this count as a blow-up
 max_steps: 100000     # solver steps before giving up (status step_limit)
 max_seconds: 600.0    # wall-clock budget per rollout, null for none
+edge: 0.3            # [s] measured data: rollouts start this far into each segment
