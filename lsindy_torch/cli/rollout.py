@@ -273,7 +273,9 @@ def format_summary(p: Mapping) -> str:
         until = ", ".join(f"{k} {v:.3g}" for k, v in p[f"{key}_until_stop"].items())
         return f"none (rollout stopped; until the stop: {until})"
     drift = f"{p['energy_drift']:.3g}" if p["energy_drift"] is not None else \
-        "n/a (rollout stopped)" if p["status"] != "ok" else "n/a (truth dissipative or forced)"
+        "n/a (rollout stopped)" if p["status"] != "ok" else \
+        "n/a (measured data)" if p["system"] == "measured" else \
+        "n/a (truth dissipative or forced)"
     return "\n".join([
         f"rollout of {p['checkpoint']} ({p['system']}), source {p['source']}, "
         f"{p['n_initial_conditions']} initial condition(s), {p['method']} rtol {p['rtol']:g} "
