@@ -11,9 +11,13 @@ Two windows, each a rollout of the learned model from the true initial state:
   seconds at ``rollout.rate``; ``source=file``: the initial states of ``data_file`` (npz with
   ``t``, ``q``, ``qd``, optional ``tau``), compared with the file's ``q``.
 
+A checkpoint fitted to measured data is rolled out on its own recording instead
+(:mod:`lsindy_torch.measured_rollout`).
+
 Writes ``rollout.json`` and ``rollout.png`` into ``output_dir`` (default: the checkpoint's
-directory). A rollout that blows up or meets a singular learned mass matrix is reported
-(status, message naming the time reached), not raised. Only this module imports Hydra;
+directory). A rollout that blows up or meets a singular learned mass matrix is reported,
+not raised: ``status`` is ``"stopped: <reason> at t = ..."``, ``rmse`` is null and the error
+up to the stop is ``rmse_until_stop`` (an RMSE over a rollout stopped at t = 0 would be 0). Only this module imports Hydra;
 :func:`run_rollout` takes a plain mapping.
 """
 from __future__ import annotations
