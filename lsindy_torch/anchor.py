@@ -30,15 +30,16 @@ in the θ rows.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import torch
 from torch.func import jvp
 
+from .errors import UserError
 from .euler_lagrange import NormalEquations
 from .library.base import Library
 
-__all__ = ["MassAnchor", "AnchorTransform", "as_anchors", "mass_row"]
+__all__ = ["MassAnchor", "AnchorTransform", "as_anchors", "mass_row", "mass_anchors_from"]
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,27 @@ def mass_row(library: Library, segments: Sequence, index: int, chunk_size: int =
             total = second if total is None else total + second
             count += q.shape[0]
     return total / max(count, 1)
+
+
+def mass_anchors_from(anchor_cfg: Mapping) -> list[MassAnchor]:
+    """``anchor={mass: {<coordinate>: <mean mass>}, pivot: <term> | {<coordinate>: <term>}}``
+    as mass anchors (one per listed coordinate)."""
+    masses, pivot = anchor_cfg.get("mass"), anchor_cfg.get("pivot")
+    extra = sorted(set(anchor_cfg) - {"mass", "pivot"})
+    if not isinstance(masses, Mapping) or not masses or extra:
+        raise UserError("anchor: a mass anchor is anchor={mass: {<coordinate>: <mean mass>}} "
+                         "(e.g. anchor='{mass: {x: 1.5}}'), optionally with pivot: <term>"
+                         + (f"; unknown key(s) {extra}" if extra else ""))
+    out = []
+    for c, v in masses.items():
+        try:
+            value = float(v)
+        except (TypeError, ValueError):
+            raise UserError(f"anchor.mass.{c} must be a number (a mean generalised mass), "
+                             f"got {v!r}") from None
+        out.append(MassAnchor(str(c), value, pivot.get(c) if isinstance(pivot, Mapping)
+                              else pivot))
+    return out
 
 
 def as_anchors(anchor) -> tuple[MassAnchor, ...]:
