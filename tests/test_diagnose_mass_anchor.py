@@ -38,10 +38,10 @@ def test_one_mass_anchor_fixes_the_scale_of_the_loop(tmp_path):
 @pytest.mark.slow
 def test_a_mass_anchor_per_coordinate_on_the_cart_pendulum(tmp_path):
     """Cart pendulum, Coulomb on both joints undeclared, a mean mass per coordinate
-    (M + m = 1.5 on x, ⅓ m l² = 1/6·2 on θ): Coulomb first, within 10 %."""
+    (1.5 on x, 2·0.25 = 0.5 on θ): Coulomb first, within 10 %."""
     system = make_system("cart_pendulum", damping_kind="coulomb")
     truth = dict(zip(system.coordinates, system._b))
-    run = _run(tmp_path, system, 0.0, {"mass": {"x": 1.5, "theta": 1.0 / 3.0}},
+    run = _run(tmp_path, system, 0.0, {"mass": {"x": 1.5, "theta": 0.5}},
                rollout_start="fitted")
     first = run.diagnosis.steps[0]
     c = first["coordinate"]
