@@ -249,7 +249,7 @@ def _catalogue(libs: Libraries, train, config: DiagnoseConfig, input_coordinates
 def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], train, val,
             known: Mapping[str, float], fit_config: FitConfig, config: DiagnoseConfig,
             refit: Callable[[Effect], LagrangianModel] | None = None,
-            degenerate: bool = False) -> list[dict]:
+            degenerate: bool = False, fixed: Sequence[str] = ()) -> list[dict]:
     """Every effect's held-out gain, training ΔBIC and coefficient, ranked.
 
     The regression rows (weak or strong form, as the fit used) are built once for the
@@ -297,6 +297,11 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                  if n in known}
     support = [idx_cur[i] for i in range(len(idx_cur)) if coef_cur[i] != 0
                and idx_cur[i] not in known_idx]
+    # terms in the model by decision (learned input gains, effects added before): never
+    # swapped out
+    fixed_idx = {idx_cur[i] for i, nm in enumerate(model.lagrangian_names
+                                                   + model.dissipation_names
+                                                   + model.force_names) if nm in fixed}
 
     tr = design_rows(train, ext.lagrangian, ext.rayleigh, ext.forces, fit_config)
     va = design_rows(val, ext.lagrangian, ext.rayleigh, ext.forces, fit_config)
@@ -367,14 +372,22 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
         # Declared terms the effect makes insignificant are swapped out (a bias the
         # declared fit carried in sin θ terms): the screen then scores the effect against
         # what the refit with it would keep, where that explains more held-out residual.
-        swapped = _swapped_out(G, b, float(y_tr @ y_tr), R, sup, new, fit_config.t_min)
-        if swapped != sup:
+        # Only declared terms the fit selected: effects added before stay by decision.
+        stay = [j for j in sup if j in fixed_idx]
+        swapped = _swapped_out(G, b, float(y_tr @ y_tr), R,
+                               [j for j in sup if j not in fixed_idx], new + stay,
+                               fit_config.t_min) + stay
+        if sorted(swapped) != sorted(sup):
             x_s = least_squares(G, b, swapped + new)
             on_i = [libs.coordinates.index(c) for c in e.coordinate.split("-")
                     if c in libs.coordinates] or list(range(n))
-            g_full = ((rss_va0 - rss_per_coordinate(va, x, y_va, n)) / rss_va0)[on_i].max()
-            g_swap = ((rss_va0 - rss_per_coordinate(va, x_s, y_va, n)) / rss_va0)[on_i].max()
-            if float(g_swap) > float(g_full):
+            gain_on = lambda x_: float(((rss_va0 - rss_per_coordinate(va, x_, y_va, n))
+                                        / rss_va0)[on_i].max())
+            bic = lambda x_, k: (R * np.log(float(rss_per_coordinate(tr, x_, y_tr, n).sum()))
+                                 + k * np.log(R))
+            # better on held-out data and by BIC, both
+            if (gain_on(x_s) > gain_on(x)
+                    and bic(x_s, len(swapped)) < bic(x, len(sup))):
                 entry["swapped_out"] = [all_names[j] for j in sup if j not in swapped]
                 sup, x = swapped, x_s
         # A candidate that lets the model's own terms shrink towards zero trades against
@@ -687,7 +700,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
 
         ranked = _screen(libs, model, effects, train, validation,
                          _screen_known(known, fits[-1]), fit_config, config, refit=full_refit,
-                         degenerate=_degeneracy(fits[-1], current_eval) is not None)
+                         degenerate=_degeneracy(fits[-1], current_eval) is not None,
+                         fixed=unpenalized)
         screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
         accepted = None
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
