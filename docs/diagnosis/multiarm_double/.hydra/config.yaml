@@ -111,6 +111,7 @@ known: {}
 device: cpu
 threads: null
 dtype: float64
+debug: false
 inputs: {}
 eiv:
   draws: 0
