@@ -132,7 +132,10 @@ def rollout_status(run_dir: Path, path: Path, case, start: float = 0.3,
     for k in ids[len(ids) - max(1, round(0.25 * len(ids))):]:
         i = int(np.nonzero((traj == k) & (t >= start - 1e-9))[0][0])
         grid = np.arange(0.0, horizon + 1e-9, 0.02)
-        res = rollout(model, q[i], qd[i], grid)
+        # fixed steps, as the diagnosis rolls out: a friction law's sign makes the right-hand
+        # side discontinuous at rest, where an adaptive solver shrinks its step without end
+        res = rollout(model, q[i], qd[i], grid, method="rk4", options={"step_size": 0.01},
+                      max_seconds=60.0)
         counts[res.status] = counts.get(res.status, 0) + 1
     return counts
 

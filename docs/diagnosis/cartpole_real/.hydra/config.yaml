@@ -116,6 +116,7 @@ known: {}
 device: cpu
 threads: null
 dtype: float64
+debug: false
 inputs:
   force:
     coordinate: x

@@ -111,6 +111,7 @@ known: {}
 device: cpu
 threads: 1
 dtype: float64
+debug: false
 inputs: {}
 eiv:
   draws: 0
