@@ -467,7 +467,8 @@ def test_max_steps_zero_fits_the_declared_model_only(tmp_path):
 @pytest.mark.parametrize("bad", [{"max_steps": -1}, {"min_gain": 1.5}, {"horizon": 0.0},
                                  {"rollout_edge": -0.1}, {"rollout_start": "exact"},
                                  {"rollout_start_window": 0.0},
-                                 {"saturation_levels": (0.5, 0.0)}])
+                                 {"saturation_levels": (0.5, 0.0)},
+                                 {"residual_tolerance": -0.1}])
 def test_bad_diagnose_settings_are_rejected(bad):
     from lsindy_torch.diagnosis.loop import DiagnoseConfig
     key = next(iter(bad))

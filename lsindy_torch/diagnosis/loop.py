@@ -67,6 +67,11 @@ class DiagnoseConfig:
     # rollout guards against non-physical models, which drift away, and on noisy validation
     # data a right refit can end 1 % higher (the forced pendulum with a bias at σ = 1e-2)
     rollout_tolerance: float = 0.02
+    # no coordinate's held-out weak-form residual may rise by more than this fraction in an
+    # accepted step (a step that raised the elbow's eightfold passed the rollout check on a
+    # real double pendulum whose rollouts all stopped); looser than the rollout's: on the
+    # multi-arm double pendulum the step that brings the physical L raises th2's by 1/3
+    residual_tolerance: float = 0.5
     # cut out intervals at rest (stuck by static friction: the Coulomb law says nothing
     # there, and sign(q̇) of estimated velocities is noise); see diagnosis/rest.py
     drop_rest: bool = True
@@ -90,6 +95,9 @@ class DiagnoseConfig:
                              f"{list(self.saturation_levels)}")
         if not self.rollout_edge >= 0:
             raise ValueError(f"diagnose.rollout_edge must be >= 0, got {self.rollout_edge}")
+        if not self.residual_tolerance >= 0:
+            raise ValueError(f"diagnose.residual_tolerance must be >= 0, got "
+                             f"{self.residual_tolerance}")
         if not 0 <= self.rollout_tolerance < 1:
             raise ValueError(f"diagnose.rollout_tolerance must be in [0, 1), got "
                              f"{self.rollout_tolerance}")
@@ -455,7 +463,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
 
 
 def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates,
-              tolerance: float = 0.0) -> str:
+              tolerance: float = 0.0, residual_tolerance: float = 0.5) -> str:
     """The check after the full refit (which may reselect every other term too): the
     held-out regression residual must fall on the effect's coordinate(s), and the held-out
     rollout error over all coordinates together (sum of per-coordinate ratios; the
@@ -472,10 +480,11 @@ def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates
         # a rollout that stops (a singular mass matrix, a blow-up) scores nothing: it must
         # not pass as an error equal to the model it replaces
         return f"rejected: the refitted model's held-out rollouts stopped ({', '.join(stopped)})"
-    rose = [c for i, c in enumerate(coordinates) if not wa[i] <= wb[i] * (1 + tolerance)]
+    rose = [f"{c} (×{wa[i] / max(wb[i], 1e-300):.3g})" for i, c in enumerate(coordinates)
+            if not wa[i] <= wb[i] * (1 + residual_tolerance)]
     if rose:
-        return (f"rejected: the refitted model's held-out residual rose on {', '.join(rose)} "
-                f"(by more than {tolerance:.0%})")
+        return (f"rejected: the refitted model's held-out residual rose on {', '.join(rose)}, "
+                f"by more than diagnose.residual_tolerance ({residual_tolerance:g})")
     rb, ra = before.rollout_rmse, after.rollout_rmse
     if np.all(np.isfinite(rb)) and np.all(np.isfinite(ra)) and rb.size == len(coordinates):
         ratio = float(np.sum(ra / np.maximum(rb, 1e-300)))
@@ -711,7 +720,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                           anchor=anchor)
             new_eval = ev(result.model)
             verdict = _well_posed(result, fit_config) or _improves(
-                current_eval, new_eval, effect, libs.coordinates, config.rollout_tolerance)
+                current_eval, new_eval, effect, libs.coordinates, config.rollout_tolerance,
+                config.residual_tolerance)
             learned = _live_terms(result.model)
             refit = {"coefficients": {nm: learned.get(nm, 0.0) for nm in names},
                      "dropped": [nm for nm in _live_terms(model)
