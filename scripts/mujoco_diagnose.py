@@ -256,9 +256,9 @@ def report(records: list[dict], args, previous: str = "") -> str:
     if NOTES_BEGIN in previous and NOTES_END in previous:
         notes = [NOTES_BEGIN + previous.split(NOTES_BEGIN, 1)[1].split(NOTES_END, 1)[0]
                  + NOTES_END]
-    lines = ["# Diagnosis baseline on MuJoCo data", "",
-             f"Made by `python scripts/mujoco_diagnose.py --out {args.out} --report "
-             f"{args.report}` at commit `{_commit()}` (lsindy-diagnose defaults except what "
+    made = " ".join(["python scripts/mujoco_diagnose.py", *sys.argv[1:]])
+    lines = ["# Diagnosis on MuJoCo data", "",
+             f"Made by `{made}` at commit `{_commit()}` (lsindy-diagnose defaults except what "
              "each command states). The sets are simulated by MuJoCo "
              f"(scripts/mujoco_sets.py: the MJCF, parameters, seeds; {args.n_traj} "
              f"trajectories × {args.duration:g} s at {args.rate:g} Hz, seed {args.seed}, the "
