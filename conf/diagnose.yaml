@@ -67,7 +67,7 @@ diagnose:
   rest_k: 6.0
   max_tries: 3        # significant candidates refitted per step until one improves the held-out residual
   rollout_tolerance: 0.02  # a refit may raise the held-out rollout error by at most this fraction
-  residual_tolerance: 0.5  # ... and no coordinate's held-out residual by more than this fraction
+  residual_tolerance: 0.1  # ... and no coordinate's held-out residual by more than this fraction
   residual_floor: 1.0e-3  # held-out residual RMS / model force RMS below which nothing is screened
 
 hydra:

@@ -68,10 +68,10 @@ class DiagnoseConfig:
     # data a right refit can end 1 % higher (the forced pendulum with a bias at σ = 1e-2)
     rollout_tolerance: float = 0.02
     # no coordinate's held-out weak-form residual may rise by more than this fraction in an
-    # accepted step (a step that raised the elbow's eightfold passed the rollout check on a
-    # real double pendulum whose rollouts all stopped); looser than the rollout's: on the
-    # multi-arm double pendulum the step that brings the physical L raises th2's by 1/3
-    residual_tolerance: float = 0.5
+    # accepted step (the screen's "makes another coordinate worse" rule, min_gain, after
+    # the refit): on the multi-arm double pendulum a velocity coupling on th1 passed the
+    # rollout check while it raised th2's eightfold
+    residual_tolerance: float = 0.1
     # cut out intervals at rest (stuck by static friction: the Coulomb law says nothing
     # there, and sign(q̇) of estimated velocities is noise); see diagnosis/rest.py
     drop_rest: bool = True
@@ -463,7 +463,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
 
 
 def _improves(before: Evaluation, after: Evaluation, effect: Effect, coordinates,
-              tolerance: float = 0.0, residual_tolerance: float = 0.5) -> str:
+              tolerance: float = 0.0, residual_tolerance: float = 0.1) -> str:
     """The check after the full refit (which may reselect every other term too): the
     held-out regression residual must fall on the effect's coordinate(s), and the held-out
     rollout error over all coordinates together (sum of per-coordinate ratios; the
