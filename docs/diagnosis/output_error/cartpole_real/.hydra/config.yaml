@@ -116,6 +116,7 @@ known: {}
 device: cpu
 threads: 1
 dtype: float64
+debug: false
 inputs:
   force:
     coordinate: x
@@ -150,4 +151,5 @@ diagnose:
   rest_k: 6.0
   max_tries: 3
   rollout_tolerance: 0.02
+  residual_tolerance: 0.1
   residual_floor: 0.001

@@ -139,5 +139,5 @@ diagnose:
   rest_k: 6.0
   max_tries: 3
   rollout_tolerance: 0.02
-  residual_tolerance: 0.5
+  residual_tolerance: 0.1
   residual_floor: 0.001
