@@ -445,7 +445,7 @@ def test_cart_pendulum_coulomb_found(tmp_path, sigma):
     _check_first_step(run, "coulomb", first["coordinate"], truth[first["coordinate"]], TOLERANCE[sigma])
     # then the other coordinate's. On noisy data this needs the rollouts' fitted starts: the
     # cart sticks and slips, and from the smoother's q̇ (0.08 m/s off) the exact model's
-    # held-out x rollout RMSE was 0.066 against 0.040 for the viscous stand-in; from
+    # held-out x rollout RMSE was 0.066 against 0.042 for the viscous stand-in; from
     # fitted starts 0.006 against 0.046 (diagnose.rollout_start=fitted)
     steps = run.diagnosis.steps
     assert len(steps) == 2, run.diagnosis.stopped_because
