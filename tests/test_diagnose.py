@@ -197,7 +197,7 @@ def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, comm
 # Within 10 % of the truth, on exact data and at σ = 1e-2 on q (with eiv.draws = 10). At
 # σ = 1e-2 the first-step coefficients here are, without / with the correction: single
 # pendulum Coulomb −11.9 % / −8.2 %, bias +1.1 / +3.7 %, cubic stiffness +7.1 / +6.7 %,
-# double pendulum Coulomb −5.5 / −7.3 %, cart pendulum Coulomb −3.1 / −3.5 %. Over five
+# double pendulum Coulomb −4.9 / −6.4 %, cart pendulum Coulomb −1.7 / −1.8 %. Over five
 # noise and simulation seeds (1, 3, 5, 7, 9) the single pendulum's Coulomb term is within
 # −10.4 % … +6.5 % with the correction (−11.9 % … +2.9 % without): one seed in five is just
 # outside 10 %, a spread of about the bootstrap std (≈ 0.0095 of 0.18).
