@@ -19,7 +19,6 @@ from .differentiation import estimate_derivatives
 from .differentiation import from_config as derivative_from_config
 from .errors import DataError, UserError
 from .library.forces import ForceLibrary
-from .library.hygiene import clean_library
 from .measured import MeasuredData, load_measured
 
 __all__ = ["measured_segments", "differentiate", "input_forces", "measured_anchor",
@@ -125,7 +124,7 @@ def measured_anchor(anchor, known: dict, lagrangian, coordinates, forces, inputs
 def identify_measured(cfg: Mapping, callback=None):
     """:func:`lsindy_torch.pipeline.identify` for ``data.kind: measured``: a
     :class:`~lsindy_torch.pipeline.RunResult` without truth, ``source`` describing the data."""
-    from .pipeline import RunResult, build_libraries, fit_config_from  # pipeline imports us
+    from .pipeline import RunResult, cleaned_libraries, fit_config_from  # pipeline imports us
     from .fit import fit
 
     if int((cfg.get("eiv") or {}).get("draws") or 0):
@@ -147,12 +146,7 @@ def identify_measured(cfg: Mapping, callback=None):
         check_long_enough(train, config.weak_window, "training")
     system = measured_system(md)
     with_system = {**dict(cfg), "system": dict(cfg.get("system") or {})}
-    lagrangian, rayleigh = build_libraries(with_system, system)
-    report = None
-    if config.hygiene:
-        lagrangian, rayleigh, report = clean_library(lagrangian, rayleigh,
-                                                     n_states=config.hygiene_states,
-                                                     seed=config.seed)
+    lagrangian, rayleigh, report = cleaned_libraries(with_system, system, config)
     forces, known, _ = input_forces(cfg, md.coordinates, md.inputs)
     known.update({str(k): float(v) for k, v in (cfg.get("known") or {}).items()})
     passive = all(s.tau is None for s in train)

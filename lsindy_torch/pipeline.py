@@ -185,6 +185,16 @@ def build_libraries(cfg: Mapping, system: MechanicalSystem):
     return lagrangian, rayleigh
 
 
+def cleaned_libraries(cfg: Mapping, system, config: FitConfig):
+    """``(lagrangian, rayleigh, hygiene report or None)``: the configured libraries of
+    ``system``, cleaned when ``config.hygiene``."""
+    lagrangian, rayleigh = build_libraries(cfg, system)
+    if not config.hygiene:
+        return lagrangian, rayleigh, None
+    return clean_library(lagrangian, rayleigh, n_states=config.hygiene_states,
+                         seed=config.seed)
+
+
 def fit_config_from(cfg: Mapping) -> FitConfig:
     opt = dict(cfg.get("optimizer") or {})
     name = opt.pop("name", "apgd")
@@ -290,13 +300,8 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
 
     t0 = time.perf_counter()
     config = fit_config_from(cfg)
-    lagrangian, rayleigh = build_libraries(cfg, system)
     # Hygiene runs here (not inside fit) so the truth and the anchor refer to the same terms.
-    report = None
-    if config.hygiene:
-        lagrangian, rayleigh, report = clean_library(lagrangian, rayleigh,
-                                                     n_states=config.hygiene_states,
-                                                     seed=config.seed)
+    lagrangian, rayleigh, report = cleaned_libraries(cfg, system, config)
     truth = express_in_library(system.lagrangian, system.dissipation, lagrangian, rayleigh,
                                system.angles)
     known = dict(cfg.get("known") or {})
