@@ -9,7 +9,7 @@ never leaves a truncated ``model.pt``.
 Checkpoints get shared, so loading one must be as safe as reading a CSV: it is read with
 ``torch.load(weights_only=True)``, which unpickles only tensors and plain containers and
 refuses anything that could run code. A file holding other objects is refused with a
-:class:`CheckpointError` that says how to re-save it (:func:`resave_trusted_checkpoint`).
+:class:`CheckpointError` that says how to write it anew (re-run the training).
 """
 from __future__ import annotations
 
@@ -27,17 +27,15 @@ from .library.forces import ForceLibrary
 from .library.lagrangian import library_from_spec
 from .model import LagrangianModel
 
-__all__ = ["FORMAT_VERSION", "save_checkpoint", "load_checkpoint", "CheckpointError",
-           "resave_trusted_checkpoint"]
+__all__ = ["FORMAT_VERSION", "save_checkpoint", "load_checkpoint", "CheckpointError"]
 
 # 2: metadata as one JSON string next to the tensors (1: metadata as pickled containers)
 FORMAT_VERSION = 2
 _READABLE = (1, 2)
 _TENSORS = ("C", "E", "F")
-_RESAVE = ("re-run the training that wrote it, or, only if you trust the file and where it "
-           "came from, re-save it once (this runs whatever code the file holds, at your own "
-           "risk): python -c \"from lsindy_torch.checkpoint import resave_trusted_checkpoint; "
-           "resave_trusted_checkpoint('{path}')\"")
+_RESAVE = ("re-run the training that wrote it (its run directory's .hydra/config.yaml holds "
+           "the config) to write a safe model.pt; lsindy_torch never unpickles objects from a "
+           "checkpoint, so it cannot convert this file itself")
 
 
 class CheckpointError(UserError):
@@ -183,24 +181,3 @@ def _model(meta: dict, payload: dict) -> LagrangianModel:
     forces = ForceLibrary.from_spec(forces) if forces else None
     return LagrangianModel(lag, ray, payload["C"], payload["E"], forces=forces,
                            F=payload.get("F") if forces is not None else None)
-
-
-def resave_trusted_checkpoint(src: str | Path, dst: str | Path | None = None) -> Path:
-    """One-off conversion of a checkpoint that :func:`load_checkpoint` refuses as unsafe
-    (an old format that pickled objects) into the current, safe format.
-
-    **This unpickles the file without restriction, so it runs any code the file holds**:
-    use it only on a file you trust. ``dst`` defaults to ``src`` (replaced atomically)."""
-    src = Path(src)
-    dst = Path(dst) if dst is not None else src
-    payload = torch.load(src, map_location="cpu", weights_only=False)  # trusted by the caller
-    if not isinstance(payload, dict) or "format_version" not in payload:
-        raise CheckpointError(f"checkpoint {src} is not an lsindy_torch model (no format_version)")
-    meta = payload if payload["format_version"] == 1 else _metadata_of(payload, src)
-    meta = {k: v for k, v in meta.items() if k not in (*_TENSORS, "format_version")}
-    text = json.dumps(meta, default=_json_value)
-    out = {"format_version": FORMAT_VERSION, "metadata_json": text,
-           **{k: torch.as_tensor(payload[k]).detach().cpu().clone()
-              for k in _TENSORS if k in payload}}
-    atomic_write_bytes(dst, lambda fh: torch.save(out, fh))
-    return dst

@@ -8,7 +8,7 @@ import sympy as sp
 import torch
 
 from lsindy_torch.checkpoint import (FORMAT_VERSION, CheckpointError, load_checkpoint,
-                                     resave_trusted_checkpoint, save_checkpoint)
+                                     save_checkpoint)
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.model import LagrangianModel
 
@@ -58,13 +58,13 @@ def test_malicious_pickle_is_refused_without_running_it(tmp_path):
         load_checkpoint(bad)
     assert not marker.exists()
     msg = str(err.value)
-    assert str(bad) in msg and "could run code" in msg and "resave_trusted_checkpoint" in msg
+    assert str(bad) in msg and "could run code" in msg and "re-run the training" in msg
     assert err.value.__cause__ is None and err.value.__suppress_context__
 
 
-def test_old_unsafe_checkpoint_can_be_resaved_once(tmp_path):
-    """A format-1 file that pickled an object (here a sympy number) is refused, with the
-    way to re-save it; after the one-off conversion it loads safely."""
+def test_old_unsafe_checkpoint_is_refused_with_the_way_to_write_it_anew(tmp_path):
+    """A format-1 file that pickled an object (here a sympy number) is refused, never
+    unpickled, with the way to write a safe one: re-run the training."""
     model = _model()
     old = {"format_version": 1, "package_version": "0.0.9", "coordinates": ["theta"],
            "angles": [True], "lagrangian_library": model.lagrangian_library.to_spec(),
@@ -75,12 +75,9 @@ def test_old_unsafe_checkpoint_can_be_resaved_once(tmp_path):
            "known": {"theta_dot**2": sp.Float(0.5)}, "config": {}, "extra": {}}
     path = tmp_path / "model.pt"
     torch.save(old, path)
-    with pytest.raises(CheckpointError, match="before format version 2"):
+    with pytest.raises(CheckpointError, match="before format version 2") as err:
         load_checkpoint(path)
-    resave_trusted_checkpoint(path)
-    loaded, meta = load_checkpoint(path)
-    assert meta["known"] == {"theta_dot**2": 0.5}
-    assert loaded.lagrangian_terms() == model.lagrangian_terms()
+    assert "re-run the training" in str(err.value)
 
 
 def test_old_plain_checkpoint_still_loads(tmp_path):
