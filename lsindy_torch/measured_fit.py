@@ -124,7 +124,8 @@ def measured_anchor(anchor, known: dict, lagrangian, coordinates, forces, inputs
 def identify_measured(cfg: Mapping, callback=None):
     """:func:`lsindy_torch.pipeline.identify` for ``data.kind: measured``: a
     :class:`~lsindy_torch.pipeline.RunResult` without truth, ``source`` describing the data."""
-    from .pipeline import RunResult, cleaned_libraries, fit_config_from  # pipeline imports us
+    from .pipeline import (RunResult, add_fit_timings, cleaned_libraries,  # pipeline imports us
+                           fit_config_from)
     from .fit import fit
 
     if int((cfg.get("eiv") or {}).get("draws") or 0):
@@ -160,9 +161,6 @@ def identify_measured(cfg: Mapping, callback=None):
                  forces=forces, anchor=mass_anchor, unpenalized=unpenalized,
                  measured=raw if any(s.qdd is None for s in raw) else None)
     result.hygiene = report
-    for key in ("theta", "solve", "refit", "cv_rollout", "output_error"):
-        if key in result.timings:
-            timings[key] = result.timings[key]
-    timings["total"] = time.perf_counter() - t_all
+    add_fit_timings(timings, result, t_all)
     return RunResult(config=dict(cfg), system=system, data=train, fit=result, truth=None,
                      known=known, timings=timings, source=md.source)

@@ -185,6 +185,15 @@ def build_libraries(cfg: Mapping, system: MechanicalSystem):
     return lagrangian, rayleigh
 
 
+def add_fit_timings(timings: dict, result: FitResult, t_all: float) -> None:
+    """The fit's stage timings (Θ, solve, refits, refinements) into a run's ``timings``,
+    and the run's total since ``t_all`` (a perf_counter reading)."""
+    for key in ("theta", "solve", "refit", "cv_rollout", "output_error"):
+        if key in result.timings:
+            timings[key] = result.timings[key]
+    timings["total"] = time.perf_counter() - t_all
+
+
 def cleaned_libraries(cfg: Mapping, system, config: FitConfig):
     """``(lagrangian, rayleigh, hygiene report or None)``: the configured libraries of
     ``system``, cleaned when ``config.hygiene``."""
@@ -333,10 +342,7 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
                  measured=raw if raw is not data else None)
     eiv.update(result.eiv)
     result.hygiene = report
-    for key in ("theta", "solve", "refit", "cv_rollout", "output_error"):
-        if key in result.timings:
-            timings[key] = result.timings[key]
-    timings["total"] = time.perf_counter() - t_all
+    add_fit_timings(timings, result, t_all)
     return RunResult(config=dict(cfg), system=system, data=data, fit=result, truth=truth,
                      known=known, timings=timings, eiv=eiv)
 
