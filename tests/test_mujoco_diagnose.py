@@ -14,8 +14,13 @@ anchors M was indefinite); docs/diagnosis/mujoco.md has the runs at the current 
 Slow: about 30 s to 2 min per run; one small cart-pole set runs in the default suite."""
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+import sympy as sp
 
 from helpers import load_script
 
@@ -55,3 +60,46 @@ def test_diagnose_mujoco_case(driver, tmp_path, name, sigma):
     assert rec["returncode"] == 0, rec.get("error")
     assert driver.verdict(rec) == "meets", (rec["first"], rec["stopped_because"],
                                             rec["lambda_min_final"])
+
+
+def test_a_degenerate_double_pendulum_is_repaired_before_the_screen(driver, tmp_path):
+    """Issue 19 point 3: the MuJoCo double pendulum (clean: viscous 0.1 in the shoulder,
+    0.05 in the elbow on the relative rate θ̇2 − θ̇1), 4 × 5 s, σ = 0, one kinetic anchor,
+    declared with dissipation on the absolute rates only. Its declared fit has no θ̇2
+    inertia but the admissibility bound's: the report says so first, and the loop widens
+    the dissipation to the chain's relative rates before it screens, which gives the
+    physical L and D (b/2 = 0.05 and 0.025 within 2 %), and then adds nothing."""
+    ms = driver.ms
+    built = ms.build_case("double_clean", sigma=0.0, seed=0, n_traj=4, duration=5.0,
+                          out_dir=tmp_path / "sets")
+    label, extra = driver.variants("double_clean")[1]
+    assert extra[0].startswith("anchor={theta1_dot**2:")
+    declared = [o for o in driver.base_overrides("double_clean", built.path)
+                if o != "library.rayleigh.rates=relative"]
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([str(Path(sys.executable).parent / "lsindy-diagnose"), *declared,
+                           *extra, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, cwd=driver.ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    d = json.loads((run_dir / "diagnosis.json").read_text())
+    repair = d["repair"]
+    assert "admissibility bound" in repair["problem"], repair
+    assert repair["repaired"] and repair["tried"][0]["lifted"], repair
+    assert repair["by"] == repair["tried"][0]["what"]
+    assert "relative rates of the chain" in repair["by"]
+    assert not d["admissibility_initial"]["admissible"] or d["admissibility_initial"]["on_bound"]
+    assert d["admissibility_final"]["admissible"]
+    assert not d["admissibility_final"]["on_bound"]
+    assert d["steps"] == [], d["steps"]
+    assert d["stopped_because"].startswith("nothing missing")
+    D = sp.sympify(d["final_dissipation"])
+    a, b = sp.symbols("theta1_dot theta2_dot")
+    poly = sp.Poly(sp.expand(D), a, b)
+    # D = c1 θ̇1² + c2 (θ̇2 − θ̇1)²: the θ̇1θ̇2 coefficient is −2 c2, θ̇2²'s is c2
+    c2 = float(poly.coeff_monomial(b**2))
+    c1 = float(poly.coeff_monomial(a**2)) - c2
+    assert abs(c1 - 0.05) < 0.02 * 0.05 and abs(c2 - 0.025) < 0.02 * 0.025, (c1, c2)
+    assert float(poly.coeff_monomial(a * b)) == pytest.approx(-2 * c2, rel=1e-3)
+    report = (run_dir / "report.md").read_text()
+    assert report.index("The declared model is degenerate") < report.index("## Declared model")
+    assert "Repair: the declared dissipation widened to the relative rates" in report

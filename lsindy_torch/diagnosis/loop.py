@@ -18,7 +18,7 @@ import torch
 from ..data import Trajectories
 from ..anchor import MassAnchor
 from ..eiv import SimexCopies
-from ..fit import FitConfig, FitResult, fit, normal_equations
+from ..fit import FitConfig, FitResult, InadmissibleError, fit, normal_equations
 from ..library import ExpressionLibrary, RayleighLibrary
 from ..library.forces import ForceLibrary
 from ..library.lagrangian import ConcatLibrary
@@ -29,6 +29,9 @@ from ..rows import bootstrap_std, design_rows, least_squares, rss_per_coordinate
 
 __all__ = ["DiagnoseConfig", "Diagnosis", "diagnose", "add_input_delays", "Libraries"]
 
+
+# why a refit is no candidate where no support of its libraries is physically admissible
+NO_ADMISSIBLE_REFIT = "no support of the libraries with it gives an admissible model"
 
 @dataclass
 class DiagnoseConfig:
@@ -160,8 +163,9 @@ class Diagnosis:
     eiv: dict = field(default_factory=dict)
     # the output-error refinement of the final model (see diagnose; empty when off)
     output_error: dict = field(default_factory=dict)
-    # a degenerate declared model and its repair before screening: {problem, tried?,
-    # repaired, lagrangian?, dissipation?}; empty when the declared model was sound
+    # a degenerate declared model and its repair: {problem, tried: [{what, lifted, left,
+    # lagrangian, dissipation}], repaired, by?} (by: the widening, or "step k: <effect>"
+    # where the screen's full refits lifted it); empty when the declared model was sound
     repair: dict = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
@@ -256,7 +260,7 @@ def _catalogue(libs: Libraries, train, config: DiagnoseConfig, input_coordinates
 
 def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], train, val,
             known: Mapping[str, float], fit_config: FitConfig, config: DiagnoseConfig,
-            refit: Callable[[Effect], LagrangianModel] | None = None,
+            refit: Callable[[Effect], FitResult] | None = None,
             degenerate: bool = False, fixed: Sequence[str] = ()) -> list[dict]:
     """Every effect's held-out gain, training ΔBIC and coefficient, ranked.
 
@@ -285,7 +289,9 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     stands in for a declared term, sin θ as a force for the cos θ potential its refit
     dropped, would score as if it explained the whole potential.) So too where the current
     model is degenerate (``degenerate``: its inertia held up only by the admissibility
-    constraint, say): its terms are no dynamics to screen against."""
+    constraint, say): its terms are no dynamics to screen against. There the effects whose
+    refit lifts the degeneracy (``lifts``) rank first: an effect is a repair only if its
+    model is a physical one."""
     ext, cols, spans = libs, {}, {}
     for e in effects:
         before = ext.sizes()
@@ -366,7 +372,14 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
         new = own  # appended columns: never in the support or the known terms
         sup = support
         if refit is not None and (not support or degenerate):
-            m = refit(e)
+            try:
+                res = refit(e)
+            except InadmissibleError:
+                out.append({**entry, "gain": 0.0, "significant": False,
+                            "reason": NO_ADMISSIBLE_REFIT})
+                continue
+            m = res.model
+            entry["lifts"] = _inadmissible(res) is None
             c_e = torch.cat([m.C.detach()[:p0], m.E.detach()[:h0], m.F.detach()[:k0]])
             sup = [j for j, c in zip(idx_cur, c_e.tolist()) if c != 0 and j not in known_idx]
         # the known force of the input an input effect modifies (its gain is the anchor)
@@ -453,7 +466,8 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
                     "coefficients": dict(zip((all_names[j] for j in new), coef)),
                     "significant": bool(significant), "reason": reason,
                     "_cols": sup + new, "_new": new})
-    out.sort(key=lambda d: -d["gain"])
+    out.sort(key=lambda d: (not d.get("lifts", False), -d["gain"]) if degenerate
+             else -d["gain"])
     # Bootstrap uncertainty for the significant candidates that may be tried.
     for d in [d for d in out if d["significant"]][:config.max_tries]:
         std = bootstrap_std(tr, y_tr, d["_cols"], config.n_boot, config.seed)
@@ -679,20 +693,35 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     if problem is not None:
         # Repaired before anything is screened: effects scored against a degenerate L
         # score against the wrong dynamics.
-        repair = {"problem": problem}
-        widened = _chain_widened(libraries, angles)
-        if widened is not None:
-            r2 = _fit(train, widened, known, fit_config, unpenalized, eiv, anchor=anchor)
+        repair = {"problem": problem, "tried": [], "repaired": False}
+        for what, widened in dissipation_repairs(libraries, angles):
+            try:
+                r2 = _fit(train, widened, known, fit_config, unpenalized, eiv, anchor=anchor)
+            except InadmissibleError:
+                repair["tried"].append({"what": what, "lifted": False,
+                                        "left": NO_ADMISSIBLE_REFIT})
+                continue
             e2 = ev(r2.model)
-            left = _degeneracy(r2, e2)
-            repair.update(tried="the declared dissipation widened to the relative rates of "
-                                "the chain", repaired=left is None,
-                          lagrangian=sp.sstr(r2.model.lagrangian_expr(4), full_prec=False),
-                          dissipation=sp.sstr(r2.model.dissipation_expr(4), full_prec=False))
+            posed = _well_posed(r2, fit_config)
+            left = _degeneracy(r2, e2) or posed
+            repair["tried"].append({
+                "what": what, "lifted": left is None, "left": left,
+                "lagrangian": sp.sstr(r2.model.lagrangian_expr(4), full_prec=False),
+                "dissipation": sp.sstr(r2.model.dissipation_expr(4), full_prec=False)})
             if left is None:
                 libraries, result, model, current_eval = widened, r2, r2.model, e2
                 fits.append(r2)
-        repair.setdefault("repaired", False)
+                repair.update(repaired=True, by=what)
+                break
+        else:
+            if repair["tried"] and "lagrangian" in repair["tried"][-1] and posed is None:
+                # The widest widening stays for the screen: its rates are the ones a
+                # chain's joints damp, and what it did not lift alone (a missing friction)
+                # an effect refitted with it may (the elbow Coulomb comes out negative
+                # beside absolute rates only).
+                libraries, result, model, current_eval = widened, r2, r2.model, e2
+                fits.append(r2)
+                repair["kept"] = what
     timings["initial_fit"] = time.perf_counter() - t0
     steps, screens, added, added_keys = [], [], [], set()
     unpenalized = list(unpenalized)
@@ -705,23 +734,33 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         def full_refit(effect, libs=libs):
             extended, names = libs.extend(effect)
             return _fit(train, extended, known, fit_config, unpenalized + names,
-                        anchor=anchor).model
+                        anchor=anchor)
 
+        degenerate = _degeneracy(fits[-1], current_eval) is not None
         ranked = _screen(libs, model, effects, train, validation,
                          _screen_known(known, fits[-1]), fit_config, config, refit=full_refit,
-                         degenerate=_degeneracy(fits[-1], current_eval) is not None,
-                         fixed=unpenalized)
+                         degenerate=degenerate, fixed=unpenalized)
         screens.append([{k: v for k, v in d.items() if not k.startswith("_")} for d in ranked])
         accepted = None
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
             effect = next(e for e in effects if e.label == cand["label"])
             trial_libs, names = libs.extend(effect)
-            result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
-                          anchor=anchor)
+            try:
+                result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
+                              anchor=anchor)
+            except InadmissibleError:
+                verdict = f"rejected: {NO_ADMISSIBLE_REFIT}"
+                cand.update(after_refit=verdict)
+                screens[-1][ranked.index(cand)].update(after_refit=verdict)
+                continue
             new_eval = ev(result.model)
-            verdict = _well_posed(result, fit_config) or _improves(
-                current_eval, new_eval, effect, libs.coordinates, config.rollout_tolerance,
-                config.residual_tolerance)
+            still = _degeneracy(result, new_eval) if degenerate else None
+            verdict = _well_posed(result, fit_config) or (
+                # on a degenerate model an effect is a step only where it makes the model
+                # a physical one: residuals of the wrong dynamics fall for wrong reasons
+                f"rejected: the model stays degenerate with it ({still})" if still else
+                _improves(current_eval, new_eval, effect, libs.coordinates,
+                          config.rollout_tolerance, config.residual_tolerance))
             learned = _live_terms(result.model)
             refit = {"coefficients": {nm: learned.get(nm, 0.0) for nm in names},
                      "dropped": [nm for nm in _live_terms(model)
@@ -771,6 +810,9 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         })
         added.append(effect.label)
         added_keys.add(effect.key)
+        if repair and not repair["repaired"]:
+            # the screen's full refits found what the widenings could not
+            repair.update(repaired=True, by=f"step {len(steps)}: {effect.label}")
         model, current_eval = new_model, new_eval
     else:
         if config.max_steps == 0:
@@ -814,6 +856,18 @@ def _degeneracy(result: FitResult, evaluation: Evaluation) -> str | None:
     """Why a fitted model is no physical model to screen against, or None: not
     admissible, its mass matrix on the admissibility bound (least squares alone would take
     it singular), or every held-out rollout stopping."""
+    why = _inadmissible(result)
+    if why is not None:
+        return why
+    status = evaluation.rollout_status
+    if status and all(s != "ok" for s in status):
+        return f"every held-out rollout stops ({', '.join(sorted(set(status)))})"
+    return None
+
+
+def _inadmissible(result: FitResult) -> str | None:
+    """The part of :func:`_degeneracy` the fit alone tells: not admissible, on the bound,
+    or terms held only by the constraint."""
     adm = result.admissibility
     if adm and not adm.get("admissible", True):
         return (f"its mass matrix is not positive definite on the data (least eigenvalue "
@@ -826,10 +880,45 @@ def _degeneracy(result: FitResult, evaluation: Evaluation) -> str | None:
         return (f"its terms {', '.join(adm['held_terms'])} are held only by the "
                 f"admissibility constraint (their t-statistics are below t_min): the data "
                 f"alone do not hold its kinetic energy up")
-    status = evaluation.rollout_status
-    if status and all(s != "ok" for s in status):
-        return f"every held-out rollout stops ({', '.join(sorted(set(status)))})"
     return None
+
+
+def dissipation_repairs(libs: Libraries, angles) -> list[tuple[str, Libraries]]:
+    """The widenings of the declared libraries tried, in order, on a degenerate declared
+    model: (what, libraries). A dissipation missing from the declaration is the usual
+    cause: least squares then buys the missing force from q̇²·f(q) terms of L, which cancel
+    the anchored inertia. Widening D, never L, adds no new way to cancel it."""
+    chain, own = _chain_widened(libs, angles), _own_rates_widened(libs)
+    out = []
+    if chain is not None:
+        out.append(("the declared dissipation widened to the relative rates of the chain",
+                    chain))
+    if own is not None:
+        out.append(("the declared dissipation widened to the own rate of every coordinate "
+                    "it left out", own))
+        both = _own_rates_widened(chain) if chain is not None else None
+        if both is not None:
+            out.append(("the declared dissipation widened to the relative rates of the "
+                        "chain and the own rate of every coordinate it left out", both))
+    return out
+
+
+def _own_rates_widened(libs: Libraries) -> Libraries | None:
+    """``libs`` with Rayleigh terms on the own rate q̇_i, at the powers declared, of each
+    coordinate that no declared rate involves; None where every coordinate has one (or no
+    Rayleigh library of rates was declared). A coordinate covered by a relative rate only
+    (θ̇2 in θ̇2 − θ̇1) is covered: a chain's joints damp relative rates."""
+    ray, n = libs.rayleigh, len(libs.coordinates)
+    if ray is None or not hasattr(ray, "weights") or not len(ray.powers):
+        return None
+    terms = [(tuple(float(v) for v in w), int(p)) for w, p in zip(ray.weights, ray.powers)]
+    bare = np.flatnonzero(~np.any(np.asarray(ray.weights) != 0, axis=0))
+    if not len(bare):
+        return None
+    eye = np.eye(n)
+    new = [(tuple(float(v) for v in eye[i]), p) for i in bare
+           for p in sorted({p for _, p in terms})]
+    return replace(libs, rayleigh=RayleighLibrary(libs.coordinates, terms=terms + new))
 
 
 def _chain_widened(libs: Libraries, angles) -> Libraries | None:

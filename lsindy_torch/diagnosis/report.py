@@ -194,12 +194,7 @@ def _report_md(run, payload: dict, command: str | None) -> str:
         # said first: nothing screened against a degenerate model means anything
         lines.insert(lines.index("## Declared model (fitted)"),
                      f"**The declared model is degenerate:** {rp['problem']}. "
-                     + (f"Repair: {rp['tried']}: "
-                        + ("done; the loop screened against the repaired model "
-                           f"L = `{rp['lagrangian']}`, D = `{rp['dissipation']}`."
-                           if rp["repaired"] else "it did not lift the degeneracy.")
-                        if "tried" in rp else "No repair applies to these libraries.")
-                     + "\n")
+                     + _repair_sentence(rp) + "\n")
     lines += ["", "## Steps", "", format_steps(d) if d["steps"] else "No effect was added.", "",
               f"**Stopped because:** {d['stopped_because']}", "", "## Final model", "",
               f"- L = `{d['final_lagrangian']}`", f"- D = `{d['final_dissipation']}`",
@@ -269,3 +264,27 @@ def _default(obj):
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     return str(obj)
+
+
+def _repair_sentence(rp: dict) -> str:
+    """What the loop did about a degenerate declared model, in a few sentences."""
+    tried = rp.get("tried") or []
+    out = []
+    for t in tried:
+        if t["lifted"]:
+            out.append(f"Repair: {t['what']}: done; the loop screened against the repaired "
+                       f"model L = `{t['lagrangian']}`, D = `{t['dissipation']}`.")
+        else:
+            out.append(f"Repair tried: {t['what']}: it did not lift the degeneracy "
+                       f"({t['left']}).")
+    if not tried:
+        out.append("No widening of the declared dissipation applies to these libraries.")
+    by = rp.get("by", "")
+    if rp.get("kept"):
+        out.append(f"The screen went on with {rp['kept'].split('widened to ')[-1]} among "
+                   f"the dissipation candidates.")
+    if not any(t["lifted"] for t in tried):
+        out.append("The screen then scored each effect on the full refit with it"
+                   + (f"; the degeneracy was lifted at {by}." if by else
+                      "; no accepted effect lifted the degeneracy."))
+    return " ".join(out)
