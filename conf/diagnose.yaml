@@ -35,7 +35,7 @@ library:
 # terms the declared fit keeps; see lsindy_torch/diagnosis/run.py)
 optimizer:
   t_test: iid
-# errors-in-variables correction of every fit in the loop (lsindy_torch/eiv.py), as for
+# errors-in-variables correction of every fit in the loop (lsindy_torch/identification/eiv.py), as for
 # lsindy-train: draws re-noised copies of the training signals (0: off); sigma_q / sigma_qd
 # null: the noise level estimated from the data. On the simulated single pendulum with
 # Coulomb friction at σ = 1e-2 on q it moves the coefficient towards the truth (mean error

@@ -17,7 +17,7 @@ seed: 0
 mode: passive
 # mass (default): the true mean ∂²L/∂q̇_i² over the data for the coordinate of the first
 # true kinetic term (one number, as a known coefficient, but not imitable by other terms;
-# see lsindy_torch/anchor.py); masses: one per coordinate (more prior knowledge); auto: the
+# see lsindy_torch/regression/anchor.py); masses: one per coordinate (more prior knowledge); auto: the
 # first true kinetic term at its true value (the paper's protocol); or {term name: value};
 # or {mass: {coordinate: value}}; null
 anchor: mass
@@ -26,7 +26,7 @@ known: {}
 # measured data only: inputs acting on a coordinate, {column: {coordinate: <name>, gain:
 # learn | value}} (as for lsindy-diagnose); e.g. '+inputs.u={coordinate: x, gain: 1.0}'
 inputs: {}
-# errors-in-variables correction (lsindy_torch/eiv.py): the selected terms re-estimated from
+# errors-in-variables correction (lsindy_torch/identification/eiv.py): the selected terms re-estimated from
 # normal equations of the measured signals corrected by simulation–extrapolation (SIMEX):
 # `draws` copies with the noise added once more (0: off); sigma_q / sigma_qd: the noise
 # std of q / q̇ (null: estimated from the data, per coordinate)

@@ -5,4 +5,4 @@ Public API::
     from lsindy_torch import (make_system, simulate, PolynomialTrigLibrary, RayleighLibrary,
                               fit, FitConfig, LagrangianModel, identify)
 """
-__version__ = "0.1.0"
+from .version import __version__  # noqa: F401

@@ -58,7 +58,7 @@ def n_link_pendulum(n: int, damping: float = 0.5):
     from the downward vertical, viscous damping on the absolute rates), as a SympySystem."""
     import sympy as sp
 
-    from lsindy_torch.symbols import coordinate_symbols
+    from lsindy_torch.library.symbols import coordinate_symbols
     from lsindy_torch.systems import SympySystem, rayleigh_dissipation
     names = [f"theta{i + 1}" for i in range(n)]
     q, qd = coordinate_symbols(names)
@@ -113,9 +113,9 @@ def _data(spec: dict, system, cache: Path | None):
     """Exact simulated trajectories (cached), then noise; returns (exact, noisy, t_sim)."""
     import numpy as np
 
-    from lsindy_torch.data import Trajectories
-    from lsindy_torch.noise import add_noise
-    from lsindy_torch.simulate import simulate
+    from lsindy_torch.data.trajectories import Trajectories
+    from lsindy_torch.data.noise import add_noise
+    from lsindy_torch.data.simulate import simulate
     key = json.dumps({**{k: spec[k] for k in ("system", "n_traj", "duration", "rate", "seed")},
                       "L": str(system.lagrangian), "D": str(system.dissipation),
                       "ic": system.initial_conditions}, sort_keys=True)
@@ -159,12 +159,12 @@ def worker(spec: dict) -> dict:
     import torch
 
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-    from lsindy_torch.fit import FitConfig, fit
+    from lsindy_torch.identification.fit import FitConfig, fit
     from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-    from lsindy_torch.library.hygiene import clean_library
-    from lsindy_torch.metrics import express_in_library, support_metrics
-    from lsindy_torch.rollout import rollout
-    from lsindy_torch.rows import coefficient_std
+    from lsindy_torch.regression.hygiene import clean_library
+    from lsindy_torch.runs.metrics import express_in_library, support_metrics
+    from lsindy_torch.dynamics.rollout import rollout
+    from lsindy_torch.regression.rows import coefficient_std
 
     torch.set_num_threads(spec["threads"])
     device = spec["device"]

@@ -48,17 +48,17 @@ import numpy as np
 import torch
 
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.euler_lagrange import accumulate_normal_equations, regression_matrix
-from lsindy_torch.fit import FitConfig, fit
+from lsindy_torch.regression.euler_lagrange import accumulate_normal_equations, regression_matrix
+from lsindy_torch.identification.fit import FitConfig, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.noise import add_noise
-from lsindy_torch.pipeline import _seeds
-from lsindy_torch.rollout import rollout
-from lsindy_torch.rows import coefficient_std
-from lsindy_torch.simulate import simulate
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.data.noise import add_noise
+from lsindy_torch.runs.pipeline import _seeds
+from lsindy_torch.dynamics.rollout import rollout
+from lsindy_torch.regression.rows import coefficient_std
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
-from lsindy_torch.weak_form import WeakForm, accumulate_weak_normal_equations
+from lsindy_torch.regression.weak_form import WeakForm, accumulate_weak_normal_equations
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE1 = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")

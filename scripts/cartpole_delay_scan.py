@@ -26,7 +26,7 @@ import yaml
 
 from lsindy_torch.differentiation import estimate_derivatives
 from lsindy_torch.differentiation import from_config as derivative_from_config
-from lsindy_torch.measured import load_measured
+from lsindy_torch.data.measured import load_measured
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data" / "cartpole_real"

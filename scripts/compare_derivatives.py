@@ -1,5 +1,5 @@
 """Effect of the derivative estimator on the identification: every differentiator × system ×
-noise level × noise setting × seed through ``lsindy_torch.pipeline.identify``, recording exact
+noise level × noise setting × seed through ``lsindy_torch.runs.pipeline.identify``, recording exact
 support, the median relative coefficient error and the RMS errors of the estimated q, q̇, q̈
 against the exact simulated values.
 
@@ -31,9 +31,9 @@ import numpy as np
 import torch
 import yaml
 
-from lsindy_torch import pipeline
+from lsindy_torch.runs import pipeline
 from lsindy_torch.differentiation import from_config as derivative_from_config
-from lsindy_torch.simulate import simulate as _simulate
+from lsindy_torch.data.simulate import simulate as _simulate
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 # Differentiator specs: a registry name, or ``name:key=value,...`` for a variant of it

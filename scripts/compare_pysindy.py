@@ -10,7 +10,7 @@ written next to ``--out``.)
 Per system, noise level σ and seed, every method sees the same data: our simulator (the
 run's ``simulate`` seed), our noise (independent per channel, on q and q̇, the run's ``noise``
 seed) and our Savitzky–Golay derivative estimate (window by GCV), exactly what
-``lsindy_torch.pipeline.identify`` builds (checked array by array when ``ours`` runs). PySINDy
+``lsindy_torch.runs.pipeline.identify`` builds (checked array by array when ``ours`` runs). PySINDy
 models the first-order state z = (q, q̇) → ż = (q̇, q̈); only the q̈ rows are identification (the
 q̇ rows are the kinematics, used exactly in the rollouts).
 
@@ -63,11 +63,11 @@ from _report import emit  # noqa: E402
 
 from lsindy_torch import __version__  # noqa: E402
 from lsindy_torch.differentiation import DIFFERENTIATORS, estimate_derivatives  # noqa: E402
-from lsindy_torch.noise import add_noise  # noqa: E402
-from lsindy_torch.pipeline import _seeds, identify  # noqa: E402
-from lsindy_torch.rollout import rollout as torch_rollout  # noqa: E402
-from lsindy_torch.rollout_metrics import rmse_per_coordinate, time_in_band  # noqa: E402
-from lsindy_torch.simulate import simulate  # noqa: E402
+from lsindy_torch.data.noise import add_noise  # noqa: E402
+from lsindy_torch.runs.pipeline import _seeds, identify  # noqa: E402
+from lsindy_torch.dynamics.rollout import rollout as torch_rollout  # noqa: E402
+from lsindy_torch.dynamics.rollout_metrics import rmse_per_coordinate, time_in_band  # noqa: E402
+from lsindy_torch.data.simulate import simulate  # noqa: E402
 from lsindy_torch.systems import make_system  # noqa: E402
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
@@ -937,7 +937,7 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
          "closed-form acceleration on the noise-free states of 4 new trajectories (the "
          "`validate` seed), the worst coordinate. *Rollout*: 5 s from a new initial condition "
          "(the first of those trajectories), Dormand–Prince 5(4), rtol 1e-8, atol 1e-10 (ours: "
-         "`lsindy_torch.rollout`, PySINDy: scipy `RK45` on the identified right-hand side), RMSE "
+         "`lsindy_torch.dynamics.rollout`, PySINDy: scipy `RK45` on the identified right-hand side), RMSE "
          "of q, the worst coordinate (angles wrapped); *diverged at t*: a non-finite state or "
          f"|z| ≥ {MAX_STATE:g}, a singular learned mass matrix / implicit system, a solver "
          "failure or the 60 s / 1e5-step cap. *Fit [s]*: wall time of the final fit (ours: "

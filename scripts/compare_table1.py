@@ -18,7 +18,7 @@ from pathlib import Path
 
 from _report import emit
 
-from lsindy_torch.paper import TABLE1, paper_relative_errors
+from lsindy_torch.runs.paper import TABLE1, paper_relative_errors
 
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)
 

@@ -4,7 +4,7 @@ the four systems of Table 1 × noise level × noise setting × seed.
     python scripts/ensemble_table1.py [--n-models 20] [--seeds 3] [--systems ...]
         [--sigmas 1e-2 6e-2 1e-1] [--on q_qd q] [--out docs/ensemble_table1.md] [--jobs 2]
 
-Each run is one ``lsindy_torch.pipeline.identify`` with the default protocol of
+Each run is one ``lsindy_torch.runs.pipeline.identify`` with the default protocol of
 ``tests/helpers.py::run_config`` and ``optimizer={"ensemble": N, "ensemble_support": True}``:
 the fit computes the single BIC fit (kept in ``fit.ensemble.single_fit_terms``), then N
 bagged fits, and reports the stability-selected support refit on all data as the model.
@@ -35,10 +35,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from helpers import SYSTEM_NAMES, run_config  # noqa: E402
 
-from lsindy_torch import pipeline  # noqa: E402
-from lsindy_torch.fit import FitConfig  # noqa: E402
-from lsindy_torch.metrics import coefficient_errors  # noqa: E402
-from lsindy_torch.simulate import simulate as _simulate  # noqa: E402
+from lsindy_torch.runs import pipeline  # noqa: E402
+from lsindy_torch.identification.fit import FitConfig  # noqa: E402
+from lsindy_torch.runs.metrics import coefficient_errors  # noqa: E402
+from lsindy_torch.data.simulate import simulate as _simulate  # noqa: E402
 
 THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9)
 THRESHOLD = FitConfig().ensemble_threshold  # the stability threshold the runs use

@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from lsindy_torch.pipeline import identify
+from lsindy_torch.runs.pipeline import identify
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 

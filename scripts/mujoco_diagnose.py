@@ -118,8 +118,8 @@ def rollout_status(run_dir: Path, path: Path, case, start: float = 0.3,
     trajectories' recorded state at ``start`` s for ``horizon`` s; {status: count}."""
     if case.system == "pendulum":
         return None  # its forces read the recorded (and delayed) inputs
-    from lsindy_torch.checkpoint import load_checkpoint
-    from lsindy_torch.rollout import rollout
+    from lsindy_torch.dynamics.checkpoint import load_checkpoint
+    from lsindy_torch.dynamics.rollout import rollout
 
     model, _ = load_checkpoint(run_dir)
     with open(path) as f:

@@ -5,7 +5,7 @@ centre of mass and inertia are given explicitly, so the true Lagrangian is known
 form). Trajectories are integrated by MuJoCo at a small time step and sampled every
 1/rate s; the CSV holds the positions q, the velocities q̇ and, for the forced cases, the
 recorded command, in the format ``lsindy-diagnose data=measured`` reads
-(``lsindy_torch/measured.py``): one file, a header row, a time column ``t`` that restarts
+(``lsindy_torch/data/measured.py``): one file, a header row, a time column ``t`` that restarts
 in each trajectory, and a trajectory-id column ``traj`` (contiguous runs of one value).
 
 Conventions (the package's): angles from the downward vertical, positive so that a body
@@ -38,7 +38,7 @@ Cases (parameters in ``CASES``; the true L and D in each case's ``truth``):
 
 Multisine: ``N_COMPONENTS`` = 5 sines per trajectory, frequencies U[0.1, 2] Hz, phases
 U[0, 2π), weights U(0, 1] normalised so the peak is at most ``amplitude`` = 3 N·m (drawn
-here with numpy, not with lsindy_torch.forcing). MuJoCo holds ``ctrl`` constant over a
+here with numpy, not with lsindy_torch.data.forcing). MuJoCo holds ``ctrl`` constant over a
 step, so each step's control is the command at the step's midpoint (second order in dt).
 
 **MuJoCo's Coulomb friction is a regularised constraint.** ``frictionloss`` is not a

@@ -33,7 +33,7 @@ from pathlib import Path
 
 from _report import emit
 
-from lsindy_torch.paper import TABLE1, paper_median_error
+from lsindy_torch.runs.paper import TABLE1, paper_median_error
 
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)
 SUPPORT_FRACTION = 0.9
@@ -182,7 +182,7 @@ def main() -> None:
         "independent per channel and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ "
         "estimated too), ten seeds per setting.", "",
         "The variants: `anchor=mass` fixes the scale by the true mean ∂²L/∂q̇_i² over the "
-        "data for one coordinate (see `lsindy_torch/anchor.py`); `anchor=masses` by one such "
+        "data for one coordinate (see `lsindy_torch/regression/anchor.py`); `anchor=masses` by one such "
         "mean mass per coordinate (more prior knowledge: one number per coordinate instead of "
         "one in all); `anchor=auto` fixes the first true kinetic coefficient, the paper's "
         "protocol. `optimizer.t_test=cluster` takes the standard errors of the backward "
@@ -190,18 +190,18 @@ def main() -> None:
         "independent rows. `eiv.draws=10` re-estimates the selected terms from "
         "errors-in-variables corrected normal equations (simulation–extrapolation over 10 "
         "re-noised copies of the measured signals, the noise level estimated from the data; "
-        "see `lsindy_torch/eiv.py`): it changes coefficients, never the support. "
+        "see `lsindy_torch/identification/eiv.py`): it changes coefficients, never the support. "
         "`optimizer.cv_rollout=true` offers the terms the t-test dropped back, one at a "
         "time (the five with the largest |t| ≥ 3), and keeps one when it lowers the "
         "cross-validated rollout error (5 folds of trajectories, 2 s windows) by more than "
         "5 % and in at least `optimizer.cv_agree` (0.6) of the held-out windows (see "
-        "`lsindy_torch/cv_rollout.py`): it can only add terms. "
+        "`lsindy_torch/identification/cv_rollout.py`): it can only add terms. "
         "`optimizer.output_error=true` re-estimates the selected terms by output error: the "
         "model's own RK4 trajectories fitted to the measured samples by Levenberg–Marquardt, "
         "an initial state per window, the windows doubling from 0.5 s (1 s where the "
         "variant says `output_error_horizon=1`) to whole trajectories "
         "(the maximum-likelihood estimate for white noise on the measurements; see "
-        "`lsindy_torch/output_error.py`): by itself it changes coefficients, never the "
+        "`lsindy_torch/identification/output_error.py`): by itself it changes coefficients, never the "
         "support. Three likelihood tests on top of it can change the support, each "
         "comparing output-error costs (a negative log-likelihood in noise units) with a "
         "margin of 10: `optimizer.output_error_add=true` adds damping on a rate that has "

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "tests"))  # the case is the tests' own
 import test_diagnose as cases  # noqa: E402
 from lsindy_torch.diagnosis.evaluate import evaluate_model  # noqa: E402
 from lsindy_torch.library.base import ExpressionLibrary  # noqa: E402
-from lsindy_torch.model import LagrangianModel  # noqa: E402
+from lsindy_torch.dynamics.model import LagrangianModel  # noqa: E402
 
 
 def exact_model(system) -> LagrangianModel:
@@ -41,7 +41,7 @@ def exact_model(system) -> LagrangianModel:
 def start_errors(model, segments, clean, angles, band, edge=0.3, window=0.5):
     """Per segment: (smoothed q̇ − true q̇, fitted q̇ − true q̇) at the rollout start, the
     true state from the noise-free trajectory that passes through the segment's start."""
-    from lsindy_torch.initial_state import fit_initial_state
+    from lsindy_torch.dynamics.initial_state import fit_initial_state
     out = []
     for seg in segments:
         t = seg.t[0]

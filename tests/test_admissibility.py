@@ -1,5 +1,5 @@
 """Admissibility as a constraint of the fit: M(q) = ∂²L/∂q̇² positive definite with a margin
-and D dissipative at every sample (lsindy_torch/admissibility.py).
+and D dissipative at every sample (lsindy_torch/identification/admissibility.py).
 
 Oracles: the cart pendulum's closed-form mass matrix, the Rayleigh terms' closed-form power
 |q̇|^(n+1), the projection onto a half-space, and the model's own autograd mass matrix.
@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.admissibility import (constrained_lstsq, dissipated_power,
+from lsindy_torch.identification.admissibility import (constrained_lstsq, dissipated_power,
                                         velocity_hessians)
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.fit import FitConfig, InadmissibleError, build_problem, fit, refit
+from lsindy_torch.identification.fit import FitConfig, InadmissibleError, build_problem, fit, refit
 from lsindy_torch.library import ExpressionLibrary, RayleighLibrary
-from lsindy_torch.noise import add_noise
-from lsindy_torch.simulate import simulate
+from lsindy_torch.data.noise import add_noise
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 
@@ -134,7 +134,7 @@ def test_negative_damping_is_cut_at_zero():
     """A pendulum that gains energy (viscous coefficient −0.1, a known multisine torque
     fixing the scale): the truth's D is not dissipative, so no admissible model holds it;
     the constrained refit keeps D's power non-negative at every sample."""
-    from lsindy_torch.forcing import Multisine
+    from lsindy_torch.data.forcing import Multisine
     from lsindy_torch.systems.generic import SympySystem
     system = SympySystem("anti_damped", ["theta"], "0.5*theta_dot**2 + 9.81*cos(theta)",
                          "-0.05*theta_dot**2", None, angles=[True],

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from lsindy_torch.data import Trajectories
-from lsindy_torch.fit import FitConfig, fit
+from lsindy_torch.data.trajectories import Trajectories
+from lsindy_torch.identification.fit import FitConfig, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.pipeline import identify
-from lsindy_torch.simulate import simulate
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 from helpers import run_config

@@ -7,10 +7,10 @@ import pytest
 import sympy as sp
 import torch
 
-from lsindy_torch.checkpoint import (FORMAT_VERSION, CheckpointError, load_checkpoint,
+from lsindy_torch.dynamics.checkpoint import (FORMAT_VERSION, CheckpointError, load_checkpoint,
                                      save_checkpoint)
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.model import LagrangianModel
+from lsindy_torch.dynamics.model import LagrangianModel
 
 
 class _WritesAFile:

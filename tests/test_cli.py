@@ -10,9 +10,9 @@ import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from lsindy_torch.checkpoint import CheckpointError, load_checkpoint
+from lsindy_torch.dynamics.checkpoint import CheckpointError, load_checkpoint
 from lsindy_torch.cli.train import CONF_DIR
-from lsindy_torch.pipeline import identify, write_outputs
+from lsindy_torch.runs.pipeline import identify, write_outputs
 
 TINY = ["data.n_trajectories=5", "data.duration=3.0"]
 RESULT_FIELDS = {"system", "noise_sigma", "seed", "lagrangian", "dissipation", "true_lagrangian",

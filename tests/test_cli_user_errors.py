@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.checkpoint import FORMAT_VERSION
+from lsindy_torch.dynamics.checkpoint import FORMAT_VERSION
 
 BIN = Path(sys.executable).parent
 

@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from lsindy_torch.cli.train import CONF_DIR
-from lsindy_torch.pipeline import identify
+from lsindy_torch.runs.pipeline import identify
 
 TINY = ["data.n_trajectories=5", "data.duration=3.0"]
 GROUPS = ("system", "data", "library", "noise", "derivative", "optimizer", "logger", "rollout")

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from lsindy_torch.pipeline import identify
+from lsindy_torch.runs.pipeline import identify
 
 from helpers import run_config
 

@@ -1,4 +1,4 @@
-"""Forward selection by cross-validated rollout error (lsindy_torch/cv_rollout.py).
+"""Forward selection by cross-validated rollout error (lsindy_torch/identification/cv_rollout.py).
 
 Oracles: on exact data of a damped pendulum the true support rolls out to integration
 error only, so a dropped viscous term is the one term that brings the held-out rollout
@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.cv_rollout import rollout_windows, cv_rollout_error, rollout_forward
-from lsindy_torch.data import Trajectories
-from lsindy_torch.fit import FitConfig, _refit, build_problem, fit
+from lsindy_torch.identification.cv_rollout import rollout_windows, cv_rollout_error, rollout_forward
+from lsindy_torch.data.trajectories import Trajectories
+from lsindy_torch.identification.fit import FitConfig, _refit, build_problem, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.noise import add_noise
-from lsindy_torch.pipeline import identify
-from lsindy_torch.rollout import interpolated_signal
-from lsindy_torch.simulate import simulate
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.data.noise import add_noise
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.dynamics.rollout import interpolated_signal
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 from helpers import run_config

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from lsindy_torch.checkpoint import load_checkpoint
+from lsindy_torch.dynamics.checkpoint import load_checkpoint
 from test_diagnose import _run, stiff
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from omegaconf import OmegaConf
 
-from lsindy_torch.data import Trajectories
+from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.differentiation import (DIFFERENTIATORS, KalmanRTS, TotalVariation,
                                           estimate_derivatives)
 from lsindy_torch.differentiation.kalman import _Smoother, kalman_smooth, rts_smooth

@@ -1,4 +1,4 @@
-"""The errors-in-variables correction (lsindy_torch/eiv.py): SIMEX on the normal equations.
+"""The errors-in-variables correction (lsindy_torch/identification/eiv.py): SIMEX on the normal equations.
 
 Oracles: for columns Θ = [q, q̇] of smooth signals plus white noise of known σ, the noise
 adds exactly σ² to the diagonal of E[ΘᵀΘ]/N; the fourth-order divided-difference noise
@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.data import Trajectories
+from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.differentiation import (KalmanRTS, SavitzkyGolay, estimate_derivatives,
                                           tuned_differentiators)
-from lsindy_torch.eiv import EIVConfig, noise_std, simex_copies, simex_normal_equations
-from lsindy_torch.euler_lagrange import NormalEquations
-from lsindy_torch.fit import FitConfig, fit
-from lsindy_torch.pipeline import identify
-from lsindy_torch.config_checks import ConfigError, check_config
+from lsindy_torch.identification.eiv import EIVConfig, noise_std, simex_copies, simex_normal_equations
+from lsindy_torch.regression.euler_lagrange import NormalEquations
+from lsindy_torch.identification.fit import FitConfig, fit
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.runs.config_checks import ConfigError, check_config
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.noise import add_noise
-from lsindy_torch.simulate import simulate
+from lsindy_torch.data.noise import add_noise
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 from helpers import run_config
@@ -153,8 +153,8 @@ def _single_pendulum_noisy(sigma=0.05):
 
 
 def test_fit_with_an_identity_correction_changes_nothing():
-    from lsindy_torch.fit import normal_equations
-    from lsindy_torch.library.hygiene import clean_library
+    from lsindy_torch.identification.fit import normal_equations
+    from lsindy_torch.regression.hygiene import clean_library
 
     data, lag, ray = _single_pendulum_noisy()
     lag, ray, _ = clean_library(lag, ray, seed=0)

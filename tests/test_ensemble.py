@@ -1,4 +1,4 @@
-"""Ensemble-SINDy (lsindy_torch.ensemble): inclusion probabilities, ensemble spread,
+"""Ensemble-SINDy (lsindy_torch.identification.ensemble): inclusion probabilities, ensemble spread,
 stability selection, and their place in fit / result.json / the printed model."""
 from dataclasses import replace
 
@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.config_checks import ConfigError
-from lsindy_torch.ensemble import bootstrap_counts, ensemble_fit, group_statistics
-from lsindy_torch.euler_lagrange import regression_matrix
-from lsindy_torch.fit import FitConfig, fit, normal_equations
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.pipeline import (build_libraries, build_system, format_comparison,
+from lsindy_torch.runs.config_checks import ConfigError
+from lsindy_torch.identification.ensemble import bootstrap_counts, ensemble_fit, group_statistics
+from lsindy_torch.regression.euler_lagrange import regression_matrix
+from lsindy_torch.identification.fit import FitConfig, fit, normal_equations
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.runs.pipeline import (build_libraries, build_system, format_comparison,
                                    identify)
-from lsindy_torch.simulate import simulate
+from lsindy_torch.data.simulate import simulate
 
 from helpers import run_config
 

@@ -12,13 +12,13 @@ import pytest
 import sympy as sp
 import torch
 
-from lsindy_torch.euler_lagrange import (accumulate_normal_equations,
+from lsindy_torch.regression.euler_lagrange import (accumulate_normal_equations,
                                          generic_lagrangian_columns, lagrangian_columns,
                                          rayleigh_columns, regression_matrix)
 from lsindy_torch.library import ExpressionLibrary, PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.metrics import express_in_library
-from lsindy_torch.symbols import coordinate_symbols
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.runs.metrics import express_in_library
+from lsindy_torch.library.symbols import coordinate_symbols
 from lsindy_torch.systems import CartPendulum, DoublePendulum, SinglePendulum, SphericalPendulum
 
 

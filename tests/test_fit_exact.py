@@ -6,7 +6,7 @@ The oracle is the system's own sympy L and D, expressed on the cleaned library
 """
 import pytest
 
-from lsindy_torch.pipeline import identify
+from lsindy_torch.runs.pipeline import identify
 
 from helpers import SYSTEM_NAMES, run_config
 
@@ -82,7 +82,7 @@ def test_degenerate_data_warn_with_the_condition_number():
     import math
     import warnings
 
-    from lsindy_torch.fit import IllConditionedWarning
+    from lsindy_torch.identification.fit import IllConditionedWarning
 
     cfg = run_config("cart_pendulum", optimizer={"name": "apgd", "formulation": "strong"})
     cfg["system"]["initial_conditions"] = {"q": [[0, 0], [-math.pi, math.pi]],

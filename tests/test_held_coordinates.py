@@ -12,15 +12,15 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from lsindy_torch.data import Trajectories
+from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.diagnosis.rest import held_mask, joint_rates, split_at_rest
-from lsindy_torch.euler_lagrange import accumulate_normal_equations, regression_matrix
-from lsindy_torch.fit import FitConfig
+from lsindy_torch.regression.euler_lagrange import accumulate_normal_equations, regression_matrix
+from lsindy_torch.identification.fit import FitConfig
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.rows import design_rows
-from lsindy_torch.simulate import simulate
+from lsindy_torch.regression.rows import design_rows
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
-from lsindy_torch.weak_form import (WeakForm, accumulate_weak_normal_equations, weak_rows_all,
+from lsindy_torch.regression.weak_form import (WeakForm, accumulate_weak_normal_equations, weak_rows_all,
                                     window_weights)
 
 

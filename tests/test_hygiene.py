@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.euler_lagrange import lagrangian_columns, rayleigh_columns
+from lsindy_torch.regression.euler_lagrange import lagrangian_columns, rayleigh_columns
 from lsindy_torch.library import ExpressionLibrary, PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
+from lsindy_torch.regression.hygiene import clean_library
 from lsindy_torch.systems import CartPendulum, DoublePendulum, SinglePendulum, SphericalPendulum
 
 

@@ -1,4 +1,4 @@
-"""The fitted initial state of a rollout (lsindy_torch/initial_state.py).
+"""The fitted initial state of a rollout (lsindy_torch/dynamics/initial_state.py).
 
 Oracles: on exact data of a known model the true initial state is the unique zero of the
 fitted window's error, so a perturbed start must come back to it; under noise, with
@@ -12,11 +12,11 @@ import torch
 
 from lsindy_torch.diagnosis.evaluate import evaluate_model
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.initial_state import fit_initial_state
+from lsindy_torch.dynamics.initial_state import fit_initial_state
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.model import LagrangianModel
-from lsindy_torch.noise import add_noise
-from lsindy_torch.simulate import simulate
+from lsindy_torch.dynamics.model import LagrangianModel
+from lsindy_torch.data.noise import add_noise
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.fit import FitConfig, _kkt_solution, _lasso, fit
+from lsindy_torch.identification.fit import FitConfig, _kkt_solution, _lasso, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.simulate import simulate
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 
@@ -109,10 +109,10 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
     """The per-group pieces add up to the scaled problem (with a mass anchor and a known
     term), and the cluster-robust t-statistics equal a sandwich computed independently
     from the per-group least-squares scores."""
-    from lsindy_torch.anchor import MassAnchor
-    from lsindy_torch.fit import _segments, t_statistics, build_problem, group_pieces
-    from lsindy_torch.library.hygiene import clean_library
-    from lsindy_torch.noise import add_noise
+    from lsindy_torch.regression.anchor import MassAnchor
+    from lsindy_torch.identification.fit import _segments, t_statistics, build_problem, group_pieces
+    from lsindy_torch.regression.hygiene import clean_library
+    from lsindy_torch.data.noise import add_noise
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
     system = make_system("double_pendulum")
     data = estimate_derivatives(add_noise(simulate(system, n_trajectories=6, duration=4.0,
@@ -155,7 +155,7 @@ def test_cluster_t_keeps_the_damping_that_iid_t_drops():
     its t below 10 and the elimination drops it; the cluster-robust one (over groups of
     trajectories) keeps it, and the support is exact (measured: 5/5 seeds against 0/5)."""
     from helpers import run_config
-    from lsindy_torch.pipeline import identify
+    from lsindy_torch.runs.pipeline import identify
     base = dict(anchor="masses", noise={"sigma": 0.1, "on": "q"})
     iid = identify(run_config("single_pendulum", **base,
                               optimizer={"name": "apgd", "bootstrap": 0, "t_test": "iid"}))

@@ -16,7 +16,7 @@ import torch
 
 from lsindy_torch.library import (ConcatLibrary, ExpressionLibrary, PolynomialTrigLibrary,
                                   RayleighLibrary, library_from_spec)
-from lsindy_torch.symbols import coordinate_symbols
+from lsindy_torch.library.symbols import coordinate_symbols
 
 PAPER = {  # coordinates, angles, Lagrangian terms (poly 2, trig 2); cart: our count, not the
     # paper's (its cart library is "up to fourth order", 61 incl. Rayleigh)

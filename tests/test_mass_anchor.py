@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.anchor import AnchorTransform, MassAnchor, mass_row
-from lsindy_torch.euler_lagrange import NormalEquations
-from lsindy_torch.fit import FitConfig, fit
+from lsindy_torch.regression.anchor import AnchorTransform, MassAnchor, mass_row
+from lsindy_torch.regression.euler_lagrange import NormalEquations
+from lsindy_torch.identification.fit import FitConfig, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.metrics import express_in_library
-from lsindy_torch.noise import add_noise
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.runs.metrics import express_in_library
+from lsindy_torch.data.noise import add_noise
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.pipeline import format_comparison, identify
-from lsindy_torch.simulate import simulate
+from lsindy_torch.runs.pipeline import format_comparison, identify
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 from helpers import run_config
@@ -146,7 +146,7 @@ def test_pipeline_anchor_mass_and_its_report():
     ("weight", r"^anchor must be auto, mass, masses, null"),
 ])
 def test_bad_mass_anchors_are_named(anchor, match):
-    from lsindy_torch.config_checks import ConfigError
+    from lsindy_torch.runs.config_checks import ConfigError
     with pytest.raises(ConfigError, match=match):
         identify(run_config("single_pendulum", anchor=anchor))
 
@@ -162,7 +162,7 @@ def test_fit_refuses_an_unknown_coordinate_and_a_known_pivot():
 
 
 def test_ensemble_draws_meet_the_constraint():
-    from lsindy_torch.ensemble import ensemble_fit
+    from lsindy_torch.identification.ensemble import ensemble_fit
     system = make_system("single_pendulum")
     data = add_noise(simulate(system, n_trajectories=10, duration=4.0, seed=1), 1e-3, "q_qd",
                      seed=2)

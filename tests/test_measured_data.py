@@ -1,4 +1,4 @@
-"""The measured-data loader (lsindy_torch.measured): round trips, every error, properties.
+"""The measured-data loader (lsindy_torch.data.measured): round trips, every error, properties.
 
 Oracles: tables written here from closed forms or from the simulator (floats written with
 repr, so a CSV round trip is exact), np.unwrap on the true signal, and the README numbers of
@@ -16,10 +16,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from lsindy_torch.measured import SPEC_KEYS, MeasuredData, load_measured
+from lsindy_torch.data.measured import SPEC_KEYS, MeasuredData, load_measured
 
 # the synthetic swings name their angle th without always declaring it
-pytestmark = pytest.mark.filterwarnings("ignore::lsindy_torch.measured.AngleWarning")
+pytestmark = pytest.mark.filterwarnings("ignore::lsindy_torch.data.measured.AngleWarning")
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "conf" / "data"
@@ -105,7 +105,7 @@ def test_csv_round_trip_values(swing):
 
 def test_simulated_pendulum_round_trip_with_trajectory_column(tmp_path):
     """Two simulated trajectories in one file, told apart by a `run` column (time restarts)."""
-    from lsindy_torch.simulate import simulate
+    from lsindy_torch.data.simulate import simulate
     from lsindy_torch.systems import make_system
 
     sim = simulate(make_system("single_pendulum"), n_trajectories=2, duration=1.0, rate=50.0)

@@ -8,8 +8,8 @@ from omegaconf import OmegaConf
 from pathlib import Path
 
 from helpers import run_config
-from lsindy_torch.pipeline import identify
-from lsindy_torch.simulate import simulate
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 TEMPLATE = Path(__file__).resolve().parents[1] / "conf" / "data" / "measured.yaml"

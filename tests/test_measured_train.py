@@ -15,12 +15,12 @@ import pytest
 from omegaconf import OmegaConf
 
 from helpers import run_config
-from lsindy_torch.checkpoint import load_checkpoint
+from lsindy_torch.dynamics.checkpoint import load_checkpoint
 from lsindy_torch.cli import select_measured_data
 from lsindy_torch.errors import UserError
-from lsindy_torch.measured import AngleWarning, load_measured
-from lsindy_torch.pipeline import identify, write_outputs
-from lsindy_torch.simulate import simulate
+from lsindy_torch.data.measured import AngleWarning, load_measured
+from lsindy_torch.runs.pipeline import identify, write_outputs
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 BIN = Path(sys.executable).parent

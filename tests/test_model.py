@@ -12,10 +12,10 @@ import sympy as sp
 import torch
 
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.metrics import express_in_library
-from lsindy_torch.model import LagrangianModel, SingularMassMatrixError
-from lsindy_torch.symbols import coordinate_symbols
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.runs.metrics import express_in_library
+from lsindy_torch.dynamics.model import LagrangianModel, SingularMassMatrixError
+from lsindy_torch.library.symbols import coordinate_symbols
 from lsindy_torch.systems import CartPendulum, DoublePendulum, SinglePendulum, SphericalPendulum
 
 

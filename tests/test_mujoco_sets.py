@@ -18,7 +18,7 @@ from helpers import load_script
 pytest.importorskip("mujoco", reason="mujoco is not installed (it is in the dev extra)")
 import mujoco  # noqa: E402
 
-from lsindy_torch.measured import load_measured  # noqa: E402
+from lsindy_torch.data.measured import load_measured  # noqa: E402
 from lsindy_torch.systems.generic import SympySystem  # noqa: E402
 
 

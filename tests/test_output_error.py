@@ -1,4 +1,4 @@
-"""Output-error refinement of the selected coefficients (lsindy_torch/output_error.py).
+"""Output-error refinement of the selected coefficients (lsindy_torch/identification/output_error.py).
 
 Oracles: the per-term equations of motion (sympy) against the model's autograd ones on a
 hand-picked Lagrangian; on exact data the true coefficients are the global minimiser (zero
@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.fit import FitConfig, _refit, build_problem, fit
+from lsindy_torch.identification.fit import FitConfig, _refit, build_problem, fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.model import LagrangianModel
-from lsindy_torch.noise import add_noise
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.dynamics.model import LagrangianModel
+from lsindy_torch.data.noise import add_noise
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.output_error import TermDynamics, output_error_refit
-from lsindy_torch.pipeline import identify
-from lsindy_torch.simulate import simulate
+from lsindy_torch.identification.output_error import TermDynamics, output_error_refit
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 
 from helpers import run_config
@@ -174,7 +174,7 @@ def test_pair_swap_replaces_two_wrong_laws_at_once():
     """Both of the cart pendulum's viscous laws replaced by Coulomb friction: the pair swap
     tries every pair of the two rates' other laws together, and the two viscous laws win,
     by far more than the margin; then no pair lowers the cost further."""
-    from lsindy_torch import output_error as oe
+    from lsindy_torch.identification import output_error as oe
     from lsindy_torch.library.base import ExpressionLibrary
     import sympy as sp
     system = make_system("cart_pendulum")
@@ -235,7 +235,7 @@ def test_the_misfit_gate_refits_with_finer_steps_where_the_integrator_makes_it()
     costed against a noise level of 1e-6, misfits by 27 per sample with one step per sample
     interval; with two the error is 16 times smaller (fourth order), so the refit's cost
     is at least 128 times smaller (0.10 per sample: 260 times)."""
-    from lsindy_torch import output_error as oe
+    from lsindy_torch.identification import output_error as oe
     from lsindy_torch.library.base import ExpressionLibrary
     import sympy as sp
     system = make_system("double_pendulum")
@@ -323,7 +323,7 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
     """A rival or added term starts where the regression's quadratic ½xᵀGx − bᵀx is
     least along its own coordinate, the other terms held at the current output-error fit
     (and the dropped one at zero): ∂/∂x_a = (Gx − b)_a = 0 there."""
-    from lsindy_torch import output_error as oe
+    from lsindy_torch.identification import output_error as oe
     problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
     x = _refit(problem.G, problem.b, support, 0.0)
     setting = oe._Setting(problem, [data], [raw], config, x.dtype)

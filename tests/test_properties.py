@@ -25,8 +25,8 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from lsindy_torch.library import PolynomialTrigLibrary, library_from_spec
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.symbols import coordinate_symbols
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.library.symbols import coordinate_symbols
 
 SETTINGS = settings(max_examples=20, deadline=None, database=None, derandomize=True,
                     suppress_health_check=[HealthCheck.too_slow])

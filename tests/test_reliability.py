@@ -21,11 +21,11 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from torch import nn
 
-from lsindy_torch import provenance as prov
-from lsindy_torch.checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, \
+from lsindy_torch.runs import provenance as prov
+from lsindy_torch.dynamics.checkpoint import FORMAT_VERSION, CheckpointError, load_checkpoint, \
     save_checkpoint
 from lsindy_torch.cli.train import CONF_DIR
-from lsindy_torch.config_checks import ConfigError, check_config
+from lsindy_torch.runs.config_checks import ConfigError, check_config
 from lsindy_torch.optim import FISTA, PGD, lipschitz_constant, minimize
 
 from helpers import SYSTEM_NAMES, run_config
@@ -258,7 +258,7 @@ def test_unknown_group_option_is_refused_by_hydra():
 def test_identify_rejects_a_bad_config_before_simulating(monkeypatch):
     """Once wired (check_config at the top of identify): the same message, and no
     simulation started."""
-    import lsindy_torch.pipeline as pipeline
+    import lsindy_torch.runs.pipeline as pipeline
 
     def no_simulation(*args, **kwargs):
         raise AssertionError("simulate() ran before the config was checked")
@@ -276,9 +276,9 @@ def test_identify_rejects_a_bad_config_before_simulating(monkeypatch):
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """A real model.pt from a small fit (single pendulum, exact data)."""
-    from lsindy_torch.fit import FitConfig, fit
+    from lsindy_torch.identification.fit import FitConfig, fit
     from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-    from lsindy_torch.simulate import simulate
+    from lsindy_torch.data.simulate import simulate
     from lsindy_torch.systems import make_system
 
     system = make_system("single_pendulum")
@@ -381,15 +381,15 @@ def test_provenance_inside_the_repository():
 
 def test_provenance_outside_a_repository(tmp_path, monkeypatch):
     copy_dir = tmp_path / "lsindy_torch"
-    shutil.copytree(Path(prov.__file__).parent, copy_dir,
+    shutil.copytree(prov.SOURCE_DIR, copy_dir,
                     ignore=shutil.ignore_patterns("__pycache__"))
-    monkeypatch.setattr(prov, "_SOURCE_DIR", copy_dir)
+    monkeypatch.setattr(prov, "SOURCE_DIR", copy_dir)
     assert prov.provenance()["git"] == {"commit": None, "dirty": None}
     # a directory under the repository that git does not track counts as outside too
     untracked = Path(__file__).resolve().parents[1] / "outputs"
     if untracked.is_dir():
         assert prov.git_state(str(untracked)) == {"commit": None, "dirty": None}
-    monkeypatch.setattr(prov, "_SOURCE_DIR", tmp_path / "missing")
+    monkeypatch.setattr(prov, "SOURCE_DIR", tmp_path / "missing")
     assert prov.provenance()["git"]["commit"] is None
 
 
@@ -431,7 +431,7 @@ def _strip_times(obj):
 
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
-    from lsindy_torch.pipeline import identify, write_outputs
+    from lsindy_torch.runs.pipeline import identify, write_outputs
 
     cfg = run_config("single_pendulum", noise={"sigma": 1e-2},
                      data={"n_trajectories": 5, "duration": 2.0})

@@ -24,13 +24,13 @@ from scipy.integrate import solve_ivp
 from helpers import run_config
 from lsindy_torch.cli.rollout import CONF_DIR, run_rollout
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.model import LagrangianModel
-from lsindy_torch.pipeline import identify, write_outputs
-from lsindy_torch.plots import rollout_figure
-from lsindy_torch.rollout import rollout
-from lsindy_torch.rollout_metrics import (energy_drift, rmse_per_coordinate, time_in_band,
+from lsindy_torch.dynamics.model import LagrangianModel
+from lsindy_torch.runs.pipeline import identify, write_outputs
+from lsindy_torch.runs.plots import rollout_figure
+from lsindy_torch.dynamics.rollout import rollout
+from lsindy_torch.dynamics.rollout_metrics import (energy_drift, rmse_per_coordinate, time_in_band,
                                           wrapped_difference)
-from lsindy_torch.simulate import simulate
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import SinglePendulum
 
 JSON_FIELDS = {"status", "message", "t_reached", "horizon", "method", "rtol", "atol", "source",

@@ -1,4 +1,4 @@
-"""``lsindy_torch.summary`` and ``lsindy-summary``: a hand-written sweep whose table numbers
+"""``lsindy_torch.runs.summary`` and ``lsindy-summary``: a hand-written sweep whose table numbers
 are computed by hand, and one real tiny sweep (with a failing run) through the console
 scripts."""
 import csv
@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from lsindy_torch.cli.summary import main as summary_main
-from lsindy_torch.summary import (RUN_FIELDS, NoRunsError, _sigma_positions, collect,
+from lsindy_torch.runs.summary import (RUN_FIELDS, NoRunsError, _sigma_positions, collect,
                                   summarize, write_summary)
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from lsindy_torch.symbols import coordinate_symbols
+from lsindy_torch.library.symbols import coordinate_symbols
 from lsindy_torch.systems import (
     SYSTEMS, CartPendulum, DoublePendulum, MechanicalSystem, SinglePendulum, SphericalPendulum,
     SympySystem, make_system, rayleigh_dissipation,

@@ -8,13 +8,13 @@ import pytest  # noqa: E402
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
 from tensorboard.plugins.hparams import plugin_data_pb2  # noqa: E402
 
-from lsindy_torch.fit import fit  # noqa: E402
+from lsindy_torch.identification.fit import fit  # noqa: E402
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary  # noqa: E402
-from lsindy_torch.library.hygiene import clean_library  # noqa: E402
-from lsindy_torch.metrics import express_in_library  # noqa: E402
-from lsindy_torch.simulate import simulate  # noqa: E402
+from lsindy_torch.regression.hygiene import clean_library  # noqa: E402
+from lsindy_torch.runs.metrics import express_in_library  # noqa: E402
+from lsindy_torch.data.simulate import simulate  # noqa: E402
 from lsindy_torch.systems import make_system  # noqa: E402
-from lsindy_torch.tensorboard_logger import (TensorBoardLogger, make_logger,  # noqa: E402
+from lsindy_torch.runs.tensorboard_logger import (TensorBoardLogger, make_logger,  # noqa: E402
                                              sanitize_tag)
 
 ALL = {"compressedHistograms": 0, "images": 0, "audio": 0, "scalars": 0, "histograms": 0,

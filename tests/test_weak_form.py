@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.metrics import express_in_library
-from lsindy_torch.pipeline import identify
+from lsindy_torch.runs.metrics import express_in_library
+from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
-from lsindy_torch.library.hygiene import clean_library
-from lsindy_torch.simulate import simulate
+from lsindy_torch.regression.hygiene import clean_library
+from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
-from lsindy_torch.weak_form import WeakForm, accumulate_weak_normal_equations, window_weights
+from lsindy_torch.regression.weak_form import WeakForm, accumulate_weak_normal_equations, window_weights
 
 from helpers import run_config
 
@@ -47,7 +47,7 @@ def test_bad_settings():
 @pytest.mark.parametrize("system_name", ["double_pendulum", "cart_pendulum"])
 def test_true_model_has_a_small_weak_residual(system_name):
     """Θ_weak c_true = y_weak up to quadrature error, with a known input τ."""
-    from lsindy_torch.forcing import Multisine
+    from lsindy_torch.data.forcing import Multisine
     system = make_system(system_name)
     data = simulate(system, n_trajectories=3, duration=3.0, seed=1, forcing=Multisine())
     lag, ray, _ = clean_library(PolynomialTrigLibrary(system.coordinates, system.angles),
@@ -84,7 +84,7 @@ def test_batched_and_per_trajectory_paths_agree():
     fast = accumulate_weak_normal_equations(lag, ray, data, WeakForm(window=0.5))
     shifted = replace(data, t=data.t + np.array([[0.0], [1e-3], [2e-3]]) * np.arange(data.n_samples))
     loop = None
-    from lsindy_torch.weak_form import weak_rows
+    from lsindy_torch.regression.weak_form import weak_rows
     for k in range(data.n_trajectories):
         th, y = weak_rows(lag, ray, data.t[k], torch.as_tensor(data.q[k]), torch.as_tensor(data.qd[k]),
                           None, WeakForm(window=0.5))
@@ -98,7 +98,7 @@ def test_batched_and_per_trajectory_paths_agree():
 @pytest.mark.parametrize("chunk", [40, 157, 1000])
 def test_window_batches_reproduce_the_dense_test_functions(chunk):
     """Batches of windows over sample slices = the dense (M, S) test functions."""
-    from lsindy_torch.weak_form import window_batches
+    from lsindy_torch.regression.weak_form import window_batches
     rng = np.random.default_rng(3)
     t = np.sort(np.concatenate([[0.0, 3.0], rng.uniform(0, 3, 600)]))
     form = WeakForm(window=0.4, stride=0.1)
@@ -117,7 +117,7 @@ def test_window_batches_reproduce_the_dense_test_functions(chunk):
 def test_chunked_weak_normal_equations_do_not_depend_on_the_chunk_size():
     """Chunks along time and over trajectories give the same ΘᵀΘ, Θᵀy as one block, with a
     known input τ (y ≠ 0)."""
-    from lsindy_torch.forcing import Multisine
+    from lsindy_torch.data.forcing import Multisine
     system = make_system("double_pendulum")
     data = simulate(system, n_trajectories=3, duration=3.0, seed=1, forcing=Multisine())
     lag = PolynomialTrigLibrary(system.coordinates, system.angles)
@@ -136,7 +136,7 @@ def test_batched_group_statistics_and_rows_match_one_trajectory_at_a_time(n_traj
     weak_rows of one trajectory at a time, with design_rows' grouping (trajectories, cut
     into blocks when there are fewer than 10); jitter: time grids not shared."""
     from dataclasses import replace
-    from lsindy_torch.weak_form import weak_group_normal_equations, weak_rows, weak_rows_all
+    from lsindy_torch.regression.weak_form import weak_group_normal_equations, weak_rows, weak_rows_all
     system = make_system("double_pendulum")
     data = simulate(system, n_trajectories=n_traj, duration=3.0, rate=50.0, seed=3)
     if jitter:
@@ -174,10 +174,10 @@ def test_group_statistics_match_the_rows_of_each_group(formulation, n_traj, chun
     trajectories longer than the chunk) against design_rows' materialised rows and groups,
     summed group by group."""
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-    from lsindy_torch.ensemble import group_statistics
-    from lsindy_torch.fit import FitConfig
-    from lsindy_torch.noise import add_noise
-    from lsindy_torch.rows import design_rows
+    from lsindy_torch.identification.ensemble import group_statistics
+    from lsindy_torch.identification.fit import FitConfig
+    from lsindy_torch.data.noise import add_noise
+    from lsindy_torch.regression.rows import design_rows
     system = make_system("cart_pendulum")
     data = estimate_derivatives(add_noise(simulate(system, n_trajectories=n_traj, duration=3.0,
                                                    rate=50.0, seed=4), 1e-3, "q_qd", seed=5),

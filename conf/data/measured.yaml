@@ -1,4 +1,4 @@
-# Measured data from CSV / NPZ files (template; read by lsindy_torch.measured.load_measured).
+# Measured data from CSV / NPZ files (template; read by lsindy_torch.data.measured.load_measured).
 # Selected by data.path=... alone (lsindy-train / lsindy-diagnose data.path=rig.csv
 # data.coordinates=[...]), or as data=measured with overrides,
 # or copy this file to conf/data/<name>.yaml (see multiarm_single, multiarm_double,

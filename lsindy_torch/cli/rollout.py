@@ -12,7 +12,7 @@ Two windows, each a rollout of the learned model from the true initial state:
   ``t``, ``q``, ``qd``, optional ``tau``), compared with the file's ``q``.
 
 A checkpoint fitted to measured data is rolled out on its own recording instead
-(:mod:`lsindy_torch.measured_rollout`).
+(:mod:`lsindy_torch.runs.measured_rollout`).
 
 Writes ``rollout.json`` and ``rollout.png`` into ``output_dir`` (default: the checkpoint's
 directory). A rollout that blows up or meets a singular learned mass matrix is reported,
@@ -34,16 +34,16 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import report_user_errors
 
-from ..checkpoint import atomic_write_bytes, load_checkpoint
-from ..data import Trajectories
+from ..dynamics.checkpoint import atomic_write_bytes, load_checkpoint
+from ..data.trajectories import Trajectories
 from ..errors import UserError
-from ..forcing import make_forcing
-from ..measured_rollout import measured_payload
-from ..pipeline import _seeds, build_system
-from ..plots import rollout_figure
-from ..rollout import ADAPTIVE_METHODS, FIXED_METHODS, RolloutResult, rollout, status_line
-from ..rollout_metrics import energy_drift, rmse_per_coordinate, time_in_band
-from ..simulate import simulate
+from ..data.forcing import make_forcing
+from ..runs.measured_rollout import measured_payload
+from ..runs.pipeline import _seeds, build_system
+from ..runs.plots import rollout_figure
+from ..dynamics.rollout import ADAPTIVE_METHODS, FIXED_METHODS, RolloutResult, rollout, status_line
+from ..dynamics.rollout_metrics import energy_drift, rmse_per_coordinate, time_in_band
+from ..data.simulate import simulate
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 SOURCES = ("validation", "file")

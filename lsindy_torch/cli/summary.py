@@ -14,7 +14,7 @@ import os
 import sys
 
 from . import USER_ERROR_EXIT
-from ..summary import (NoRunsError, rollout_note, count_failures, format_failures,
+from ..runs.summary import (NoRunsError, rollout_note, count_failures, format_failures,
                        format_table, write_summary)
 
 

@@ -19,11 +19,11 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from . import apply_threads, report_user_errors
-from ..checkpoint import atomic_write_bytes
-from ..pipeline import format_comparison, identify, write_outputs
-from ..summary import COMPLETE_MARKER
+from ..dynamics.checkpoint import atomic_write_bytes
+from ..runs.pipeline import format_comparison, identify, write_outputs
+from ..runs.summary import COMPLETE_MARKER
 from .rollout import run_rollout
-from ..tensorboard_logger import make_logger
+from ..runs.tensorboard_logger import make_logger
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -39,7 +39,7 @@ def finished_run(run_dir: Path, container: dict) -> bool:
     if not (result.exists() and model.exists() and (run_dir / COMPLETE_MARKER).exists()):
         return False
     try:
-        from ..checkpoint import load_checkpoint
+        from ..dynamics.checkpoint import load_checkpoint
         _, meta = load_checkpoint(model)
         marker = json.loads((run_dir / COMPLETE_MARKER).read_text())
     except Exception:  # noqa: BLE001 -- an unreadable checkpoint or marker means: run it again

@@ -17,12 +17,12 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from ..data import Trajectories
-from ..initial_state import fit_initial_state
-from ..model import LagrangianModel
-from ..rollout import interpolated_signal, rollout
-from ..rollout_metrics import rmse_per_coordinate, time_in_band
-from ..rows import design_rows, rss_per_coordinate
+from ..data.trajectories import Trajectories
+from ..dynamics.initial_state import fit_initial_state
+from ..dynamics.model import LagrangianModel
+from ..dynamics.rollout import interpolated_signal, rollout
+from ..dynamics.rollout_metrics import rmse_per_coordinate, time_in_band
+from ..regression.rows import design_rows, rss_per_coordinate
 
 __all__ = ["residual_series", "residual_periodogram", "Evaluation", "evaluate_model",
            "input_function"]
@@ -107,7 +107,7 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
     ``edge`` seconds into its segment (at its first sample when the segment is shorter
     than ``edge + horizon``), from the smoothed state there (``start="smoothed"``) or from
     the state whose rollout fits the first ``start_window`` seconds of measured q best
-    (``"fitted"``, :func:`~lsindy_torch.initial_state.fit_initial_state`, errors scaled
+    (``"fitted"``, :func:`~lsindy_torch.dynamics.initial_state.fit_initial_state`, errors scaled
     by ``band``)."""
     residuals, rollouts, rmses, bands, status = [], [], [], [], []
     for seg in segments:

@@ -15,17 +15,17 @@ import numpy as np
 import sympy as sp
 import torch
 
-from ..data import Trajectories
-from ..anchor import MassAnchor
-from ..eiv import SimexCopies
-from ..fit import FitConfig, FitResult, InadmissibleError, fit, normal_equations
+from ..data.trajectories import Trajectories
+from ..regression.anchor import MassAnchor
+from ..identification.eiv import SimexCopies
+from ..identification.fit import FitConfig, FitResult, InadmissibleError, fit, normal_equations
 from ..library import ExpressionLibrary, RayleighLibrary
 from ..library.forces import ForceLibrary
 from ..library.lagrangian import ConcatLibrary
-from ..model import LagrangianModel
+from ..dynamics.model import LagrangianModel
 from .catalogue import Effect, default_catalogue, user_effect
 from .evaluate import Evaluation, evaluate_model, residual_periodogram
-from ..rows import bootstrap_std, design_rows, least_squares, rss_per_coordinate
+from ..regression.rows import bootstrap_std, design_rows, least_squares, rss_per_coordinate
 
 __all__ = ["DiagnoseConfig", "Diagnosis", "diagnose", "add_input_delays", "Libraries"]
 
@@ -50,7 +50,7 @@ class DiagnoseConfig:
     # estimate, its least accurate, and a rollout's error follows its initial state
     rollout_edge: float = 0.3
     # "fitted": each validation rollout starts from the state whose rollout fits the first
-    # rollout_start_window seconds of measured q (lsindy_torch/initial_state.py);
+    # rollout_start_window seconds of measured q (lsindy_torch/dynamics/initial_state.py);
     # "smoothed": from the smoother's estimate, whose q̇ error friction does not let decay
     # (the cart pendulum's Coulomb on x at σ = 1e-2 needs "fitted"; on the real double
     # pendulum "fitted" rejects the step that brings the physical L: see README)
@@ -277,7 +277,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
     dissipative effect (friction, drag) has a positive coefficient. An effect whose columns
     lie in the span of the model's (and the anchor's) is skipped: it adds nothing, or only
     the scale freedom the anchor removed. Coefficient uncertainty of the best significant
-    effect: block bootstrap (:func:`~lsindy_torch.rows.bootstrap_std`).
+    effect: block bootstrap (:func:`~lsindy_torch.regression.rows.bootstrap_std`).
 
     Where the model has no free term at all (an undeclared effect as large as the known
     force can leave the declared fit empty: nothing in it survives the elimination), S ∪
@@ -641,11 +641,11 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     ``input_coordinates``: {input: coordinate it drives} for the input-effect candidates;
     ``unpenalized``: declared terms the L1 penalty must not shrink (learned input gains);
     ``eiv``: re-noised copies of ``train``'s measured signals
-    (:func:`~lsindy_torch.eiv.simex_copies`): every fit's selected terms are then
+    (:func:`~lsindy_torch.identification.eiv.simex_copies`): every fit's selected terms are then
     re-estimated from errors-in-variables corrected normal equations (the screen is not);
     ``measured``: ``train`` as measured, before smoothing (the output-error refinement's
     targets, ``fit_config.output_error``); ``anchor``: mass anchors (a mean generalised
-    mass per listed coordinate, :class:`~lsindy_torch.anchor.MassAnchor`) fixing the scale
+    mass per listed coordinate, :class:`~lsindy_torch.regression.anchor.MassAnchor`) fixing the scale
     in every fit, besides or instead of ``known`` (the screen holds their pivot terms at
     the current fit's values). The loop selects effects on the regression fits;
     with ``fit_config.output_error`` the final model is then refit with the refinement

@@ -17,8 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..checkpoint import atomic_write_bytes, save_checkpoint  # noqa: E402
-from ..provenance import provenance  # noqa: E402
+from ..dynamics.checkpoint import atomic_write_bytes, save_checkpoint  # noqa: E402
+from ..runs.provenance import provenance  # noqa: E402
 from .evaluate import residual_periodogram, residual_series  # noqa: E402
 
 __all__ = ["write_diagnosis", "format_steps"]

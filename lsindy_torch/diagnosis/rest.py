@@ -17,7 +17,7 @@ friction law lets a stuck joint creep). Where every coordinate is held the syste
 rest and the samples are cut out. Where a joint is held while the rest moves (a cart stuck
 on its slide while its pole swings, an elbow stuck while the arm swings as one body), the
 equations are projected off that rate there (``Trajectories.held``, see
-:mod:`lsindy_torch.held_rates`): the stuck joint's unknown static force leaves, the rest
+:mod:`lsindy_torch.regression.held_rates`): the stuck joint's unknown static force leaves, the rest
 of what the sample says stays.
 """
 from __future__ import annotations
@@ -27,7 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..data import Trajectories
+from ..data.trajectories import Trajectories
 from ..differentiation.tv import estimate_noise_std
 
 __all__ = ["rest_mask", "held_mask", "joint_rates", "split_at_rest"]

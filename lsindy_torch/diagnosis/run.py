@@ -1,6 +1,6 @@
 """One diagnosis run from a plain config mapping (what ``lsindy-diagnose`` composes).
 
-    data:      measured (``kind: measured``, see :mod:`lsindy_torch.measured`) or the
+    data:      measured (``kind: measured``, see :mod:`lsindy_torch.data.measured`) or the
                simulated protocol of ``lsindy-train`` (system, data, noise), plus
                ``data.n_validation`` extra simulated trajectories held out
     library:   the *declared* model's library (Lagrangian orders, Rayleigh powers)
@@ -18,19 +18,19 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..config_checks import check_config
-from ..data import Trajectories
+from ..runs.config_checks import check_config
+from ..data.trajectories import Trajectories
 from ..differentiation import from_config as derivative_from_config
-from ..eiv import EIVConfig, simex_copies
+from ..identification.eiv import EIVConfig, simex_copies
 from ..errors import DataError, UserError
-from ..library.hygiene import clean_library
-from ..measured_fit import (check_long_enough, differentiate, input_forces,
+from ..regression.hygiene import clean_library
+from ..runs.measured_fit import (check_long_enough, differentiate, input_forces,
                             measured_segments, missing_anchor_error)
-from ..metrics import express_in_library
-from ..noise import add_noise
-from ..anchor import mass_anchors_from
-from ..pipeline import _kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from
-from ..simulate import simulate
+from ..runs.metrics import express_in_library
+from ..data.noise import add_noise
+from ..regression.anchor import mass_anchors_from
+from ..runs.pipeline import _kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from
+from ..data.simulate import simulate
 from .rest import split_at_rest
 from .loop import DiagnoseConfig, Diagnosis, Libraries, add_input_delays, diagnose
 
@@ -128,7 +128,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     copies = None
     if eiv_cfg.draws and all(s.qdd is None for s in train):
         # The re-noised copies come from the training signals as measured, before the
-        # derivatives are estimated (see lsindy_torch/eiv.py).
+        # derivatives are estimated (see lsindy_torch/identification/eiv.py).
         copies = simex_copies(train, diff, eiv_cfg, _seeds(int(cfg.get("seed", 0)))["eiv"])
     measured = train if all(s.qdd is None for s in train) else None
     train, val = differentiate(train, diff, smooth), differentiate(val, diff, smooth)

@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 import sympy as sp
 import torch
 
-from ..symbols import coordinate_symbols, to_latex
+from .symbols import coordinate_symbols, to_latex
 
 __all__ = ["Library", "ExpressionLibrary", "sympy_to_torch"]
 

@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 import torch
 
-from ..symbols import coordinate_symbols
+from .symbols import coordinate_symbols
 from .base import Library
 
 __all__ = ["PolynomialTrigLibrary", "ConcatLibrary", "library_from_spec"]
@@ -211,7 +211,7 @@ class PolynomialTrigLibrary(Library):
         """
         from torch.func import jvp
 
-        from ..euler_lagrange import unit_jvps
+        from ..regression.euler_lagrange import unit_jvps
 
         _, (poly_sel, trig_sel) = self._plan
         Sp, St = poly_sel.to(q), trig_sel.to(q)

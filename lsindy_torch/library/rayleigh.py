@@ -14,7 +14,7 @@ import numpy as np
 import sympy as sp
 import torch
 
-from ..symbols import coordinate_symbols
+from .symbols import coordinate_symbols
 from .base import Library
 
 __all__ = ["RayleighLibrary"]

@@ -20,7 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 import sympy as sp
 
-from ..symbols import coordinate_symbols
+from ..library.symbols import coordinate_symbols
 
 __all__ = [
     "TIME",
@@ -117,7 +117,7 @@ class MechanicalSystem:
 
     Attributes: ``name``, ``coordinates`` (names), ``angles`` (which coordinates are
     angles, for library building), ``params`` (physical parameters used),
-    ``q_symbols`` / ``qd_symbols`` (see :func:`lsindy_torch.symbols.coordinate_symbols`),
+    ``q_symbols`` / ``qd_symbols`` (see :func:`lsindy_torch.library.symbols.coordinate_symbols`),
     ``initial_conditions`` (``{"q": [[lo, hi], ...], "qd": [[lo, hi], ...]}``).
 
     Expressions may be sympy objects or strings; symbols are matched to the coordinate

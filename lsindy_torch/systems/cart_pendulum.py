@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 import sympy as sp
 
-from ..symbols import coordinate_symbols
+from ..library.symbols import coordinate_symbols
 from .base import (MechanicalSystem, damping_coefficients, damping_orders, dissipative_forces,
                    rayleigh_dissipation)
 

@@ -5,7 +5,7 @@ Example — a damped mass on a spring (m = 2, k = 8, viscous b = 0.3)::
     SympySystem("spring", ["x"], "x_dot**2 - 4*x**2", dissipation="0.15*x_dot**2",
                 initial_conditions={"q": [[0.5, 1.0]], "qd": [0.0]})
 
-Expressions use the symbols of :func:`lsindy_torch.symbols.coordinate_symbols`
+Expressions use the symbols of :func:`lsindy_torch.library.symbols.coordinate_symbols`
 (``x``, ``x_dot``; ``t`` in ``external_force`` only). Strings are parsed with
 ``sympy.sympify`` with those symbols as locals, so YAML configs can give them (sympify
 evaluates the text: parse trusted configs only).

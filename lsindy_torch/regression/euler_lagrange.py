@@ -19,7 +19,7 @@ from typing import Sequence
 import torch
 from torch.func import jvp, vmap
 
-from .library.base import Library
+from ..library.base import Library
 
 __all__ = ["unit_jvps", "lagrangian_columns", "generic_lagrangian_columns", "euler_lagrange_parts", "rayleigh_columns", "regression_matrix", "NormalEquations",
            "accumulate_normal_equations"]
@@ -135,7 +135,7 @@ def accumulate_normal_equations(lagrangian: Library, rayleigh: Library | None,
     ``forces``: optional callable ``(slice) -> (N_chunk, n, f)`` giving extra force columns
     for the samples in the slice (generalised forces with learned gains). ``held``
     ``(N, n)``: the unit rate held at each sample (zeros: none); each sample's equations are
-    projected off it (:mod:`lsindy_torch.held_rates`).
+    projected off it (:mod:`lsindy_torch.regression.held_rates`).
     """
     N = q.shape[0]
     ne = None

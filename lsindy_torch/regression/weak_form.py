@@ -27,7 +27,7 @@ import torch
 
 from .held_rates import window_projectors
 from .euler_lagrange import NormalEquations, unit_jvps
-from .library.base import Library
+from ..library.base import Library
 
 __all__ = ["WeakForm", "window_starts", "window_weights", "window_batches", "weak_rows",
            "accumulate_weak_normal_equations"]
@@ -189,7 +189,7 @@ def _weak_batches(lagrangian: Library, rayleigh: Library | None, data, form: Wea
     index of its first window and the number of windows per trajectory, Θ ``(T_b, M_b, n,
     m)`` and y ``(T_b, M_b, n)``, and ``removed`` ``(T_b, M_b)``: the rank each window's
     rows lost to a rate held in it (``data.held``; the rows are projected off it, see
-    :mod:`lsindy_torch.held_rates`), or None when nothing is held.
+    :mod:`lsindy_torch.regression.held_rates`), or None when nothing is held.
     """
     if data.qd is None:
         raise ValueError("the weak form needs velocities: measure or estimate q̇ first")
@@ -245,7 +245,7 @@ def weak_group_normal_equations(lagrangian: Library, rayleigh: Library | None, d
     """Normal equations per group of weak rows, built in the blocks of
     :func:`_weak_batches`. Groups: each trajectory of ``data`` cut into ``blocks``
     consecutive row blocks (row r of a trajectory's R = M·n window-major rows is in block
-    ⌊r · blocks / R⌋, as :func:`~lsindy_torch.rows.design_rows` assigns them),
+    ⌊r · blocks / R⌋, as :func:`~lsindy_torch.regression.rows.design_rows` assigns them),
     trajectory-major. Returns ``gram`` ``(g, m, m)``, ``rhs`` ``(g, m)``, ``yy`` ``(g,)``,
     ``n_rows`` ``(g,)`` with g = T · blocks.
     """

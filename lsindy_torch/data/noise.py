@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from .data import Trajectories
+from .trajectories import Trajectories
 
 __all__ = ["add_noise"]
 

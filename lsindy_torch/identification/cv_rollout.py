@@ -39,9 +39,9 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import torch
 
-from .data import Trajectories
-from .rollout import interpolated_signal, rollout
-from .rollout_metrics import wrapped_difference
+from ..data.trajectories import Trajectories
+from ..dynamics.rollout import interpolated_signal, rollout
+from ..dynamics.rollout_metrics import wrapped_difference
 
 if TYPE_CHECKING:  # fit imports this module lazily
     from .fit import FitConfig, ScaledProblem

@@ -35,9 +35,9 @@ from typing import Mapping, Sequence
 import torch
 from torch.func import jvp
 
-from .errors import UserError
+from ..errors import UserError
 from .euler_lagrange import NormalEquations
-from .library.base import Library
+from ..library.base import Library
 
 __all__ = ["MassAnchor", "AnchorTransform", "as_anchors", "mass_row", "mass_anchors_from"]
 

@@ -16,9 +16,9 @@ import torch
 from torch import nn
 from torch.func import grad, jvp
 
-from .library.base import Library, sympy_to_torch
-from .library.forces import TIME, ForceLibrary
-from .symbols import coordinate_symbols, to_latex
+from ..library.base import Library, sympy_to_torch
+from ..library.forces import TIME, ForceLibrary
+from ..library.symbols import coordinate_symbols, to_latex
 
 __all__ = ["LagrangianModel", "SingularMassMatrixError", "CompiledDynamics",
            "euler_lagrange_exprs"]

@@ -14,7 +14,7 @@ through its anchor) integrated by RK4 over each window w of ``output_error_horiz
 seconds (back to back, every trajectory cut into windows, the last one shorter, so that a
 chaotic system or a slightly wrong model is never integrated for long) from its own initial state
 z_w = (q, q̇)(t_w0); y the measured q (and q̇ where it is measured), σ_i their noise levels
-(:func:`lsindy_torch.eiv.noise_std`). The regression's estimate and the smoothed state are
+(:func:`lsindy_torch.identification.eiv.noise_std`). The regression's estimate and the smoothed state are
 the starting point; a Levenberg–Marquardt iteration solves the problem, the window states
 eliminated by their Schur complement (each state moves only its own window's samples).
 
@@ -37,11 +37,11 @@ import sympy as sp
 import torch
 
 from .cv_rollout import rollout_windows
-from .data import Trajectories
+from ..data.trajectories import Trajectories
 from .eiv import noise_std
-from .library.base import sympy_to_torch
-from .model import euler_lagrange_exprs
-from .rollout_metrics import wrapped_difference
+from ..library.base import sympy_to_torch
+from ..dynamics.model import euler_lagrange_exprs
+from ..dynamics.rollout_metrics import wrapped_difference
 
 if TYPE_CHECKING:  # fit imports this module lazily
     from .fit import FitConfig, ScaledProblem

@@ -3,7 +3,7 @@ refit → unscale.
 
 Problem (paper Eqs. 13–15). With Θ = [EL(φ_k) | P_j] ``(N·n, m)`` (per sample, the strong
 form; or its integrals against test functions over windows, the weak form of
-:mod:`lsindy_torch.weak_form`, which needs no q̈ and is the default), known terms K with
+:mod:`lsindy_torch.regression.weak_form`, which needs no q̈ and is the default), known terms K with
 coefficients c_K moved to the right-hand side, and free terms F::
 
     y = τ − Θ_K c_K,      min_x  ½ ‖Θ_F x − y‖² / R  +  λ ‖W x‖₁          (R = N·n rows)
@@ -27,11 +27,11 @@ so the solver works on an m×m matrix whatever the number of samples.
   least-squares end of the path lands on the true support for some systems.)
 * **Rollout forward step** (optional, ``cv_rollout``): terms the t-test dropped are offered
   back, one at a time, and kept when they lower the cross-validated rollout error on
-  held-out trajectories by a margin (:mod:`lsindy_torch.cv_rollout`).
+  held-out trajectories by a margin (:mod:`lsindy_torch.identification.cv_rollout`).
 * **Unscale.** x = x̃ / s, known coefficients put back.
 * **Ensemble** (optional, ``ensemble`` > 0): the selection repeated on block-bootstrap
   draws of the rows, giving inclusion probabilities and a stability-selected support
-  (:mod:`lsindy_torch.ensemble`).
+  (:mod:`lsindy_torch.identification.ensemble`).
 """
 from __future__ import annotations
 
@@ -46,16 +46,16 @@ import torch
 from torch import nn
 
 from .admissibility import Admissibility
-from .anchor import AnchorTransform, MassAnchor, as_anchors
-from .data import Trajectories
-from .errors import DataError, UserError
-from .euler_lagrange import NormalEquations, accumulate_normal_equations
-from .library.base import Library
-from .library.forces import ForceLibrary
-from .library.hygiene import HygieneReport, clean_library
-from .model import LagrangianModel
-from .optim import OPTIMIZERS, SolveInfo, lipschitz_constant, minimize
-from .weak_form import WeakForm, accumulate_weak_normal_equations
+from ..regression.anchor import AnchorTransform, MassAnchor, as_anchors
+from ..data.trajectories import Trajectories
+from ..errors import DataError, UserError
+from ..regression.euler_lagrange import NormalEquations, accumulate_normal_equations
+from ..library.base import Library
+from ..library.forces import ForceLibrary
+from ..regression.hygiene import HygieneReport, clean_library
+from ..dynamics.model import LagrangianModel
+from ..optim import OPTIMIZERS, SolveInfo, lipschitz_constant, minimize
+from ..regression.weak_form import WeakForm, accumulate_weak_normal_equations
 
 if TYPE_CHECKING:
     from .ensemble import EnsembleResult
@@ -660,7 +660,7 @@ def group_pieces(segments: Sequence[Trajectories], problem: ScaledProblem,
     """Per-group pieces of the scaled free problem: ``G_g`` ``(g, f, f)`` and ``b_g``
     ``(g, f)`` with Σ_g G_g = G and Σ_g b_g = b (the same transforms as scale_problem:
     anchor, known terms moved right, columns scaled). Groups as in the bootstrap;
-    ``stats``: their :class:`~lsindy_torch.ensemble.GroupStatistics`, when already built."""
+    ``stats``: their :class:`~lsindy_torch.identification.ensemble.GroupStatistics`, when already built."""
     if stats is None:
         from .ensemble import group_statistics  # ensemble imports this module
         stats = group_statistics(segments, problem.lagrangian, problem.rayleigh,
@@ -803,7 +803,7 @@ def model_from_coefficients(problem: ScaledProblem, coef: torch.Tensor) -> Lagra
 def _corrected_refit(problem: ScaledProblem, corrected, x: torch.Tensor, config: FitConfig
                      ) -> tuple[torch.Tensor, dict]:
     """The selected support ``x != 0`` re-estimated from ``corrected`` normal equations (the
-    errors-in-variables correction of :mod:`lsindy_torch.eiv`), in ``problem``'s scaling;
+    errors-in-variables correction of :mod:`lsindy_torch.identification.eiv`), in ``problem``'s scaling;
     ``x`` unchanged where the corrected Gram is not positive definite on the support."""
     m = problem.c_known.numel()
     free = set(problem.free_idx)
@@ -1041,11 +1041,11 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
             the passive anchor, or any partial prior knowledge.
         unpenalized: free terms that the L1 penalty must not shrink.
-        anchor: a :class:`~lsindy_torch.anchor.MassAnchor` (or one per coordinate, a
+        anchor: a :class:`~lsindy_torch.regression.anchor.MassAnchor` (or one per coordinate, a
             sequence): the scale fixed by a mean generalised mass over the data instead of
             (or besides) known terms.
         corrected: noise-corrected normal equations of the same libraries and form
-            (:func:`lsindy_torch.eiv.simex_normal_equations`): the support is selected on
+            (:func:`lsindy_torch.identification.eiv.simex_normal_equations`): the support is selected on
             ``data`` as usual, then its coefficients are re-estimated from these
             (``FitResult.eiv`` says whether, and by how much). The bootstrap uncertainties
             and the ensemble stay those of the uncorrected rows.
@@ -1127,7 +1127,7 @@ def fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Library,
         std = dict(oe["std"])
     elif config.bootstrap:
         t0 = time.perf_counter()
-        from .rows import coefficient_std  # rows imports weak_form/euler_lagrange only
+        from ..regression.rows import coefficient_std  # rows imports weak_form/euler_lagrange only
         std = coefficient_std(_segments(data), model, known, config, config.bootstrap,
                               config.seed, transform=problem.transform)
         timings["uncertainty"] = time.perf_counter() - t0

@@ -1,7 +1,7 @@
 """Identification from measured data: what ``lsindy-train data.path=rig.csv ...`` runs.
 
 The steps are those ``lsindy-diagnose`` takes before its loop, shared from here: load the
-segments (:func:`~lsindy_torch.measured.load_measured`), estimate the derivatives per
+segments (:func:`~lsindy_torch.data.measured.load_measured`), estimate the derivatives per
 segment, build and clean the libraries on the data's coordinates, declare the measured
 inputs (:func:`input_forces`) and fix the scale of L (:func:`measured_anchor`). There is no
 truth, so the result carries no truth fields.
@@ -13,13 +13,13 @@ from dataclasses import replace
 from types import SimpleNamespace
 from typing import Mapping, Sequence
 
-from .anchor import MassAnchor, mass_anchors_from
-from .data import Trajectories
-from .differentiation import estimate_derivatives
-from .differentiation import from_config as derivative_from_config
-from .errors import DataError, UserError
-from .library.forces import ForceLibrary
-from .measured import MeasuredData, load_measured
+from ..regression.anchor import MassAnchor, mass_anchors_from
+from ..data.trajectories import Trajectories
+from ..differentiation import estimate_derivatives
+from ..differentiation import from_config as derivative_from_config
+from ..errors import DataError, UserError
+from ..library.forces import ForceLibrary
+from ..data.measured import MeasuredData, load_measured
 
 __all__ = ["measured_segments", "differentiate", "input_forces", "measured_anchor",
            "missing_anchor_error", "identify_measured", "measured_system"]
@@ -122,11 +122,11 @@ def measured_anchor(anchor, known: dict, lagrangian, coordinates, forces, inputs
 
 
 def identify_measured(cfg: Mapping, callback=None):
-    """:func:`lsindy_torch.pipeline.identify` for ``data.kind: measured``: a
-    :class:`~lsindy_torch.pipeline.RunResult` without truth, ``source`` describing the data."""
+    """:func:`lsindy_torch.runs.pipeline.identify` for ``data.kind: measured``: a
+    :class:`~lsindy_torch.runs.pipeline.RunResult` without truth, ``source`` describing the data."""
     from .pipeline import (RunResult, add_fit_timings, cleaned_libraries,  # pipeline imports us
                            fit_config_from)
-    from .fit import fit
+    from ..identification.fit import fit
 
     if int((cfg.get("eiv") or {}).get("draws") or 0):
         raise UserError("eiv.draws > 0 is not available for measured data in lsindy-train; "

@@ -1,6 +1,6 @@
 """Validation of a composed run config before anything (slow) runs.
 
-:func:`check_config` takes the plain mapping :func:`lsindy_torch.pipeline.identify` takes and
+:func:`check_config` takes the plain mapping :func:`lsindy_torch.runs.pipeline.identify` takes and
 raises :class:`ConfigError` (a ``ValueError``) whose message starts with the dotted name of
 the offending field, e.g. ``noise.sigma must be a finite number >= 0, got -0.1``. Where a
 stage of the engine already has a rule (the system registry, the library and differentiator
@@ -20,7 +20,7 @@ from typing import Any, Mapping
 
 import torch
 
-from .errors import UserError
+from ..errors import UserError
 
 __all__ = ["ConfigError", "check_config"]
 
@@ -132,7 +132,7 @@ def _check_dtype_device(cfg: Mapping) -> None:
 
 def _check_system(cfg: Mapping, required: bool):
     """The system built as the pipeline builds it (None when absent and not required)."""
-    from .systems import SYSTEMS, make_system
+    from ..systems import SYSTEMS, make_system
 
     section = cfg.get("system")
     if not required and not (isinstance(section, Mapping) and section.get("name")):
@@ -172,7 +172,7 @@ def _check_simulated_data(data: Mapping, mode: str, system) -> tuple[int, float]
 
 
 def _check_forcing(data: Mapping, system) -> None:
-    from .forcing import Multisine
+    from ..data.forcing import Multisine
 
     f = dict(_section(data, "forcing") or {"kind": "multisine"})
     kind = f.pop("kind", "multisine")
@@ -202,7 +202,7 @@ def _check_noise(cfg: Mapping) -> float:
 
 
 def _check_eiv(cfg: Mapping) -> None:
-    from .eiv import EIVConfig
+    from ..identification.eiv import EIVConfig
 
     e = dict(_section(cfg, "eiv"))
     fields = EIVConfig.__dataclass_fields__
@@ -218,7 +218,7 @@ def _check_eiv(cfg: Mapping) -> None:
 def _check_derivative(cfg: Mapping, samples: int | None) -> None:
     """Differentiator name, options and their constructor's rules; ``samples`` (when the
     trajectory length is known and derivatives will be estimated): the window fits."""
-    from .differentiation import DIFFERENTIATORS
+    from ..differentiation import DIFFERENTIATORS
 
     d = dict(_section(cfg, "derivative") or {"name": "savgol"})
     name = d.pop("name", "savgol")
@@ -272,7 +272,7 @@ _INT_OPTIONS = {"max_iter": 1, "path_length": 1, "scaled_lasso_iters": 1, "path_
 def _check_optimizer(cfg: Mapping, span: float | None) -> None:
     """Options against :class:`FitConfig`'s fields and :meth:`FitConfig.validate`; the weak
     form's window against the trajectory span (when known)."""
-    from .fit import FitConfig
+    from ..identification.fit import FitConfig
 
     opt = dict(_section(cfg, "optimizer"))
     name = opt.pop("name", "apgd")
@@ -318,7 +318,7 @@ def _library_setting(cfg: Mapping, key: str, default) -> tuple[Any, str]:
 
 def _check_library(cfg: Mapping, system):
     """The Lagrangian and Rayleigh libraries as the pipeline builds them (no hygiene)."""
-    from .library import PolynomialTrigLibrary, RayleighLibrary
+    from ..library import PolynomialTrigLibrary, RayleighLibrary
 
     settings = {}
     for key, default, lo in (("poly_order", 2, 1), ("trig_order", 2, 0)):

@@ -2,7 +2,7 @@
 figures, and the hyperparameters with the final metrics (for the HParams view of a sweep).
 
 A :class:`TensorBoardLogger` is itself the ``callback(phase, info)`` of
-:func:`lsindy_torch.fit.fit`. What it writes, all into one event file in ``log_dir``:
+:func:`lsindy_torch.identification.fit.fit`. What it writes, all into one event file in ``log_dir``:
 
 ============================  =============================================================
 tag                           what (x axis)
@@ -33,7 +33,7 @@ converted to floats only for logged steps. All values of one step go into one ev
 
 Wiring (what the pipeline / CLI does)::
 
-    from lsindy_torch.tensorboard_logger import make_logger
+    from lsindy_torch.runs.tensorboard_logger import make_logger
     logger = make_logger(cfg.get("logger"), run_dir)   # None for logger=none / no group
     try:
         result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=logger)
@@ -294,7 +294,7 @@ class TensorBoardLogger:
         return hp, mt
 
     def log_run(self, run, figure=None, figure_tag: str = "rollout") -> None:
-        """Everything after the fit, from a :class:`lsindy_torch.pipeline.RunResult`: the
+        """Everything after the fit, from a :class:`lsindy_torch.runs.pipeline.RunResult`: the
         model text, ``figure`` (Figure or PNG path, optional) under ``figure_tag``, and the
         config (less ``logger`` and ``hydra``) as hparams with the run's scalar metrics
         (support counts, coefficient errors, ``exact_support``, ``residual_rms``, ``lambda``,

@@ -36,7 +36,7 @@ import torch
 from scipy.optimize import nnls
 from torch.func import jvp
 
-from .library.base import Library
+from ..library.base import Library
 
 __all__ = ["Admissibility", "velocity_hessians", "dissipated_power", "constrained_lstsq",
            "AdmissibilityReport"]

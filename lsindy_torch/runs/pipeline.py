@@ -7,7 +7,7 @@ containers by the entry point; this module never imports Hydra)::
     system:     {name, params, initial_conditions, library: {poly_order, trig_order}}
     data:       {n_trajectories, duration, rate, forcing}, or measured data ({kind:
                 measured, path, ...}, conf/data/measured.yaml: identified by
-                lsindy_torch.measured_fit, without truth)
+                lsindy_torch.runs.measured_fit, without truth)
     mode:       passive | active
     anchor:     auto | mass | masses | {term: coefficient}
                 | {mass: {coordinate: value, ...}, pivot: term or {coordinate: term}} | null
@@ -36,25 +36,25 @@ import numpy as np
 import sympy as sp
 import torch
 
-from . import __version__
-from .anchor import MassAnchor, mass_anchors_from, mass_row
-from .checkpoint import atomic_write_bytes, save_checkpoint
+from ..version import __version__
+from ..regression.anchor import MassAnchor, mass_anchors_from, mass_row
+from ..dynamics.checkpoint import atomic_write_bytes, save_checkpoint
 from .config_checks import check_config
-from .data import Trajectories
-from .differentiation import estimate_derivatives
-from .differentiation import from_config as derivative_from_config
-from .eiv import EIVConfig, simex_normal_equations
-from .errors import UserError
-from .fit import FitConfig, FitResult, fit, normal_equations
-from .forcing import Multisine
-from .library import PolynomialTrigLibrary, RayleighLibrary
-from .library.hygiene import clean_library
+from ..data.trajectories import Trajectories
+from ..differentiation import estimate_derivatives
+from ..differentiation import from_config as derivative_from_config
+from ..identification.eiv import EIVConfig, simex_normal_equations
+from ..errors import UserError
+from ..identification.fit import FitConfig, FitResult, fit, normal_equations
+from ..data.forcing import Multisine
+from ..library import PolynomialTrigLibrary, RayleighLibrary
+from ..regression.hygiene import clean_library
 from .metrics import (TruthInLibrary, coefficient_accuracy, coefficient_errors,
                       express_in_library, support_metrics)
-from .noise import add_noise
+from ..data.noise import add_noise
 from .provenance import provenance
-from .simulate import simulate
-from .systems import MechanicalSystem, make_system
+from ..data.simulate import simulate
+from ..systems import MechanicalSystem, make_system
 
 __all__ = ["identify", "RunResult", "build_system", "build_libraries", "write_outputs",
            "format_comparison", "fit_config_from"]
@@ -74,7 +74,7 @@ class RunResult:
     # the errors-in-variables refit: {draws, sigma_q, sigma_qd, applied, change | reason}
     # ({} when eiv.draws = 0 or the data are exact)
     eiv: dict = field(default_factory=dict)
-    # measured data: what was read (lsindy_torch.measured.MeasuredData.source); None: simulated
+    # measured data: what was read (lsindy_torch.data.measured.MeasuredData.source); None: simulated
     source: dict | None = None
 
     @property
@@ -267,8 +267,8 @@ def _seeds(seed: int) -> dict[str, int]:
 def identify(cfg: Mapping, callback=None) -> RunResult:
     """Run one identification as configured (see the module docstring).
 
-    ``callback(phase, info)`` is passed to :func:`~lsindy_torch.fit.fit` for monitoring
-    (a :class:`~lsindy_torch.tensorboard_logger.TensorBoardLogger`, say).
+    ``callback(phase, info)`` is passed to :func:`~lsindy_torch.identification.fit.fit` for monitoring
+    (a :class:`~lsindy_torch.runs.tensorboard_logger.TensorBoardLogger`, say).
     """
     check_config(cfg)
     if (cfg.get("data") or {}).get("kind") == "measured":

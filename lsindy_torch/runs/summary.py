@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
 
-from .errors import UserError
+from ..errors import UserError
 
 __all__ = ["RUN_FIELDS", "GROUP_KEYS", "NoRunsError", "SweepSummary", "collect", "summarize",
            "format_table", "format_failures", "format_markdown", "write_csv",

@@ -1,6 +1,6 @@
 """Ensemble-SINDy: bagging over groups of rows, inclusion probabilities, stability selection.
 
-The single fit (:func:`~lsindy_torch.fit.fit`) picks one support by BIC along a λ path. How
+The single fit (:func:`~lsindy_torch.identification.fit.fit`) picks one support by BIC along a λ path. How
 firmly the data back each of its terms is measured here by repeating the *whole* staged
 selection on B resampled data sets (Fasel et al. 2022, "Ensemble-SINDy"; stability
 selection of Meinshausen & Bühlmann 2010):
@@ -20,7 +20,7 @@ selection of Meinshausen & Bühlmann 2010):
 
   and on them runs the same selection as the single fit: scaling to unit column RMS, the λ
   path (or the configured penalty), pruned refits and BIC
-  (:func:`~lsindy_torch.fit.scale_problem`, ``_phase1``, ``_select``). No row is rebuilt.
+  (:func:`~lsindy_torch.identification.fit.scale_problem`, ``_phase1``, ``_select``). No row is rebuilt.
 
 * **Outputs.** The inclusion probability of term k is π_k = (1/B) Σ_b [c_k⁽ᵇ⁾ ≠ 0]; the
   ensemble median and standard deviation of each coefficient are taken over the B draws
@@ -49,17 +49,17 @@ from typing import Mapping, Sequence
 import numpy as np
 import torch
 
-from .data import Trajectories
-from .euler_lagrange import NormalEquations
+from ..data.trajectories import Trajectories
+from ..regression.euler_lagrange import NormalEquations
 from .fit import (FitConfig, InadmissibleError, _phase1, _problem_inputs, _select,
                   admissibility_for, anchor_transform, refit,
                   scale_problem)
-from .library.base import Library
-from .library.forces import ForceLibrary
-from .library.hygiene import clean_library
-from .model import LagrangianModel
-from .rows import strong_row_chunks
-from .weak_form import WeakForm, weak_group_normal_equations
+from ..library.base import Library
+from ..library.forces import ForceLibrary
+from ..regression.hygiene import clean_library
+from ..dynamics.model import LagrangianModel
+from ..regression.rows import strong_row_chunks
+from ..regression.weak_form import WeakForm, weak_group_normal_equations
 
 __all__ = ["EnsembleResult", "GroupStatistics", "group_statistics", "bootstrap_counts",
            "ensemble_fit"]
@@ -102,7 +102,7 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
     Groups are trajectories (of all segments, in order); when there are fewer than
     ``min_groups`` trajectories, each is cut into ⌈min_groups / T⌉ consecutive blocks of
     rows (rows are in time order within a trajectory), with the row order and grouping of
-    :func:`~lsindy_torch.rows.design_rows`. Rows are built for batches of trajectories of
+    :func:`~lsindy_torch.regression.rows.design_rows`. Rows are built for batches of trajectories of
     about ``config.chunk_size`` samples, so memory does not grow with the data.
     """
     n_traj = sum(seg.n_trajectories for seg in segments)
@@ -155,7 +155,7 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
 def bootstrap_counts(n_groups: int, n_models: int, seed: int) -> np.ndarray:
     """``(n_models, n_groups)`` multiplicities of a with-replacement resample of the groups
     per draw (each row sums to ``n_groups``). The stream is derived from ``seed`` apart
-    from the coefficient bootstrap's (:func:`~lsindy_torch.rows.bootstrap_std`), so the two
+    from the coefficient bootstrap's (:func:`~lsindy_torch.regression.rows.bootstrap_std`), so the two
     do not reuse the same resamples."""
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(0xE5,)))
     picks = rng.integers(0, n_groups, size=(n_models, n_groups))
@@ -181,7 +181,7 @@ class EnsembleResult:
         coefficients: ``(m,)`` least-squares refit of ``stable_support`` on all the data,
             known terms included; ``model`` the same as a :class:`LagrangianModel`.
         single_fit_terms: {term: coefficient} of the nonzero terms (known ones included)
-            of the single BIC fit on all data, when :func:`~lsindy_torch.fit.fit` ran the
+            of the single BIC fit on all data, when :func:`~lsindy_torch.identification.fit.fit` ran the
             ensemble (None standalone).
     """
 
@@ -229,7 +229,7 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
                  forces: ForceLibrary | None = None, n_models: int | None = None,
                  seed: int | None = None, threshold: float | None = None,
                  anchor=None) -> EnsembleResult:
-    """Bag the staged selection of :func:`~lsindy_torch.fit.fit` over bootstrap draws of
+    """Bag the staged selection of :func:`~lsindy_torch.identification.fit.fit` over bootstrap draws of
     groups of rows (see the module doc).
 
     Args:

@@ -15,9 +15,9 @@ import numpy as np
 import sympy as sp
 import torch
 
-from .euler_lagrange import lagrangian_columns, rayleigh_columns
-from .library.base import ExpressionLibrary, Library
-from .library.hygiene import random_states
+from ..regression.euler_lagrange import lagrangian_columns, rayleigh_columns
+from ..library.base import ExpressionLibrary, Library
+from ..regression.hygiene import random_states
 
 __all__ = ["TruthInLibrary", "express_in_library", "support_metrics", "coefficient_errors",
            "coefficient_accuracy"]

@@ -2,7 +2,7 @@
 
 A *measured* data config (see ``conf/data/measured.yaml``) names the file(s) and their
 columns. :func:`load_measured` reads and checks them and returns the segments as
-:class:`~lsindy_torch.data.Trajectories`, one per segment (``T = 1``, ``t`` ``(1, S)``,
+:class:`~lsindy_torch.data.trajectories.Trajectories`, one per segment (``T = 1``, ``t`` ``(1, S)``,
 ``q``/``qd`` ``(1, S, n)``, ``u`` ``(1, S, n_u)``). Real recordings differ in length, and
 ``Trajectories`` holds equal-length trajectories only, hence one container per segment.
 
@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .data import Trajectories
-from .errors import DataError
+from .trajectories import Trajectories
+from ..errors import DataError
 
 __all__ = ["MeasuredData", "MeasuredDataError", "AngleWarning", "load_measured", "SPEC_KEYS"]
 

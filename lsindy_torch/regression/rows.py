@@ -18,7 +18,7 @@ from typing import Iterator, Sequence
 import numpy as np
 import torch
 
-from .data import Trajectories
+from ..data.trajectories import Trajectories
 from .euler_lagrange import regression_matrix
 from .held_rates import sample_projectors
 from .weak_form import WeakForm, weak_rows_all

@@ -15,7 +15,7 @@ statistics NE₀ ≈ NE(σ²) − Δ = 2 NE(σ²) − mean_b NE_b.
 The corrected statistics can be indefinite in directions the data barely excite, where a
 Monte Carlo estimate of Δ is as large as the signal, so they are not used to select the
 support: the fit selects on the ordinary statistics and re-estimates the selected terms
-from the corrected ones (:func:`lsindy_torch.fit.fit`'s ``corrected``), falling back to
+from the corrected ones (:func:`lsindy_torch.identification.fit.fit`'s ``corrected``), falling back to
 the ordinary refit where the corrected Gram is not positive definite on the support.
 
 Which signals the corrected statistics are built from (``signals``): where q̇ is measured,
@@ -35,10 +35,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .data import Trajectories
-from .differentiation import Differentiator, estimate_derivatives, tuned_differentiators
-from .differentiation.tv import estimate_noise_std
-from .euler_lagrange import NormalEquations
+from ..data.trajectories import Trajectories
+from ..differentiation import Differentiator, estimate_derivatives, tuned_differentiators
+from ..differentiation.tv import estimate_noise_std
+from ..regression.euler_lagrange import NormalEquations
 
 __all__ = ["EIVConfig", "SimexCopies", "noise_std", "simex_copies", "simex_normal_equations"]
 

@@ -26,8 +26,9 @@ __all__ = ["PACKAGES", "provenance", "git_state", "package_versions"]
 PACKAGES = ("lsindy_torch", "torch", "numpy", "scipy", "sympy", "hydra-core", "omegaconf",
             "torchdiffeq")
 
-# The package's own directory; a module attribute so tests can point it elsewhere.
-_SOURCE_DIR = Path(__file__).resolve().parent
+# The package's own directory (lsindy_torch/); a module attribute so tests can point it
+# elsewhere.
+SOURCE_DIR = Path(__file__).resolve().parents[1]
 
 
 def _git(args: list[str], cwd: str) -> str | None:
@@ -81,5 +82,5 @@ def provenance() -> dict:
         plat, machine = platform.platform(), platform.machine()
     except Exception:  # noqa: BLE001
         plat, machine = "unknown", "unknown"
-    return {"git": dict(git_state(str(_SOURCE_DIR))), "versions": package_versions(),
+    return {"git": dict(git_state(str(SOURCE_DIR))), "versions": package_versions(),
             "python": platform.python_version(), "platform": plat, "machine": machine}

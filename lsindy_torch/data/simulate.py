@@ -55,9 +55,9 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import DOP853, RK23, RK45, solve_ivp
 
-from .data import Trajectories
+from .trajectories import Trajectories
 from .forcing import MultisineSignal, make_forcing
-from .systems.base import MechanicalSystem
+from ..systems.base import MechanicalSystem
 
 __all__ = ["simulate"]
 
@@ -374,7 +374,7 @@ def simulate(
     """``n_trajectories`` trajectories ``(T, S, n)`` of ``system`` sampled at ``t_k = k/rate``.
 
     Initial states come from ``system.sample_initial_state``; ``forcing`` (None, a spec
-    such as :class:`~lsindy_torch.forcing.Multisine`, or a dict ``{"kind": ...}``) is drawn
+    such as :class:`~lsindy_torch.data.forcing.Multisine`, or a dict ``{"kind": ...}``) is drawn
     once per trajectory after its initial state, all from ``np.random.default_rng(seed)``.
     ``max_step`` (default ``1/rate``) bounds the solver step so no friction switch or
     forcing period is stepped over; ``max_evaluations`` bounds the right-hand-side calls

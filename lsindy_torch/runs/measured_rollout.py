@@ -14,11 +14,11 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from .diagnosis.evaluate import input_function
-from .differentiation import from_config as derivative_from_config
+from ..diagnosis.evaluate import input_function
+from ..differentiation import from_config as derivative_from_config
 from .measured_fit import differentiate, measured_segments
-from .rollout import RolloutResult, rollout, status_line
-from .rollout_metrics import time_in_band, wrapped_difference
+from ..dynamics.rollout import RolloutResult, rollout, status_line
+from ..dynamics.rollout_metrics import time_in_band, wrapped_difference
 
 __all__ = ["measured_payload"]
 

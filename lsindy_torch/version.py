@@ -1,0 +1,3 @@
+"""The package version, in a module of its own so that any module can read it without
+importing the package's public face (``lsindy_torch/__init__.py``)."""
+__version__ = "0.1.0"
