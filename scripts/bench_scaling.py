@@ -159,7 +159,8 @@ def worker(spec: dict) -> dict:
     import torch
 
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-    from lsindy_torch.identification.fit import FitConfig, fit
+    from lsindy_torch.identification.config import FitConfig
+    from lsindy_torch.identification.fit import fit
     from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
     from lsindy_torch.regression.hygiene import clean_library
     from lsindy_torch.runs.metrics import express_in_library, support_metrics

@@ -49,11 +49,12 @@ import torch
 
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
 from lsindy_torch.regression.euler_lagrange import accumulate_normal_equations, regression_matrix
-from lsindy_torch.identification.fit import FitConfig, fit
+from lsindy_torch.identification.config import FitConfig
+from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.regression.hygiene import clean_library
 from lsindy_torch.data.noise import add_noise
-from lsindy_torch.runs.pipeline import _seeds
+from lsindy_torch.runs.setup import run_seeds
 from lsindy_torch.dynamics.rollout import rollout
 from lsindy_torch.regression.rows import coefficient_std
 from lsindy_torch.data.simulate import simulate
@@ -103,7 +104,7 @@ def timed(fn, repeat: int, sync=None, warmup: bool = True, key: str | None = Non
 
 
 def bench_simulate(repeat: int) -> dict:
-    seed = _seeds(0)["simulate"]
+    seed = run_seeds(0)["simulate"]
     out = {}
     for name in TABLE1:
         system = _system(name)
@@ -220,7 +221,7 @@ def main() -> None:
     started, load0 = time.time(), os.getloadavg()
 
     system = _system("double_pendulum")
-    seeds = _seeds(0)
+    seeds = run_seeds(0)
     exact = simulate(system, seed=seeds["simulate"])
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, 2, 2)
     ray = RayleighLibrary(system.coordinates)

@@ -32,6 +32,7 @@ import torch
 import yaml
 
 from lsindy_torch.runs import pipeline
+from lsindy_torch.runs.setup import build_system, run_seeds
 from lsindy_torch.differentiation import from_config as derivative_from_config
 from lsindy_torch.data.simulate import simulate as _simulate
 
@@ -98,9 +99,9 @@ def one_run(system: str, diff: str, sigma: float, on: str, seed: int) -> dict:
     wall = time.perf_counter() - t0
     out = run.to_json()
     # The exact data: the same (cached) simulation identify used, before the noise.
-    sim_seed = pipeline._seeds(seed)["simulate"]
+    sim_seed = run_seeds(seed)["simulate"]
     d = cfg["data"]
-    exact = pipeline.simulate(pipeline.build_system(cfg), n_trajectories=d["n_trajectories"],
+    exact = pipeline.simulate(build_system(cfg), n_trajectories=d["n_trajectories"],
                               duration=d["duration"], rate=d["rate"], seed=sim_seed,
                               forcing=None)
     est = run.data

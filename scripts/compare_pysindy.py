@@ -64,7 +64,8 @@ from _report import emit  # noqa: E402
 from lsindy_torch import __version__  # noqa: E402
 from lsindy_torch.differentiation import DIFFERENTIATORS, estimate_derivatives  # noqa: E402
 from lsindy_torch.data.noise import add_noise  # noqa: E402
-from lsindy_torch.runs.pipeline import _seeds, identify  # noqa: E402
+from lsindy_torch.runs.setup import run_seeds
+from lsindy_torch.runs.pipeline import identify  # noqa: E402
 from lsindy_torch.dynamics.rollout import rollout as torch_rollout  # noqa: E402
 from lsindy_torch.dynamics.rollout_metrics import rmse_per_coordinate, time_in_band  # noqa: E402
 from lsindy_torch.data.simulate import simulate  # noqa: E402
@@ -236,7 +237,7 @@ class Cell:
 
 
 def prepare(cell: Cell) -> Cell:
-    seeds = _seeds(cell.seed)
+    seeds = run_seeds(cell.seed)
     system = make_system(cell.system_name)
     clean = simulate(system, n_trajectories=cell.n_trajectories, duration=cell.duration,
                      rate=cell.rate, seed=seeds["simulate"])
@@ -964,7 +965,7 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
 def validation_line(system: str, seed: int) -> str:
     """Where the validation rollout starts (the first of the evaluation trajectories)."""
     sys_ = make_system(system)
-    rng = np.random.default_rng(_seeds(seed)["validate"])
+    rng = np.random.default_rng(run_seeds(seed)["validate"])
     states = [sys_.sample_initial_state(rng) for _ in range(N_EVAL_TRAJ)]
     fmt = lambda v: "(" + ", ".join(f"{x:.3g}" for x in v) + ")"
     coords = ", ".join(sys_.coordinates)

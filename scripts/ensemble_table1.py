@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from helpers import SYSTEM_NAMES, run_config  # noqa: E402
 
 from lsindy_torch.runs import pipeline  # noqa: E402
-from lsindy_torch.identification.fit import FitConfig  # noqa: E402
+from lsindy_torch.identification.config import FitConfig  # noqa: E402
 from lsindy_torch.runs.metrics import coefficient_errors  # noqa: E402
 from lsindy_torch.data.simulate import simulate as _simulate  # noqa: E402
 

@@ -18,9 +18,10 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from lsindy_torch.identification.fit import build_problem
+from lsindy_torch.identification.problem import build_problem
 from lsindy_torch.optim import OPTIMIZERS
-from lsindy_torch.runs.pipeline import fit_config_from, identify
+from lsindy_torch.runs.setup import fit_config_from
+from lsindy_torch.runs.pipeline import identify
 
 CFG = {"system": {"name": "double_pendulum", "params": {}, "library": {}},
        "data": {"n_trajectories": 20, "duration": 5.0, "rate": 50.0},

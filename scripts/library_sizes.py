@@ -9,7 +9,7 @@ import argparse
 from _report import emit
 
 from lsindy_torch.regression.hygiene import clean_library
-from lsindy_torch.runs.pipeline import build_libraries, build_system
+from lsindy_torch.runs.setup import build_libraries, build_system
 
 PAPER = {"single_pendulum": 17, "cart_pendulum": 61, "double_pendulum": 95,
          "spherical_pendulum": 65}

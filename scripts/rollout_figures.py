@@ -13,7 +13,8 @@ import shutil
 from pathlib import Path
 
 from lsindy_torch.cli.rollout import run_rollout
-from lsindy_torch.runs.pipeline import identify, write_outputs
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.runs.result import write_outputs
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 

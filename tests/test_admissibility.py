@@ -14,7 +14,10 @@ import torch
 from lsindy_torch.identification.admissibility import (constrained_lstsq, dissipated_power,
                                         velocity_hessians)
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.identification.fit import FitConfig, InadmissibleError, build_problem, fit, refit
+from lsindy_torch.identification.config import FitConfig
+from lsindy_torch.identification.selection import InadmissibleError, refit
+from lsindy_torch.identification.problem import build_problem
+from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import ExpressionLibrary, RayleighLibrary
 from lsindy_torch.data.noise import add_noise
 from lsindy_torch.data.simulate import simulate

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from lsindy_torch.data.trajectories import Trajectories
-from lsindy_torch.identification.fit import FitConfig, fit
+from lsindy_torch.identification.config import FitConfig
+from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.data.simulate import simulate

@@ -12,7 +12,8 @@ from omegaconf import OmegaConf
 
 from lsindy_torch.dynamics.checkpoint import CheckpointError, load_checkpoint
 from lsindy_torch.cli.train import CONF_DIR
-from lsindy_torch.runs.pipeline import identify, write_outputs
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.runs.result import write_outputs
 
 TINY = ["data.n_trajectories=5", "data.duration=3.0"]
 RESULT_FIELDS = {"system", "noise_sigma", "seed", "lagrangian", "dissipation", "true_lagrangian",

@@ -15,7 +15,8 @@ from lsindy_torch.differentiation import (KalmanRTS, SavitzkyGolay, estimate_der
                                           tuned_differentiators)
 from lsindy_torch.identification.eiv import EIVConfig, noise_std, simex_copies, simex_normal_equations
 from lsindy_torch.regression.euler_lagrange import NormalEquations
-from lsindy_torch.identification.fit import FitConfig, fit
+from lsindy_torch.identification.config import FitConfig
+from lsindy_torch.identification.fit import fit
 from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.runs.config_checks import ConfigError, check_config
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
@@ -153,7 +154,7 @@ def _single_pendulum_noisy(sigma=0.05):
 
 
 def test_fit_with_an_identity_correction_changes_nothing():
-    from lsindy_torch.identification.fit import normal_equations
+    from lsindy_torch.regression.normal_equations import normal_equations
     from lsindy_torch.regression.hygiene import clean_library
 
     data, lag, ray = _single_pendulum_noisy()

@@ -7,12 +7,16 @@ import pytest
 import torch
 
 from lsindy_torch.runs.config_checks import ConfigError
-from lsindy_torch.identification.ensemble import bootstrap_counts, ensemble_fit, group_statistics
+from lsindy_torch.identification.ensemble import bootstrap_counts, ensemble_fit
+from lsindy_torch.regression.normal_equations import group_statistics
 from lsindy_torch.regression.euler_lagrange import regression_matrix
-from lsindy_torch.identification.fit import FitConfig, fit, normal_equations
+from lsindy_torch.identification.config import FitConfig
+from lsindy_torch.identification.fit import fit
+from lsindy_torch.regression.normal_equations import normal_equations
 from lsindy_torch.regression.hygiene import clean_library
-from lsindy_torch.runs.pipeline import (build_libraries, build_system, format_comparison,
-                                   identify)
+from lsindy_torch.runs.setup import build_libraries, build_system
+from lsindy_torch.runs.result import format_comparison
+from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.data.simulate import simulate
 
 from helpers import run_config

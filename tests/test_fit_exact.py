@@ -82,7 +82,7 @@ def test_degenerate_data_warn_with_the_condition_number():
     import math
     import warnings
 
-    from lsindy_torch.identification.fit import IllConditionedWarning
+    from lsindy_torch.identification.problem import IllConditionedWarning
 
     cfg = run_config("cart_pendulum", optimizer={"name": "apgd", "formulation": "strong"})
     cfg["system"]["initial_conditions"] = {"q": [[0, 0], [-math.pi, math.pi]],

@@ -15,7 +15,7 @@ import torch
 from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.diagnosis.rest import held_mask, joint_rates, split_at_rest
 from lsindy_torch.regression.euler_lagrange import accumulate_normal_equations, regression_matrix
-from lsindy_torch.identification.fit import FitConfig
+from lsindy_torch.identification.config import FitConfig
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.regression.rows import design_rows
 from lsindy_torch.data.simulate import simulate

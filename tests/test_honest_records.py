@@ -12,7 +12,8 @@ import torch
 from helpers import run_config
 from lsindy_torch.dynamics.checkpoint import load_checkpoint, save_checkpoint
 from lsindy_torch.cli.rollout import format_summary, run_rollout
-from lsindy_torch.runs.pipeline import identify, write_outputs
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.runs.result import write_outputs
 from lsindy_torch.runs.summary import COMPLETE_MARKER, collect
 
 FAST = {"rtol": 1e-6, "atol": 1e-8, "horizon": 1.0}

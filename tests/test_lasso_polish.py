@@ -1,4 +1,4 @@
-"""The exact active-set finish of the lasso solves (fit._kkt_solution, optimizer.polish).
+"""The exact active-set finish of the lasso solves (fit.kkt_solution, optimizer.polish).
 
 Oracles: the KKT conditions of the lasso checked directly, and plain proximal gradient run
 to a tight tolerance without the finish."""
@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.identification.fit import FitConfig, _kkt_solution, _lasso, fit
+from lsindy_torch.identification.config import FitConfig
+from lsindy_torch.identification.selection import kkt_solution, lasso
+from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
@@ -51,11 +53,11 @@ def test_active_set_moves_reach_the_lasso_minimiser(seed, correlated, unpenalise
     for _ in range(3):
         v = x - (p.G @ x - p.b) / p.L
         x = torch.sign(v) * torch.clamp(v.abs() - lam * p.weights / p.L, min=0)
-    z = _kkt_solution(p, lam, x)
+    z = kkt_solution(p, lam, x)
     if z is None:  # allowed, but then the proximal iterations must finish the job
         pytest.skip("no finish from this start")
     assert _kkt_holds(p, lam, z)
-    ref, info = _lasso(p, lam, torch.zeros_like(p.b),
+    ref, info = lasso(p, lam, torch.zeros_like(p.b),
                        FitConfig(optimizer="pgd", polish=False, max_iter=200_000, tol=1e-14),
                        None)
     assert info.converged
@@ -68,9 +70,9 @@ def test_wrong_active_sets_are_repaired_or_refused():
     p = _problem(3, n=10, correlated=1.0)
     lam = 0.1 * float(p.b.abs().max())
     start = torch.linspace(-1, 1, 10, dtype=torch.float64)
-    z = _kkt_solution(p, lam, start)
+    z = kkt_solution(p, lam, start)
     assert z is not None and _kkt_holds(p, lam, z)
-    assert _kkt_solution(p, lam, start, max_moves=1) is None
+    assert kkt_solution(p, lam, start, max_moves=1) is None
 
 
 def test_polished_lasso_solves_match_iterated_ones_and_take_fewer_iterations():
@@ -78,8 +80,8 @@ def test_polished_lasso_solves_match_iterated_ones_and_take_fewer_iterations():
     x0 = torch.zeros_like(p.b)
     for frac in (0.3, 0.03, 3e-3):
         lam = frac * float(p.b.abs().max())
-        fast, fi = _lasso(p, lam, x0, FitConfig(), None)
-        slow, si = _lasso(p, lam, x0, FitConfig(polish=False, tol=1e-12, max_iter=100_000),
+        fast, fi = lasso(p, lam, x0, FitConfig(), None)
+        slow, si = lasso(p, lam, x0, FitConfig(polish=False, tol=1e-12, max_iter=100_000),
                           None)
         assert fi.converged and "exact minimiser" in fi.message
         torch.testing.assert_close(fast, slow, rtol=0, atol=1e-7)
@@ -110,7 +112,8 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
     term), and the cluster-robust t-statistics equal a sandwich computed independently
     from the per-group least-squares scores."""
     from lsindy_torch.regression.anchor import MassAnchor
-    from lsindy_torch.identification.fit import _segments, t_statistics, build_problem, group_pieces
+    from lsindy_torch.identification.problem import as_segments, build_problem, group_pieces
+    from lsindy_torch.identification.selection import t_statistics
     from lsindy_torch.regression.hygiene import clean_library
     from lsindy_torch.data.noise import add_noise
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
@@ -123,7 +126,7 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
     cfg = FitConfig(bootstrap=0, hygiene=False, t_test="cluster")
     problem = build_problem(data, lag, ray, {"cos(theta2)": 9.81}, cfg,
                             anchor=MassAnchor("theta1", 2.0))
-    Gg, bg = group_pieces(_segments(data), problem, cfg)
+    Gg, bg = group_pieces(as_segments(data), problem, cfg)
     assert Gg.shape[0] >= 10
     torch.testing.assert_close(Gg.sum(0), problem.G, rtol=1e-9, atol=1e-10)
     torch.testing.assert_close(bg.sum(0), problem.b, rtol=1e-9, atol=1e-10)

@@ -10,13 +10,15 @@ import torch
 
 from lsindy_torch.regression.anchor import AnchorTransform, MassAnchor, mass_row
 from lsindy_torch.regression.euler_lagrange import NormalEquations
-from lsindy_torch.identification.fit import FitConfig, fit
+from lsindy_torch.identification.config import FitConfig
+from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.regression.hygiene import clean_library
 from lsindy_torch.runs.metrics import express_in_library
 from lsindy_torch.data.noise import add_noise
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.runs.pipeline import format_comparison, identify
+from lsindy_torch.runs.result import format_comparison
+from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 

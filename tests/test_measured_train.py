@@ -19,7 +19,8 @@ from lsindy_torch.dynamics.checkpoint import load_checkpoint
 from lsindy_torch.cli import select_measured_data
 from lsindy_torch.errors import UserError
 from lsindy_torch.data.measured import AngleWarning, load_measured
-from lsindy_torch.runs.pipeline import identify, write_outputs
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.runs.result import write_outputs
 from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
 

@@ -276,7 +276,8 @@ def test_identify_rejects_a_bad_config_before_simulating(monkeypatch):
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """A real model.pt from a small fit (single pendulum, exact data)."""
-    from lsindy_torch.identification.fit import FitConfig, fit
+    from lsindy_torch.identification.config import FitConfig
+    from lsindy_torch.identification.fit import fit
     from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
     from lsindy_torch.data.simulate import simulate
     from lsindy_torch.systems import make_system
@@ -431,7 +432,8 @@ def _strip_times(obj):
 
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
-    from lsindy_torch.runs.pipeline import identify, write_outputs
+    from lsindy_torch.runs.pipeline import identify
+    from lsindy_torch.runs.result import write_outputs
 
     cfg = run_config("single_pendulum", noise={"sigma": 1e-2},
                      data={"n_trajectories": 5, "duration": 2.0})

@@ -25,7 +25,8 @@ from helpers import run_config
 from lsindy_torch.cli.rollout import CONF_DIR, run_rollout
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.dynamics.model import LagrangianModel
-from lsindy_torch.runs.pipeline import identify, write_outputs
+from lsindy_torch.runs.pipeline import identify
+from lsindy_torch.runs.result import write_outputs
 from lsindy_torch.runs.plots import rollout_figure
 from lsindy_torch.dynamics.rollout import rollout
 from lsindy_torch.dynamics.rollout_metrics import (energy_drift, rmse_per_coordinate, time_in_band,

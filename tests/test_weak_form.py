@@ -174,8 +174,8 @@ def test_group_statistics_match_the_rows_of_each_group(formulation, n_traj, chun
     trajectories longer than the chunk) against design_rows' materialised rows and groups,
     summed group by group."""
     from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-    from lsindy_torch.identification.ensemble import group_statistics
-    from lsindy_torch.identification.fit import FitConfig
+    from lsindy_torch.regression.normal_equations import group_statistics
+    from lsindy_torch.identification.config import FitConfig
     from lsindy_torch.data.noise import add_noise
     from lsindy_torch.regression.rows import design_rows
     system = make_system("cart_pendulum")

@@ -39,7 +39,7 @@ from ..data.trajectories import Trajectories
 from ..errors import UserError
 from ..data.forcing import make_forcing
 from ..runs.measured_rollout import measured_payload
-from ..runs.pipeline import _seeds, build_system
+from ..runs.setup import run_seeds, build_system
 from ..runs.plots import rollout_figure
 from ..dynamics.rollout import ADAPTIVE_METHODS, FIXED_METHODS, RolloutResult, rollout, status_line
 from ..dynamics.rollout_metrics import energy_drift, rmse_per_coordinate, time_in_band
@@ -108,7 +108,7 @@ def _integrate(model, data: Trajectories, t: np.ndarray, tau, settings: Mapping)
 def training_window(model, system, run_cfg: Mapping, settings: Mapping):
     """``(truth, rollout)`` on the run's first training trajectory (noise-free)."""
     d = run_cfg.get("data") or {}
-    seed, forcing = _seeds(int(run_cfg.get("seed", 0)))["simulate"], _forcing(run_cfg)
+    seed, forcing = run_seeds(int(run_cfg.get("seed", 0)))["simulate"], _forcing(run_cfg)
     # Trajectory 0 is the first draw from the simulate seed: one trajectory reproduces it.
     truth = simulate(system, n_trajectories=1, duration=float(d.get("duration", 5.0)),
                      rate=float(d.get("rate", 50.0)), seed=seed, forcing=forcing)
@@ -122,7 +122,7 @@ def validation_window(model, system, run_cfg: Mapping, cfg: Mapping):
     settings = cfg.get("rollout") or {}
     horizon = settings.get("horizon", 5.0)
     if cfg.get("source", "validation") == "validation":
-        seed, forcing = _seeds(int(run_cfg.get("seed", 0)))["validate"], _forcing(run_cfg)
+        seed, forcing = run_seeds(int(run_cfg.get("seed", 0)))["validate"], _forcing(run_cfg)
         n_val = int(settings.get("n_validation", 1))
         truth = simulate(system, n_trajectories=n_val, duration=float(horizon),
                          rate=float(settings.get("rate", 50.0)), seed=seed, forcing=forcing)

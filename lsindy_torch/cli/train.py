@@ -20,7 +20,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import apply_threads, report_user_errors
 from ..dynamics.checkpoint import atomic_write_bytes
-from ..runs.pipeline import format_comparison, identify, write_outputs
+from ..runs.result import format_comparison, write_outputs
+from ..runs.pipeline import identify
 from ..runs.summary import COMPLETE_MARKER
 from .rollout import run_rollout
 from ..runs.tensorboard_logger import make_logger

@@ -6,7 +6,6 @@ bootstrap uncertainty, and the residual RMS and validation rollout error before 
 """
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping, Sequence
@@ -18,7 +17,10 @@ import torch
 from ..data.trajectories import Trajectories
 from ..regression.anchor import MassAnchor
 from ..identification.eiv import SimexCopies
-from ..identification.fit import FitConfig, FitResult, InadmissibleError, fit, normal_equations
+from ..identification.config import FitConfig
+from ..identification.fit import FitResult, fit
+from ..identification.selection import InadmissibleError
+from ..regression.normal_equations import normal_equations
 from ..library import ExpressionLibrary, RayleighLibrary
 from ..library.forces import ForceLibrary
 from ..library.lagrangian import ConcatLibrary
@@ -616,8 +618,8 @@ def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized,
     """The fit of ``libs`` on ``train``; with ``eiv``, its selected terms re-estimated from
     the errors-in-variables corrected normal equations of the same libraries; ``measured``:
     ``train`` as measured, the targets of the output-error refinement (when configured)."""
-    cfg = copy.copy(fit_config)
-    cfg.hygiene = False
+    # the libraries are fitted as they are: cleaned before the loop, then extended by effects
+    cfg = replace(fit_config, hygiene=False)
     corrected = None
     if eiv is not None:
         corrected = eiv.corrected(lambda d: normal_equations([d], libs.lagrangian, libs.rayleigh,
@@ -941,11 +943,9 @@ def _chain_widened(libs: Libraries, angles) -> Libraries | None:
 
 def _regression_only(fit_config: FitConfig) -> FitConfig:
     """``fit_config`` without the output-error refinement and its likelihood tests."""
-    cfg = copy.copy(fit_config)
-    cfg.output_error = cfg.output_error_swaps = cfg.output_error_add = False
-    cfg.output_error_add_lagrangian = False
-    cfg.output_error_prune = False
-    return cfg
+    return replace(fit_config, output_error=False, output_error_swaps=False,
+                   output_error_add=False, output_error_add_lagrangian=False,
+                   output_error_prune=False)
 
 
 def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig,

@@ -12,7 +12,7 @@
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import SimpleNamespace
 from typing import Any, Mapping
 
@@ -29,7 +29,7 @@ from ..runs.measured_fit import (check_long_enough, differentiate, input_forces,
 from ..runs.metrics import express_in_library
 from ..data.noise import add_noise
 from ..regression.anchor import mass_anchors_from
-from ..runs.pipeline import _kinetic_anchor, _seeds, build_libraries, build_system, fit_config_from
+from ..runs.setup import kinetic_anchor, run_seeds, build_libraries, build_system, fit_config_from
 from ..data.simulate import simulate
 from .rest import split_at_rest
 from .loop import DiagnoseConfig, Diagnosis, Libraries, add_input_delays, diagnose
@@ -68,7 +68,7 @@ def diagnose_config_from(cfg: Mapping) -> DiagnoseConfig:
 def _simulated(cfg: Mapping):
     system = build_system(cfg)
     d = cfg.get("data") or {}
-    seeds = _seeds(int(cfg.get("seed", 0)))
+    seeds = run_seeds(int(cfg.get("seed", 0)))
     n_val = int(d.get("n_validation", 4))
     n_train = int(d.get("n_trajectories", 20))
     data = simulate(system, n_trajectories=n_train + n_val, duration=float(d.get("duration", 5.0)),
@@ -111,7 +111,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
         # The screen and its held-out rules were built on fits with iid t-statistics; with
         # the cluster-robust ones the declared fit of a pendulum with cubic stiffness keeps
         # library terms that stand in for it, and nothing is found (tests/test_diagnose.py).
-        fit_config.t_test = "iid"
+        fit_config = replace(fit_config, t_test="iid")
     dcfg = diagnose_config_from(cfg)
     _check_pieces(train, val, 2 * fit_config.weak_window)
     if dcfg.drop_rest:
@@ -129,7 +129,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     if eiv_cfg.draws and all(s.qdd is None for s in train):
         # The re-noised copies come from the training signals as measured, before the
         # derivatives are estimated (see lsindy_torch/identification/eiv.py).
-        copies = simex_copies(train, diff, eiv_cfg, _seeds(int(cfg.get("seed", 0)))["eiv"])
+        copies = simex_copies(train, diff, eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"])
     measured = train if all(s.qdd is None for s in train) else None
     train, val = differentiate(train, diff, smooth), differentiate(val, diff, smooth)
 
@@ -164,7 +164,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
             else:
                 raise missing_anchor_error(lagrangian, coordinates, inputs)
         else:
-            known.update(_kinetic_anchor(t, lagrangian))
+            known.update(kinetic_anchor(t, lagrangian))
     libs = Libraries(lagrangian, rayleigh, forces, tuple(coordinates), tuple(inputs))
     unpenalized = tuple(n for n in (forces.names if forces is not None else []) if n not in known)
     if drives:  # the delayed inputs, here too, so the report's residuals can be evaluated

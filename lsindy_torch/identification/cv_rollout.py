@@ -34,7 +34,7 @@ better by a margin: the BIC and t-test stay the guard against terms that fit the
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -42,9 +42,9 @@ import torch
 from ..data.trajectories import Trajectories
 from ..dynamics.rollout import interpolated_signal, rollout
 from ..dynamics.rollout_metrics import wrapped_difference
-
-if TYPE_CHECKING:  # fit imports this module lazily
-    from .fit import FitConfig, ScaledProblem
+from .config import FitConfig
+from .problem import ScaledProblem, group_pieces, model_from_coefficients
+from .selection import refit, t_statistics
 
 __all__ = ["rollout_forward", "cv_rollout_error", "rollout_windows"]
 
@@ -75,8 +75,7 @@ def rollout_windows(seg: Trajectories, traj: Sequence[int], horizon: float, edge
     return list(batches.values())
 
 
-def _model(problem: "ScaledProblem", x: torch.Tensor):
-    from .fit import model_from_coefficients  # fit imports this module
+def _model(problem: ScaledProblem, x: torch.Tensor):
     return model_from_coefficients(problem, problem.coefficients(x))
 
 
@@ -108,8 +107,8 @@ def _window_errors(model, seg: Trajectories, traj: Sequence[int], horizon: float
     return out
 
 
-def cv_rollout_error(problem: "ScaledProblem", support: torch.Tensor,
-                     segments: Sequence[Trajectories], config: "FitConfig",
+def cv_rollout_error(problem: ScaledProblem, support: torch.Tensor,
+                     segments: Sequence[Trajectories], config: FitConfig,
                      pieces: tuple[torch.Tensor, torch.Tensor]) -> dict[tuple, float] | None:
     """The mean normalised squared rollout error of each held-out window (keyed by
     (segment, trajectory, start index)) for ``support`` ``(f,)`` (bool over the free
@@ -117,7 +116,6 @@ def cv_rollout_error(problem: "ScaledProblem", support: torch.Tensor,
     ``(g, f, f)``, ``b_g`` ``(g, f)`` (groups are the trajectories in order, or blocks of
     them: g a multiple of the trajectory count). None when a fold has no admissible
     refit on ``support``."""
-    from .fit import refit  # fit imports this module
     Gg, bg = pieces
     n_traj = sum(seg.n_trajectories for seg in segments)
     per = Gg.shape[0] // n_traj
@@ -156,11 +154,10 @@ def _improved(trial: dict[tuple, float], base: dict[tuple, float]) -> float:
     return sum(trial[w] < base[w] for w in base) / max(len(base), 1)
 
 
-def _screen(problem: "ScaledProblem", support: torch.Tensor, config: "FitConfig"
+def _screen(problem: ScaledProblem, support: torch.Tensor, config: FitConfig
             ) -> list[tuple[int, float]]:
     """(term, |t|) of the ``cv_candidates`` free terms outside ``support`` with the largest
     |t| ≥ ``cv_t_min`` when refit on support ∪ {term}."""
-    from .fit import refit, t_statistics  # fit imports this module
     out = []
     for j in torch.nonzero(~support & problem.excited & (problem.weights > 0)).flatten().tolist():
         trial = support.clone()
@@ -177,15 +174,14 @@ def _screen(problem: "ScaledProblem", support: torch.Tensor, config: "FitConfig"
     return out[: config.cv_candidates]
 
 
-def rollout_forward(problem: "ScaledProblem", x: torch.Tensor,
-                    segments: Sequence[Trajectories], config: "FitConfig"
+def rollout_forward(problem: ScaledProblem, x: torch.Tensor,
+                    segments: Sequence[Trajectories], config: FitConfig
                     ) -> tuple[torch.Tensor, dict]:
     """The selected fit ``x`` ``(f,)`` (scaled) with terms added as the module docstring
     says, refit on all data; and a report {error, steps: [{term, t, error_before,
     error_after, windows_improved}], tried: [{term, t, error, windows_improved}]} (errors
     are E of the module docstring; windows_improved the fraction of held-out windows whose
     error the term lowered)."""
-    from .fit import group_pieces, refit  # fit imports this module
     if sum(seg.n_trajectories for seg in segments) < 2:
         return x, {"error_start": None, "error": None, "steps": [], "tried": [],
                    "reason": "cross-validation needs at least 2 trajectories"}

@@ -15,8 +15,9 @@ statistics NE₀ ≈ NE(σ²) − Δ = 2 NE(σ²) − mean_b NE_b.
 The corrected statistics can be indefinite in directions the data barely excite, where a
 Monte Carlo estimate of Δ is as large as the signal, so they are not used to select the
 support: the fit selects on the ordinary statistics and re-estimates the selected terms
-from the corrected ones (:func:`lsindy_torch.identification.fit.fit`'s ``corrected``), falling back to
-the ordinary refit where the corrected Gram is not positive definite on the support.
+from the corrected ones (:func:`corrected_refit`, the ``eiv`` stage of
+:func:`lsindy_torch.identification.fit.fit` given ``corrected``), falling back to the
+ordinary refit where the corrected Gram is not positive definite on the support.
 
 Which signals the corrected statistics are built from (``signals``): where q̇ is measured,
 from q and q̇ as measured ("measured"), because a smoother's bias is deterministic and
@@ -34,13 +35,18 @@ from dataclasses import dataclass, replace
 from typing import Callable, Sequence
 
 import numpy as np
+import torch
 
 from ..data.trajectories import Trajectories
 from ..differentiation import Differentiator, estimate_derivatives, tuned_differentiators
 from ..differentiation.tv import estimate_noise_std
 from ..regression.euler_lagrange import NormalEquations
+from .config import FitConfig
+from .problem import ScaledProblem, scale_problem
+from .selection import refit
 
-__all__ = ["EIVConfig", "SimexCopies", "noise_std", "simex_copies", "simex_normal_equations"]
+__all__ = ["EIVConfig", "SimexCopies", "noise_std", "simex_copies", "simex_normal_equations",
+           "corrected_refit"]
 
 
 @dataclass
@@ -177,3 +183,34 @@ def simex_normal_equations(raw: Trajectories, differentiator: Differentiator,
     """
     copies = simex_copies(raw, differentiator, config, seed)
     return copies.corrected(build), copies.info
+
+
+def corrected_refit(problem: ScaledProblem, corrected: NormalEquations, x: torch.Tensor,
+                    config: FitConfig) -> tuple[torch.Tensor, dict]:
+    """The selected support ``x != 0`` re-estimated from ``corrected`` normal equations (from
+    :func:`simex_normal_equations`), in ``problem``'s scaling; ``x`` unchanged where the
+    corrected Gram is not positive definite on the support. The fit's ``eiv`` stage."""
+    m = problem.c_known.numel()
+    free = set(problem.free_idx)
+    known_idx = {k: float(problem.c_known[k]) for k in range(m) if k not in free}
+    pc = scale_problem(corrected, problem.lagrangian, problem.rayleigh, problem.forces,
+                       known_idx, [], config, warn=False, transform=problem.transform)
+    support = x != 0
+    idx = torch.nonzero(support).flatten()
+    if idx.numel() == 0:
+        return x, {"applied": False, "reason": "empty support"}
+    ev = torch.linalg.eigvalsh(pc.G[idx][:, idx])
+    if float(ev.min()) <= 1e-10 * float(ev.max().clamp_min(1e-300)):
+        return x, {"applied": False, "reason": f"corrected Gram not positive definite on the "
+                                               f"support (least eigenvalue {float(ev.min()):.3g})"}
+    pc.admissibility = problem.admissibility
+    x_c = refit(pc, support, config.refit_ridge)
+    if x_c is None:
+        return x, {"applied": False, "reason": "no admissible model on the support from the "
+                                               "corrected normal equations"}
+    x_c = x_c / pc.scale * problem.scale
+    names = problem.names
+    before, after = problem.coefficients(x), problem.coefficients(x_c)
+    change = {names[k]: float(after[k] - before[k]) for k in range(m)
+              if float(before[k]) != float(after[k])}
+    return x_c, {"applied": True, "change": change}

@@ -1,7 +1,7 @@
 """Ensemble-SINDy: bagging over groups of rows, inclusion probabilities, stability selection.
 
-The single fit (:func:`~lsindy_torch.identification.fit.fit`) picks one support by BIC along a λ path. How
-firmly the data back each of its terms is measured here by repeating the *whole* staged
+The single fit (:func:`~lsindy_torch.identification.fit.fit`) picks one support by BIC
+along a λ path. How firmly the data back each of its terms is measured here by repeating the *whole* staged
 selection on B resampled data sets (Fasel et al. 2022, "Ensemble-SINDy"; stability
 selection of Meinshausen & Bühlmann 2010):
 
@@ -20,7 +20,9 @@ selection of Meinshausen & Bühlmann 2010):
 
   and on them runs the same selection as the single fit: scaling to unit column RMS, the λ
   path (or the configured penalty), pruned refits and BIC
-  (:func:`~lsindy_torch.identification.fit.scale_problem`, ``_phase1``, ``_select``). No row is rebuilt.
+  (:func:`~lsindy_torch.identification.problem.scale_problem`,
+  :func:`~lsindy_torch.identification.selection.candidate_supports`,
+  :func:`~lsindy_torch.identification.selection.select_support`). No row is rebuilt.
 
 * **Outputs.** The inclusion probability of term k is π_k = (1/B) Σ_b [c_k⁽ᵇ⁾ ≠ 0]; the
   ensemble median and standard deviation of each coefficient are taken over the B draws
@@ -41,7 +43,6 @@ thresholds 0.5–0.9 from the recorded inclusion probabilities (docs/ensemble.md
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
@@ -50,106 +51,20 @@ import numpy as np
 import torch
 
 from ..data.trajectories import Trajectories
-from ..regression.euler_lagrange import NormalEquations
-from .fit import (FitConfig, InadmissibleError, _phase1, _problem_inputs, _select,
-                  admissibility_for, anchor_transform, refit,
-                  scale_problem)
+from ..dynamics.model import LagrangianModel
 from ..library.base import Library
 from ..library.forces import ForceLibrary
-from ..regression.hygiene import clean_library
-from ..dynamics.model import LagrangianModel
-from ..regression.rows import strong_row_chunks
-from ..regression.weak_form import WeakForm, weak_group_normal_equations
+from ..regression.euler_lagrange import NormalEquations
+from ..regression.hygiene import HygieneReport, clean_library
+from ..regression.normal_equations import group_statistics
+from .config import FitConfig
+from .problem import (admissibility_for, anchor_transform, model_from_coefficients,
+                      problem_inputs, scale_problem)
+from .selection import InadmissibleError, candidate_supports, refit, select_support
 
-__all__ = ["EnsembleResult", "GroupStatistics", "group_statistics", "bootstrap_counts",
-           "ensemble_fit"]
+__all__ = ["EnsembleResult", "bootstrap_counts", "ensemble_fit"]
 
 DEFAULT_MODELS = 50  # bagged models when neither n_models nor config.ensemble says
-
-
-@dataclass
-class GroupStatistics:
-    """Normal equations of each of g groups of rows: ``gram`` ``(g, m, m)``, ``rhs``
-    ``(g, m)``, ``yy`` ``(g,)``, ``n_rows`` ``(g,)`` (int64)."""
-
-    gram: torch.Tensor
-    rhs: torch.Tensor
-    yy: torch.Tensor
-    n_rows: torch.Tensor
-
-    @property
-    def n_groups(self) -> int:
-        return int(self.gram.shape[0])
-
-    def weighted(self, w: torch.Tensor) -> NormalEquations:
-        """The normal equations of the rows of group g repeated ``w[g]`` times, ``w``
-        ``(g,)`` non-negative integers: Σ_g w_g (G_g, b_g, yy_g, R_g)."""
-        n_rows = int((w.detach().cpu().to(torch.int64) * self.n_rows).sum())
-        w = w.to(dtype=self.gram.dtype, device=self.gram.device)
-        return NormalEquations(torch.einsum("g,gij->ij", w, self.gram), w @ self.rhs,
-                               w @ self.yy, n_rows)
-
-    def total(self) -> NormalEquations:
-        """All rows once (every group weight 1)."""
-        return self.weighted(torch.ones(self.n_groups, dtype=self.gram.dtype))
-
-
-def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
-                     rayleigh: Library | None, forces: ForceLibrary | None,
-                     config: FitConfig, min_groups: int = 10) -> GroupStatistics:
-    """Per-group normal equations of all m = p + h + f columns, in ``config.formulation``.
-
-    Groups are trajectories (of all segments, in order); when there are fewer than
-    ``min_groups`` trajectories, each is cut into ⌈min_groups / T⌉ consecutive blocks of
-    rows (rows are in time order within a trajectory), with the row order and grouping of
-    :func:`~lsindy_torch.regression.rows.design_rows`. Rows are built for batches of trajectories of
-    about ``config.chunk_size`` samples, so memory does not grow with the data.
-    """
-    n_traj = sum(seg.n_trajectories for seg in segments)
-    blocks = max(1, math.ceil(min_groups / max(n_traj, 1)))
-    dtype = getattr(torch, config.dtype)
-    device = torch.device(config.device)
-    if config.formulation == "weak":
-        # Batched over trajectories and windows, as the fit's own normal equations are.
-        form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
-        parts = [weak_group_normal_equations(lagrangian, rayleigh, seg, form, blocks, dtype,
-                                             device, forces, config.chunk_size)
-                 for seg in segments]
-        return GroupStatistics(*(torch.cat([p[i] for p in parts]) for i in range(4)))
-    # Strong form: per-sample rows in chunks of about chunk_size samples (rows.strong_row_chunks).
-    grams, rhss, yys, counts = [], [], [], []
-    for seg in segments:
-        R = seg.n_samples * seg.n_dof
-        block = (torch.arange(R, device=device) * blocks) // R
-        pieces = strong_row_chunks(lagrangian, rayleigh, seg, forces, dtype, config.chunk_size,
-                                   device)
-        for chunks in pieces:
-            G = torch.zeros(blocks, 0, 0, dtype=dtype, device=device)
-            r0 = 0
-            for X, Y in chunks:
-                if G.shape[1] == 0:
-                    m = X.shape[-1]
-                    G = torch.zeros(blocks, m, m, dtype=dtype, device=device)
-                    b_ = torch.zeros(blocks, m, dtype=dtype, device=device)
-                    yy_ = torch.zeros(blocks, dtype=dtype, device=device)
-                    c_ = [0] * blocks
-                blk = block[r0:r0 + X.shape[0]]
-                r0 += X.shape[0]
-                for b in torch.unique(blk).tolist():
-                    sel = blk == b
-                    Xb, Yb = X[sel], Y[sel]
-                    G[b] += Xb.T @ Xb
-                    b_[b] += Xb.T @ Yb
-                    yy_[b] += Yb @ Yb
-                    c_[b] += int(sel.sum())
-            grams.extend(G)
-            rhss.extend(b_)
-            yys.extend(yy_)
-            counts.extend(c_)
-    return GroupStatistics(torch.stack(grams).to(dtype=dtype, device=device),
-                           torch.stack(rhss).to(dtype=dtype, device=device),
-                           torch.stack(yys).to(dtype=dtype, device=device),
-                           torch.as_tensor(counts, dtype=torch.int64))
 
 
 def bootstrap_counts(n_groups: int, n_models: int, seed: int) -> np.ndarray:
@@ -228,14 +143,15 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
                  config: FitConfig | None = None, unpenalized: tuple[str, ...] = (),
                  forces: ForceLibrary | None = None, n_models: int | None = None,
                  seed: int | None = None, threshold: float | None = None,
-                 anchor=None) -> EnsembleResult:
-    """Bag the staged selection of :func:`~lsindy_torch.identification.fit.fit` over bootstrap draws of
-    groups of rows (see the module doc).
+                 anchor=None, cleaned: HygieneReport | None = None) -> EnsembleResult:
+    """Bag the staged selection of :func:`~lsindy_torch.identification.fit.fit` over bootstrap
+    draws of groups of rows (see the module doc).
 
     Args:
-        data, lagrangian, rayleigh, known, unpenalized, forces, anchor: as for ``fit``
-            (the libraries are cleaned here when ``config.hygiene`` is on; a mass anchor's
-            constraint row is the mean over all the data, in every draw).
+        data, lagrangian, rayleigh, known, unpenalized, forces, anchor, cleaned: as for
+            ``fit`` (the libraries are cleaned here when ``config.hygiene`` is on and
+            ``cleaned`` does not say they already are; a mass anchor's constraint row is
+            the mean over all the data, in every draw).
         config: the fit's settings; every draw runs the selection ``fit`` would run.
         n_models: number of draws B ≥ 2 (default ``config.ensemble``, or 50 when that is 0).
         seed: resampling seed (default ``config.seed``); same seed, same result.
@@ -257,12 +173,12 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
         raise ValueError(f"threshold must be in (0, 1], got {threshold}")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    if config.hygiene:
+    if config.hygiene and cleaned is None:
         lagrangian, rayleigh, _ = clean_library(lagrangian, rayleigh,
                                                 n_states=config.hygiene_states,
                                                 seed=config.seed)
-    segments, forces, known_idx, unpen = _problem_inputs(data, lagrangian, rayleigh, known,
-                                                         config, unpenalized, forces, anchor)
+    segments, forces, known_idx, unpen = problem_inputs(data, lagrangian, rayleigh, known,
+                                                        config, unpenalized, forces, anchor)
     stats = group_statistics(segments, lagrangian, rayleigh, forces, config)
     m = stats.gram.shape[1]
     transform, known_idx = anchor_transform(anchor, segments, lagrangian, m, known_idx, config)
@@ -290,7 +206,7 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
     draws = []
     for w in counts:
         prob = problem(stats.weighted(torch.as_tensor(w)))
-        x, _, _ = _select(prob, _phase1(prob, config, None, []), config)
+        x, _, _ = select_support(prob, candidate_supports(prob, config, None, []), config)
         draws.append(prob.coefficients(x))
     draws_t = torch.stack(draws)  # (B, m)
     timings["draws"] = time.perf_counter() - t0
@@ -317,11 +233,7 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
             f"keep the BIC-selected fit (optimizer.ensemble_support=false)")
     x = torch.where(keep, x, torch.zeros_like(x))
     coef = full.coefficients(x)
-    p = len(lagrangian)
-    h = len(rayleigh) if rayleigh is not None else 0
-    model = LagrangianModel(lagrangian, rayleigh, coef[:p].cpu(), coef[p:p + h].cpu(),
-                            dtype=coef.dtype, forces=forces,
-                            F=coef[p + h:].cpu() if forces is not None else None)
+    model = model_from_coefficients(full, coef)
     stable = [free_names[j] for j in range(len(free_names)) if bool(keep[j])]
     return EnsembleResult(
         names=names, free=free_names, draws=draws_t.cpu(), counts=counts,

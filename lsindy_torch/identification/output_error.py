@@ -30,7 +30,7 @@ coefficient uncertainties are then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 import sympy as sp
@@ -42,9 +42,9 @@ from .eiv import noise_std
 from ..library.base import sympy_to_torch
 from ..dynamics.model import euler_lagrange_exprs
 from ..dynamics.rollout_metrics import wrapped_difference
+from .config import FitConfig
+from .problem import ScaledProblem
 
-if TYPE_CHECKING:  # fit imports this module lazily
-    from .fit import FitConfig, ScaledProblem
 
 __all__ = ["output_error_refit", "TermDynamics"]
 

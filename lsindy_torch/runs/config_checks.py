@@ -272,7 +272,7 @@ _INT_OPTIONS = {"max_iter": 1, "path_length": 1, "scaled_lasso_iters": 1, "path_
 def _check_optimizer(cfg: Mapping, span: float | None) -> None:
     """Options against :class:`FitConfig`'s fields and :meth:`FitConfig.validate`; the weak
     form's window against the trajectory span (when known)."""
-    from ..identification.fit import FitConfig
+    from ..identification.config import FitConfig
 
     opt = dict(_section(cfg, "optimizer"))
     name = opt.pop("name", "apgd")

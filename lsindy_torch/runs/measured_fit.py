@@ -20,6 +20,9 @@ from ..differentiation import from_config as derivative_from_config
 from ..errors import DataError, UserError
 from ..library.forces import ForceLibrary
 from ..data.measured import MeasuredData, load_measured
+from ..identification.fit import fit
+from .result import RunResult
+from .setup import add_fit_timings, cleaned_libraries, fit_config_from
 
 __all__ = ["measured_segments", "differentiate", "input_forces", "measured_anchor",
            "missing_anchor_error", "identify_measured", "measured_system"]
@@ -123,11 +126,8 @@ def measured_anchor(anchor, known: dict, lagrangian, coordinates, forces, inputs
 
 def identify_measured(cfg: Mapping, callback=None):
     """:func:`lsindy_torch.runs.pipeline.identify` for ``data.kind: measured``: a
-    :class:`~lsindy_torch.runs.pipeline.RunResult` without truth, ``source`` describing the data."""
-    from .pipeline import (RunResult, add_fit_timings, cleaned_libraries,  # pipeline imports us
-                           fit_config_from)
-    from ..identification.fit import fit
-
+    :class:`~lsindy_torch.runs.result.RunResult` without truth, ``source`` describing the
+    data."""
     if int((cfg.get("eiv") or {}).get("draws") or 0):
         raise UserError("eiv.draws > 0 is not available for measured data in lsindy-train; "
                         "use lsindy-diagnose (diagnose.max_steps=0 fits the declared model "
@@ -156,11 +156,9 @@ def identify_measured(cfg: Mapping, callback=None):
     unpenalized = tuple(n for n in (forces.names if forces is not None else [])
                         if n not in known)
     timings["library"] = time.perf_counter() - t0
-    config.hygiene = False
     result = fit(train, lagrangian, rayleigh, known=known, config=config, callback=callback,
                  forces=forces, anchor=mass_anchor, unpenalized=unpenalized,
-                 measured=raw if any(s.qdd is None for s in raw) else None)
-    result.hygiene = report
+                 measured=raw if any(s.qdd is None for s in raw) else None, cleaned=report)
     add_fit_timings(timings, result, t_all)
     return RunResult(config=dict(cfg), system=system, data=train, fit=result, truth=None,
                      known=known, timings=timings, source=md.source)

@@ -294,7 +294,7 @@ class TensorBoardLogger:
         return hp, mt
 
     def log_run(self, run, figure=None, figure_tag: str = "rollout") -> None:
-        """Everything after the fit, from a :class:`lsindy_torch.runs.pipeline.RunResult`: the
+        """Everything after the fit, from a :class:`lsindy_torch.runs.result.RunResult`: the
         model text, ``figure`` (Figure or PNG path, optional) under ``figure_tag``, and the
         config (less ``logger`` and ``hydra``) as hparams with the run's scalar metrics
         (support counts, coefficient errors, ``exact_support``, ``residual_rms``, ``lambda``,
