@@ -78,7 +78,7 @@ CASES = {"command 2 samples late": (_delayed, "input_delay", _delay),
 def one(make, sigma: float, seed: int):
     system, anchor, kw = make()
     with tempfile.TemporaryDirectory() as tmp:
-        return cases._run(Path(tmp), system, sigma, anchor, seed=seed, **kw)
+        return cases.run_case(Path(tmp), system, sigma, anchor, seed=seed, **kw)
 
 
 def main() -> None:

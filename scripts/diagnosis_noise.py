@@ -40,7 +40,7 @@ def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
     label, eiv, oe = variant
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        d = cases._run(Path(tmp), system, sigma, anchor, eiv=eiv, seed=seed,
+        d = cases.run_case(Path(tmp), system, sigma, anchor, eiv=eiv, seed=seed,
                        optimizer=oe or {}, **kw).diagnosis
     out = {"variant": label, "eiv": eiv, "output_error": bool(oe), "seed": seed,
            "seconds": time.perf_counter() - t0}

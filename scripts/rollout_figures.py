@@ -12,7 +12,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from lsindy_torch.cli.rollout import run_rollout
+from lsindy_torch.runs.validation import run_rollout
 from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.runs.result import write_outputs
 

@@ -67,7 +67,7 @@ def main() -> None:
     for start in ("smoothed", "fitted"):
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
-            runs[start] = cases._run(Path(tmp), system, args.sigma, anchor, rollout_start=start, **kw)
+            runs[start] = cases.run_case(Path(tmp), system, args.sigma, anchor, rollout_start=start, **kw)
         seconds[start] = time.perf_counter() - t0
     lines = [f"# Validation rollouts from smoothed or fitted starts\n",
              f"Made by `python scripts/rollout_starts.py --out docs/diagnosis/rollout_starts.md`: "
@@ -100,7 +100,7 @@ def main() -> None:
     lines += ["", "## The start states' velocity errors (against the noise-free simulation)\n",
               "| segment | ẋ error, smoothed | ẋ error, fitted (exact model) | θ̇ error, smoothed | θ̇ error, fitted |",
               "|---|---|---|---|---|"]
-    clean = cases._simulate(system, 0.0, seed=1)
+    clean = cases.simulate_case(system, 0.0, seed=1)
     for i, (seg, err) in enumerate(zip(val, start_errors(models["exact (Coulomb on x and θ)"],
                                                          val, clean, list(system.angles), band))):
         lines.append(f"| {i} | {err[0][0]:+.3f} | {err[1][0]:+.3f} | {err[0][1]:+.3f} | {err[1][1]:+.3f} |")

@@ -27,7 +27,7 @@ PENDULUM_L = "0.5*theta_dot**2 + 9.81*cos(theta)"
 
 
 # The cases with an undeclared effect: (system, anchor, true coefficient(s) of the effect,
-# keyword arguments of _run). scripts/diagnosis_noise.py measures them too.
+# keyword arguments of run_case). scripts/diagnosis_noise.py measures them too.
 def coulomb_single():
     return (make_system("single_pendulum", damping_kind="coulomb", damping=0.18),
             {"theta_dot**2": 0.5}, {"theta": 0.18}, {})
@@ -100,7 +100,7 @@ def coulomb_cart():
     x_dot, theta_dot = sp.Symbol("x_dot", real=True), sp.Symbol("theta_dot", real=True)
     anchor = {"x_dot**2": float(L.coeff(x_dot, 2)),
               "theta_dot**2": float(L.coeff(theta_dot, 2).subs(x_dot, 0))}
-    return system, anchor, dict(zip(system.coordinates, system._b)), {}
+    return system, anchor, dict(zip(system.coordinates, system.damping)), {}
 
 
 def _write_csv(data, path, input_name=None):
@@ -136,7 +136,7 @@ def _config(path, data, anchor, angles, n_val=3, inputs=None, trig_order=2, **di
     return cfg
 
 
-def _simulate(system, sigma, n=11, forcing=None, seed=1):
+def simulate_case(system, sigma, n=11, forcing=None, seed=1):
     data = simulate(system, n_trajectories=n, duration=5.0, rate=50.0, seed=seed, forcing=forcing)
     return add_noise(data, sigma, "q", seed=seed + 1)
 
@@ -170,7 +170,7 @@ def _command_leads(data, d):
                    tau=data.tau[:, d:])
 
 
-def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, command_delay=0,
+def run_case(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, command_delay=0,
          **kw):
     """The diagnosis of ``system``'s simulated data through the CSV path; on noisy data
     with the errors-in-variables correction (``eiv`` draws, by default 10 where σ > 0), as
@@ -179,7 +179,7 @@ def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, comm
     ``command``: the recorded input as a function of the applied force."""
     forcing = kw.pop("forcing", None)
     command = kw.pop("command", None)
-    data = _simulate(system, sigma, forcing=forcing, seed=seed)
+    data = simulate_case(system, sigma, forcing=forcing, seed=seed)
     if command_delay:
         data = _command_leads(data, command_delay)
     if command is not None:  # the recorded input: the command behind the applied force
@@ -204,7 +204,7 @@ def _run(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, comm
 TOLERANCE = {0.0: 0.10, 1e-2: 0.10}
 
 
-def _check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0):
+def check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0):
     """``strong_slack``: how much the per-sample (strong-form) residual may rise where the
     weak-form residual the fit minimises falls. On noisy data the former is dominated by
     the error of the estimated q̈ (and the smoother's bias), not by the effect."""
@@ -234,8 +234,8 @@ def _check_first_step(run, effect, coordinate, term_value, rel, strong_slack=0.0
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_single_pendulum_coulomb_found(tmp_path, sigma):
     system, anchor, truth, kw = coulomb_single()
-    run = _run(tmp_path, system, sigma, anchor, **kw)
-    _check_first_step(run, "coulomb", "theta", truth["theta"], TOLERANCE[sigma])
+    run = run_case(tmp_path, system, sigma, anchor, **kw)
+    check_first_step(run, "coulomb", "theta", truth["theta"], TOLERANCE[sigma])
     paths = write_diagnosis(run, tmp_path / "out", command="test")
     payload = json.loads(paths["diagnosis"].read_text())
     for key in ("steps", "final_lagrangian", "final_dissipation", "added_effects",
@@ -256,8 +256,8 @@ def test_errors_in_variables_correction_in_the_loop(tmp_path):
     estimated θ̇; on this seed the correction moves its coefficient towards the truth
     (0.159 → 0.165 of 0.18; over five seeds the mean error goes from −5.8 % to −3.7 %)."""
     system, anchor, _, kw = coulomb_single()
-    plain = _run(tmp_path, system, 1e-2, anchor, eiv=0, **kw).diagnosis
-    fixed = _run(tmp_path, system, 1e-2, anchor, eiv=10, **kw).diagnosis
+    plain = run_case(tmp_path, system, 1e-2, anchor, eiv=0, **kw).diagnosis
+    fixed = run_case(tmp_path, system, 1e-2, anchor, eiv=10, **kw).diagnosis
     assert plain.eiv == {} and fixed.eiv["draws"] == 10 and fixed.eiv["signals"] == "smoothed"
     assert fixed.eiv["sigma_q"][0] == pytest.approx(1e-2, rel=0.2)
     assert [s["effect"] for s in fixed.steps] == [s["effect"] for s in plain.steps] == ["coulomb"]
@@ -276,11 +276,11 @@ def test_output_error_refinement_of_the_final_model(tmp_path):
     1 %, with a Gauss–Newton std of the right size (docs/diagnosis/noise.md has the
     chains, where an effect refined while another was still missing came out 11 % off)."""
     system, anchor, truth, kw = coulomb_single()
-    run = _run(tmp_path, system, 1e-2, anchor, optimizer={"output_error": True}, **kw)
+    run = run_case(tmp_path, system, 1e-2, anchor, optimizer={"output_error": True}, **kw)
     d = run.diagnosis
     assert not any(f.output_error.get("applied") for f in d.fits[:-1])
     assert d.fits[-1].output_error["applied"] and d.output_error["kept"]
-    first = _check_first_step(run, "coulomb", "theta", truth["theta"], 0.10, strong_slack=0.05)
+    first = check_first_step(run, "coulomb", "theta", truth["theta"], 0.10, strong_slack=0.05)
     (name, value), = first["coefficient_final"].items()
     std = first["coefficient_std_final"][name]
     assert value == pytest.approx(truth["theta"], rel=0.01)
@@ -305,7 +305,7 @@ def test_output_error_refinement_of_the_final_model(tmp_path):
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_control_nothing_added(tmp_path, sigma):
     system = make_system("single_pendulum")  # viscous, as declared
-    run = _run(tmp_path, system, sigma, {"theta_dot**2": 0.5})
+    run = run_case(tmp_path, system, sigma, {"theta_dot**2": 0.5})
     assert run.diagnosis.steps == [], run.diagnosis.steps
     assert run.diagnosis.stopped_because.startswith("nothing missing")
 
@@ -316,7 +316,7 @@ def test_forced_control_nothing_added(tmp_path, sigma):
     (delay, saturation, back-EMF) are screened, and none is added."""
     system, anchor, kw = delayed()
     kw["command_delay"] = 0
-    run = _run(tmp_path, system, sigma, anchor, **kw)
+    run = run_case(tmp_path, system, sigma, anchor, **kw)
     screened = {d["effect"] for d in run.diagnosis.screens[0]}
     assert {"input_delay", "input_saturation", "back_emf"} <= screened
     assert run.diagnosis.steps == [], run.diagnosis.steps
@@ -331,7 +331,7 @@ def test_forced_control_nothing_added(tmp_path, sigma):
 @pytest.mark.parametrize("sigma, amplitude", [(0.0, 1.0), (1e-2, 5.0), (1e-2, 1.0)])
 def test_forced_pendulum_bias_torque_found(tmp_path, sigma, amplitude):
     system, anchor, truth, kw = biased(amplitude)
-    run = _run(tmp_path, system, sigma, anchor, **kw)
+    run = run_case(tmp_path, system, sigma, anchor, **kw)
     # At σ = 1e-2 and amplitude 5 the declared fit already carries most of the bias in a
     # sin θ potential (0.46 cos θ ≈ 0.4 near θ = 0); taking it out for the bias leaves the
     # per-sample residual, 0.75 of q̈ noise, 1.7 % higher, while the weak-form residual
@@ -349,7 +349,7 @@ def test_forced_pendulum_bias_torque_found(tmp_path, sigma, amplitude):
         assert set(initial.force_terms()) == set(run.known)
         assert run.diagnosis.fits[0].admissibility["held_terms"] == ["theta_dot**2"]
         assert "held only by the admissibility" in run.diagnosis.repair["problem"]
-    _check_first_step(run, "bias", "theta", truth["theta"], TOLERANCE[sigma],
+    check_first_step(run, "bias", "theta", truth["theta"], TOLERANCE[sigma],
                       strong_slack=0.2 if empty else 0.05 if sigma else 0.0)
 
 
@@ -360,13 +360,13 @@ def test_forced_pendulum_input_delay_found(tmp_path, sigma):
     (u_lag<d> − u ≈ −d·δt·u̇), so the variant picked need not be d = 2, but the delay it
     implies, k·d samples, must be within 10 % of 2 (σ = 0: 1.97 with d = 3; σ = 1e-2: 1.85)."""
     system, anchor, kw = delayed()
-    run = _run(tmp_path, system, sigma, anchor, **kw)
+    run = run_case(tmp_path, system, sigma, anchor, **kw)
     assert run.diagnosis.steps, run.diagnosis.stopped_because
     delay = delay_of(run.diagnosis.steps[0])
     assert delay, run.diagnosis.steps[0]["coefficient"]
     d, _ = delay
     # the coefficient that makes k·d the true delay
-    _check_first_step(run, "input_delay", "theta", COMMAND_DELAY / d, TOLERANCE[sigma],
+    check_first_step(run, "input_delay", "theta", COMMAND_DELAY / d, TOLERANCE[sigma],
                       strong_slack=0.05 if sigma else 0.0)
 
 
@@ -381,7 +381,7 @@ def test_forced_pendulum_input_saturation_found(tmp_path, sigma):
     of that, so for input effects on a known input the anchor check is on the input's own
     force, not on the model's terms.)"""
     system, anchor, kw = saturated()
-    run = _run(tmp_path, system, sigma, anchor, **kw)
+    run = run_case(tmp_path, system, sigma, anchor, **kw)
     d = run.diagnosis
     assert d.steps, d.stopped_because
     first = d.steps[0]
@@ -404,7 +404,7 @@ def test_input_gain_is_learned(tmp_path, anchor):
     system, _, kw = delayed()
     kw.update(command_delay=0, command=lambda tau: tau / GAIN,
               inputs={"tau": {"coordinate": "theta", "gain": "learn"}})
-    run = _run(tmp_path, system, 0.0, anchor, max_steps=0, **kw)
+    run = run_case(tmp_path, system, 0.0, anchor, max_steps=0, **kw)
     model = run.diagnosis.initial
     if isinstance(anchor, dict):
         scale = 1.0
@@ -422,27 +422,27 @@ def test_input_gain_is_learned(tmp_path, anchor):
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_pendulum_cubic_stiffness_found(tmp_path, sigma):
     system, anchor, truth, kw = stiff()
-    run = _run(tmp_path, system, sigma, anchor, **kw)
-    _check_first_step(run, "cubic_stiffness", "theta", truth["theta"], TOLERANCE[sigma])
+    run = run_case(tmp_path, system, sigma, anchor, **kw)
+    check_first_step(run, "cubic_stiffness", "theta", truth["theta"], TOLERANCE[sigma])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_double_pendulum_coulomb_found(tmp_path, sigma):
     system, anchor, truth, kw = coulomb_double()
-    run = _run(tmp_path, system, sigma, anchor, **kw)
+    run = run_case(tmp_path, system, sigma, anchor, **kw)
     c = run.diagnosis.steps[0]["coordinate"]
     assert c in truth
-    _check_first_step(run, "coulomb", c, truth[c], TOLERANCE[sigma])
+    check_first_step(run, "coulomb", c, truth[c], TOLERANCE[sigma])
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sigma", [0.0, 1e-2])
 def test_cart_pendulum_coulomb_found(tmp_path, sigma):
     system, anchor, truth, kw = coulomb_cart()
-    run = _run(tmp_path, system, sigma, anchor, rollout_start="fitted", **kw)
+    run = run_case(tmp_path, system, sigma, anchor, rollout_start="fitted", **kw)
     first = run.diagnosis.steps[0]
-    _check_first_step(run, "coulomb", first["coordinate"], truth[first["coordinate"]], TOLERANCE[sigma])
+    check_first_step(run, "coulomb", first["coordinate"], truth[first["coordinate"]], TOLERANCE[sigma])
     # then the other coordinate's. On noisy data this needs the rollouts' fitted starts: the
     # cart sticks and slips, and from the smoother's q̇ (0.08 m/s off) the exact model's
     # held-out x rollout RMSE was 0.066 against 0.042 for the viscous stand-in; from
@@ -459,7 +459,7 @@ def test_cart_pendulum_coulomb_found(tmp_path, sigma):
 
 def test_max_steps_zero_fits_the_declared_model_only(tmp_path):
     system = make_system("single_pendulum", damping_kind="coulomb", damping=0.18)
-    run = _run(tmp_path, system, 0.0, {"theta_dot**2": 0.5}, max_steps=0)
+    run = run_case(tmp_path, system, 0.0, {"theta_dot**2": 0.5}, max_steps=0)
     assert run.diagnosis.steps == [] and run.diagnosis.screens == []
     assert "max_steps is 0" in run.diagnosis.stopped_because
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from lsindy_torch.dynamics.checkpoint import load_checkpoint
-from test_diagnose import _run, stiff
+from test_diagnose import run_case, stiff
 
 
 def test_console_script_simulated_run(tmp_path):
@@ -46,7 +46,7 @@ def test_user_effect_from_config(tmp_path):
     spring = {"name": "my_spring", "coordinate": "theta", "kind": "force", "expr": "-theta**3",
               "description": "a hardening spring"}
     effects = [e for e in EFFECT_NAMES if e != "cubic_stiffness"]
-    run = _run(tmp_path, system, 0.0, anchor, effects=effects, user_effects=[spring], **kw)
+    run = run_case(tmp_path, system, 0.0, anchor, effects=effects, user_effects=[spring], **kw)
     first = run.diagnosis.steps[0]
     assert (first["effect"], first["coordinate"]) == ("my_spring", "theta")
     (value,) = first["coefficient"].values()

@@ -11,7 +11,7 @@ from omegaconf import OmegaConf
 from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.differentiation import (DIFFERENTIATORS, KalmanRTS, TotalVariation,
                                           estimate_derivatives)
-from lsindy_torch.differentiation.kalman import _Smoother, kalman_smooth, rts_smooth
+from lsindy_torch.differentiation.kalman import Smoother, kalman_smooth, rts_smooth
 from lsindy_torch.differentiation.tv import estimate_noise_std, tv_derivative
 
 CONF = Path(__file__).resolve().parents[1] / "conf" / "derivative"
@@ -179,7 +179,7 @@ def test_kalman_likelihood_matches_innovations(d):
     x, _, _ = signal(t)
     noisy = x[:, 0] + 0.05 * np.random.default_rng(7).standard_normal(t.size)
     xn = (noisy - noisy.mean()) / noisy.std()
-    sm = _Smoother(t, d)
+    sm = Smoother(t, d)
     lam = 10.0 ** np.arange(-7.0, 3.0)
     R = 0.3
     quad, logdet, _ = sm.evaluate(np.repeat(xn[None], lam.size, 0), lam)
@@ -198,7 +198,7 @@ def test_kalman_heavy_smoothing_tends_to_polynomial_fit():
     x, _, _ = signal(t)
     noisy = x[:, 0] + 0.05 * np.random.default_rng(8).standard_normal(t.size)
     for d in (3, 4):
-        sm = _Smoother(t, d)
+        sm = Smoother(t, d)
         _, _, m = sm.evaluate(noisy[None], np.array([1e-26]), mean=True)
         coef = np.polyfit(t, noisy, d - 1)
         np.testing.assert_allclose(m[0, :, 0], np.polyval(coef, t), atol=1e-9)

@@ -114,8 +114,8 @@ def test_tuned_savgol_fixes_the_window_and_smooth_false_keeps_measured():
                        qd=qd + 0.02 * rng.standard_normal(qd.shape))
     sg = SavitzkyGolay()
     pairs = tuned_differentiators(raw, sg)
-    assert [p[0].window for p in pairs] == [sg._window(raw.q[k]) for k in range(2)]
-    assert [p[1].window for p in pairs] == [sg._window(raw.qd[k]) for k in range(2)]
+    assert [p[0].window for p in pairs] == [sg.window_for(raw.q[k]) for k in range(2)]
+    assert [p[1].window for p in pairs] == [sg.window_for(raw.qd[k]) for k in range(2)]
     a = estimate_derivatives(raw, sg)
     b = estimate_derivatives(raw, pairs)
     np.testing.assert_array_equal(a.q, b.q)

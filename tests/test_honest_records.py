@@ -11,7 +11,7 @@ import torch
 
 from helpers import run_config
 from lsindy_torch.dynamics.checkpoint import load_checkpoint, save_checkpoint
-from lsindy_torch.cli.rollout import format_summary, run_rollout
+from lsindy_torch.runs.validation import format_summary, run_rollout
 from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.runs.result import write_outputs
 from lsindy_torch.runs.summary import COMPLETE_MARKER, collect

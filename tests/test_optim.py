@@ -342,7 +342,7 @@ def test_apgd_safeguard_handles_lr_above_one_over_L():
     x, info, opt = solve(APGD, G, b, 0.05, lr=3.0 / L)
     assert info.converged, info.message
     assert kkt_violation(x, G, b, 0.05) < 1e-6
-    assert opt._gstate["scale"] <= 0.5  # the step was halved at least once
+    assert opt.solver_state["scale"] <= 0.5  # the step was halved at least once
     h = torch.tensor(info.history, dtype=DT)
     assert torch.all(h[1:] - h[:-1] <= 1e-12)
 

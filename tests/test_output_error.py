@@ -48,7 +48,7 @@ def test_term_dynamics_match_the_models_autograd():
                        system.coordinates)
     q = torch.as_tensor(rng.normal(size=(16, 2)))
     qd = torch.as_tensor(rng.normal(size=(16, 2)))
-    M_ref, f_ref = model._parts(q, qd)
+    M_ref, f_ref = model.mass_and_force(q, qd)
     M, f = dyn(q, qd, coef)
     torch.testing.assert_close(M, M_ref.detach(), rtol=1e-10, atol=1e-12)
     torch.testing.assert_close(f, f_ref.detach(), rtol=1e-10, atol=1e-12)
@@ -192,10 +192,10 @@ def test_pair_swap_replaces_two_wrong_laws_at_once():
     names = [problem.names[k] for k in problem.free_idx]
     wrong = torch.tensor(["/" not in n or n.startswith("Abs") for n in names])
     x = least_squares(problem.G, problem.b, wrong, 0.0)
-    setting = oe._Setting(problem, [data], [raw], config, x.dtype)
+    setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     z = setting.smoothed_states()
     fitted = {**setting.run(x, z, None), "z": z}
-    got, tried = oe._pair_swaps(setting, fitted, config)
+    got, tried = oe.pair_swaps(setting, fitted, config)
     kept = [e for e in tried if e.get("kept")]
     assert [sorted(e["rivals"]) for e in kept] == [["theta_dot**2/2", "x_dot**2/2"]]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
@@ -250,13 +250,13 @@ def test_the_misfit_gate_refits_with_finer_steps_where_the_integrator_makes_it()
     config = FitConfig(output_error=True, bootstrap=0, output_error_add_lagrangian=True)
     problem = build_problem(data, lag, ray, {"theta2_dot**2": 0.5}, config)
     x = least_squares(problem.G, problem.b, torch.ones(len(problem.free_idx), dtype=torch.bool), 0.0)
-    setting = oe._Setting(problem, [data], [raw], config, x.dtype)
+    setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     setting.sigma = torch.full_like(setting.sigma, 1e-6)
     z = setting.smoothed_states()
     fitted = {**setting.run(x, z, None), "z": z}
     per = fitted["cost"] / fitted["n_res"]
     assert per > 10
-    assert oe._misfit(setting, fitted, config) < per / 128
+    assert oe.misfit(setting, fitted, config) < per / 128
 
 
 def test_lagrangian_addition_restores_a_dropped_potential():
@@ -329,13 +329,13 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
     from lsindy_torch.identification import output_error as oe
     problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
     x = least_squares(problem.G, problem.b, support, 0.0)
-    setting = oe._Setting(problem, [data], [raw], config, x.dtype)
+    setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     z = setting.smoothed_states()
     fitted = {**setting.run(x, z, None), "z": z}
     drop, add = names.index("theta_dot**2/2"), names.index("Abs(theta_dot)")
     seen = []
     monkeypatch.setattr(setting, "run", lambda trial, *a, **k: seen.append(trial) or {})
-    oe._trial(setting, fitted, drop, add)
+    oe.trial_fit(setting, fitted, drop, add)
     start = seen[0]
     assert start[drop] == 0 and start[add] != 0
     others = [k for k in range(len(names)) if k not in (drop, add)]

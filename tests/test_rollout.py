@@ -22,7 +22,8 @@ from omegaconf import OmegaConf
 from scipy.integrate import solve_ivp
 
 from helpers import run_config
-from lsindy_torch.cli.rollout import CONF_DIR, run_rollout
+from lsindy_torch.cli.rollout import CONF_DIR
+from lsindy_torch.runs.validation import run_rollout
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.dynamics.model import LagrangianModel
 from lsindy_torch.runs.pipeline import identify

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from lsindy_torch.cli.summary import main as summary_main
-from lsindy_torch.runs.summary import (RUN_FIELDS, NoRunsError, _sigma_positions, collect,
+from lsindy_torch.runs.summary import (RUN_FIELDS, NoRunsError, sigma_positions, collect,
                                   summarize, write_summary)
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -111,10 +111,10 @@ def test_missing_metrics_are_left_out_not_zero():
 
 
 def test_sigma_zero_sits_a_decade_below_the_smallest_sigma():
-    positions, log_axis = _sigma_positions([0.0, 1e-4, 1e-3, 0.1])
+    positions, log_axis = sigma_positions([0.0, 1e-4, 1e-3, 0.1])
     assert log_axis and positions == {0.0: pytest.approx(1e-5), 1e-4: 1e-4, 1e-3: 1e-3,
                                       0.1: 0.1}
-    assert _sigma_positions([0.0]) == ({0.0: 0.0}, False)
+    assert sigma_positions([0.0]) == ({0.0: 0.0}, False)
 
 
 def test_write_summary_files(fake_sweep, tmp_path):

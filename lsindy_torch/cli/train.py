@@ -20,11 +20,11 @@ from omegaconf import DictConfig, OmegaConf
 
 from . import apply_threads, report_user_errors
 from ..dynamics.checkpoint import atomic_write_bytes
-from ..runs.result import format_comparison, write_outputs
+from ..runs.result import RunResult, format_comparison, write_outputs
 from ..runs.pipeline import identify
 from ..runs.summary import COMPLETE_MARKER
-from .rollout import run_rollout
 from ..runs.tensorboard_logger import make_logger
+from ..runs.validation import run_rollout
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -82,21 +82,26 @@ def write_error(run_dir: Path, exc: BaseException, overrides: list[str]) -> Path
 
 
 # the rollout's fields copied into result.json ("rollout"); the *_until_stop ones only
-# appear when the rollout stopped early (see lsindy_torch.cli.rollout)
+# appear when the rollout stopped early (see lsindy_torch.runs.validation)
 ROLLOUT_KEYS = ("status", "message", "t_reached", "rmse", "rmse_until_stop", "rmse_train",
                 "rmse_train_until_stop", "train_status", "time_in_band", "energy_drift")
 
 
-def rollout_after_train(container: dict, paths: dict) -> Path | None:
-    """Validation rollout of the fresh checkpoint; its summary goes into result.json.
+def rollout_after_train(container: dict, paths: dict, run: RunResult | None = None
+                        ) -> Path | None:
+    """Validation rollout of the run's model (``run.fit.model``, in memory; without ``run``,
+    the checkpoint ``paths["model"]``); its summary goes into result.json.
 
     A rollout that fails (or raises) is recorded there, not fatal: the identification itself
     succeeded and its outputs stay."""
     result_path = paths["result"]
+    model = meta = None
+    if run is not None:
+        model, meta = run.fit.model, {"config": run.config, "angles": list(run.system.angles)}
     try:
         payload = run_rollout({"checkpoint": str(paths["model"]), "source": "validation",
                                "rollout": container.get("rollout") or {},
-                               "output_dir": str(result_path.parent)})
+                               "output_dir": str(result_path.parent)}, model=model, meta=meta)
         summary = {k: payload[k] for k in ROLLOUT_KEYS if k in payload}
         figure = result_path.parent / "rollout.png"
         if summary["status"] != "ok":
@@ -132,7 +137,7 @@ def hydra_main(cfg: DictConfig) -> float | None:
         paths = write_outputs(run, run_dir)
         figure = None
         if container.get("rollout_after_train", False):
-            figure = rollout_after_train(container, paths)
+            figure = rollout_after_train(container, paths, run)
         if logger is not None:
             logger.log_run(run, figure=figure)
     except Exception as exc:  # noqa: BLE001 -- recorded for the sweep summary

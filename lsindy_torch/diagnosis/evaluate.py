@@ -20,19 +20,18 @@ import torch
 from ..data.trajectories import Trajectories
 from ..dynamics.initial_state import fit_initial_state
 from ..dynamics.model import LagrangianModel
-from ..dynamics.rollout import interpolated_signal, rollout
+from ..dynamics.rollout import input_function, rollout
 from ..dynamics.rollout_metrics import rmse_per_coordinate, time_in_band
 from ..regression.rows import design_rows, rss_per_coordinate
 
-__all__ = ["residual_series", "residual_periodogram", "Evaluation", "evaluate_model",
-           "input_function"]
+__all__ = ["residual_series", "residual_periodogram", "Evaluation", "evaluate_model"]
 
 
 def residual_series(model: LagrangianModel, seg: Trajectories, k: int = 0) -> np.ndarray:
     """``(S, n)`` generalised-force residual of trajectory ``k`` of ``seg`` (needs q̈)."""
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)
     q, qd, qdd = as_t(seg.q[k]), as_t(seg.qd[k]), as_t(seg.qdd[k])
-    M, force = model._parts(q, qd)
+    M, force = model.mass_and_force(q, qd)
     r = (M @ qdd.unsqueeze(-1)).squeeze(-1) - force
     applied = model.applied_force(q, qd, as_t(seg.u[k]) if seg.u is not None else None,
                                   as_t(seg.t[k]))
@@ -61,11 +60,6 @@ def residual_periodogram(model: LagrangianModel, segments: Sequence[Trajectories
             p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
             freqs, acc = (f, p) if freqs is None else (freqs, acc + np.interp(freqs, f, p))
     return None if freqs is None else (freqs, acc)
-
-
-def input_function(seg: Trajectories, k: int = 0):
-    """``u(t)`` ``(1, n_u)`` by linear interpolation of the measured inputs, or None."""
-    return None if seg.u is None else interpolated_signal(seg.t[k], seg.u[k][None])
 
 
 @dataclass

@@ -19,7 +19,7 @@ The smoothed state is the posterior mean ``E[z_k | x_0..x_{S−1}]``, what the R
   the posterior mean minimises ``‖x − Hz‖² + (1/λ) Σ_k r_kᵀ Q̂_k⁻¹ r_k`` with the transition
   residuals ``r_k = z_{k+1} − F_k z_k`` — solved in its augmented (multiplier) form, a
   banded system that stays well conditioned under heavy smoothing where the normal
-  equations (the block-tridiagonal posterior precision) do not (see :class:`_Smoother`).
+  equations (the block-tridiagonal posterior precision) do not (see :class:`Smoother`).
   One LAPACK banded LU for all channels and all trial noise ratios, and the likelihood's
   log-determinant comes with it;
 * ``solver: rts``: the classical recursions (filter, then RTS), vectorised over channels,
@@ -53,7 +53,7 @@ import numpy as np
 from scipy.linalg.lapack import dgbtrf, dgbtrs
 
 from .base import Differentiator
-from .tv import _as_2d
+from .tv import checked_samples
 
 __all__ = ["KalmanRTS", "kalman_smooth", "rts_smooth", "transition"]
 
@@ -77,7 +77,7 @@ def transition(dt: np.ndarray, d: int, q: float = 1.0):
     return F, Q
 
 
-class _Smoother:
+class Smoother:
     """The smoothing problem of one trajectory as one banded linear system (scaled time).
 
     The posterior mean minimises ``‖x − Hz‖² + (1/λ) Σ_k r_kᵀ Q̂_k⁻¹ r_k`` with the
@@ -163,7 +163,7 @@ class _Smoother:
         return 0.5 * (S * np.log(2 * np.pi) + (S - d) * np.log(R) + logdet + quad / R)
 
 
-def _search(sm: _Smoother, xs: np.ndarray, q_s, r, step: float = 2.0, refine: int = 8):
+def _search(sm: Smoother, xs: np.ndarray, q_s, r, step: float = 2.0, refine: int = 8):
     """Per channel ``(λ, R)`` maximising the likelihood of the normalised signals ``xs``
     ``(c, S)`` (``q_s``: the given q in scaled units, ``r``: the given R, or None).
 
@@ -219,7 +219,7 @@ def rts_smooth(t: np.ndarray, x: np.ndarray, q, r, d: int = 4, p0: float = 1e4):
     but not so large that the covariance recursions lose digits (1e8 costs ~4). Returns the smoothed states ``(S, c, d)`` (physical
     units) and the negative log-likelihood ``(c,)`` from the innovations.
     """
-    t, x, _ = _as_2d(t, x, 2, "Kalman smoothing")
+    t, x, _ = checked_samples(t, x, 2, "Kalman smoothing")
     S, c = x.shape
     h = float(np.median(np.diff(t)))
     q_s = np.broadcast_to(np.asarray(q, float), (c,)) * h ** (2 * d - 1)
@@ -265,14 +265,14 @@ def kalman_smooth(t: np.ndarray, x: np.ndarray, model: str = "acceleration", q=N
     if solver not in ("banded", "rts"):
         raise ValueError(f"derivative.solver must be 'banded' or 'rts', got {solver!r}")
     d = _MODELS[model]
-    t, x2, squeeze = _as_2d(t, x, d + 3, "Kalman smoothing")
+    t, x2, squeeze = checked_samples(t, x, d + 3, "Kalman smoothing")
     S, c = x2.shape
     xs = x2.T.copy()
     # Remove the mean and scale: the model is linear, and λ is scale free.
     mu = xs.mean(axis=1, keepdims=True)
     sc = np.maximum(np.std(xs, axis=1, keepdims=True), 1e-300)
     xn = (xs - mu) / sc
-    sm = _Smoother(t, d)
+    sm = Smoother(t, d)
     hs = sm.h ** (2 * d - 1)
     q_s = None if q is None else np.broadcast_to(np.asarray(q, float), (c,)) * hs / sc[:, 0] ** 2
     r_s = None if r is None else np.broadcast_to(np.asarray(r, float), (c,)) / sc[:, 0] ** 2

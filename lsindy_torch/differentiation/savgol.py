@@ -23,7 +23,7 @@ class SavitzkyGolay(Differentiator):
             raise ValueError(f"derivative.window must be odd and > order+1, got {window}")
         self.window, self.order = window, order
 
-    def _window(self, x: np.ndarray) -> int:
+    def window_for(self, x: np.ndarray) -> int:
         S = x.shape[0]
         if self.window is not None:
             if self.window > S:
@@ -45,10 +45,10 @@ class SavitzkyGolay(Differentiator):
         return best
 
     def tuned(self, t, x):
-        return SavitzkyGolay(window=self._window(x), order=self.order)
+        return SavitzkyGolay(window=self.window_for(x), order=self.order)
 
     def smooth_and_differentiate(self, t, x):
         dt = float(np.median(np.diff(t)))
-        w = self._window(x)
+        w = self.window_for(x)
         f = lambda d: savgol_filter(x, w, self.order, deriv=d, delta=dt, axis=0, mode="interp")
         return f(0), f(1), f(2)

@@ -67,7 +67,7 @@ __all__ = ["TotalVariation", "estimate_noise_std", "tv_derivative"]
 _MIN_SAMPLES = 8
 
 
-def _as_2d(t, x, min_samples: int, what: str):
+def checked_samples(t, x, min_samples: int, what: str):
     t = np.asarray(t, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
     squeeze = x.ndim == 1
@@ -336,7 +336,7 @@ def tv_derivative(t: np.ndarray, x: np.ndarray, order: int = 2, alpha=None,
     α with ``search_iter`` warm-started IRLS steps; ``n_iter`` IRLS steps follow at the
     chosen α.
     """
-    t, x2, squeeze = _as_2d(t, x, _MIN_SAMPLES, "TV differentiation")
+    t, x2, squeeze = checked_samples(t, x, _MIN_SAMPLES, "TV differentiation")
     S, c = x2.shape
     prob = _TVProblem(t, c, order)
     xs = x2.T.copy()                                             # (c, S)
@@ -419,7 +419,7 @@ class TotalVariation(Differentiator):
                     eps=self.eps, n_iter=self.n_iter)
 
     def smooth_and_differentiate(self, t, x):
-        t, x2, squeeze = _as_2d(t, x, _MIN_SAMPLES, "TV differentiation")
+        t, x2, squeeze = checked_samples(t, x, _MIN_SAMPLES, "TV differentiation")
         y, u = tv_derivative(t, x2, alpha=self.alpha, **self._kw())
         if self.second == "tv":
             # α of the second pass is chosen from u itself: a given α is in units of x.

@@ -131,7 +131,7 @@ class LagrangianModel(nn.Module):
             return torch.zeros_like(qd[..., 0])
         return self.rayleigh_library(q, qd) @ self.E
 
-    def _parts(self, q: torch.Tensor, qd: torch.Tensor):
+    def mass_and_force(self, q: torch.Tensor, qd: torch.Tensor):
         """M ``(N, n, n)``, and the force ``∂L/∂q − N q̇ − ∂D/∂q̇`` ``(N, n)``."""
         L_sum = lambda q_, qd_: self.lagrangian(q_, qd_).sum()
         D_sum = lambda q_, qd_: self.dissipation(q_, qd_).sum()
@@ -149,7 +149,7 @@ class LagrangianModel(nn.Module):
 
     def mass_matrix(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         """``(N, n, n)`` learned mass matrix ∂²L/∂q̇²."""
-        return self._parts(q, qd)[0]
+        return self.mass_and_force(q, qd)[0]
 
     def check_mass_matrix(self, q: torch.Tensor, qd: torch.Tensor, rtol: float = 1e-10) -> None:
         """Raise :class:`SingularMassMatrixError` unless M is positive definite at every state."""
@@ -189,7 +189,7 @@ class LagrangianModel(nn.Module):
     def forward(self, q: torch.Tensor, qd: torch.Tensor, tau: torch.Tensor | None = None,
                 check: bool = True, u: torch.Tensor | None = None,
                 t: torch.Tensor | None = None) -> torch.Tensor:
-        M, force = self._parts(q, qd)
+        M, force = self.mass_and_force(q, qd)
         if tau is not None:
             force = force + tau
         applied = self.applied_force(q, qd, u, t)

@@ -35,10 +35,11 @@ from typing import Callable
 import torch
 from torchdiffeq import odeint
 
+from ..data.trajectories import Trajectories
 from .model import CompiledDynamics, LagrangianModel, SingularMassMatrixError
 
-__all__ = ["rollout", "RolloutResult", "status_line", "interpolated_signal", "ADAPTIVE_METHODS",
-           "FIXED_METHODS"]
+__all__ = ["rollout", "RolloutResult", "status_line", "interpolated_signal", "input_function",
+           "ADAPTIVE_METHODS", "FIXED_METHODS"]
 
 ADAPTIVE_METHODS = ("dopri8", "dopri5", "bosh3", "fehlberg2", "adaptive_heun")
 FIXED_METHODS = ("euler", "midpoint", "heun2", "heun3", "rk4", "explicit_adams", "implicit_adams")
@@ -222,6 +223,11 @@ def interpolated_signal(t, values) -> Callable:
         w = (s - float(grid[i - 1])) / float(grid[i] - grid[i - 1])
         return (1 - w) * v[:, i - 1] + w * v[:, i]
     return f
+
+
+def input_function(seg: Trajectories, k: int = 0):
+    """``u(t)`` ``(1, n_u)`` by linear interpolation of the measured inputs, or None."""
+    return None if seg.u is None else interpolated_signal(seg.t[k], seg.u[k][None])
 
 
 def status_line(res: RolloutResult) -> str:

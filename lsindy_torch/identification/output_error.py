@@ -202,7 +202,7 @@ class _Problem:
         self.dyn, self.forces, self.coef_of, self.batches = dyn, forces, coef_of, batches
         self.sigma, self.n, self.angles, self.substeps, self.dz = (sigma, n, angles,
                                                                    substeps, dz)
-        self.admissible = None  # xs ↦ bool, the constraint LM steps keep (see _Setting)
+        self.admissible = None  # xs ↦ bool, the constraint LM steps keep (see OutputErrorSetting)
 
     def simulate(self, b: _Batch, coef: torch.Tensor, z0: torch.Tensor, reps: int = 1):
         rep = lambda v: None if v is None else v.repeat(reps, *([1] * (v.dim() - 1)))
@@ -297,7 +297,7 @@ def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float):
     return xs, zs, c, it, lin
 
 
-class _Setting:
+class OutputErrorSetting:
     """What every output-error fit of one data set shares: targets, noise levels,
     difference steps, horizons."""
 
@@ -482,7 +482,7 @@ _LAGRANGIAN_PASSES = 3
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
 
 
-def _trial(setting: "_Setting", fitted: dict, drop: int | Sequence[int] | None,
+def trial_fit(setting: "OutputErrorSetting", fitted: dict, drop: int | Sequence[int] | None,
            add: int | Sequence[int] | None) -> tuple[dict, list[torch.Tensor]]:
     """The current support with free term(s) ``drop`` removed (None: none) and term(s)
     ``add`` added (None: none), refit by output error for ``_RIVAL_ITERS`` iterations over
@@ -508,7 +508,7 @@ def _best_trial(setting, fitted, trials, names, tried: list):
     integrates."""
     best = None
     for drop, add in trials:
-        got, z = _trial(setting, fitted, drop, add)
+        got, z = trial_fit(setting, fitted, drop, add)
         if drop is None:
             entry = {"term": names[add]}
         elif isinstance(drop, int):
@@ -538,9 +538,9 @@ def _accepted(setting, best, margin: float, current: float, key: str) -> dict | 
     return {**got, "z": z}
 
 
-def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+def _damping_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
     """The damping-law test: each selected Rayleigh term replaced in turn by the other
-    powers of its rate (:func:`_trial`); a swap is kept when it lowers the cost (a negative
+    powers of its rate (:func:`trial_fit`); a swap is kept when it lowers the cost (a negative
     log-likelihood in noise units, same number of terms) by more than
     ``output_error_swap_margin``. A rate with several laws selected is first tested against
     one law alone (:func:`_consolidated`). After a pass that kept a change the laws are
@@ -566,11 +566,11 @@ def _damping_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]
     return fitted, tried
 
 
-def _pair_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+def pair_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
     """The laws of two rates swapped at once: for every pair of rates with one law each,
-    every pair of their other laws (:func:`_trial`), the best kept when it lowers the cost
+    every pair of their other laws (:func:`trial_fit`), the best kept when it lowers the cost
     by more than ``output_error_swap_margin``; repeated while one is kept. Run where the
-    fit still misfits after the one-law swaps (:func:`_misfit`): two wrong laws can each
+    fit still misfits after the one-law swaps (:func:`misfit`): two wrong laws can each
     make the other's swap look worse (the double pendulum at σ = 1e-1 on q, seed 2)."""
     names = [setting.problem.names[k] for k in setting.problem.free_idx]
     tried: list[dict] = []
@@ -588,10 +588,10 @@ def _pair_swaps(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
     return fitted, tried
 
 
-def _consolidated(setting: _Setting, fitted: dict, group: list[int], config, names,
+def _consolidated(setting: OutputErrorSetting, fitted: dict, group: list[int], config, names,
                   tried: list) -> dict | None:
     """A rate's a ≥ 2 selected laws replaced by each other law of the rate alone
-    (:func:`_trial`), the best kept by the criterion of the other tests (cost +
+    (:func:`trial_fit`), the best kept by the criterion of the other tests (cost +
     ``output_error_prune_margin`` per term, and a swap's ``output_error_swap_margin``):
     when its cost rises by less than (a − 1) prune margins less a swap margin. None when
     not kept. Laws of one rate stand in for each other over the rates a trajectory visits:
@@ -612,9 +612,9 @@ def _consolidated(setting: _Setting, fitted: dict, group: list[int], config, nam
     return _accepted(setting, best, -allowed, fitted["cost"], "kept")
 
 
-def _damping_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+def _damping_additions(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
     """Forward selection of damping by likelihood: on each rate with no damping law
-    selected, every law of its rate is added in turn (:func:`_trial`); the best is kept
+    selected, every law of its rate is added in turn (:func:`trial_fit`); the best is kept
     when it lowers the cost by more than ``output_error_add_margin`` (one parameter more),
     and the search repeats over the rates still without one. At high noise the regression
     drops weak damping that the trajectories' likelihood still sees."""
@@ -624,9 +624,9 @@ def _damping_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, l
     return _forward(setting, fitted, config.output_error_add_margin, bare, None)
 
 
-def _lagrangian_additions(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+def _lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
     """Forward selection of Lagrangian terms by likelihood: every excited L term not in the
-    support added in turn (:func:`_trial`), the best kept when it lowers the cost by more
+    support added in turn (:func:`trial_fit`), the best kept when it lowers the cost by more
     than ``output_error_add_margin``, at most ``_LAGRANGIAN_PASSES`` times. At high noise the
     regression can settle on a wrong L that no one-term removal or damping test leads back
     from (the spherical pendulum at σ = 1e-1 with q̇ measured: no cos θ, φ̇ sin²θ, φ̇ cos θ
@@ -642,7 +642,7 @@ def _lagrangian_additions(setting: _Setting, fitted: dict, config) -> tuple[dict
                     _LAGRANGIAN_PASSES)
 
 
-def _forward(setting: _Setting, fitted: dict, margin: float, candidates, passes: int | None
+def _forward(setting: OutputErrorSetting, fitted: dict, margin: float, candidates, passes: int | None
              ) -> tuple[dict, list]:
     """Greedy forward selection: the best of ``candidates(fitted)`` (free-term indices)
     added while it lowers the cost by more than ``margin`` (at most ``passes`` additions;
@@ -659,7 +659,7 @@ def _forward(setting: _Setting, fitted: dict, margin: float, candidates, passes:
     return fitted, tried
 
 
-def _misfit(setting: _Setting, fitted: dict, config) -> float:
+def misfit(setting: OutputErrorSetting, fitted: dict, config) -> float:
     """The fit's cost per sample (a right model's is about one), and where it is above
     ``output_error_add_lagrangian_misfit`` that of a refit (``_RIVAL_ITERS`` iterations)
     with twice the RK4 substeps: the integrator's own error can make the misfit (the double
@@ -678,22 +678,22 @@ def _kept(entries: list[dict]) -> bool:
     return any(e.get("kept") for e in entries)
 
 
-def _where_it_misfits(setting: _Setting, fitted: dict, config) -> tuple[dict, dict]:
-    """The tests that run only where the fit still misfits (:func:`_misfit` above
+def _where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, dict]:
+    """The tests that run only where the fit still misfits (:func:`misfit` above
     ``output_error_add_lagrangian_misfit``; the trials refit whole trajectories, and a
     right L leaves no misfit to explain): pair swaps of the laws (with
     ``output_error_swaps``: two wrong laws leave a misfit too, that L terms would stand in
     for), then the Lagrangian additions, then the laws tested again where an L term was
     added (a law chosen to stand in for it may be wrong). Returns (fit, report entries:
     misfit, added_lagrangian, pair_swaps?, swaps_again?)."""
-    report: dict = {"misfit": _misfit(setting, fitted, config), "added_lagrangian": []}
+    report: dict = {"misfit": misfit(setting, fitted, config), "added_lagrangian": []}
     gate = config.output_error_add_lagrangian_misfit
     if not report["misfit"] > gate:
         return fitted, report
     if config.output_error_swaps:
-        fitted, report["pair_swaps"] = _pair_swaps(setting, fitted, config)
+        fitted, report["pair_swaps"] = pair_swaps(setting, fitted, config)
         if _kept(report["pair_swaps"]):
-            report["misfit"] = _misfit(setting, fitted, config)
+            report["misfit"] = misfit(setting, fitted, config)
             if not report["misfit"] > gate:
                 return fitted, report
     fitted, report["added_lagrangian"] = _lagrangian_additions(setting, fitted, config)
@@ -716,7 +716,7 @@ def _free_t(lin, xs: torch.Tensor, s2: float) -> torch.Tensor:
     return xs / se.clamp_min(1e-300)
 
 
-def _prune(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
+def _prune(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
     """Backward elimination by likelihood: first the terms weak alone as a group
     (:func:`_prune_group`), then the selected terms in order of their output-error
     |t|, each whose removal raises the cost (noise units) by less than
@@ -758,7 +758,7 @@ def _prune(setting: _Setting, fitted: dict, config) -> tuple[dict, list]:
     return fitted, tried
 
 
-def _prune_group(setting: _Setting, fitted: dict, margin: float, names, tried: list) -> dict:
+def _prune_group(setting: OutputErrorSetting, fitted: dict, margin: float, names, tried: list) -> dict:
     """All the terms that are weak alone (t² < margin) removed at once, kept out when the
     cost rises by less than ``margin`` per term: the same criterion as one at a time (cost
     + margin · terms), for terms that stand in for each other along a nearly null direction
@@ -795,7 +795,7 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     iterations, windows, horizon, stages: [{horizon, windows, cost_per_sample,
     iterations, kept}], added and added_lagrangian: [{term, cost, cost_current, kept?}],
     misfit (the cost per sample before the Lagrangian additions, which run only above
-    ``output_error_add_lagrangian_misfit``; :func:`_misfit`), swaps: [{term, rival, cost,
+    ``output_error_add_lagrangian_misfit``; :func:`misfit`), swaps: [{term, rival, cost,
     cost_current, kept?}, or {terms, rival, ...} for a rate's laws consolidated], pair_swaps: [{terms,
     rivals, cost, cost_current, kept?}] (where the misfit starts the Lagrangian
     additions), pruned: [{term,
@@ -806,7 +806,7 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     report: dict = {"applied": False}
     if not bool((x != 0).any()):
         return x, {**report, "reason": "empty support"}
-    setting = _Setting(problem, segments, measured, config, x.dtype)
+    setting = OutputErrorSetting(problem, segments, measured, config, x.dtype)
     z_est = setting.smoothed_states()
     fitted = setting.run(x, z_est, None)
     report["stages"] = fitted["stages"]

@@ -16,10 +16,11 @@ from typing import Callable, Sequence
 
 import sympy as sp
 import torch
+from torch.func import jvp, vmap
 
 from .symbols import coordinate_symbols, to_latex
 
-__all__ = ["Library", "ExpressionLibrary", "sympy_to_torch"]
+__all__ = ["Library", "ExpressionLibrary", "sympy_to_torch", "unit_jvps"]
 
 _TORCH_FUNCS = {
     "sin": torch.sin, "cos": torch.cos, "tan": torch.tan, "exp": torch.exp, "log": torch.log,
@@ -139,3 +140,11 @@ class ExpressionLibrary(Library):
     def to_spec(self) -> dict:
         return {"kind": "expression", "coordinates": list(self.coordinates),
                 "exprs": [str(e) for e in self.exprs]}
+
+
+def unit_jvps(f, x: torch.Tensor) -> torch.Tensor:
+    """Directional derivatives of a sample-wise ``f`` along every unit direction of ``x``
+    ``(N, n)``, as one jvp vmapped over the n tangents: ``(n, N, p)``."""
+    n = x.shape[-1]
+    units = torch.eye(n, dtype=x.dtype, device=x.device)[:, None, :].expand(n, *x.shape)
+    return vmap(lambda e: jvp(f, (x,), (e,))[1])(units)

@@ -20,7 +20,7 @@ import sympy as sp
 import torch
 
 from .symbols import coordinate_symbols
-from .base import Library
+from .base import Library, unit_jvps
 
 __all__ = ["PolynomialTrigLibrary", "ConcatLibrary", "library_from_spec"]
 
@@ -210,8 +210,6 @@ class PolynomialTrigLibrary(Library):
         nested jvps through the whole library, and equal to them to rounding.
         """
         from torch.func import jvp
-
-        from ..regression.euler_lagrange import unit_jvps
 
         _, (poly_sel, trig_sel) = self._plan
         Sp, St = poly_sel.to(q), trig_sel.to(q)

@@ -68,7 +68,7 @@ class APGD(ProximalOptimizer):
     def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
               F: float) -> None:
         params = self._params
-        gs = self._gstate
+        gs = self.solver_state
         s = gs.get("scale", 1.0)
         t_prev, t = gs.get("t_prev", 0.0), gs.get("t", 1.0)
         # Which terms of y_k vanish: z_k = x_k whenever z was accepted (or at a restart);

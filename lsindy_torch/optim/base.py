@@ -111,14 +111,14 @@ class ProximalOptimizer(Optimizer):
         return self._params_cache
 
     @property
-    def _gstate(self) -> dict:
+    def solver_state(self) -> dict:
         """Solver-wide state, kept under the first parameter like LBFGS does."""
         return self.state[self.param_groups[0]["params"][0]]
 
     @property
     def objective(self) -> Optional[float]:
         """F at the current iterate (f + weighted L1), or None before the first evaluation."""
-        return self._gstate.get("objective")
+        return self.solver_state.get("objective")
 
     def load_state_dict(self, state_dict: dict) -> None:
         """Load as torch does, keeping momentum but re-evaluating f at the next step (the
@@ -245,7 +245,7 @@ class ProximalOptimizer(Optimizer):
         step (compared exactly: cheap next to a closure call) or after :meth:`reset`.
         """
         params = self._params
-        gs = self._gstate
+        gs = self.solver_state
         if self._cache_ok and "f" in gs:
             xs = [self.state[p]["x"] for p in params]
             if all(torch.equal(p, x) for p, x in zip(params, xs)):
@@ -257,7 +257,7 @@ class ProximalOptimizer(Optimizer):
                 return xs, gs["f"], grads, gs["objective"]
             # Parameters moved under us: momentum built on the old iterate is meaningless.
             self.state.clear()
-            gs = self._gstate
+            gs = self.solver_state
         xs = [p.detach().clone() for p in params]
         f, grads = self._evaluate_at(closure)
         F = self._accept(xs, f, grads, set_params=False)
@@ -273,7 +273,7 @@ class ProximalOptimizer(Optimizer):
             st = self.state[p]
             st["x"] = x
             st["grad"] = g
-        gs = self._gstate
+        gs = self.solver_state
         if penalty is None:
             penalty = self._penalty(xs)
         gs["f"], gs["penalty"], gs["plan_gen"] = f, penalty, self._plan_gen
@@ -314,7 +314,7 @@ class ProximalOptimizer(Optimizer):
         self._refresh_plan()
         xs, f, grads, F = self._current(closure)
         self._step(closure, xs, f, grads, F)
-        gs = self._gstate
+        gs = self.solver_state
         gs["step"] = gs.get("step", 0) + 1
         return gs["objective"]
 

@@ -42,7 +42,7 @@ class FISTA(ProximalOptimizer):
     def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
               F: float) -> None:
         params = self._params
-        gs = self._gstate
+        gs = self.solver_state
         t = gs.get("t", 1.0)
         if gs.get("y_is_x", True):
             # y = x: ∇f(y) is the cached ∇f(x), no closure call needed.

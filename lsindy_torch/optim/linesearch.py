@@ -58,7 +58,7 @@ class PGDLineSearch(ProximalOptimizer):
 
     def _step(self, closure: Closure, xs: List[Tensor], f: float, grads: List[Tensor],
               F: float) -> None:
-        gs = self._gstate
+        gs = self.solver_state
         s = gs.get("scale", 1.0)
         lrs = [g["lr"] for g in self.param_groups for _ in g["params"]]
         # Below this |f(x⁺) − f(x)| the value test is unreliable (rounding of f, made worse

@@ -17,20 +17,13 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import torch
-from torch.func import jvp, vmap
+from torch.func import jvp
 
-from ..library.base import Library
+from ..library.base import Library, unit_jvps
 
-__all__ = ["unit_jvps", "lagrangian_columns", "generic_lagrangian_columns", "euler_lagrange_parts", "rayleigh_columns", "regression_matrix", "NormalEquations",
+__all__ = ["lagrangian_columns", "generic_lagrangian_columns", "euler_lagrange_parts",
+           "rayleigh_columns", "regression_matrix", "NormalEquations",
            "accumulate_normal_equations"]
-
-
-def unit_jvps(f, x: torch.Tensor) -> torch.Tensor:
-    """Directional derivatives of a sample-wise ``f`` along every unit direction of ``x``
-    ``(N, n)``, as one jvp vmapped over the n tangents: ``(n, N, p)``."""
-    n = x.shape[-1]
-    units = torch.eye(n, dtype=x.dtype, device=x.device)[:, None, :].expand(n, *x.shape)
-    return vmap(lambda e: jvp(f, (x,), (e,))[1])(units)
 
 
 def _unit(x: torch.Tensor, i: int) -> torch.Tensor:

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 
 from .held_rates import window_projectors
-from .euler_lagrange import NormalEquations, unit_jvps
-from ..library.base import Library
+from ..library.base import Library, unit_jvps
+from .euler_lagrange import NormalEquations
 
 __all__ = ["WeakForm", "window_starts", "window_weights", "window_batches", "weak_rows",
            "accumulate_weak_normal_equations"]

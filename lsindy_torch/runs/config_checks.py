@@ -250,7 +250,7 @@ def _check_derivative(cfg: Mapping, samples: int | None) -> None:
         raise ConfigError("derivative.window", f"= {window} samples is longer than a "
                                                f"trajectory ({samples} samples)")
     if name == "savgol" and window is None:
-        # SavitzkyGolay._window scans odd windows from `start` up to max(order+3, S // 4)
+        # SavitzkyGolay.window_for scans odd windows from `start` up to max(order+3, S // 4)
         start = order + 3 + (order + 4) % 2
         need = start if start == order + 3 else 4 * start
         if samples < need:

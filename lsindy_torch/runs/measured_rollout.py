@@ -14,10 +14,9 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from ..diagnosis.evaluate import input_function
 from ..differentiation import from_config as derivative_from_config
 from .measured_fit import differentiate, measured_segments
-from ..dynamics.rollout import RolloutResult, rollout, status_line
+from ..dynamics.rollout import RolloutResult, input_function, rollout, status_line
 from ..dynamics.rollout_metrics import time_in_band, wrapped_difference
 
 __all__ = ["measured_payload"]

@@ -319,7 +319,7 @@ def write_csv(path: str | Path, rows: list[dict[str, Any]]) -> Path:
 
 # --------------------------------------------------------------------------- plots
 
-def _sigma_positions(sigmas: Iterable[float]) -> tuple[dict[float, float], bool]:
+def sigma_positions(sigmas: Iterable[float]) -> tuple[dict[float, float], bool]:
     """x positions for σ on a log axis: σ > 0 at itself, σ = 0 one decade below the smallest
     positive σ (labelled "0"); returns (positions, log_axis). Only zeros: a linear axis."""
     sigmas = sorted(set(sigmas))
@@ -384,7 +384,7 @@ def _empty(ax, text="no finished runs") -> None:
 def plot_support_recovery(groups, path: str | Path) -> Path:
     """Exact-support rate against σ, one line per system."""
     fig, ax = _new_figure()
-    positions, log_axis = _sigma_positions(g["noise_sigma"] for g in groups)
+    positions, log_axis = sigma_positions(g["noise_sigma"] for g in groups)
     for i, (label, points) in enumerate(_series(groups).items()):
         pts = [(positions[s], g["exact_support_rate"]) for s, g in points
                if g["exact_support_rate"] is not None]
@@ -410,7 +410,7 @@ def plot_coefficient_error(groups, path: str | Path) -> Path:
     """Relative coefficient error against σ per system, log scale: the median over runs of
     each run's median error (solid) and of each run's largest error (dashed)."""
     fig, ax = _new_figure()
-    positions, log_axis = _sigma_positions(g["noise_sigma"] for g in groups)
+    positions, log_axis = sigma_positions(g["noise_sigma"] for g in groups)
     drawn = clipped = False
     for i, (label, points) in enumerate(_series(groups).items()):
         for key, linestyle in (("median_median_rel_coef_error", "-"),

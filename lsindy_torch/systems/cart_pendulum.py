@@ -33,7 +33,7 @@ class CartPendulum(MechanicalSystem):
         if M <= 0 or m <= 0 or l <= 0:
             raise ValueError(f"CartPendulum needs M, m, l > 0, got M={M}, m={m}, l={l}")
         self.M, self.m, self.l, self.g = float(M), float(m), float(l), float(g)
-        self._b = damping_coefficients(damping, 2)
+        self.damping = damping_coefficients(damping, 2)
         self._n = damping_orders(damping_kind, 2)
         (x, th), (xd, thd) = coordinate_symbols(("x", "theta"))
         M_, m_, l_, g_ = (sp.Float(v) for v in (self.M, self.m, self.l, self.g))
@@ -41,8 +41,8 @@ class CartPendulum(MechanicalSystem):
                       + m_ * l_**2 * thd**2 / 2 + m_ * g_ * l_ * sp.cos(th))
         super().__init__(
             "cart_pendulum", ("x", "theta"), lagrangian,
-            rayleigh_dissipation([xd, thd], self._b, self._n), angles=(False, True),
-            params={"M": self.M, "m": self.m, "l": self.l, "g": self.g, "damping": self._b,
+            rayleigh_dissipation([xd, thd], self.damping, self._n), angles=(False, True),
+            params={"M": self.M, "m": self.m, "l": self.l, "g": self.g, "damping": self.damping,
                     "damping_kind": damping_kind},
             initial_conditions=initial_conditions,
         )
@@ -64,7 +64,7 @@ class CartPendulum(MechanicalSystem):
         th, thd = q[..., 1], qd[..., 1]
         M, m, l, g = self.M, self.m, self.l, self.g
         c, s = np.cos(th), np.sin(th)
-        Q = -dissipative_forces(qd, self._b, self._n)
+        Q = -dissipative_forces(qd, self.damping, self._n)
         if tau is not None:
             Q = Q + np.asarray(tau, dtype=np.float64)
         # [[a11, a12], [a12, a22]] [ẍ, θ̈] = [r1, r2]

@@ -40,7 +40,7 @@ class DoublePendulum(MechanicalSystem):
             raise ValueError(f"damping_rates must be 'absolute' or 'relative', got {damping_rates!r}")
         self.m1, self.m2, self.l1, self.l2, self.g = (float(v) for v in (m1, m2, l1, l2, g))
         self.damping_rates = damping_rates
-        self._b = damping_coefficients(damping, 2)
+        self.damping = damping_coefficients(damping, 2)
         self._n = damping_orders(damping_kind, 2)
         (t1, t2), (w1, w2) = coordinate_symbols(("theta1", "theta2"))
         m1_, m2_, l1_, l2_, g_ = (sp.Float(v) for v in (self.m1, self.m2, self.l1, self.l2, self.g))
@@ -52,9 +52,9 @@ class DoublePendulum(MechanicalSystem):
         rates = [w1, w2] if damping_rates == "absolute" else [w1, w2 - w1]
         super().__init__(
             "double_pendulum", ("theta1", "theta2"), lagrangian,
-            rayleigh_dissipation([w1, w2], self._b, self._n, rates=rates), angles=(True, True),
+            rayleigh_dissipation([w1, w2], self.damping, self._n, rates=rates), angles=(True, True),
             params={"m1": self.m1, "m2": self.m2, "l1": self.l1, "l2": self.l2, "g": self.g,
-                    "damping": self._b, "damping_kind": damping_kind,
+                    "damping": self.damping, "damping_kind": damping_kind,
                     "damping_rates": damping_rates},
             initial_conditions=initial_conditions,
         )
@@ -65,9 +65,9 @@ class DoublePendulum(MechanicalSystem):
     def _dissipative_generalised_forces(self, qd: np.ndarray) -> np.ndarray:
         """``−∂D/∂q̇`` ``(..., 2)``; relative rates r2 = θ̇2 − θ̇1 act on both angles."""
         if self.damping_rates == "absolute":
-            return -dissipative_forces(qd, self._b, self._n)
+            return -dissipative_forces(qd, self.damping, self._n)
         rates = np.stack([qd[..., 0], qd[..., 1] - qd[..., 0]], axis=-1)
-        f = dissipative_forces(rates, self._b, self._n)
+        f = dissipative_forces(rates, self.damping, self._n)
         return np.stack([-f[..., 0] + f[..., 1], -f[..., 1]], axis=-1)
 
     def closed_form_acceleration(self, q, qd, tau=None) -> np.ndarray:

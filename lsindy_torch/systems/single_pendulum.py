@@ -29,15 +29,15 @@ class SinglePendulum(MechanicalSystem):
         if m <= 0 or l <= 0:
             raise ValueError(f"SinglePendulum needs m > 0 and l > 0, got m={m}, l={l}")
         self.m, self.l, self.g = float(m), float(l), float(g)
-        self._b = damping_coefficients(damping, 1)
+        self.damping = damping_coefficients(damping, 1)
         self._n = damping_orders(damping_kind, 1)
         (th,), (thd,) = coordinate_symbols(("theta",))
         m_, l_, g_ = sp.Float(self.m), sp.Float(self.l), sp.Float(self.g)
         lagrangian = m_ * l_**2 * thd**2 / 2 + m_ * g_ * l_ * sp.cos(th)
-        dissipation = rayleigh_dissipation([thd], self._b, self._n)
+        dissipation = rayleigh_dissipation([thd], self.damping, self._n)
         super().__init__(
             "single_pendulum", ("theta",), lagrangian, dissipation, angles=(True,),
-            params={"m": self.m, "l": self.l, "g": self.g, "damping": self._b[0],
+            params={"m": self.m, "l": self.l, "g": self.g, "damping": self.damping[0],
                     "damping_kind": damping_kind},
             initial_conditions=initial_conditions,
         )
@@ -48,7 +48,7 @@ class SinglePendulum(MechanicalSystem):
     def closed_form_acceleration(self, q, qd, tau=None) -> np.ndarray:
         """``θ̈ = (τ − m g l sin θ − b sign(θ̇)|θ̇|^n) / (m l²)``, shape ``(..., 1)``."""
         q, qd = np.asarray(q, dtype=np.float64), np.asarray(qd, dtype=np.float64)
-        force = -self.m * self.g * self.l * np.sin(q) - dissipative_forces(qd, self._b, self._n)
+        force = -self.m * self.g * self.l * np.sin(q) - dissipative_forces(qd, self.damping, self._n)
         if tau is not None:
             force = force + np.asarray(tau, dtype=np.float64)
         return force / (self.m * self.l**2)

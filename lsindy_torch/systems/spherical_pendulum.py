@@ -36,7 +36,7 @@ class SphericalPendulum(MechanicalSystem):
         if m <= 0 or l <= 0:
             raise ValueError(f"SphericalPendulum needs m > 0 and l > 0, got m={m}, l={l}")
         self.m, self.l, self.g = float(m), float(l), float(g)
-        self._b = damping_coefficients(damping, 2)
+        self.damping = damping_coefficients(damping, 2)
         self._n = damping_orders(damping_kind, 2)
         (th, _phi), (thd, phid) = coordinate_symbols(("theta", "phi"))
         m_, l_, g_ = (sp.Float(v) for v in (self.m, self.l, self.g))
@@ -44,8 +44,8 @@ class SphericalPendulum(MechanicalSystem):
                       + m_ * g_ * l_ * sp.cos(th))
         super().__init__(
             "spherical_pendulum", ("theta", "phi"), lagrangian,
-            rayleigh_dissipation([thd, phid], self._b, self._n), angles=(True, False),
-            params={"m": self.m, "l": self.l, "g": self.g, "damping": self._b,
+            rayleigh_dissipation([thd, phid], self.damping, self._n), angles=(True, False),
+            params={"m": self.m, "l": self.l, "g": self.g, "damping": self.damping,
                     "damping_kind": damping_kind},
             initial_conditions=initial_conditions,
         )
@@ -64,7 +64,7 @@ class SphericalPendulum(MechanicalSystem):
         m, l, g = self.m, self.l, self.g
         th, thd, phid = q[..., 0], qd[..., 0], qd[..., 1]
         s, c = np.sin(th), np.cos(th)
-        Q = -dissipative_forces(qd, self._b, self._n)
+        Q = -dissipative_forces(qd, self.damping, self._n)
         if tau is not None:
             Q = Q + np.asarray(tau, dtype=np.float64)
         thdd = Q[..., 0] / (m * l**2) + s * c * phid**2 - (g / l) * s
