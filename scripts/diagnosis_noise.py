@@ -109,7 +109,8 @@ def main() -> None:
              "coordinate, before → after the step. The corrections: none; `eiv.draws=10`; "
              "`eiv.draws=10 optimizer.output_error=true` (the loop selects on the regression "
              "fits, then the final model is refit with its coefficients refined by fitting "
-             "the model's trajectories to the measured q, `lsindy_torch/identification/output_error.py`). "
+             "the model's trajectories to the measured q, "
+             "`lsindy_torch/identification/output_error.py`). "
              "\"In the final model\": the first step's coefficient as it stands after the "
              "last step (and, with output error, the refinement), and its error.",
              "", "## The test cases (seed 1)", ""]

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.identification.cv_rollout import rollout_windows, cv_rollout_error, rollout_forward
+from lsindy_torch.identification.cv_rollout import (cv_rollout_error, rollout_forward,
+                                                    rollout_windows)
 from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.identification.config import FitConfig
 from lsindy_torch.identification.selection import least_squares

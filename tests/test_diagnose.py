@@ -94,7 +94,8 @@ def coulomb_cart():
     """Both kinetic coefficients known (one per coordinate). With ẋ² alone, at σ = 1e-2 the
     fit drifts towards the centre-of-mass Lagrangian ¾ (ẋ + ⅓ θ̇ cos θ)², whose θ residual
     is cos θ times the x residual, and a −ẋ-on-θ coupling is ranked first (see
-    lsindy_torch/regression/anchor.py and docs/robustness.md: the same degeneracy as anchor=masses)."""
+    lsindy_torch/regression/anchor.py and docs/robustness.md: the same degeneracy as
+    anchor=masses)."""
     system = make_system("cart_pendulum", damping_kind="coulomb")
     L = sp.expand(system.lagrangian)
     x_dot, theta_dot = sp.Symbol("x_dot", real=True), sp.Symbol("theta_dot", real=True)

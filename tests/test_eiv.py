@@ -1,4 +1,5 @@
-"""The errors-in-variables correction (lsindy_torch/identification/eiv.py): SIMEX on the normal equations.
+"""The errors-in-variables correction (lsindy_torch/identification/eiv.py): SIMEX on the
+normal equations.
 
 Oracles: for columns Θ = [q, q̇] of smooth signals plus white noise of known σ, the noise
 adds exactly σ² to the diagonal of E[ΘᵀΘ]/N; the fourth-order divided-difference noise
@@ -13,7 +14,8 @@ import torch
 from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.differentiation import (KalmanRTS, SavitzkyGolay, estimate_derivatives,
                                           tuned_differentiators)
-from lsindy_torch.identification.eiv import EIVConfig, noise_std, simex_copies, simex_normal_equations
+from lsindy_torch.identification.eiv import (EIVConfig, noise_std, simex_copies,
+                                             simex_normal_equations)
 from lsindy_torch.regression.euler_lagrange import NormalEquations
 from lsindy_torch.identification.config import FitConfig
 from lsindy_torch.identification.fit import fit

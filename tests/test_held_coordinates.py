@@ -20,8 +20,8 @@ from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.regression.rows import design_rows
 from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
-from lsindy_torch.regression.weak_form import (WeakForm, accumulate_weak_normal_equations, weak_rows_all,
-                                    window_weights)
+from lsindy_torch.regression.weak_form import (WeakForm, accumulate_weak_normal_equations,
+                                              weak_rows_all, window_weights)
 
 
 def _cart(n=3):

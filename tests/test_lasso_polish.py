@@ -1,4 +1,4 @@
-"""The exact active-set finish of the lasso solves (fit.kkt_solution, optimizer.polish).
+"""The exact active-set finish of the lasso solves (selection.kkt_solution, optimizer.polish).
 
 Oracles: the KKT conditions of the lasso checked directly, and plain proximal gradient run
 to a tight tolerance without the finish."""

@@ -1,4 +1,5 @@
-"""Output-error refinement of the selected coefficients (lsindy_torch/identification/output_error.py).
+"""Output-error refinement of the selected coefficients
+(lsindy_torch/identification/output_error.py).
 
 Oracles: the per-term equations of motion (sympy) against the model's autograd ones on a
 hand-picked Lagrangian; on exact data the true coefficients are the global minimiser (zero
@@ -249,7 +250,8 @@ def test_the_misfit_gate_refits_with_finer_steps_where_the_integrator_makes_it()
     ray = RayleighLibrary(system.coordinates, powers=(1,))
     config = FitConfig(output_error=True, bootstrap=0, output_error_add_lagrangian=True)
     problem = build_problem(data, lag, ray, {"theta2_dot**2": 0.5}, config)
-    x = least_squares(problem.G, problem.b, torch.ones(len(problem.free_idx), dtype=torch.bool), 0.0)
+    x = least_squares(problem.G, problem.b, torch.ones(len(problem.free_idx), dtype=torch.bool),
+                      0.0)
     setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     setting.sigma = torch.full_like(setting.sigma, 1e-6)
     z = setting.smoothed_states()

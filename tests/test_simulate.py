@@ -196,8 +196,8 @@ def test_unhandled_chattering_fails_fast():
 
 
 # -- Coulomb friction on coupled joints (double pendulum, absolute rates) -------------------
-# Seed of the pipeline's simulate stage for seed 0 (lsindy_torch.runs.setup.run_seeds(0)["simulate"]),
-# and the parameter sets / trajectories for which joint-by-joint stick decisions cycled at t = 0.
+# Seed of the pipeline's simulate stage for seed 0
+# (lsindy_torch.runs.setup.run_seeds(0)["simulate"]), and the parameter sets / trajectories for which joint-by-joint stick decisions cycled at t = 0.
 _PIPELINE_SIMULATE_SEED = 3757552657
 _COUPLED_RELEASE_CASES = [((0.05, 0.5), 12), ((0.5, 0.05), 0), ((0.5, 0.1), 5)]
 

@@ -12,7 +12,8 @@ from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.regression.hygiene import clean_library
 from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
-from lsindy_torch.regression.weak_form import WeakForm, accumulate_weak_normal_equations, window_weights
+from lsindy_torch.regression.weak_form import (WeakForm, accumulate_weak_normal_equations,
+                                              window_weights)
 
 from helpers import run_config
 
@@ -136,7 +137,8 @@ def test_batched_group_statistics_and_rows_match_one_trajectory_at_a_time(n_traj
     weak_rows of one trajectory at a time, with design_rows' grouping (trajectories, cut
     into blocks when there are fewer than 10); jitter: time grids not shared."""
     from dataclasses import replace
-    from lsindy_torch.regression.weak_form import weak_group_normal_equations, weak_rows, weak_rows_all
+    from lsindy_torch.regression.weak_form import (weak_group_normal_equations, weak_rows,
+                                                  weak_rows_all)
     system = make_system("double_pendulum")
     data = simulate(system, n_trajectories=n_traj, duration=3.0, rate=50.0, seed=3)
     if jitter:

@@ -16,13 +16,13 @@ max_iter: 5000
 polish: true             # end each lasso solve with the exact active-set minimiser
 tol: 1.0e-6
 hygiene: true
-admissible: true         # every refit constrained to a positive definite mass matrix and dissipative D on the data (admissibility.py)
+admissible: true         # every refit constrained to a positive definite mass matrix and dissipative D on the data (identification/admissibility.py)
 condition_limit: 1.0e10   # warn (IllConditionedWarning) above this condition number of the scaled Gram
 bootstrap: 200           # block-bootstrap draws over trajectories for coefficient_std (0: off)
 ensemble: 0              # bagged fits for inclusion probabilities (0: off; see docs/ensemble.md)
 ensemble_threshold: 0.8  # stability selection: keep terms selected in at least this fraction
 ensemble_support: false  # true: the final support is the stability-selected one
-cv_rollout: false        # true: offer dropped terms back, kept when they lower the cross-validated rollout error (cv_rollout.py)
+cv_rollout: false        # true: offer dropped terms back, kept when they lower the cross-validated rollout error (identification/cv_rollout.py)
 cv_folds: 5              # folds of trajectories for that rollout error
 cv_horizon: 2.0          # [s] rollout windows, back to back from cv_edge s into each trajectory
 cv_edge: 0.3
@@ -31,7 +31,7 @@ cv_candidates: 5
 cv_gain: 0.05            # a term is kept when the rollout error falls by more than this fraction
 cv_agree: 0.6             # ... and in at least this fraction of the held-out rollout windows
 cv_max_add: 3
-output_error: false      # true: refine the selected coefficients by fitting the model's trajectories to the measured samples (output_error.py)
+output_error: false      # true: refine the selected coefficients by fitting the model's trajectories to the measured samples (identification/output_error.py)
 output_error_horizon: 0.5  # [s] first windows, each with its own initial state; then doubled
 output_error_horizon_max: null  # [s] up to this (null: whole trajectories)
 output_error_iters: 30     # Levenberg–Marquardt iterations at most

@@ -13,9 +13,9 @@ import argparse
 import os
 import sys
 
-from . import USER_ERROR_EXIT
 from ..runs.summary import (NoRunsError, rollout_note, count_failures, format_failures,
                        format_table, write_summary)
+from . import USER_ERROR_EXIT
 
 
 class _Parser(argparse.ArgumentParser):

@@ -18,13 +18,13 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from . import apply_threads, report_user_errors
 from ..dynamics.checkpoint import atomic_write_bytes
-from ..runs.result import RunResult, format_comparison, write_outputs
 from ..runs.pipeline import identify
+from ..runs.result import RunResult, format_comparison, write_outputs
 from ..runs.summary import COMPLETE_MARKER
 from ..runs.tensorboard_logger import make_logger
 from ..runs.validation import run_rollout
+from . import apply_threads, report_user_errors
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")

@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .trajectories import Trajectories
 from ..errors import DataError
+from .trajectories import Trajectories
 
 __all__ = ["MeasuredData", "MeasuredDataError", "AngleWarning", "load_measured", "SPEC_KEYS"]
 

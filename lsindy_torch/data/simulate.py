@@ -55,9 +55,9 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import DOP853, RK23, RK45, solve_ivp
 
-from .trajectories import Trajectories
-from .forcing import MultisineSignal, make_forcing
 from ..systems.base import MechanicalSystem
+from .forcing import MultisineSignal, make_forcing
+from .trajectories import Trajectories
 
 __all__ = ["simulate"]
 

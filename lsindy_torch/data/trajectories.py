@@ -49,7 +49,7 @@ class Trajectories:
     inputs: Sequence[str] = field(default_factory=tuple)
     # (T, S, n): per sample the unit weight vector of a rate held by static friction (a
     # cart stuck on its slide while its pole swings: e_x), zeros where none is; the
-    # equations are projected off it there (see held_rates.py). None: nothing held.
+    # equations are projected off it there (see regression/held_rates.py). None: nothing held.
     held: np.ndarray | None = None
 
     def __post_init__(self) -> None:

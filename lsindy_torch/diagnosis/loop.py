@@ -647,8 +647,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     re-estimated from errors-in-variables corrected normal equations (the screen is not);
     ``measured``: ``train`` as measured, before smoothing (the output-error refinement's
     targets, ``fit_config.output_error``); ``anchor``: mass anchors (a mean generalised
-    mass per listed coordinate, :class:`~lsindy_torch.regression.anchor.MassAnchor`) fixing the scale
-    in every fit, besides or instead of ``known`` (the screen holds their pivot terms at
+    mass per listed coordinate, :class:`~lsindy_torch.regression.anchor.MassAnchor`) fixing the
+    scale in every fit, besides or instead of ``known`` (the screen holds their pivot terms at
     the current fit's values). The loop selects effects on the regression fits;
     with ``fit_config.output_error`` the final model is then refit with the refinement
     (see :func:`_refine_final`): the output error of a model that still lacks an effect is

@@ -157,7 +157,7 @@ def format_steps(payload: dict) -> str:
 
 
 def _admissibility_line(adm: dict | None) -> str:
-    """One line on the mass matrix and D over the fitted data (admissibility.py)."""
+    """One line on the mass matrix and D over the fitted data (identification/admissibility.py)."""
     if not adm:
         return "- admissibility: not checked (optimizer.admissible=false)"
     verdict = "admissible" if adm["admissible"] else "**not admissible**"

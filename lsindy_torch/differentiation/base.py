@@ -28,8 +28,8 @@ class Differentiator:
     def tuned(self, t: np.ndarray, x: np.ndarray) -> "Differentiator":
         """This differentiator with the smoothing it chooses on ``x`` ``(S, c)`` fixed, so
         that re-noised copies of ``x`` go through the same linear filter (what the
-        errors-in-variables correction of :mod:`lsindy_torch.identification.eiv` needs). The base returns
-        ``self``: a differentiator without a fixed choice re-chooses on every copy."""
+        errors-in-variables correction of :mod:`lsindy_torch.identification.eiv` needs). The base
+        returns ``self``: a differentiator without a fixed choice re-chooses on every copy."""
         return self
 
 

@@ -21,10 +21,10 @@ from typing import Any
 
 import torch
 
-from ..version import __version__
 from ..errors import UserError
 from ..library.forces import ForceLibrary
 from ..library.lagrangian import library_from_spec
+from ..version import __version__
 from .model import LagrangianModel
 
 __all__ = ["FORMAT_VERSION", "save_checkpoint", "load_checkpoint", "CheckpointError"]

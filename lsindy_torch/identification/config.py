@@ -13,7 +13,8 @@ __all__ = ["FitConfig"]
 
 @dataclass
 class FitConfig:
-    """Settings of :func:`fit`; none of them is tuned per system."""
+    """Settings of :func:`~lsindy_torch.identification.fit.fit`; none of them is tuned per
+    system."""
 
     optimizer: str = "apgd"
     max_iter: int = 5000
@@ -40,6 +41,8 @@ class FitConfig:
     t_test: str = "cluster"
     refit_ridge: float = 0.0
     max_refit_passes: int = 10
+    # clean the candidate libraries first (regression/hygiene.py); a caller that cleaned
+    # them already passes fit its report (``cleaned``) instead of turning this off
     hygiene: bool = True
     # "strong": Θ from (q, q̇, q̈) sample by sample; "weak": integrated against test functions
     # over windows (q̈ never used; see regression/weak_form.py)

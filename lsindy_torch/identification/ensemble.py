@@ -70,8 +70,8 @@ DEFAULT_MODELS = 50  # bagged models when neither n_models nor config.ensemble s
 def bootstrap_counts(n_groups: int, n_models: int, seed: int) -> np.ndarray:
     """``(n_models, n_groups)`` multiplicities of a with-replacement resample of the groups
     per draw (each row sums to ``n_groups``). The stream is derived from ``seed`` apart
-    from the coefficient bootstrap's (:func:`~lsindy_torch.regression.rows.bootstrap_std`), so the two
-    do not reuse the same resamples."""
+    from the coefficient bootstrap's (:func:`~lsindy_torch.regression.rows.bootstrap_std`), so
+    the two do not reuse the same resamples."""
     rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(0xE5,)))
     picks = rng.integers(0, n_groups, size=(n_models, n_groups))
     return np.stack([np.bincount(row, minlength=n_groups) for row in picks])
@@ -96,8 +96,8 @@ class EnsembleResult:
         coefficients: ``(m,)`` least-squares refit of ``stable_support`` on all the data,
             known terms included; ``model`` the same as a :class:`LagrangianModel`.
         single_fit_terms: {term: coefficient} of the nonzero terms (known ones included)
-            of the single BIC fit on all data, when :func:`~lsindy_torch.identification.fit.fit` ran the
-            ensemble (None standalone).
+            of the single BIC fit on all data, when :func:`~lsindy_torch.identification.fit.fit`
+            ran the ensemble (None standalone).
     """
 
     names: list[str]

@@ -1,8 +1,8 @@
 """``fit``: identification as an ordered list of stages, :data:`FIT_STAGES`.
 
-Each stage is a function ``(FitState) -> (FitState, report)``: it takes the state the
-stages before it built and returns a new one (``dataclasses.replace``; nothing is changed
-in place, the config least of all) with a typed report of what it did. The stages, in
+Each stage is a function ``stage_<name>(FitState) -> (FitState, report)``: it takes the
+state the stages before it built and returns a new one (``dataclasses.replace``; nothing
+is changed in place, the config least of all) with a typed report of what it did. The stages, in
 order (the optional ones run when their setting is on):
 
 1. ``validate`` — the config's values and the data's form;
@@ -55,9 +55,12 @@ from .output_error import output_error_refit
 from .problem import ScaledProblem, as_segments, build_problem, model_from_coefficients
 from .selection import candidate_supports, select_support, support_spread
 
-__all__ = ["FitResult", "fit", "FIT_STAGES", "Stage", "FitInputs", "FitState", "StageReport",
-           "ValidationReport", "HygieneStageReport", "ProblemReport", "SelectionReport",
-           "RefinementReport", "UnscaleReport", "EnsembleReport", "UncertaintyReport"]
+__all__ = ["FitResult", "fit", "fit_result", "FIT_STAGES", "Stage", "FitInputs", "FitState",
+           "StageReport", "ValidationReport", "HygieneStageReport", "ProblemReport",
+           "SelectionReport", "RefinementReport", "UnscaleReport", "EnsembleReport",
+           "UncertaintyReport", "stage_validate", "stage_hygiene", "stage_problem",
+           "stage_selection", "stage_cv_rollout", "stage_eiv", "stage_output_error",
+           "stage_unscale", "stage_ensemble", "stage_uncertainty"]
 
 
 # ---- state and reports ------------------------------------------------------------------
@@ -89,8 +92,9 @@ class FitState:
     rayleigh: Library | None = None
     hygiene: HygieneReport | None = None
     problem: ScaledProblem | None = None             # the scaled problem (problem)
-    x: torch.Tensor | None = None                    # scaled free coefficients (selection, refinements)
-    coef: torch.Tensor | None = None                 # physical coefficients of all terms (unscale)
+    # the scaled coefficients of the free terms (selection, then the refinements)
+    x: torch.Tensor | None = None
+    coef: torch.Tensor | None = None                 # physical, of all terms (unscale)
     model: LagrangianModel | None = None
     # the refinements' records, {stage name: dict}, as they appear in FitResult
     refinements: Mapping[str, dict] = field(default_factory=dict)
@@ -158,7 +162,7 @@ class UncertaintyReport(StageReport):
 
 
 # ---- the stages -------------------------------------------------------------------------
-def validate(state: FitState) -> tuple[FitState, ValidationReport]:
+def stage_validate(state: FitState) -> tuple[FitState, ValidationReport]:
     """The config's values (FitConfig.validate) and the data as a list of segments."""
     state.config.validate()
     segments = as_segments(state.inputs.data)
@@ -167,7 +171,7 @@ def validate(state: FitState) -> tuple[FitState, ValidationReport]:
                              n_trajectories=sum(s.n_trajectories for s in segments)))
 
 
-def hygiene(state: FitState) -> tuple[FitState, HygieneStageReport]:
+def stage_hygiene(state: FitState) -> tuple[FitState, HygieneStageReport]:
     """The libraries cleaned, unless already (``cleaned``) or ``config.hygiene`` is off."""
     t0 = time.perf_counter()
     inputs, config = state.inputs, state.config
@@ -182,7 +186,7 @@ def hygiene(state: FitState) -> tuple[FitState, HygieneStageReport]:
                                timings={"library": time.perf_counter() - t0}))
 
 
-def problem(state: FitState) -> tuple[FitState, ProblemReport]:
+def stage_problem(state: FitState) -> tuple[FitState, ProblemReport]:
     """The scaled problem (see :func:`~.problem.build_problem`)."""
     inputs, timings = state.inputs, {}
     prob = build_problem(state.segments, state.lagrangian, state.rayleigh, inputs.known,
@@ -193,7 +197,7 @@ def problem(state: FitState) -> tuple[FitState, ProblemReport]:
                           condition=prob.condition, timings=timings))
 
 
-def selection(state: FitState) -> tuple[FitState, SelectionReport]:
+def stage_selection(state: FitState) -> tuple[FitState, SelectionReport]:
     """The λ path, a pruned refit per candidate, the lowest BIC (:mod:`.selection`)."""
     t0 = time.perf_counter()
     prob, config, history = state.problem, state.config, []
@@ -217,7 +221,7 @@ def _refined(state: FitState, name: str, x: torch.Tensor, outcome: dict, timings
             RefinementReport(outcome=outcome, timings=timings))
 
 
-def cv_rollout(state: FitState) -> tuple[FitState, RefinementReport]:
+def stage_cv_rollout(state: FitState) -> tuple[FitState, RefinementReport]:
     """Dropped terms offered back by cross-validated rollout error (:mod:`.cv_rollout`)."""
     t0 = time.perf_counter()
     x, outcome = rollout_forward(state.problem, state.x, state.segments, state.config)
@@ -225,13 +229,13 @@ def cv_rollout(state: FitState) -> tuple[FitState, RefinementReport]:
                     {"cv_rollout": time.perf_counter() - t0})
 
 
-def eiv(state: FitState) -> tuple[FitState, RefinementReport]:
+def stage_eiv(state: FitState) -> tuple[FitState, RefinementReport]:
     """The selected terms re-estimated from the corrected normal equations (:mod:`.eiv`)."""
     x, outcome = corrected_refit(state.problem, state.inputs.corrected, state.x, state.config)
     return _refined(state, "eiv", x, outcome, {})
 
 
-def output_error(state: FitState) -> tuple[FitState, RefinementReport]:
+def stage_output_error(state: FitState) -> tuple[FitState, RefinementReport]:
     """The coefficients refined by output error (:mod:`.output_error`)."""
     t0 = time.perf_counter()
     measured = state.inputs.measured
@@ -242,7 +246,7 @@ def output_error(state: FitState) -> tuple[FitState, RefinementReport]:
                     {"output_error": time.perf_counter() - t0})
 
 
-def unscale(state: FitState) -> tuple[FitState, UnscaleReport]:
+def stage_unscale(state: FitState) -> tuple[FitState, UnscaleReport]:
     """Physical coefficients of every term (x = x̃ / s, known ones back) and the model."""
     coef = state.problem.coefficients(state.x)
     names = state.problem.names
@@ -250,7 +254,7 @@ def unscale(state: FitState) -> tuple[FitState, UnscaleReport]:
             UnscaleReport(support=[names[k] for k in range(len(names)) if coef[k] != 0]))
 
 
-def ensemble(state: FitState) -> tuple[FitState, EnsembleReport]:
+def stage_ensemble(state: FitState) -> tuple[FitState, EnsembleReport]:
     """The selection bagged over bootstrap draws of the rows (:mod:`.ensemble`)."""
     t0 = time.perf_counter()
     inputs, prob, config = state.inputs, state.problem, state.config
@@ -269,7 +273,7 @@ def ensemble(state: FitState) -> tuple[FitState, EnsembleReport]:
                                  timings={"ensemble": time.perf_counter() - t0})
 
 
-def uncertainty(state: FitState) -> tuple[FitState, UncertaintyReport]:
+def stage_uncertainty(state: FitState) -> tuple[FitState, UncertaintyReport]:
     """Coefficient standard deviations: output error's own (Gauss–Newton) when it was
     applied, which then stand for the regression's bootstrap; else the block bootstrap."""
     oe, config = state.refinements.get("output_error", {}), state.config
@@ -295,16 +299,16 @@ class Stage:
 
 #: The stages of :func:`fit`, in order (see the module docstring).
 FIT_STAGES: tuple[Stage, ...] = (
-    Stage("validate", validate),
-    Stage("hygiene", hygiene),
-    Stage("problem", problem),
-    Stage("selection", selection),
-    Stage("cv_rollout", cv_rollout, when=lambda inputs: inputs.config.cv_rollout),
-    Stage("eiv", eiv, when=lambda inputs: inputs.corrected is not None),
-    Stage("output_error", output_error, when=lambda inputs: inputs.config.output_error),
-    Stage("unscale", unscale),
-    Stage("ensemble", ensemble, when=lambda inputs: bool(inputs.config.ensemble)),
-    Stage("uncertainty", uncertainty),
+    Stage("validate", stage_validate),
+    Stage("hygiene", stage_hygiene),
+    Stage("problem", stage_problem),
+    Stage("selection", stage_selection),
+    Stage("cv_rollout", stage_cv_rollout, when=lambda inputs: inputs.config.cv_rollout),
+    Stage("eiv", stage_eiv, when=lambda inputs: inputs.corrected is not None),
+    Stage("output_error", stage_output_error, when=lambda inputs: inputs.config.output_error),
+    Stage("unscale", stage_unscale),
+    Stage("ensemble", stage_ensemble, when=lambda inputs: bool(inputs.config.ensemble)),
+    Stage("uncertainty", stage_uncertainty),
 )
 
 
@@ -375,16 +379,20 @@ def fit(data: Trajectories | Sequence[Trajectories], lagrangian: Library,
             ``known`` must anchor the scale (a known force gain does too).
         forces: optional generalised-force candidates (inputs with unknown gain, effects
             that are neither in L nor in D), learned as the model's ``F``.
-        lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is off).
+        lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is
+            off or ``cleaned`` says they already are).
+        cleaned: the report of the hygiene (:func:`~lsindy_torch.regression.hygiene.clean_library`)
+            the caller already ran on these libraries: they are fitted as they are and the
+            report is ``FitResult.hygiene``.
         known: {term name: coefficient} of known terms, moved to the right-hand side (Eq. 15):
             the passive anchor, or any partial prior knowledge.
         unpenalized: free terms that the L1 penalty must not shrink.
-        anchor: a :class:`~lsindy_torch.regression.anchor.MassAnchor` (or one per coordinate, a
-            sequence): the scale fixed by a mean generalised mass over the data instead of
+        anchor: a :class:`~lsindy_torch.regression.anchor.MassAnchor` (or one per coordinate,
+            a sequence): the scale fixed by a mean generalised mass over the data instead of
             (or besides) known terms.
         corrected: noise-corrected normal equations of the same libraries and form
-            (:func:`lsindy_torch.identification.eiv.simex_normal_equations`): the support is selected on
-            ``data`` as usual, then its coefficients are re-estimated from these
+            (:func:`lsindy_torch.identification.eiv.simex_normal_equations`): the support is
+            selected on ``data`` as usual, then its coefficients are re-estimated from these
             (``FitResult.eiv`` says whether, and by how much). The bootstrap uncertainties
             and the ensemble stay those of the uncorrected rows.
         measured: the measured signals behind ``data`` (same trajectories, before

@@ -14,9 +14,10 @@ through its anchor) integrated by RK4 over each window w of ``output_error_horiz
 seconds (back to back, every trajectory cut into windows, the last one shorter, so that a
 chaotic system or a slightly wrong model is never integrated for long) from its own initial state
 z_w = (q, q̇)(t_w0); y the measured q (and q̇ where it is measured), σ_i their noise levels
-(:func:`lsindy_torch.identification.eiv.noise_std`). The regression's estimate and the smoothed state are
-the starting point; a Levenberg–Marquardt iteration solves the problem, the window states
-eliminated by their Schur complement (each state moves only its own window's samples).
+(:func:`lsindy_torch.identification.eiv.noise_std`). The regression's estimate and the
+smoothed state are the starting point; a Levenberg–Marquardt iteration solves the problem,
+the window states eliminated by their Schur complement (each state moves only its own
+window's samples).
 
 By itself the refinement does not change the support; the likelihood tests on top of it
 do, each comparing costs (noise units) with a margin: damping added on rates with none
@@ -36,13 +37,13 @@ import numpy as np
 import sympy as sp
 import torch
 
-from .cv_rollout import rollout_windows
 from ..data.trajectories import Trajectories
-from .eiv import noise_std
-from ..library.base import sympy_to_torch
 from ..dynamics.model import euler_lagrange_exprs
 from ..dynamics.rollout_metrics import wrapped_difference
+from ..library.base import sympy_to_torch
 from .config import FitConfig
+from .cv_rollout import rollout_windows
+from .eiv import noise_std
 from .problem import ScaledProblem
 
 
@@ -642,8 +643,8 @@ def _lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config) -> 
                     _LAGRANGIAN_PASSES)
 
 
-def _forward(setting: OutputErrorSetting, fitted: dict, margin: float, candidates, passes: int | None
-             ) -> tuple[dict, list]:
+def _forward(setting: OutputErrorSetting, fitted: dict, margin: float, candidates,
+             passes: int | None) -> tuple[dict, list]:
     """Greedy forward selection: the best of ``candidates(fitted)`` (free-term indices)
     added while it lowers the cost by more than ``margin`` (at most ``passes`` additions;
     None: until none does). Returns (fit, every trial's report entry)."""
@@ -758,7 +759,8 @@ def _prune(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, lis
     return fitted, tried
 
 
-def _prune_group(setting: OutputErrorSetting, fitted: dict, margin: float, names, tried: list) -> dict:
+def _prune_group(setting: OutputErrorSetting, fitted: dict, margin: float, names,
+                 tried: list) -> dict:
     """All the terms that are weak alone (t² < margin) removed at once, kept out when the
     cost rises by less than ``margin`` per term: the same criterion as one at a time (cost
     + margin · terms), for terms that stand in for each other along a nearly null direction

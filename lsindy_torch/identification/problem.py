@@ -153,7 +153,7 @@ class ScaledProblem:
     rayleigh: Library | None
     condition: float = 1.0  # condition number of G (see IllConditionedWarning)
     forces: ForceLibrary | None = None
-    # a mass anchor's column transform (see anchor.py): G, b are in its coordinates
+    # a mass anchor's column transform (see regression/anchor.py): G, b are in its coordinates
     transform: "AnchorTransform | None" = None
     # per-group (trajectory or block) pieces of G and b, ``(g, f, f)`` and ``(g, f)``, summing
     # to them: set for cluster-robust t-statistics (FitConfig.t_test = "cluster")
@@ -235,7 +235,7 @@ def anchor_transform(anchor: "MassAnchor | Sequence[MassAnchor] | None",
                      lagrangian: Library, n_columns: int, known_idx: Mapping[int, float],
                      config: FitConfig) -> tuple["AnchorTransform | None", dict[int, float]]:
     """The mass anchors' column transform (None without one) and ``known_idx`` with their
-    pivots added (fixed in the transformed coordinates; see anchor.py)."""
+    pivots added (fixed in the transformed coordinates; see regression/anchor.py)."""
     known_idx = dict(known_idx)
     if not as_anchors(anchor):
         return None, known_idx

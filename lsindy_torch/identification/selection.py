@@ -188,7 +188,8 @@ def candidate_supports(problem: ScaledProblem, config: FitConfig, callback, hist
         yield {"support": problem.excited.clone(), "lam": 0.0, "info": None}
 
 
-def least_squares(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float) -> torch.Tensor:
+def least_squares(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float
+                  ) -> torch.Tensor:
     """Least squares on ``support`` (bool mask) of the scaled normal equations."""
     x = torch.zeros_like(b)
     idx = torch.nonzero(support).flatten()

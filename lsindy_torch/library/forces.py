@@ -9,8 +9,8 @@ so in the regression Θ [C; E; F] = τ its column is ``−f_j`` on the rows of c
 ``c_j`` and zero elsewhere. Typical terms: an actuator command with unknown gain (``u``),
 a constant bias (``1``), a Stribeck friction curve, a force from a neighbouring velocity,
 a periodic disturbance (``sin(2*pi*f*t)``). ``u`` are the measured input signals of
-:class:`~lsindy_torch.data.trajectories.Trajectories` (``inputs`` names them, each a sympy symbol) and
-``t`` the sample time.
+:class:`~lsindy_torch.data.trajectories.Trajectories` (``inputs`` names them, each a sympy
+symbol) and ``t`` the sample time.
 """
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ from typing import Sequence
 import sympy as sp
 import torch
 
-from .symbols import coordinate_symbols
 from .base import sympy_to_torch
+from .symbols import coordinate_symbols
 
 __all__ = ["ForceLibrary", "TIME"]
 

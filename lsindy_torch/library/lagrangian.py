@@ -19,8 +19,8 @@ import numpy as np
 import sympy as sp
 import torch
 
-from .symbols import coordinate_symbols
 from .base import Library, unit_jvps
+from .symbols import coordinate_symbols
 
 __all__ = ["PolynomialTrigLibrary", "ConcatLibrary", "library_from_spec"]
 

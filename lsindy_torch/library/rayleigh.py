@@ -14,8 +14,8 @@ import numpy as np
 import sympy as sp
 import torch
 
-from .symbols import coordinate_symbols
 from .base import Library
+from .symbols import coordinate_symbols
 
 __all__ = ["RayleighLibrary"]
 

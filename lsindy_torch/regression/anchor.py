@@ -36,8 +36,8 @@ import torch
 from torch.func import jvp
 
 from ..errors import UserError
-from .euler_lagrange import NormalEquations
 from ..library.base import Library
+from .euler_lagrange import NormalEquations
 
 __all__ = ["MassAnchor", "AnchorTransform", "as_anchors", "mass_row", "mass_anchors_from"]
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .euler_lagrange import euler_lagrange_parts, rayleigh_columns
 from ..library.base import Library
+from .euler_lagrange import euler_lagrange_parts, rayleigh_columns
 
 __all__ = ["Removal", "HygieneReport", "clean_library", "random_states"]
 

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .held_rates import window_projectors
 from ..library.base import Library, unit_jvps
 from .euler_lagrange import NormalEquations
+from .held_rates import window_projectors
 
 __all__ = ["WeakForm", "window_starts", "window_weights", "window_batches", "weak_rows",
            "accumulate_weak_normal_equations"]

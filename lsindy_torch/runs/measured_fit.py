@@ -13,14 +13,14 @@ from dataclasses import replace
 from types import SimpleNamespace
 from typing import Mapping, Sequence
 
-from ..regression.anchor import MassAnchor, mass_anchors_from
+from ..data.measured import MeasuredData, load_measured
 from ..data.trajectories import Trajectories
 from ..differentiation import estimate_derivatives
 from ..differentiation import from_config as derivative_from_config
 from ..errors import DataError, UserError
-from ..library.forces import ForceLibrary
-from ..data.measured import MeasuredData, load_measured
 from ..identification.fit import fit
+from ..library.forces import ForceLibrary
+from ..regression.anchor import MassAnchor, mass_anchors_from
 from .result import RunResult
 from .setup import add_fit_timings, cleaned_libraries, fit_config_from
 

@@ -15,9 +15,9 @@ import numpy as np
 import torch
 
 from ..differentiation import from_config as derivative_from_config
-from .measured_fit import differentiate, measured_segments
 from ..dynamics.rollout import RolloutResult, input_function, rollout, status_line
 from ..dynamics.rollout_metrics import time_in_band, wrapped_difference
+from .measured_fit import differentiate, measured_segments
 
 __all__ = ["measured_payload"]
 

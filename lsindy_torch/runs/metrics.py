@@ -15,8 +15,8 @@ import numpy as np
 import sympy as sp
 import torch
 
-from ..regression.euler_lagrange import lagrangian_columns, rayleigh_columns
 from ..library.base import ExpressionLibrary, Library
+from ..regression.euler_lagrange import lagrangian_columns, rayleigh_columns
 from ..regression.hygiene import random_states
 
 __all__ = ["TruthInLibrary", "express_in_library", "support_metrics", "coefficient_errors",

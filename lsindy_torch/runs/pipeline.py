@@ -13,13 +13,14 @@ containers by the entry point; this module never imports Hydra)::
                 | {mass: {coordinate: value, ...}, pivot: term or {coordinate: term}} | null
                 (auto: the first true kinetic term fixed at its value; mass: the true mean
                 ∂²L/∂q̇_i² over the data for that term's coordinate; masses: for every
-                coordinate; see anchor.py)
+                coordinate; see regression/anchor.py)
     known:      {term: coefficient}          (partial prior knowledge, Eq. 15)
     library:    {poly_order, trig_order, total_order, include_positions, include_constant,
                  rayleigh: {powers, rates}}
     noise:      {sigma, on}
     derivative: {name, window, order, smooth}   (smooth false: measured q, q̇ kept raw)
-    eiv:        {draws, sigma_q, sigma_qd, signals}   (errors-in-variables refit, eiv.py)
+    eiv:        {draws, sigma_q, sigma_qd, signals}   (errors-in-variables refit,
+                identification/eiv.py)
     optimizer:  {name, ...FitConfig fields}
     seed, device, dtype
 """
@@ -86,8 +87,8 @@ def _true_mass_anchors(truth: TruthInLibrary, lagrangian, data, config: FitConfi
 def identify(cfg: Mapping, callback=None) -> RunResult:
     """Run one identification as configured (see the module docstring).
 
-    ``callback(phase, info)`` is passed to :func:`~lsindy_torch.identification.fit.fit` for monitoring
-    (a :class:`~.tensorboard_logger.TensorBoardLogger`, say).
+    ``callback(phase, info)`` is passed to :func:`~lsindy_torch.identification.fit.fit` for
+    monitoring (a :class:`~.tensorboard_logger.TensorBoardLogger`, say).
     """
     check_config(cfg)
     if (cfg.get("data") or {}).get("kind") == "measured":
