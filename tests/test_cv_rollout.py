@@ -17,7 +17,7 @@ from lsindy_torch.identification.cv_rollout import (cv_rollout_error, rollout_fo
                                                     rollout_windows)
 from lsindy_torch.data.trajectories import Trajectories
 from lsindy_torch.identification.config import FitConfig
-from lsindy_torch.identification.selection import least_squares
+from lsindy_torch.identification.selection import support_least_squares
 from lsindy_torch.identification.problem import build_problem
 from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
@@ -95,7 +95,7 @@ def test_true_support_rolls_out_to_integration_error():
 
 def test_dropped_damping_comes_back_first():
     problem, data, config, names = _pendulum_problem()
-    x = least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
+    x = support_least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
     x_new, report = rollout_forward(problem, x, [data], config)
     assert report["steps"][0]["term"] == "theta_dot**2/2"
     assert report["steps"][0]["windows_improved"] == 1.0
@@ -110,7 +110,8 @@ def test_dropped_damping_comes_back_first():
 
 def test_nothing_added_to_the_true_support_under_noise():
     problem, data, config, names = _pendulum_problem(sigma=1e-2)
-    x = least_squares(problem.G, problem.b, _mask(names, {"cos(theta)", "theta_dot**2/2"}), 0.0)
+    x = support_least_squares(problem.G, problem.b, _mask(names, {"cos(theta)", "theta_dot**2/2"}),
+                              0.0)
     x_new, report = rollout_forward(problem, x, [data], config)
     assert report["steps"] == []
     assert torch.equal(x_new, x)
@@ -119,7 +120,7 @@ def test_nothing_added_to_the_true_support_under_noise():
 def test_gain_and_agreement_gate_the_step():
     """With the gain set unreachable, nothing is added even where the term is missing."""
     problem, data, config, names = _pendulum_problem(cv_gain=0.999999)
-    x = least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
+    x = support_least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
     _, report = rollout_forward(problem, x, [data], config)
     assert report["steps"] == [] and report["tried"]
 
@@ -127,7 +128,7 @@ def test_gain_and_agreement_gate_the_step():
 def test_one_trajectory_is_left_alone():
     problem, data, config, names = _pendulum_problem()
     one = data.select([0])
-    x = least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
+    x = support_least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
     x_new, report = rollout_forward(problem, x, [one], config)
     assert torch.equal(x_new, x) and "2 trajectories" in report["reason"]
 

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from lsindy_torch.identification.config import FitConfig
-from lsindy_torch.identification.selection import least_squares
+from lsindy_torch.identification.selection import support_least_squares
 from lsindy_torch.identification.problem import build_problem
 from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
@@ -79,7 +79,7 @@ def _errors(problem, x):
 
 def test_exact_data_bring_a_perturbed_start_back_to_the_truth():
     problem, raw, data, config, names, support = _pendulum()
-    x = least_squares(problem.G, problem.b, support, 0.0)
+    x = support_least_squares(problem.G, problem.b, support, 0.0)
     start = x.clone()
     start[names.index("cos(theta)")] *= 1.02
     start[names.index("theta_dot**2/2")] *= 0.7
@@ -96,7 +96,7 @@ def test_exact_data_bring_a_perturbed_start_back_to_the_truth():
 
 def test_noise_on_q_the_refinement_beats_the_regression():
     problem, raw, data, config, names, support = _pendulum(sigma=0.05, n_trajectories=10)
-    x = least_squares(problem.G, problem.b, support, 0.0)
+    x = support_least_squares(problem.G, problem.b, support, 0.0)
     before = _errors(problem, x)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     after = _errors(problem, x_new)
@@ -116,7 +116,7 @@ def test_noise_on_q_the_refinement_beats_the_regression():
 
 def test_measured_velocities_are_fitted_too():
     problem, raw, data, config, names, support = _pendulum(sigma=0.02, on="q_qd")
-    x = least_squares(problem.G, problem.b, support, 0.0)
+    x = support_least_squares(problem.G, problem.b, support, 0.0)
     _, report = output_error_refit(problem, x, [data], [raw], config)
     assert report["applied"]
     np.testing.assert_allclose(report["noise_q"] + report["noise_qd"], [0.02, 0.02], rtol=0.15)
@@ -125,7 +125,7 @@ def test_measured_velocities_are_fitted_too():
 def test_a_model_that_cannot_be_integrated_is_left_alone():
     problem, raw, data, config, names, support = _pendulum()
     only_gravity = torch.tensor([n == "cos(theta)" for n in names])
-    x = least_squares(problem.G, problem.b, only_gravity, 0.0)
+    x = support_least_squares(problem.G, problem.b, only_gravity, 0.0)
     x_neg = x.clone()
     # a Lagrangian without kinetic energy: M = 0 everywhere
     problem.c_known.zero_()
@@ -142,14 +142,14 @@ def test_damping_law_swap_puts_the_viscous_law_back():
     wrong = support.clone()
     wrong[names.index("theta_dot**2/2")] = False
     wrong[names.index("Abs(theta_dot)")] = True
-    x = least_squares(problem.G, problem.b, wrong, 0.0)
+    x = support_least_squares(problem.G, problem.b, wrong, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     kept = [s for s in report["swaps"] if s.get("kept")]
     assert [(s["term"], s["rival"]) for s in kept] == [("Abs(theta_dot)", "theta_dot**2/2")]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
     assert torch.equal(x_new != 0, support)
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
-    x_true = least_squares(problem.G, problem.b, support, 0.0)
+    x_true = support_least_squares(problem.G, problem.b, support, 0.0)
     _, report = output_error_refit(problem, x_true, [data], [raw], config)
     assert report["swaps"] and not any(s.get("kept") for s in report["swaps"])
 
@@ -164,7 +164,7 @@ def test_two_laws_on_one_rate_are_consolidated_into_the_viscous_one():
     pair = ["Abs(theta_dot)", "theta_dot**2*Abs(theta_dot)/3"]
     for term in pair:
         wrong[names.index(term)] = True
-    x = least_squares(problem.G, problem.b, wrong, 0.0)
+    x = support_least_squares(problem.G, problem.b, wrong, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     kept = [s for s in report["swaps"] if s.get("kept")]
     assert len(kept) == 1 and sorted(kept[0]["terms"]) == sorted(pair)
@@ -192,7 +192,7 @@ def test_pair_swap_replaces_two_wrong_laws_at_once():
     problem = build_problem(data, lag, ray, {"theta_dot**2": 0.25}, config)
     names = [problem.names[k] for k in problem.free_idx]
     wrong = torch.tensor(["/" not in n or n.startswith("Abs") for n in names])
-    x = least_squares(problem.G, problem.b, wrong, 0.0)
+    x = support_least_squares(problem.G, problem.b, wrong, 0.0)
     setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     z = setting.smoothed_states()
     fitted = {**setting.run(x, z, None), "z": z}
@@ -212,7 +212,7 @@ def _restored(term, key, **cfg):
     problem, raw, data, config, names, support = _pendulum(sigma=0.02, **cfg)
     less = support.clone()
     less[names.index(term)] = False
-    x = least_squares(problem.G, problem.b, less, 0.0)
+    x = support_least_squares(problem.G, problem.b, less, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     assert torch.equal(x_new != 0, support)
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
@@ -229,7 +229,7 @@ def test_damping_addition_restores_a_dropped_law():
     assert [a["term"] for a in kept] == ["theta_dot**2/2"]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
     assert len(report["added"]) == 3  # the laws of θ̇ in turn, then no rate is bare
-    x_true = least_squares(problem.G, problem.b, support, 0.0)
+    x_true = support_least_squares(problem.G, problem.b, support, 0.0)
     _, report = output_error_refit(problem, x_true, [data], [raw], config)
     assert report["added"] == []
 
@@ -250,8 +250,8 @@ def test_the_misfit_gate_refits_with_finer_steps_where_the_integrator_makes_it()
     ray = RayleighLibrary(system.coordinates, powers=(1,))
     config = FitConfig(output_error=True, bootstrap=0, output_error_add_lagrangian=True)
     problem = build_problem(data, lag, ray, {"theta2_dot**2": 0.5}, config)
-    x = least_squares(problem.G, problem.b, torch.ones(len(problem.free_idx), dtype=torch.bool),
-                      0.0)
+    every = torch.ones(len(problem.free_idx), dtype=torch.bool)
+    x = support_least_squares(problem.G, problem.b, every, 0.0)
     setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     setting.sigma = torch.full_like(setting.sigma, 1e-6)
     z = setting.smoothed_states()
@@ -272,7 +272,7 @@ def test_lagrangian_addition_restores_a_dropped_potential():
     assert [a["term"] for a in kept] == ["cos(theta)"]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
     assert report["misfit"] > 5 * config.output_error_add_lagrangian_misfit
-    x_true = least_squares(problem.G, problem.b, support, 0.0)
+    x_true = support_least_squares(problem.G, problem.b, support, 0.0)
     _, report = output_error_refit(problem, x_true, [data], [raw], config)
     assert 0.9 < report["misfit"] < config.output_error_add_lagrangian_misfit
     assert report["added_lagrangian"] == []
@@ -283,7 +283,7 @@ def test_no_damping_added_where_there_is_none():
     cost by the margin (each buys about one noise unit), so none is kept."""
     problem, raw, data, config, names, support = _pendulum(
         sigma=0.02, output_error_add=True, damping=0.0)
-    x = least_squares(problem.G, problem.b, support, 0.0)
+    x = support_least_squares(problem.G, problem.b, support, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     assert len(report["added"]) == 3 and not any(a.get("kept") for a in report["added"])
     assert torch.equal(x_new != 0, support)
@@ -297,7 +297,7 @@ def test_prune_drops_a_term_the_trajectories_do_not_need():
     extra = support.clone()
     spurious = "theta_dot**2*cos(theta)"
     extra[names.index(spurious)] = True
-    x = least_squares(problem.G, problem.b, extra, 0.0)
+    x = support_least_squares(problem.G, problem.b, extra, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     out = [p["term"] for p in report["pruned"] if p.get("kept_out")]
     assert out == [spurious]
@@ -314,7 +314,7 @@ def test_prune_takes_out_terms_that_stand_in_for_each_other_together():
     spurious = ["sin(theta)", "sin(theta)*cos(theta)"]
     for term in spurious:
         extra[names.index(term)] = True
-    x = least_squares(problem.G, problem.b, extra, 0.0)
+    x = support_least_squares(problem.G, problem.b, extra, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     first = report["pruned"][0]
     assert sorted(first["terms"]) == sorted(spurious) and first.get("kept_out")
@@ -330,7 +330,7 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
     (and the dropped one at zero): ∂/∂x_a = (Gx − b)_a = 0 there."""
     from lsindy_torch.identification import output_error as oe
     problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
-    x = least_squares(problem.G, problem.b, support, 0.0)
+    x = support_least_squares(problem.G, problem.b, support, 0.0)
     setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     z = setting.smoothed_states()
     fitted = {**setting.run(x, z, None), "z": z}

@@ -33,9 +33,9 @@ from ..optim import OPTIMIZERS, SolveInfo, minimize
 from .config import FitConfig
 from .problem import ScaledProblem
 
-__all__ = ["kkt_solution", "POLISH_EVERY", "lasso", "candidate_supports", "least_squares",
-           "refit", "t_statistics", "prune_refit", "select_support", "InadmissibleError",
-           "support_spread"]
+__all__ = ["kkt_solution", "POLISH_EVERY", "lasso", "candidate_supports",
+           "support_least_squares", "refit", "t_statistics", "prune_refit", "select_support",
+           "InadmissibleError", "support_spread"]
 
 
 def kkt_solution(problem: ScaledProblem, lam: float, x: torch.Tensor,
@@ -188,9 +188,10 @@ def candidate_supports(problem: ScaledProblem, config: FitConfig, callback, hist
         yield {"support": problem.excited.clone(), "lam": 0.0, "info": None}
 
 
-def least_squares(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor, ridge: float
-                  ) -> torch.Tensor:
-    """Least squares on ``support`` (bool mask) of the scaled normal equations."""
+def support_least_squares(G: torch.Tensor, b: torch.Tensor, support: torch.Tensor,
+                          ridge: float) -> torch.Tensor:
+    """Least squares on ``support`` (bool mask) of the scaled normal equations, without the
+    admissibility constraint (:func:`refit` adds it)."""
     x = torch.zeros_like(b)
     idx = torch.nonzero(support).flatten()
     if idx.numel() == 0:
@@ -213,7 +214,7 @@ def refit(problem: ScaledProblem, support: torch.Tensor, ridge: float = 0.0,
     G = problem.G if G is None else G
     b = problem.b if b is None else b
     if problem.admissibility is None:
-        return least_squares(G, b, support, ridge)
+        return support_least_squares(G, b, support, ridge)
     return problem.admissibility.refit(problem, support, ridge, G=G, b=b)
 
 
