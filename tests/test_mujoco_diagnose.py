@@ -103,3 +103,33 @@ def test_a_degenerate_double_pendulum_is_repaired_before_the_screen(driver, tmp_
     report = (run_dir / "report.md").read_text()
     assert report.index("The declared model is degenerate") < report.index("## Declared model")
     assert "Repair: the declared dissipation widened to the relative rates" in report
+
+
+@pytest.mark.slow
+def test_a_degenerate_double_pendulum_with_elbow_friction_is_said_to_stay_so(driver, tmp_path):
+    """The MuJoCo double pendulum with an undeclared elbow Coulomb friction (0.3 N·m), 8 ×
+    6 s, σ = 0, one kinetic anchor and dissipation declared on the absolute rates only:
+    the widening to the chain does not lift the degeneracy (the missing friction does not
+    go through D's rates), and no effect's refit makes the model physical (each stays on
+    the bound, or gives the elbow a negative friction). So nothing is accepted, and the
+    report says the model is still degenerate, never "nothing missing"; a mass anchor
+    finds the friction (docs/diagnosis/mujoco.md)."""
+    built = driver.ms.build_case("double_coulomb", sigma=0.0, seed=0, n_traj=8,
+                                 duration=6.0, out_dir=tmp_path / "sets")
+    _, extra = driver.variants("double_coulomb")[1]
+    declared = [o for o in driver.base_overrides("double_coulomb", built.path)
+                if o != "library.rayleigh.rates=relative"]
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([str(Path(sys.executable).parent / "lsindy-diagnose"), *declared,
+                           *extra, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, cwd=driver.ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    d = json.loads((run_dir / "diagnosis.json").read_text())
+    repair = d["repair"]
+    assert repair["tried"] and not repair["repaired"], repair
+    assert "relative rates of the chain" in repair["kept"]
+    assert d["steps"] == [], [s["effect"] for s in d["steps"]]
+    assert d["stopped_because"].startswith("the model is still degenerate")
+    report = (run_dir / "report.md").read_text()
+    assert "did not lift the degeneracy" in report
+    assert "no accepted effect lifted the degeneracy" in report
