@@ -1,5 +1,8 @@
 """Exact simulated data (default protocol): each of the paper's four systems is identified
-with the exact support of Table 1 and every coefficient within 1 %, passive and active.
+with the exact support of Table 1, passive and active, every coefficient within the
+tolerance docs/results/README.md claims: 1e-4 in the weak form (the quadrature error of its
+test-function integrals) and 1e-12 in the strong form (exact q̈: rounding only). Measured by
+``python scripts/exact_data.py`` (docs/exact_data.md): at most 4.9e-5 weak, 3.2e-13 strong.
 
 The oracle is the system's own sympy L and D, expressed on the cleaned library
 (metrics.express_in_library) — independent of the fit.
@@ -11,6 +14,9 @@ from lsindy_torch.pipeline import identify
 from helpers import SYSTEM_NAMES, run_config
 
 # Table 1 of the paper, as {term: coefficient} on our library (D written as e·q̇²/2).
+# The claims (docs/results/README.md, "Exact data"), as relative coefficient errors
+TOLERANCE = {"weak": 1e-4, "strong": 1e-12}
+
 TABLE1 = {
     "single_pendulum": ({"theta_dot**2": 0.5, "cos(theta)": 9.81}, {"theta_dot**2/2": 0.18}),
     "cart_pendulum": ({"x_dot**2": 0.75, "theta_dot*x_dot*cos(theta)": 0.5,
@@ -43,14 +49,14 @@ def test_exact_data_recovers_table1(system, mode, formulation):
     assert set(learned_D) == set(true_D), (learned_D, true_D)
     for learned, truth in ((learned_L, true_L), (learned_D, true_D)):
         for name, value in truth.items():
-            assert learned[name] == pytest.approx(value, rel=1e-2), name
+            assert learned[name] == pytest.approx(value, rel=TOLERANCE[formulation]), name
     if mode == "active":
         assert run.known == {}  # the known torque alone fixes the scale
     else:
         assert len(run.known) == 1
     m = run.metrics()
     assert m["false_positives"] == 0 and m["false_negatives"] == 0
-    assert m["max_rel_coef_error"] < 1e-2
+    assert m["max_rel_coef_error"] < TOLERANCE[formulation]
 
 
 def test_partial_prior_knowledge_moves_known_terms_right():
