@@ -50,14 +50,41 @@ def _set(cfg: dict, dotted: str, value) -> dict:
 
 
 # --------------------------------------------------------------------------- valid configs
+def refusal(cfg: dict) -> str | None:
+    """check_config's message for ``cfg``, None when it accepts it (so that an assertion
+    on it shows the refused field)."""
+    try:
+        check_config(cfg)
+    except ConfigError as exc:
+        return str(exc)
+    return None
+
+
+# A term of another system's library: the near miss that shows a config's library was
+# built for its own system and its terms checked against it
+FOREIGN_TERM = {"single_pendulum": "x_dot**2", "cart_pendulum": "phi_dot**2",
+                "double_pendulum": "theta_dot**2", "spherical_pendulum": "theta1_dot**2"}
+
+
 @pytest.mark.parametrize("mode", ["passive", "active"])
 @pytest.mark.parametrize("system", SYSTEM_NAMES)
 def test_the_test_suites_configs_pass(system, mode):
+    """The configs the suite runs (test_fit_exact's, and the noisy known-term one) are
+    accepted, while the same configs naming a term foreign to the system are refused,
+    naming it: acceptance is a checked answer, not a check that looks at nothing."""
     for formulation in ("weak", "strong"):
-        check_config(run_config(system, mode=mode,
-                                optimizer={"name": "apgd", "formulation": formulation}))
-    check_config(run_config(system, noise={"sigma": 2e-2, "on": "q"}, anchor=None,
-                            known={run_config_anchor(system): 1.0}))
+        cfg = run_config(system, mode=mode, optimizer={"name": "apgd", "formulation": formulation})
+        assert refusal(cfg) is None
+        foreign = FOREIGN_TERM[system]
+        head, _, listed = refusal({**cfg, "known": {foreign: 1.0}}).partition(
+            "; Lagrangian terms: ")
+        assert head == f"known.{foreign} is not a term of the library"
+        assert run_config_anchor(system) in listed.split(", ")  # this system's library
+    noisy = run_config(system, noise={"sigma": 2e-2, "on": "q"}, anchor=None,
+                       known={run_config_anchor(system): 1.0})
+    assert refusal(noisy) is None
+    # without its known term the passive noisy config has nothing fixing the scale of L
+    assert refusal({**noisy, "known": {}}).startswith("anchor is null and no known terms")
 
 
 def run_config_anchor(system: str) -> str:
@@ -72,6 +99,7 @@ def test_every_hydra_option_and_preset_grid_point_passes():
               "rollout")
     runs = [[f"{g}={p.stem}", "noise.sigma=1e-2"] for g in groups
             for p in sorted((Path(CONF_DIR) / g).glob("*.yaml"))]
+    n_options = len(runs)
     for preset in sorted((Path(CONF_DIR) / "experiment").glob("*.yaml")):
         params = compose_run([f"+experiment={preset.stem}"], return_hydra=True).hydra.sweeper.params
         grid = {k: str(v).split(",") for k, v in params.items()}
@@ -79,10 +107,21 @@ def test_every_hydra_option_and_preset_grid_point_passes():
         for i in range(max(map(len, grid.values()))):
             runs.append([f"+experiment={preset.stem}",
                          *(f"{k}={v[i % len(v)]}" for k, v in grid.items())])
+    refused, sections = {}, {}
     with initialize_config_dir(config_dir=CONF_DIR, version_base=None):
         for overrides in runs:
             cfg = OmegaConf.to_container(compose("train", overrides=overrides), resolve=True)
-            check_config(cfg)
+            if (msg := refusal(cfg)) is not None:
+                refused[" ".join(overrides)] = msg
+            group = overrides[0].split("=")[0]
+            if group in groups:
+                sections.setdefault(group, set()).add(json.dumps(cfg[group], sort_keys=True))
+    assert refused == {}
+    # every option of a group composed its own section (none fell back to the default), so
+    # what was accepted is the whole of conf/, and every preset added grid points
+    assert {g: len(v) for g, v in sections.items()} == {
+        g: len(list((Path(CONF_DIR) / g).glob("*.yaml"))) for g in groups}
+    assert len(runs) > n_options
 
 
 # --------------------------------------------------------------------------- invalid configs
@@ -159,23 +198,59 @@ def test_bad_value_is_named(field, value, match):
     cfg = _set(run_config("single_pendulum", noise={"sigma": 1e-2}), field, value)
     with pytest.raises(ConfigError, match=match) as err:
         check_config(cfg)
-    assert isinstance(err.value, ValueError)
-    assert str(err.value).startswith(err.value.field)
+    # the class itself (what the CLI turns into its one-line error), not a relative of it
+    assert type(err.value) is ConfigError
+    # the message is "<field> <what is wrong>", and the field is the one set, or the section
+    # holding it, or the entry inside it that is wrong (anchor.<term>)
+    named, _, rest = str(err.value).partition(" ")
+    assert named == err.value.field and rest
+    assert err.value.field.startswith(field) or field.startswith(err.value.field + "."), (
+        err.value.field, field)
 
 
 def test_the_system_suggestion_applies_when_the_library_leaves_it_open():
+    """``system.library.*`` is a suggestion that ``library.*`` overrides; the checks and the
+    pipeline's libraries follow the same precedence. Order 3 is neither the default (2)
+    nor the other setting, so the library built tells which one applied."""
+    from lsindy_torch.library import PolynomialTrigLibrary
+    from lsindy_torch.pipeline import build_libraries, build_system
+
+    def names(order: int) -> list[str]:
+        return PolynomialTrigLibrary(("theta",), (True,), order, 2).names
+
     cfg = run_config("single_pendulum")
+    system = build_system(cfg)
     cfg["library"]["poly_order"] = None
-    cfg["system"]["library"]["poly_order"] = 2
-    check_config(cfg)
-    cfg["library"]["poly_order"] = 2
-    cfg["system"]["library"]["poly_order"] = 0  # overridden: library.* wins
-    check_config(cfg)
+    cfg["system"]["library"]["poly_order"] = 3
+    assert refusal(cfg) is None
+    assert build_libraries(cfg, system)[0].names == names(3)  # the suggestion
+    cfg["system"]["library"]["poly_order"] = 0  # and it is the suggestion that is checked
+    assert refusal(cfg).startswith("system.library.poly_order must be an integer >= 1, got 0")
+    cfg["library"]["poly_order"] = 2  # library.* wins, so the bad suggestion is unused
+    assert refusal(cfg) is None
+    cfg["system"]["library"]["poly_order"] = 3
+    assert build_libraries(cfg, system)[0].names == names(2) != names(3)
 
 
 def test_equivalent_anchor_expression_and_rayleigh_known_terms_are_accepted():
-    check_config(run_config("single_pendulum", anchor={"0.5*theta_dot**2*2": 0.5}))
-    check_config(run_config("single_pendulum", known={"theta_dot**2/2": 0.09}))
+    """An anchor spelt as an expression equal to a library term, and a known Rayleigh term,
+    are accepted and act on those terms in the fit; an expression equal to no term is
+    refused, naming it."""
+    from lsindy_torch.pipeline import identify
+
+    strong = {"name": "apgd", "formulation": "strong"}
+    small = {"n_trajectories": 3, "duration": 2.0}
+    cfg = run_config("single_pendulum", anchor={"0.5*theta_dot**2*2": 0.5},
+                     known={"theta_dot**2/2": 0.18}, data=small, optimizer=strong)
+    assert refusal(cfg) is None
+    model = identify(cfg).fit.model
+    assert model.lagrangian_terms()["theta_dot**2"] == 0.5  # the anchor, on theta_dot**2
+    assert model.dissipation_terms() == {"theta_dot**2/2": 0.18}  # known: held, not fitted
+    assert model.lagrangian_terms()["cos(theta)"] == pytest.approx(9.81, rel=1e-9)
+    assert refusal({**cfg, "anchor": {"0.5*theta_dot**3": 0.5}}).startswith(
+        "anchor.0.5*theta_dot**3 is not a term of the library")
+    assert refusal({**cfg, "known": {"theta_dot**2/3": 0.18}}).startswith(
+        "known.theta_dot**2/3 is not a term of the library")
 
 
 def test_derivative_window_is_checked_only_when_derivatives_are_estimated():
@@ -247,12 +322,16 @@ def test_validation_is_fast():
 
 
 def test_unknown_group_option_is_refused_by_hydra():
-    with pytest.raises(Exception) as err:
-        compose_run(["system=foo"])
-    msg = str(err.value)
-    assert "system/foo" in msg and "single_pendulum" in msg, msg
-    with pytest.raises(Exception, match=r"optimizer/adam"):
-        compose_run(["optimizer=adam"])
+    from hydra.errors import MissingConfigException
+
+    for group, option in (("system", "foo"), ("optimizer", "adam")):
+        with pytest.raises(MissingConfigException) as err:
+            compose_run([f"{group}={option}"])
+        msg = str(err.value)
+        assert f"Could not find '{group}/{option}'" in msg, msg
+        # the available options are listed, every one of them
+        for p in (Path(CONF_DIR) / group).glob("*.yaml"):
+            assert f"\t{p.stem}\n" in msg, (p.stem, msg)
 
 
 def test_identify_rejects_a_bad_config_before_simulating(monkeypatch):
@@ -267,9 +346,9 @@ def test_identify_rejects_a_bad_config_before_simulating(monkeypatch):
     cfg = run_config("single_pendulum", noise={"sigma": -0.1})
     with pytest.raises(ConfigError) as expected:
         check_config(cfg)
-    with pytest.raises(ValueError) as got:
+    with pytest.raises(ConfigError) as got:
         pipeline.identify(cfg)
-    assert str(got.value) == str(expected.value)
+    assert type(got.value) is ConfigError and str(got.value) == str(expected.value)
 
 
 # --------------------------------------------------------------------------- checkpoints
