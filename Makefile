@@ -2,7 +2,7 @@
 # requirement would pull a several-GB CUDA build.
 PY := .venv/bin/python
 
-.PHONY: venv demo test test-slow bench clean
+.PHONY: venv demo test test-slow lint bench clean
 
 .venv/.installed: pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
@@ -20,6 +20,10 @@ test: venv
 
 test-slow: venv
 	$(PY) -m pytest -q -m slow
+
+# ruff's rules and version: pyproject.toml ([tool.ruff], the dev extra)
+lint: venv
+	$(PY) -m ruff check lsindy_torch tests scripts
 
 bench: venv
 	$(PY) scripts/bench_speed.py

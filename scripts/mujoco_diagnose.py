@@ -314,7 +314,7 @@ def report(records: list[dict], args, previous: str = "") -> str:
                 continue
             lines += [f"- Declared fit: L = {_short(r['declared']['L'])}; "
                       f"D = {r['declared']['D']}; forces {r['declared']['forces']}",
-                      f"- Steps: " + ("; ".join(
+                      "- Steps: " + ("; ".join(
                           f"{s['effect']} on {s['coordinate']} {s['coefficient']} (held-out "
                           f"gain {s['held_out_gain']:.3g})" for s in r["steps"]) or "none"),
                       f"- First step vs truth: {r['first']}",

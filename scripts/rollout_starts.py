@@ -69,7 +69,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             runs[start] = cases._run(Path(tmp), system, args.sigma, anchor, rollout_start=start, **kw)
         seconds[start] = time.perf_counter() - t0
-    lines = [f"# Validation rollouts from smoothed or fitted starts\n",
+    lines = ["# Validation rollouts from smoothed or fitted starts\n",
              f"Made by `python scripts/rollout_starts.py --out docs/diagnosis/rollout_starts.md`: "
              f"the cart pendulum with Coulomb friction 0.5 on x and on θ (declared: viscous only), "
              f"σ = {args.sigma:g} on q, the case and settings of "

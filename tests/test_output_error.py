@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from lsindy_torch.fit import FitConfig, _refit, build_problem, fit
+from lsindy_torch.fit import FitConfig, _refit, build_problem
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.library.hygiene import clean_library
 from lsindy_torch.model import LagrangianModel
