@@ -173,6 +173,7 @@ def test_ensemble_draws_meet_the_constraint():
     ens = ensemble_fit(data, lag, ray, config=FitConfig(bootstrap=0, hygiene=False),
                        n_models=8, anchor=anchor)
     row = mass_row(lag, [data], 0)
+    assert ens.draws.shape == (8, len(lag) + len(ray))  # every draw is checked, and there are 8
     for draw in ens.draws:
         assert float(row @ draw[:len(lag)]) == pytest.approx(1.0, rel=1e-9)
 
