@@ -1,8 +1,9 @@
 """The package's public names (``from lsindy_torch import ...``) are the intended objects.
 
 Three of them share their name with a submodule (``fit``, ``rollout``, ``simulate``): the
-package attribute must be the function, also after every submodule has been imported, and
-the submodules must stay importable as modules.
+package attribute must be the function whatever was imported before, and the submodules
+must stay importable as modules. The names load lazily: ``import lsindy_torch`` loads
+neither torch nor Hydra.
 """
 import inspect
 import json
@@ -69,29 +70,44 @@ def test_from_import_gives_the_functions_not_the_submodules():
         assert inspect.ismodule(sys.modules[f"lsindy_torch.{name}"]), name
 
 
+def test_a_shared_name_can_be_monkeypatched_and_restored(monkeypatch):
+    real = lsindy_torch.fit
+    sentinel = object()
+    monkeypatch.setattr(lsindy_torch, "fit", sentinel)
+    assert lsindy_torch.fit is sentinel
+    monkeypatch.undo()
+    assert lsindy_torch.fit is real is sys.modules["lsindy_torch.fit"].fit
+
+
 _AFTER_ALL_SUBMODULES = r"""
 import inspect, json, pkgutil, importlib, sys
 import lsindy_torch
-assert "hydra" not in sys.modules and "omegaconf" not in sys.modules, "lsindy_torch imports hydra"
+light = {m: m in sys.modules for m in ("torch", "hydra", "omegaconf")}
+import lsindy_torch.cli.summary
+light["torch after summary"] = "torch" in sys.modules
+# every submodule, cli included, before any public name is read: the order in which a
+# submodule import would hide a function behind its module
 imported = []
 for info in pkgutil.walk_packages(lsindy_torch.__path__, "lsindy_torch."):
     importlib.import_module(info.name)
     imported.append(info.name)
-print(json.dumps({"imported": imported,
+print(json.dumps({"light": light, "imported": imported,
                   "modules": [n for n in lsindy_torch.__all__
                               if inspect.ismodule(getattr(lsindy_torch, n))],
                   "fit": lsindy_torch.fit is sys.modules["lsindy_torch.fit"].fit}))
 """
 
 
-def test_names_survive_importing_every_submodule_and_hydra_stays_out():
-    """In a fresh interpreter: ``import lsindy_torch`` pulls in no Hydra / OmegaConf (only
-    the cli entry points may), and importing every submodule afterwards (cli included)
-    rebinds no public name to a module."""
+def test_names_survive_importing_every_submodule_and_the_import_is_light():
+    """In a fresh interpreter: ``import lsindy_torch`` pulls in no torch, Hydra or OmegaConf
+    (only the cli entry points may use Hydra), nor does ``lsindy_torch.cli.summary``; then
+    every submodule is imported (cli included) and no public name is a module after it."""
     out = subprocess.run([sys.executable, "-c", _AFTER_ALL_SUBMODULES], capture_output=True,
                          text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["light"] == {"torch": False, "hydra": False, "omegaconf": False,
+                            "torch after summary": False}
     assert {"lsindy_torch.fit", "lsindy_torch.rollout", "lsindy_torch.simulate",
             "lsindy_torch.cli.train", "lsindy_torch.diagnosis.run"} <= set(got["imported"])
     assert got["modules"] == [] and got["fit"] is True
