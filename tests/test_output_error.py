@@ -16,7 +16,6 @@ import torch
 from lsindy_torch.identification.config import FitConfig
 from lsindy_torch.identification.selection import support_least_squares
 from lsindy_torch.identification.problem import build_problem
-from lsindy_torch.identification.fit import fit
 from lsindy_torch.library import PolynomialTrigLibrary, RayleighLibrary
 from lsindy_torch.regression.hygiene import clean_library
 from lsindy_torch.dynamics.model import LagrangianModel
