@@ -24,6 +24,9 @@ failing solver step — never NaN — with a status and a message naming the tim
    the solve is repeated from the last good sample with steps no longer than the output
    spacing, which places the stop within one interval (or finds the alarm was a trial
    stage of a long step that the solution never reaches).
+
+The output-error refinement integrates the same equations with its own fixed-step RK4;
+its module docstring (``identification/output_error.py``) says why.
 """
 from __future__ import annotations
 

@@ -27,6 +27,21 @@ consolidated into one first), Lagrangian terms added where the fit still misfits
 (``output_error_prune``), in that order. The refinement is kept only when its first stage
 converges to a finite cost below the start's; the report says why not otherwise. The
 coefficient uncertainties are then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
+
+Why a second integrator beside the torchdiffeq rollout (``dynamics/rollout.py``): the
+Jacobians here are central differences, every perturbed coefficient vector and window
+state one member of a single batch with its own coefficients (``coef`` ``(B, K)``). That
+needs (1) one fixed step sequence for all members, on the grid of the measured samples:
+an adaptive controller would choose different steps for a perturbed member, and its step
+changes would enter the differences as noise of the size of its tolerance; (2) per-member
+coefficients, where a torchdiffeq function has one set of parameters; (3) windows of
+0.5 s and more, for which a fixed RK4 step per sample is accurate to the noise
+(``output_error_substeps`` refines it, and the add-Lagrangian test checks its misfit at
+twice the substeps). The rollout needs the opposite: long horizons at a set tolerance,
+and guards that stop on a singular mass matrix or a blow-up. Both integrate the same
+equations, M(q) q̈ = f(q, q̇) of the selected terms (``TermDynamics`` here,
+``LagrangianModel`` there), and ``tests/test_output_error.py`` checks that both give the
+same M and f.
 """
 from __future__ import annotations
 
