@@ -36,6 +36,15 @@ def test_console_script_simulated_run(tmp_path):
     (name,) = first["coefficient"]
     assert model.dissipation_terms()[name] == pytest.approx(value)
     assert "coulomb on theta" in out.stdout
+    # progress on stderr: the stage, the candidate refitted, the time so far, in order
+    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("[")]
+    assert "fitting the declared model" in lines[0]
+    assert any("step 1: screening" in ln for ln in lines)
+    refit = next(ln for ln in lines if "step 1: refitting with coulomb on theta" in ln)
+    assert lines.index(refit) < lines.index(next(ln for ln in lines if ": accepted" in ln))
+    assert lines[-1].split("] ", 1)[1].startswith("done: nothing missing")
+    seconds = [float(ln[1:ln.index(" s]")]) for ln in lines]
+    assert seconds == sorted(seconds)
 
 
 def test_user_effect_from_config(tmp_path):

@@ -27,7 +27,9 @@ def hydra_main(cfg: DictConfig) -> None:
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     apply_threads(container)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    run = run_diagnosis(container)
+    # long runs (a 1e5-sample recording, degenerate screens) say where they are
+    run = run_diagnosis(container, progress=lambda line: print(line, file=sys.stderr,
+                                                                flush=True))
     command = "lsindy-diagnose " + " ".join(HydraConfig.get().overrides.task)
     paths = write_diagnosis(run, run_dir, command=command)
     d = run.diagnosis

@@ -635,7 +635,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
              input_coordinates: Mapping[str, str] | None = None,
              unpenalized: Sequence[str] = (), eiv: SimexCopies | None = None,
              measured: Sequence[Trajectories] | None = None,
-             anchor: Sequence[MassAnchor] = ()) -> Diagnosis:
+             anchor: Sequence[MassAnchor] = (),
+             progress: Callable[[str], None] | None = None) -> Diagnosis:
     """Fit the declared model, then add significant missing effects one at a time.
 
     ``train``, ``validation``: segments with q, q̇ (and q̈, for the residual series);
@@ -653,6 +654,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     with ``fit_config.output_error`` the final model is then refit with the refinement
     (see :func:`_refine_final`): the output error of a model that still lacks an effect is
     biased by it, so it is the complete model's coefficients that it estimates.
+    ``progress``: called with one line per stage of the work (the step, the candidate
+    being refitted, the time so far); ``lsindy-diagnose`` prints them on stderr.
     """
     config = config or DiagnoseConfig()
     config.validate()
@@ -661,6 +664,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                          "data they were not fitted to")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
+    say = ((lambda msg: progress(f"[{time.perf_counter() - t0:6.1f} s] {msg}"))
+           if progress is not None else (lambda msg: None))
     delays = config.delays if input_coordinates else ()
     train = add_input_delays(train, delays)
     validation = add_input_delays(validation, delays)
@@ -685,6 +690,8 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     if measured is not None and len(measured) != len(train):
         raise ValueError(f"measured has {len(measured)} segments, train {len(train)}")
     final_config, fit_config = fit_config, _regression_only(fit_config)
+    say(f"fitting the declared model ({sum(libraries.sizes())} candidate terms, "
+        f"{sum(s.n_samples * s.n_trajectories for s in train)} training samples)")
     result = _fit(train, libraries, known, fit_config, unpenalized, eiv, anchor=anchor)
     fits = [result]
     model = result.model
@@ -696,7 +703,9 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         # Repaired before anything is screened: effects scored against a degenerate L
         # score against the wrong dynamics.
         repair = {"problem": problem, "tried": [], "repaired": False}
+        say(f"the declared model is degenerate: {problem}")
         for what, widened in dissipation_repairs(libraries, angles):
+            say(f"repair: {what}")
             try:
                 r2 = _fit(train, widened, known, fit_config, unpenalized, eiv, anchor=anchor)
             except InadmissibleError:
@@ -729,11 +738,14 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     unpenalized = list(unpenalized)
     stopped = f"max_steps ({config.max_steps}) effects added"
     libs = libraries
-    for _ in range(config.max_steps):
+    for step in range(1, config.max_steps + 1):
         t1 = time.perf_counter()
         effects = [e for e in _catalogue(libs, train, config, input_coordinates, model)
                    if e.key not in added_keys]
-        def full_refit(effect, libs=libs):
+        say(f"step {step}: screening {len(effects)} candidate effects")
+
+        def full_refit(effect, libs=libs, step=step, count=iter(range(1, len(effects) + 1))):
+            say(f"step {step}: full refit with {effect.label} ({next(count)}/{len(effects)})")
             extended, names = libs.extend(effect)
             return _fit(train, extended, known, fit_config, unpenalized + names,
                         anchor=anchor)
@@ -747,6 +759,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         for cand in [d for d in ranked if d["significant"]][:config.max_tries]:
             effect = next(e for e in effects if e.label == cand["label"])
             trial_libs, names = libs.extend(effect)
+            say(f"step {step}: refitting with {effect.label}")
             try:
                 result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
                               anchor=anchor)
@@ -771,6 +784,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                 verdict += f"; the refit dropped {', '.join(refit['dropped'])}"
             cand.update(after_refit=verdict, refit=refit)
             screens[-1][ranked.index(cand)].update(after_refit=verdict, refit=refit)
+            say(f"step {step}: {effect.label}: {verdict}")
             if verdict == "accepted":
                 accepted = (cand, effect, trial_libs, names, result, new_eval)
                 break
@@ -821,6 +835,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             stopped = "max_steps is 0: nothing screened"
     refinement: dict = {}
     if final_config.output_error:
+        say("output-error refinement of the final model")
         t1 = time.perf_counter()
         model, current_eval, refinement, refined = _refine_final(
             train, measured, libs, known, final_config, unpenalized, eiv, model, current_eval,
@@ -836,6 +851,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         stopped = (f"the model is still degenerate ({left}); no effect lifted it, so "
                    f"nothing is claimed missing: {stopped[len('nothing missing: '):]}")
     timings["total"] = time.perf_counter() - t0
+    say(f"done: {stopped}")
     return Diagnosis(steps=steps, initial=initial, final=model, initial_eval=initial_eval,
                      final_eval=current_eval, stopped_because=stopped, screens=screens,
                      added_effects=added, fits=fits, coordinates=tuple(libs.coordinates),

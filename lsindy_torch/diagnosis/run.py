@@ -14,7 +14,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -94,8 +94,10 @@ def _check_pieces(train: list[Trajectories], val: list[Trajectories], need: floa
         check_long_enough(group, need, part, "twice optimizer.weak_window")
 
 
-def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
-    """Load or simulate the data, fit the declared model and run the diagnosis loop."""
+def run_diagnosis(cfg: Mapping, progress: Callable[[str], None] | None = None
+                  ) -> DiagnosisRun:
+    """Load or simulate the data, fit the declared model and run the diagnosis loop
+    (``progress``: see :func:`~lsindy_torch.diagnosis.loop.diagnose`)."""
     cfg = copy.deepcopy(dict(cfg))
     check_config(cfg)  # as lsindy-train does: a bad value fails in milliseconds, named
     data_cfg = dict(cfg.get("data") or {})
@@ -172,7 +174,7 @@ def run_diagnosis(cfg: Mapping) -> DiagnosisRun:
     diagnosis = diagnose(train, val, libs, known, fit_config, dcfg, angles, drives,
                          unpenalized=unpenalized, eiv=copies,
                          measured=measured if fit_config.output_error else None,
-                         anchor=masses)
+                         anchor=masses, progress=progress)
     if system is not None:
         m = diagnosis.final
         t = express_in_library(system.lagrangian, system.dissipation, m.lagrangian_library,
