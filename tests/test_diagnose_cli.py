@@ -1,6 +1,7 @@
 """``lsindy-diagnose``, the Hydra app: the installed console script on simulated data
 (``system=...``), its run directory, and user effects from config."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -37,7 +38,7 @@ def test_console_script_simulated_run(tmp_path):
     assert model.dissipation_terms()[name] == pytest.approx(value)
     assert "coulomb on theta" in out.stdout
     # progress on stderr: the stage, the candidate refitted, the time so far, in order
-    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("[")]
+    lines = [ln for ln in out.stderr.splitlines() if re.match(r"\[ *\d+\.\d s\] ", ln)]
     assert "fitting the declared model" in lines[0]
     assert any("step 1: screening" in ln for ln in lines)
     refit = next(ln for ln in lines if "step 1: refitting with coulomb on theta" in ln)
