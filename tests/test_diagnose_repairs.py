@@ -54,7 +54,7 @@ def test_a_declaration_missing_a_coordinate_gets_its_own_rate():
         "the own rate of every coordinate it left out"]
     assert _terms(tried[0][1]) == {((1.0, 0.0, 0.0), 1), ((0.0, 1.0, 0.0), 1),
                                    ((0.0, 0.0, 1.0), 1)}
-    # on a chain of three angles missing the third's rate: the chain first, then both
+    # on a chain of three angles missing the third's rate: the chain first, then the own rates
     libs3 = Libraries(libs.lagrangian, ray, None, ("t1", "t2", "x"))
     tried = dissipation_repairs(libs3, [True, True, True])
     assert [w.split("widened to ")[1] for w, _ in tried] == [

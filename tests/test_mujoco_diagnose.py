@@ -62,6 +62,19 @@ def test_diagnose_mujoco_case(driver, tmp_path, name, sigma):
                                             rec["lambda_min_final"])
 
 
+def _diagnose_with_absolute_rates(driver, name, path, extra, tmp_path) -> Path:
+    """``lsindy-diagnose`` on case ``name``'s set at ``path`` as the driver runs it, but
+    with the dissipation declared on the absolute rates; the run directory."""
+    declared = [o for o in driver.base_overrides(name, path)
+                if o != "library.rayleigh.rates=relative"]
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([str(Path(sys.executable).parent / "lsindy-diagnose"), *declared,
+                           *extra, f"hydra.run.dir={run_dir}"],
+                          capture_output=True, text=True, cwd=driver.ROOT)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return run_dir
+
+
 def test_a_degenerate_double_pendulum_is_repaired_before_the_screen(driver, tmp_path):
     """Issue 19 point 3: the MuJoCo double pendulum (clean: viscous 0.1 in the shoulder,
     0.05 in the elbow on the relative rate θ̇2 − θ̇1), 4 × 5 s, σ = 0, one kinetic anchor,
@@ -74,13 +87,7 @@ def test_a_degenerate_double_pendulum_is_repaired_before_the_screen(driver, tmp_
                           out_dir=tmp_path / "sets")
     label, extra = driver.variants("double_clean")[1]
     assert extra[0].startswith("anchor={theta1_dot**2:")
-    declared = [o for o in driver.base_overrides("double_clean", built.path)
-                if o != "library.rayleigh.rates=relative"]
-    run_dir = tmp_path / "run"
-    proc = subprocess.run([str(Path(sys.executable).parent / "lsindy-diagnose"), *declared,
-                           *extra, f"hydra.run.dir={run_dir}"],
-                          capture_output=True, text=True, cwd=driver.ROOT)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    run_dir = _diagnose_with_absolute_rates(driver, "double_clean", built.path, extra, tmp_path)
     d = json.loads((run_dir / "diagnosis.json").read_text())
     repair = d["repair"]
     assert "admissibility bound" in repair["problem"], repair
@@ -117,13 +124,8 @@ def test_a_degenerate_double_pendulum_with_elbow_friction_is_said_to_stay_so(dri
     built = driver.ms.build_case("double_coulomb", sigma=0.0, seed=0, n_traj=8,
                                  duration=6.0, out_dir=tmp_path / "sets")
     _, extra = driver.variants("double_coulomb")[1]
-    declared = [o for o in driver.base_overrides("double_coulomb", built.path)
-                if o != "library.rayleigh.rates=relative"]
-    run_dir = tmp_path / "run"
-    proc = subprocess.run([str(Path(sys.executable).parent / "lsindy-diagnose"), *declared,
-                           *extra, f"hydra.run.dir={run_dir}"],
-                          capture_output=True, text=True, cwd=driver.ROOT)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    run_dir = _diagnose_with_absolute_rates(driver, "double_coulomb", built.path, extra,
+                                            tmp_path)
     d = json.loads((run_dir / "diagnosis.json").read_text())
     repair = d["repair"]
     assert repair["tried"] and not repair["repaired"], repair

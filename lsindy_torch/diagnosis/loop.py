@@ -704,6 +704,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         # score against the wrong dynamics.
         repair = {"problem": problem, "tried": [], "repaired": False}
         say(f"the declared model is degenerate: {problem}")
+        last = None  # the last widening tried, where its fit is well posed
         for what, widened in dissipation_repairs(libraries, angles):
             say(f"repair: {what}")
             try:
@@ -711,9 +712,11 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             except InadmissibleError:
                 repair["tried"].append({"what": what, "lifted": False,
                                         "left": NO_ADMISSIBLE_REFIT})
+                last = None
                 continue
             e2 = ev(r2.model)
             posed = _well_posed(r2, fit_config)
+            last = (what, widened, r2, e2) if posed is None else None
             left = _degeneracy(r2, e2) or posed
             repair["tried"].append({
                 "what": what, "lifted": left is None, "left": left,
@@ -725,14 +728,14 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                 repair.update(repaired=True, by=what)
                 break
         else:
-            if repair["tried"] and "lagrangian" in repair["tried"][-1] and posed is None:
+            if last is not None:
                 # The widest widening stays for the screen: its rates are the ones a
                 # chain's joints damp, and what it did not lift alone (a missing friction)
                 # an effect refitted with it may (the elbow Coulomb comes out negative
                 # beside absolute rates only).
-                libraries, result, model, current_eval = widened, r2, r2.model, e2
-                fits.append(r2)
-                repair["kept"] = what
+                repair["kept"], libraries, result, current_eval = last
+                model = result.model
+                fits.append(result)
     timings["initial_fit"] = time.perf_counter() - t0
     steps, screens, added, added_keys = [], [], [], set()
     unpenalized = list(unpenalized)
@@ -906,6 +909,7 @@ def dissipation_repairs(libs: Libraries, angles) -> list[tuple[str, Libraries]]:
     model: (what, libraries). A dissipation missing from the declaration is the usual
     cause: least squares then buys the missing force from q̇²·f(q) terms of L, which cancel
     the anchored inertia. Widening D, never L, adds no new way to cancel it."""
+    # (the chain's rates involve every coordinate, so it needs no own rates on top)
     chain, own = _chain_widened(libs, angles), _own_rates_widened(libs)
     out = []
     if chain is not None:
@@ -914,10 +918,6 @@ def dissipation_repairs(libs: Libraries, angles) -> list[tuple[str, Libraries]]:
     if own is not None:
         out.append(("the declared dissipation widened to the own rate of every coordinate "
                     "it left out", own))
-        both = _own_rates_widened(chain) if chain is not None else None
-        if both is not None:
-            out.append(("the declared dissipation widened to the relative rates of the "
-                        "chain and the own rate of every coordinate it left out", both))
     return out
 
 
