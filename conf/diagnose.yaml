@@ -9,6 +9,13 @@ defaults:
   - noise: gaussian
   - derivative: savgol
   - optimizer: apgd
+  - regression: default
+  - selection: default
+  - cv_rollout: default
+  - output_error: default
+  - ensemble: default
+  - uncertainty: default
+  - eiv: default
   - _self_
 
 seed: 0
@@ -16,8 +23,8 @@ mode: passive
 anchor: auto   # auto: the true kinetic term (simulated) / the first input gain = 1 (measured)
 known: {}
 device: cpu
-# torch intra-op threads (null: torch's default, one per core); 1 is as fast on these small
-# problems and steadier on a shared machine (BENCHMARKS.md)
+# torch intra-op threads (null: one, unless OMP_NUM_THREADS says otherwise; the loop's many
+# small ops wait on each other across threads, see BENCHMARKS.md, "Diagnosis")
 threads: null
 dtype: float64
 # true: a user error (bad config, data or checkpoint) shows its traceback too (as does
@@ -33,18 +40,14 @@ library:
 # iid t-statistics in the backward elimination: the screen and its held-out rules were
 # built on them (with cluster, a pendulum's undeclared cubic stiffness hides behind library
 # terms the declared fit keeps; see lsindy_torch/diagnosis/run.py)
-optimizer:
+selection:
   t_test: iid
 # errors-in-variables correction of every fit in the loop (lsindy_torch/identification/eiv.py), as for
 # lsindy-train: draws re-noised copies of the training signals (0: off); sigma_q / sigma_qd
 # null: the noise level estimated from the data. On the simulated single pendulum with
 # Coulomb friction at σ = 1e-2 on q it moves the coefficient towards the truth (mean error
 # over five seeds −5.8 % → −3.7 %; tests/test_diagnose.py)
-eiv:
-  draws: 0
-  sigma_q: null
-  sigma_qd: null
-  signals: auto
+# (conf/eiv/default.yaml: draws: 0, off)
 data:
   n_validation: 4   # simulated: extra trajectories held out for the screening and rollouts
 diagnose:

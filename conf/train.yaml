@@ -1,12 +1,20 @@
 # lsindy-train: simulate a system, identify L and D, compare with the truth.
-# Overrides: system=<name> noise.sigma=<s> seed=<k> mode=active optimizer=fista ...
+# Overrides: system=<name> noise.sigma=<s> seed=<k> mode=active optimizer=fista
+#            output_error.enabled=true eiv.draws=10 ...
 defaults:
   - system: double_pendulum
   - data: paper
   - library: paper
   - noise: gaussian
   - derivative: savgol
-  - optimizer: apgd
+  - optimizer: apgd          # the solver; the fit's stages have a group each (FitConfig's
+  - regression: default      # parts, lsindy_torch/identification/config.py), e.g.
+  - selection: default       # output_error.enabled=true selection.t_test=iid
+  - cv_rollout: default
+  - output_error: default
+  - ensemble: default
+  - uncertainty: default
+  - eiv: default
   - logger: tensorboard
   - rollout: default
   - _self_
@@ -26,15 +34,6 @@ known: {}
 # measured data only: inputs acting on a coordinate, {column: {coordinate: <name>, gain:
 # learn | value}} (as for lsindy-diagnose); e.g. '+inputs.u={coordinate: x, gain: 1.0}'
 inputs: {}
-# errors-in-variables correction (lsindy_torch/identification/eiv.py): the selected terms re-estimated from
-# normal equations of the measured signals corrected by simulation–extrapolation (SIMEX):
-# `draws` copies with the noise added once more (0: off); sigma_q / sigma_qd: the noise
-# std of q / q̇ (null: estimated from the data, per coordinate)
-eiv:
-  draws: 0
-  sigma_q: null
-  sigma_qd: null
-  signals: auto   # auto: the measured signals where q̇ is measured, the smoothed ones where it is estimated; measured; smoothed
 device: cpu
 # torch intra-op threads (null: torch's default, one per core); 1 is as fast on these small
 # problems and steadier on a shared machine (BENCHMARKS.md)

@@ -8,7 +8,7 @@ that code catching ``ValueError`` (and older tests) keeps working.
 """
 from __future__ import annotations
 
-__all__ = ["UserError", "DataError"]
+__all__ = ["UserError", "DataError", "ConfigError"]
 
 
 class UserError(ValueError):
@@ -17,3 +17,12 @@ class UserError(ValueError):
 
 class DataError(UserError):
     """Data that cannot be used as given: unreadable, constant, too short, implausible."""
+
+
+class ConfigError(UserError):
+    """A config value is invalid; ``field`` is its dotted name (``output_error.horizon``),
+    which the message starts with."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(f"{field} {message}")
+        self.field = field

@@ -199,13 +199,12 @@ def worker(spec: dict) -> dict:
     anchor = next(nm for nm, deg in zip(lag_c.names, lag_c.velocity_degree())
                   if deg == 2 and nm in truth.lagrangian)
     known = {anchor: truth.lagrangian[anchor]}
-    config = FitConfig(formulation=spec["formulation"], bootstrap=0, hygiene=False,
-                       chunk_size=spec["chunk_size"], device=device)
+    config = FitConfig(regression={"formulation": spec["formulation"], "hygiene": False, "chunk_size": spec["chunk_size"]}, uncertainty={"bootstrap": 0}, device=device)
 
     # warm-up on a small part (jvp decompositions, allocator), then measure; in the strong
     # form, which has rows enough for any library on a few trajectories
     fit(data.select(slice(0, min(4, data.n_trajectories))), lag_c, ray_c, known=known,
-        config=FitConfig(formulation="strong", bootstrap=0, hygiene=False, device=device))
+        config=FitConfig(regression={"formulation": "strong", "hygiene": False}, uncertainty={"bootstrap": 0}, device=device))
     if sync is not None:
         torch.cuda.reset_peak_memory_stats()
     out["rss_before_fit_mb"] = _status("VmRSS")
@@ -240,8 +239,7 @@ def worker(spec: dict) -> dict:
 
     if spec["bootstrap"]:
         _reset_peak()
-        cfg_b = FitConfig(formulation=spec["formulation"], bootstrap=spec["bootstrap"],
-                          hygiene=False, chunk_size=spec["chunk_size"], device=device)
+        cfg_b = FitConfig(regression={"formulation": spec["formulation"], "hygiene": False, "chunk_size": spec["chunk_size"]}, uncertainty={"bootstrap": spec["bootstrap"]}, device=device)
         breps = min(spec["repeat"], 3) if out["samples"] <= 200_000 else 1
         try:
             out["bootstrap_s"], _ = _median_time(

@@ -137,7 +137,8 @@ def bench_device(device: str, repeat: int, data: dict, lag, ray, lag_c, ray_c, k
     measure("normal_equations_weak_s",
             lambda: accumulate_weak_normal_equations(lag_c, ray_c, exact, WeakForm(),
                                                      torch.float64, device))
-    cfg = lambda **kw: FitConfig(bootstrap=0, device=device, **kw)
+    cfg = lambda **regression: FitConfig(uncertainty={"bootstrap": 0}, regression=regression,
+                                         device=device)
     measure("identification_s", lambda: fit(exact, lag, ray, known=known, config=cfg()))
     measure("identification_strong_form_s",
             lambda: fit(exact, lag, ray, known=known, config=cfg(formulation="strong")))
@@ -152,10 +153,10 @@ def bench_device(device: str, repeat: int, data: dict, lag, ray, lag_c, ray_c, k
         res[f"identification_{key}_stages_s"] = fits[key].timings
     boot = FitConfig(device=device)  # bootstrap=200, the default
     measure("bootstrap_s", lambda: coefficient_std([exact], r.model, known, boot,
-                                                   boot.bootstrap, 0), few)
+                                                   boot.uncertainty.bootstrap, 0), few)
     noisy = data["noisy"]["sigma_0.02"]
     measure("bootstrap_sigma_0.02_s", lambda: coefficient_std(
-        [noisy], fits["sigma_0.02"].model, known, boot, boot.bootstrap, 0), few)
+        [noisy], fits["sigma_0.02"].model, known, boot, boot.uncertainty.bootstrap, 0), few)
     measure("identification_with_bootstrap_s",
             lambda: fit(exact, lag, ray, known=known, config=FitConfig(device=device)), few)
     q0, qd0 = data["system"].sample_initial_state(np.random.default_rng(12345))

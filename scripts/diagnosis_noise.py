@@ -2,7 +2,7 @@
 
 Runs the undeclared-effect cases of tests/test_diagnose.py (simulated, through the CSV path)
 at σ = 1e-2 on q, with eiv.draws = 0 and 10 and with eiv.draws = 10 plus the output-error
-refinement (optimizer.output_error=true), and the single pendulum's Coulomb case over
+refinement (output_error.enabled=true), and the single pendulum's Coulomb case over
 several simulation/noise seeds; prints the first step of each (effect, coordinate,
 coefficient and its error, per-sample and weak-form residual and rollout error before and
 after) and writes a Markdown table and JSON.
@@ -31,8 +31,9 @@ CASES = {"single pendulum, Coulomb": cases.coulomb_single,
          "cart pendulum, Coulomb": cases.coulomb_cart}
 
 
-# (label, eiv draws, output-error refinement: None or its optimizer settings)
-VARIANTS = (("none", 0, None), ("eiv", 10, None), ("eiv + output error", 10, {"output_error": True}))
+# (label, eiv draws, output-error refinement: None or the fit's settings)
+VARIANTS = (("none", 0, None), ("eiv", 10, None),
+            ("eiv + output error", 10, {"output_error": {"enabled": True}}))
 
 
 def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
@@ -41,7 +42,7 @@ def first_step(make, sigma: float, variant: tuple, seed: int) -> dict:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         d = cases.run_case(Path(tmp), system, sigma, anchor, eiv=eiv, seed=seed,
-                       optimizer=oe or {}, **kw).diagnosis
+                       fit=oe or {}, **kw).diagnosis
     out = {"variant": label, "eiv": eiv, "output_error": bool(oe), "seed": seed,
            "seconds": time.perf_counter() - t0}
     if not d.steps:
@@ -107,7 +108,7 @@ def main() -> None:
              "with and without corrections for the noise. Residuals "
              "and rollout errors are on the validation trajectories, on the effect's "
              "coordinate, before → after the step. The corrections: none; `eiv.draws=10`; "
-             "`eiv.draws=10 optimizer.output_error=true` (the loop selects on the regression "
+             "`eiv.draws=10 output_error.enabled=true` (the loop selects on the regression "
              "fits, then the final model is refit with its coefficients refined by fitting "
              "the model's trajectories to the measured q, "
              "`lsindy_torch/identification/output_error.py`). "

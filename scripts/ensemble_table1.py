@@ -41,7 +41,7 @@ from lsindy_torch.runs.metrics import coefficient_errors  # noqa: E402
 from lsindy_torch.data.simulate import simulate as _simulate  # noqa: E402
 
 THRESHOLDS = (0.5, 0.6, 0.7, 0.8, 0.9)
-THRESHOLD = FitConfig().ensemble_threshold  # the stability threshold the runs use
+THRESHOLD = FitConfig().ensemble.threshold  # the stability threshold the runs use
 _SIM_CACHE: dict = {}
 
 
@@ -59,8 +59,7 @@ def _support_stats(terms: set[str], truth: set[str]) -> dict:
 
 def one_run(system: str, sigma: float, on: str, seed: int, n_models: int) -> dict:
     cfg = run_config(system, seed=seed, noise={"sigma": sigma, "on": on},
-                     optimizer={"ensemble": n_models, "ensemble_support": True,
-                                "t_test": "iid"})
+                     ensemble={"models": n_models, "support": True}, selection={"t_test": "iid"})
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # ill-conditioning warnings are recorded in the json
@@ -147,7 +146,7 @@ def report(rows: list[dict], args, argv: list[str]) -> str:
         "",
         "**single** = the single BIC-selected fit on all data (the default model); "
         f"**stable** = the terms selected in ≥ {THRESHOLD:.0%} of the bagged fits, refit on all data "
-        "(`optimizer.ensemble_support=true`). **support** = runs whose support is exactly the "
+        "(`ensemble.support=true`). **support** = runs whose support is exactly the "
         "true one; **FP / FN** = spurious / missed terms summed over the runs; **coef. err.** = "
         "median over runs of the median relative coefficient error (1 = a true term missed).",
         "",

@@ -18,9 +18,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from lsindy_torch import FitConfig
 from lsindy_torch.identification.problem import build_problem
 from lsindy_torch.optim import OPTIMIZERS
-from lsindy_torch.runs.setup import fit_config_from
 from lsindy_torch.runs.pipeline import identify
 
 CFG = {"system": {"name": "double_pendulum", "params": {}, "library": {}},
@@ -70,7 +70,7 @@ def main() -> None:
     cfg = {**CFG, "noise": {**CFG["noise"], "sigma": args.sigma}}
     run = identify(cfg)
     lam = run.fit.lam if run.fit.lam > 0 else 1e-3
-    config = fit_config_from(cfg)
+    config = FitConfig.from_mapping(cfg)
     problem = build_problem(run.data, run.fit.model.lagrangian_library,
                             run.fit.model.rayleigh_library, run.known, config)
     curves = {name: run_solver(name, problem, lam, args.iters) for name in OPTIMIZERS}

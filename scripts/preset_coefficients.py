@@ -44,9 +44,9 @@ RUNS: dict[str, list[str]] = {
     # not presets: the stages the presets leave off
     "extra:measured": ["data=multiarm_single", "anchor={th1_dot**2: 0.5}", "logger=none", "rollout_after_train=false"],
     "extra:refinements": ["noise.sigma=1e-3", "data.n_trajectories=6", "logger=none",
-                          "rollout_after_train=false", "eiv.draws=3", "optimizer.ensemble=4",
-                          "optimizer.cv_rollout=true", "optimizer.output_error=true",
-                          "optimizer.bootstrap=20"],
+                          "rollout_after_train=false", "eiv.draws=3", "ensemble.models=4",
+                          "cv_rollout.enabled=true", "output_error.enabled=true",
+                          "uncertainty.bootstrap=20"],
 }
 
 KEYS = ("lagrangian", "dissipation", "coefficient_std", "residual_rms",

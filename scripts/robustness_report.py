@@ -7,9 +7,9 @@
     lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=auto \\
         hydra.sweep.dir=outputs/multirun/robust_auto
     lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
-        optimizer.t_test=cluster hydra.sweep.dir=outputs/multirun/robust_masses_cluster
+        selection.t_test=cluster hydra.sweep.dir=outputs/multirun/robust_masses_cluster
     lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
-        optimizer.t_test=cluster eiv.draws=10 \\
+        selection.t_test=cluster eiv.draws=10 \\
         hydra.sweep.dir=outputs/multirun/robust_masses_cluster_eiv   # and so on per variant
     python scripts/robustness_report.py mass=outputs/multirun/robust_mass \\
         masses=outputs/multirun/robust_masses auto=outputs/multirun/robust_auto \\
@@ -33,6 +33,7 @@ from pathlib import Path
 
 from _report import emit
 
+from lsindy_torch.identification.config import stage_groups
 from lsindy_torch.runs.paper import TABLE1, paper_median_error
 
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)
@@ -71,12 +72,14 @@ def describe(runs: dict) -> str:
     rollout forward step."""
     every = [r["config"] for rs in runs.values() for r in rs]
     cfg = every[0]
-    opt, eiv = dict(cfg.get("optimizer") or {}), cfg.get("eiv") or {}
+    # runs of an older release keep these keys flat under optimizer: read them where they are
+    groups, eiv = stage_groups(cfg, warn=False), cfg.get("eiv") or {}
+    sel, cv, oe = groups["selection"], groups["cv_rollout"], groups["output_error"]
     # a sweep whose runs the option cannot change were carried over from one without it
     # (see the intro) names the option where any of its runs has it
-    for key in ("output_error_add_lagrangian",):
-        opt[key] = any((c.get("optimizer") or {}).get(key) for c in every)
-    parts = [f"anchor={cfg.get('anchor')}", f"optimizer.t_test={opt.get('t_test', 'iid')}"]
+    oe["add_lagrangian"] = any(stage_groups(c, warn=False)["output_error"].get("add_lagrangian")
+                               for c in every)
+    parts = [f"anchor={cfg.get('anchor')}", f"selection.t_test={sel.get('t_test', 'iid')}"]
     if eiv.get("draws"):
         parts.append(f"eiv.draws={eiv['draws']}")
     der = cfg.get("derivative") or {}
@@ -84,22 +87,17 @@ def describe(runs: dict) -> str:
         parts.append(f"derivative={der['name']}")
     if der.get("smooth", True) is False:
         parts.append("derivative.smooth=false")
-    if opt.get("cv_rollout"):
-        parts.append("optimizer.cv_rollout=true")
-        if opt.get("cv_agree", 0.6) != 0.6:
-            parts.append(f"optimizer.cv_agree={opt['cv_agree']}")
-    if opt.get("output_error"):
-        parts.append("optimizer.output_error=true")
-        if opt.get("output_error_horizon", 0.5) != 0.5:
-            parts.append(f"optimizer.output_error_horizon={opt['output_error_horizon']:g}")
-    if opt.get("output_error_add"):
-        parts.append("optimizer.output_error_add=true")
-    if opt.get("output_error_add_lagrangian"):
-        parts.append("optimizer.output_error_add_lagrangian=true")
-    if opt.get("output_error_swaps"):
-        parts.append("optimizer.output_error_swaps=true")
-    if opt.get("output_error_prune"):
-        parts.append("optimizer.output_error_prune=true")
+    if cv.get("enabled"):
+        parts.append("cv_rollout.enabled=true")
+        if cv.get("agree", 0.6) != 0.6:
+            parts.append(f"cv_rollout.agree={cv['agree']}")
+    if oe.get("enabled"):
+        parts.append("output_error.enabled=true")
+        if oe.get("horizon", 0.5) != 0.5:
+            parts.append(f"output_error.horizon={oe['horizon']:g}")
+    for key in ("add", "add_lagrangian", "swaps", "prune"):
+        if oe.get(key):
+            parts.append(f"output_error.{key}=true")
     systems = sorted({key[0] for key in runs})
     if len(systems) < len(TABLE1):
         parts.append("system=" + ",".join(systems))
@@ -186,40 +184,40 @@ def main() -> None:
         "one such "
         "mean mass per coordinate (more prior knowledge: one number per coordinate instead of "
         "one in all); `anchor=auto` fixes the first true kinetic coefficient, the paper's "
-        "protocol. `optimizer.t_test=cluster` takes the standard errors of the backward "
+        "protocol. `selection.t_test=cluster` takes the standard errors of the backward "
         "elimination's t-statistics from a sandwich over groups of trajectories instead of "
         "independent rows. `eiv.draws=10` re-estimates the selected terms from "
         "errors-in-variables corrected normal equations (simulation–extrapolation over 10 "
         "re-noised copies of the measured signals, the noise level estimated from the data; "
         "see `lsindy_torch/identification/eiv.py`): it changes coefficients, never the support. "
-        "`optimizer.cv_rollout=true` offers the terms the t-test dropped back, one at a "
+        "`cv_rollout.enabled=true` offers the terms the t-test dropped back, one at a "
         "time (the five with the largest |t| ≥ 3), and keeps one when it lowers the "
         "cross-validated rollout error (5 folds of trajectories, 2 s windows) by more than "
-        "5 % and in at least `optimizer.cv_agree` (0.6) of the held-out windows (see "
+        "5 % and in at least `cv_rollout.agree` (0.6) of the held-out windows (see "
         "`lsindy_torch/identification/cv_rollout.py`): it can only add terms. "
-        "`optimizer.output_error=true` re-estimates the selected terms by output error: the "
+        "`output_error.enabled=true` re-estimates the selected terms by output error: the "
         "model's own RK4 trajectories fitted to the measured samples by Levenberg–Marquardt, "
         "an initial state per window, the windows doubling from 0.5 s (1 s where the "
-        "variant says `output_error_horizon=1`) to whole trajectories "
+        "variant says `output_error.horizon=1`) to whole trajectories "
         "(the maximum-likelihood estimate for white noise on the measurements; see "
         "`lsindy_torch/identification/output_error.py`): by itself it changes coefficients, "
         "never the "
         "support. Three likelihood tests on top of it can change the support, each "
         "comparing output-error costs (a negative log-likelihood in noise units) with a "
-        "margin of 10: `optimizer.output_error_add=true` adds damping on a rate that has "
+        "margin of 10: `output_error.add=true` adds damping on a rate that has "
         "none (every law of the rate tried in turn, the best kept when the cost falls by "
-        "more than the margin); `optimizer.output_error_swaps=true`, the damping-law test, "
+        "more than the margin); `output_error.swaps=true`, the damping-law test, "
         "replaces each selected Rayleigh term in turn by the other powers of its rate (|q̇|, "
         "q̇²/2, q̇²|q̇|/3, q̇⁴/4) and keeps a swap that lowers the cost by more than the "
         "margin, and where a rate has several laws selected it first tries each other law of "
         "the rate in their place (kept when the cost rises by less than the margin per law "
-        "removed, less one margin); `optimizer.output_error_add_lagrangian=true` acts where "
-        "the cost per sample after those tests is above `output_error_add_lagrangian_misfit` "
+        "removed, less one margin); `output_error.add_lagrangian=true` acts where "
+        "the cost per sample after those tests is above `output_error.add_lagrangian_misfit` "
         "= 1.1 (a right model's is about 1; measured again with two RK4 substeps where the "
         "integrator's own error may make it): it swaps the laws of two rates at once, then "
         "adds excluded Lagrangian terms, the best at a time while the cost falls by more "
         "than the margin (at most three), and tests the laws again; "
-        "`optimizer.output_error_prune=true` drops selected terms, weakest |t| first, "
+        "`output_error.prune=true` drops selected terms, weakest |t| first, "
         "while the cost rises by less than the margin. The output-error variants ran on a "
         "subset of the grid (the systems, noise settings and levels named in the variant), "
         "where the other variants miss; the other cells of their columns are \"—\". "

@@ -7,6 +7,8 @@ Oracles: the cart pendulum's closed-form mass matrix, the Rayleigh terms' closed
 from __future__ import annotations
 
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -104,8 +106,8 @@ def test_the_fit_never_returns_the_singular_centre_of_mass_lagrangian():
     known = {"x_dot**2": 0.75}
     q, qd = torch.as_tensor(data.flat("q")), torch.as_tensor(data.flat("qd"))
     least = lambda model: float(torch.linalg.eigvalsh(model.mass_matrix(q, qd).detach()).min())
-    free = fit(data, lag, ray, known=known, config=FitConfig(admissible=False, bootstrap=0))
-    held = fit(data, lag, ray, known=known, config=FitConfig(bootstrap=0))
+    free = fit(data, lag, ray, known=known, config=FitConfig(selection={"admissible": False}, uncertainty={"bootstrap": 0}))
+    held = fit(data, lag, ray, known=known, config=FitConfig(uncertainty={"bootstrap": 0}))
     assert least(free.model) < 1e-3 * 1.5
     lam = least(held.model)
     assert lam >= 1e-3 * 1.5 * (1 - 1e-6)
@@ -121,7 +123,7 @@ def test_a_support_without_a_coordinates_inertia_is_no_candidate():
     refit is None (not a candidate), and the support with θ̇² refits admissibly."""
     system, data = _cart_data(0.0)
     lag, ray = _cart_libraries()
-    problem = build_problem(data, lag, ray, {"x_dot**2": 0.75}, FitConfig(bootstrap=0))
+    problem = build_problem(data, lag, ray, {"x_dot**2": 0.75}, FitConfig(uncertainty={"bootstrap": 0}))
     names = [problem.names[k] for k in problem.free_idx]
     mask = lambda terms: torch.tensor([n in terms for n in names])
     no_inertia = mask({"theta_dot*x_dot*cos(theta)", "cos(theta)", "x_dot**2/2",
@@ -146,9 +148,10 @@ def test_negative_damping_is_cut_at_zero():
                     forcing=Multisine(amplitude=1.0))
     lag = ExpressionLibrary(["theta"], ["theta_dot**2", "cos(theta)"])
     ray = RayleighLibrary(["theta"], powers=(1,))
-    cfg = dict(bootstrap=0, t_min=None, formulation="strong", hygiene=False)
-    free = fit(data, lag, ray, config=FitConfig(admissible=False, **cfg))
-    held = fit(data, lag, ray, config=FitConfig(**cfg))
+    cfg = FitConfig(uncertainty={"bootstrap": 0}, selection={"t_min": None},
+                    regression={"formulation": "strong", "hygiene": False})
+    free = fit(data, lag, ray, config=replace(cfg, selection={"t_min": None, "admissible": False}))
+    held = fit(data, lag, ray, config=cfg)
     assert free.model.dissipation_terms()["theta_dot**2/2"] == pytest.approx(-0.1, rel=1e-6)
     assert held.model.dissipation_terms().get("theta_dot**2/2", 0.0) >= -1e-12
     assert held.admissibility["admissible"] and held.admissibility["min_power"] >= -1e-9
@@ -161,4 +164,4 @@ def test_a_library_without_inertia_raises_a_named_error():
     lag = ExpressionLibrary(["theta"], ["cos(theta)", "theta_dot*sin(theta)**2"])
     with pytest.raises(InadmissibleError, match="admissible"):
         fit(data, lag, None, known={"cos(theta)": 9.81},
-            config=FitConfig(bootstrap=0, hygiene=False))
+            config=FitConfig(uncertainty={"bootstrap": 0}, regression={"hygiene": False}))

@@ -51,7 +51,7 @@ def test_fewer_samples_than_terms(pendulum):
         fit(tiny, lib, ray, known={"theta_dot**2": 0.5})
     short = data.select(slice(0, 1))
     with pytest.raises(ValueError, match="fewer weak-form rows than candidate terms"):
-        fit(short, lib, ray, known={"theta_dot**2": 0.5}, config=FitConfig(weak_window=1.5))
+        fit(short, lib, ray, known={"theta_dot**2": 0.5}, config=FitConfig(regression={"weak_window": 1.5}))
 
 
 def test_anchor_not_in_library(pendulum):
@@ -80,8 +80,8 @@ def test_unknown_system_parameter():
 
 def test_bad_optimizer_settings():
     with pytest.raises(ValueError, match="optimizer.name"):
-        FitConfig(optimizer="adam").validate()
-    with pytest.raises(ValueError, match="unknown optimizer option"):
+        FitConfig(optimizer={"name": "adam"})
+    with pytest.raises(ValueError, match=r"^optimizer\.learning_rate is not an option"):
         identify(run_config("single_pendulum", optimizer={"name": "apgd", "learning_rate": 1}))
 
 
@@ -95,10 +95,10 @@ def test_missing_derivatives(pendulum):
     no_qdd = Trajectories(t=data.t, q=data.q, qd=data.qd)
     with pytest.raises(ValueError, match="estimate them first"):
         fit(no_qdd, lib, ray, known={"theta_dot**2": 0.5},
-            config=FitConfig(formulation="strong"))
+            config=FitConfig(regression={"formulation": "strong"}))
     # the weak form needs no q̈, but it does need q̇
     fit(no_qdd, lib, ray, known={"theta_dot**2": 0.5},
-        config=FitConfig(formulation="weak", weak_window=0.2))
+        config=FitConfig(regression={"formulation": "weak", "weak_window": 0.2}))
     with pytest.raises(ValueError, match="estimate them first"):
         fit(Trajectories(t=data.t, q=data.q), lib, ray, known={"theta_dot**2": 0.5},
-            config=FitConfig(formulation="weak"))
+            config=FitConfig(regression={"formulation": "weak"}))

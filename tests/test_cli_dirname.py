@@ -23,15 +23,15 @@ def test_short_names_are_kept_and_long_ones_capped_distinctly():
 
 
 def test_the_train_config_resolves_a_capped_sweep_subdir():
-    overrides = [f"optimizer.output_error_{k}" for k in
+    overrides = [f"output_error.{k}" for k in
                  ("swaps=true", "add=true", "prune=true", "swap_margin=10.0",
                   "add_margin=10.0", "prune_margin=10.0", "horizon=0.5", "iters=30")]
     with initialize_config_dir(config_dir=str(Path(CONF_DIR)), version_base=None):
-        cfg = compose(config_name="train", overrides=["optimizer.output_error=true", *overrides],
+        cfg = compose(config_name="train", overrides=["output_error.enabled=true", *overrides],
                       return_hydra_config=True)
     # compose() does not fill hydra.job.num / override_dirname: give them a sweep's values
     cfg.hydra.job.num = 7
-    cfg.hydra.job.override_dirname = ",".join(sorted(["optimizer.output_error=true",
+    cfg.hydra.job.override_dirname = ",".join(sorted(["output_error.enabled=true",
                                                       *overrides]))
     subdir = cfg.hydra.sweep.subdir
     assert subdir.startswith("7_") and len(subdir.encode()) <= DIRNAME_MAX + 8

@@ -13,7 +13,8 @@ from lsindy_torch.cli.train import CONF_DIR
 from lsindy_torch.runs.pipeline import identify
 
 TINY = ["data.n_trajectories=5", "data.duration=3.0"]
-GROUPS = ("system", "data", "library", "noise", "derivative", "optimizer", "logger", "rollout")
+GROUPS = ("system", "data", "library", "noise", "derivative", "optimizer", "regression", "selection",
+          "cv_rollout", "output_error", "ensemble", "uncertainty", "eiv", "logger", "rollout")
 
 
 def options(group: str) -> list[str]:

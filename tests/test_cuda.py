@@ -12,9 +12,9 @@ cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device 
 @cuda
 @pytest.mark.parametrize("formulation", ["weak", "strong"])
 def test_double_pendulum_on_cuda_matches_cpu(formulation):
-    opt = {"name": "apgd", "formulation": formulation}
-    cpu = identify(run_config("double_pendulum", optimizer=opt))
-    gpu = identify({**run_config("double_pendulum", optimizer=opt), "device": "cuda"})
+    reg = {"formulation": formulation}
+    cpu = identify(run_config("double_pendulum", regression=reg))
+    gpu = identify({**run_config("double_pendulum", regression=reg), "device": "cuda"})
     assert gpu.fit.model.lagrangian_terms() == pytest.approx(cpu.fit.model.lagrangian_terms(),
                                                              rel=1e-8)
     assert gpu.fit.model.dissipation_terms() == pytest.approx(
@@ -24,8 +24,7 @@ def test_double_pendulum_on_cuda_matches_cpu(formulation):
 @cuda
 def test_output_error_refinement_on_cuda_matches_cpu():
     cfg = run_config("single_pendulum", noise={"sigma": 0.02, "on": "q"},
-                     optimizer={"output_error": True, "output_error_swaps": True,
-                                "bootstrap": 0})
+                     output_error={"enabled": True, "swaps": True}, uncertainty={"bootstrap": 0})
     cpu = identify(cfg)
     gpu = identify({**cfg, "device": "cuda"})
     assert gpu.fit.output_error["applied"]

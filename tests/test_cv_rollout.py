@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 import torch
 
+from lsindy_torch.identification import cv_rollout
 from lsindy_torch.identification.cv_rollout import (cv_rollout_error, rollout_forward,
                                                     rollout_windows)
 from lsindy_torch.data.trajectories import Trajectories
+from lsindy_torch.errors import ConfigError
 from lsindy_torch.identification.config import FitConfig
 from lsindy_torch.identification.selection import support_least_squares
 from lsindy_torch.identification.problem import build_problem
@@ -40,7 +42,7 @@ def _pendulum_problem(sigma=0.0, seed=0, **cfg):
     ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2, 3))
     lag, ray, _ = clean_library(lag, ray)
     # one step of three candidates keeps the tests short; the defaults are 3 and 5
-    config = FitConfig(cv_rollout=True, **{"cv_max_add": 1, "cv_candidates": 3, **cfg})
+    config = FitConfig(cv_rollout={"enabled": True, "max_add": 1, "candidates": 3, **cfg})
     problem = build_problem(data, lag, ray, {"theta_dot**2": 0.5}, config)
     names = [problem.names[k] for k in problem.free_idx]
     return problem, data, config, names
@@ -93,6 +95,21 @@ def test_true_support_rolls_out_to_integration_error():
     assert all(undamped[w] > full[w] for w in full)
 
 
+@pytest.mark.parametrize("terms", [{"cos(theta)"},
+                                   {"cos(theta)", "Abs(theta_dot)", "theta_dot**4/4"}])
+def test_joint_rollouts_equal_each_folds_own(terms, monkeypatch):
+    """The folds' windows rolled out together, each with its fold's coefficients, give the
+    errors of rolling out each fold's windows with its own model (the reference)."""
+    problem, data, config, names = _pendulum_problem(sigma=1e-2)
+    support = _mask(names, terms)
+    joint = cv_rollout_error(problem, support, [data], config, problem.groups)
+    monkeypatch.setattr(cv_rollout, "JOINT_ROLLOUTS", False)
+    alone = cv_rollout_error(problem, support, [data], config, problem.groups)
+    assert list(joint) == list(alone)
+    for w in alone:
+        assert joint[w] == pytest.approx(alone[w], rel=1e-10, abs=1e-300)
+
+
 def test_dropped_damping_comes_back_first():
     problem, data, config, names = _pendulum_problem()
     x = support_least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
@@ -119,7 +136,7 @@ def test_nothing_added_to_the_true_support_under_noise():
 
 def test_gain_and_agreement_gate_the_step():
     """With the gain set unreachable, nothing is added even where the term is missing."""
-    problem, data, config, names = _pendulum_problem(cv_gain=0.999999)
+    problem, data, config, names = _pendulum_problem(gain=0.999999)
     x = support_least_squares(problem.G, problem.b, _mask(names, {"cos(theta)"}), 0.0)
     _, report = rollout_forward(problem, x, [data], config)
     assert report["steps"] == [] and report["tried"]
@@ -133,12 +150,13 @@ def test_one_trajectory_is_left_alone():
     assert torch.equal(x_new, x) and "2 trajectories" in report["reason"]
 
 
-@pytest.mark.parametrize("bad", [{"cv_folds": 1}, {"cv_candidates": 0}, {"cv_horizon": 0.0},
-                                 {"cv_gain": 1.0}, {"cv_agree": 1.5}, {"cv_rollout": "yes"},
-                                 {"cv_max_add": 1.5}])
+@pytest.mark.parametrize("bad", [{"folds": 1}, {"candidates": 0}, {"horizon": 0.0},
+                                 {"gain": 1.0}, {"agree": 1.5}, {"enabled": "yes"},
+                                 {"max_add": 1.5}])
 def test_bad_settings_are_rejected(bad):
-    with pytest.raises(ValueError, match="cv_"):
-        FitConfig(**bad).validate()
+    with pytest.raises(ConfigError) as err:
+        FitConfig(cv_rollout=bad)
+    assert err.value.field == f"cv_rollout.{next(iter(bad))}"
 
 
 def test_fit_reports_the_step():
@@ -147,10 +165,10 @@ def test_fit_reports_the_step():
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
     ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2, 3))
     res = fit(data, lag, ray, known={"theta_dot**2": 0.5},
-              config=FitConfig(cv_rollout=True, bootstrap=0, cv_max_add=1, cv_candidates=2))
+              config=FitConfig(cv_rollout={"enabled": True, "max_add": 1, "candidates": 2}, uncertainty={"bootstrap": 0}))
     assert set(res.cv_rollout) == {"error_start", "error", "steps", "tried"}
     assert "cv_rollout" in res.timings
-    off = fit(data, lag, ray, known={"theta_dot**2": 0.5}, config=FitConfig(bootstrap=0))
+    off = fit(data, lag, ray, known={"theta_dot**2": 0.5}, config=FitConfig(uncertainty={"bootstrap": 0}))
     assert off.cv_rollout == {} and "cv_rollout" not in off.timings
 
 
@@ -158,8 +176,7 @@ def test_active_data_feed_the_known_torque():
     """Active mode: the rollouts read the known torque τ(t); on exact data the selected
     model rolls out to integration error only."""
     run = identify(run_config("single_pendulum", mode="active", rollout_after_train=False,
-                              optimizer={"cv_rollout": True, "bootstrap": 0,
-                                         "cv_max_add": 1, "cv_candidates": 2}))
+                              cv_rollout={"enabled": True, "max_add": 1, "candidates": 2}, uncertainty={"bootstrap": 0}))
     assert run.fit.cv_rollout["error"] < 1e-4
     assert "cv_rollout" in run.to_json()
 
@@ -169,10 +186,10 @@ def test_cart_damping_recovered_under_q_noise():
     only. The t-test drops the cart's viscous damping (|t| = 8 < 10); its rollouts drift,
     and the step puts it back."""
     cfg = run_config("cart_pendulum", anchor="masses", noise={"sigma": 0.06, "on": "q"},
-                     rollout_after_train=False, optimizer={"bootstrap": 0})
+                     rollout_after_train=False, uncertainty={"bootstrap": 0})
     off = identify(cfg)
     assert "x_dot**2/2" not in off.fit.model.dissipation_terms()
-    cfg["optimizer"].update(cv_rollout=True, cv_max_add=1)
+    cfg["cv_rollout"] = {"enabled": True, "max_add": 1}
     on = identify(cfg)
     assert on.fit.cv_rollout["steps"][0]["term"] == "x_dot**2/2"
     assert on.metrics()["exact_support"]

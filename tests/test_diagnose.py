@@ -171,11 +171,12 @@ def _command_leads(data, d):
                    tau=data.tau[:, d:])
 
 
-def run_case(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, command_delay=0,
+def run_case(tmp_path, system, sigma, anchor, eiv=None, seed=1, fit=None, command_delay=0,
          **kw):
     """The diagnosis of ``system``'s simulated data through the CSV path; on noisy data
     with the errors-in-variables correction (``eiv`` draws, by default 10 where σ > 0), as
-    a user with noisy data would run it; ``optimizer``: settings over the defaults;
+    a user with noisy data would run it; ``fit``: the fit's settings over the defaults,
+    ``{group: {key: value}}``;
     ``command_delay``: samples by which the recorded input leads the applied force;
     ``command``: the recorded input as a function of the applied force."""
     forcing = kw.pop("forcing", None)
@@ -188,7 +189,8 @@ def run_case(tmp_path, system, sigma, anchor, eiv=None, seed=1, optimizer=None, 
     path = tmp_path / "data.csv"
     _write_csv(data, path, "tau" if forcing is not None else None)
     cfg = _config(path, data, anchor, system.angles, **kw)
-    cfg["optimizer"].update(optimizer or {})
+    for group, values in (fit or {}).items():
+        cfg.setdefault(group, {}).update(values)
     draws = (10 if sigma else 0) if eiv is None else eiv
     if draws:
         cfg["eiv"] = {"draws": draws}
@@ -270,14 +272,14 @@ def test_errors_in_variables_correction_in_the_loop(tmp_path):
 
 
 def test_output_error_refinement_of_the_final_model(tmp_path):
-    """optimizer.output_error: the loop selects on the regression fits, then the final
+    """output_error.enabled: the loop selects on the regression fits, then the final
     model is refit with its coefficients refined on the model's trajectories against the
     measured q (the signals before smoothing). Where the regression leaves the Coulomb
     coefficient 8 % low at σ = 1e-2 on q (seed 1, with eiv), the final model's is within
     1 %, with a Gauss–Newton std of the right size (docs/diagnosis/noise.md has the
     chains, where an effect refined while another was still missing came out 11 % off)."""
     system, anchor, truth, kw = coulomb_single()
-    run = run_case(tmp_path, system, 1e-2, anchor, optimizer={"output_error": True}, **kw)
+    run = run_case(tmp_path, system, 1e-2, anchor, fit={"output_error": {"enabled": True}}, **kw)
     d = run.diagnosis
     assert not any(f.output_error.get("applied") for f in d.fits[:-1])
     assert d.fits[-1].output_error["applied"] and d.output_error["kept"]

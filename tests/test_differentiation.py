@@ -9,7 +9,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from lsindy_torch.data.trajectories import Trajectories
-from lsindy_torch.differentiation import (DIFFERENTIATORS, KalmanRTS, TotalVariation,
+from lsindy_torch.differentiation import (DIFFERENTIATORS, KalmanRTS, SavitzkyGolay, TotalVariation,
                                           estimate_derivatives)
 from lsindy_torch.differentiation.kalman import Smoother, kalman_smooth, rts_smooth
 from lsindy_torch.differentiation.tv import estimate_noise_std, tv_derivative
@@ -303,3 +303,36 @@ def test_speed_smoke():
         for _ in range(3):
             m.smooth_and_differentiate(UNIFORM, noisy)
         assert (time.perf_counter() - t0) / 3 < 0.5
+
+
+def _exhaustive_gcv_window(x: np.ndarray, order: int = 3) -> int:
+    """The GCV window search before the grid (every odd window up to S/4): the reference."""
+    from scipy.signal import savgol_filter
+    best, best_score = None, np.inf
+    for w in range(order + 3 + (order + 3 + 1) % 2, max(order + 3, x.shape[0] // 4) + 1, 2):
+        smooth = savgol_filter(x, w, order, axis=0, mode="interp")
+        h0 = savgol_filter(np.eye(w)[w // 2], w, order, mode="interp")[w // 2]
+        score = float(np.mean((x - smooth) ** 2)) / (1.0 - h0) ** 2
+        if score < best_score:
+            best, best_score = w, score
+    return best
+
+
+@pytest.mark.parametrize("S, rate, sigma, f", [
+    (500, 50, 1e-2, 0.05), (1200, 50, 5e-2, 0.05), (3000, 200, 5e-2, 0.05),
+    (3000, 200, 1e-4, 0.3), (6000, 1000, 1e-2, 0.05), (6000, 1000, 5e-2, 0.05)])
+def test_savgol_window_grid_finds_the_exhaustive_minimum(S, rate, sigma, f):
+    """Above 401 samples the GCV search scores a geometric grid and refines around its
+    near-best points (long records: hours -> seconds); it picks the window the exhaustive
+    scan picks, long windows (the FFT smoothing) included."""
+    from scipy.signal import savgol_filter
+
+    from lsindy_torch.differentiation.savgol import smooth_interp
+    t = np.arange(S) / rate
+    rng = np.random.default_rng(2)
+    x = (np.sin(2 * np.pi * f * t) + 0.3 * np.sin(2 * np.pi * 2.3 * f * t + 1))[:, None]
+    x = x + sigma * rng.standard_normal(x.shape)
+    assert SavitzkyGolay().window_for(x) == _exhaustive_gcv_window(x)
+    for w in [w for w in (65, 301, 701) if 2 * w <= S]:
+        np.testing.assert_allclose(smooth_interp(x, w, 3),
+                                   savgol_filter(x, w, 3, axis=0, mode="interp"), atol=1e-12)

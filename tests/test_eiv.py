@@ -161,7 +161,7 @@ def test_fit_with_an_identity_correction_changes_nothing():
 
     data, lag, ray = _single_pendulum_noisy()
     lag, ray, _ = clean_library(lag, ray, seed=0)
-    cfg = FitConfig(bootstrap=0, hygiene=False)
+    cfg = FitConfig(uncertainty={"bootstrap": 0}, regression={"hygiene": False})
     known = {"theta_dot**2": 0.5}
     plain = fit(data, lag, ray, known=known, config=cfg)
     same = normal_equations([data], lag, ray, None, cfg)
@@ -179,7 +179,7 @@ def test_fit_with_an_identity_correction_changes_nothing():
 def test_pipeline_records_the_correction():
     cfg = run_config("single_pendulum", noise={"sigma": 0.05, "on": "q_qd"},
                      data={"n_trajectories": 6, "duration": 4.0},
-                     optimizer={"name": "apgd", "bootstrap": 0}, eiv={"draws": 3})
+                     optimizer={"name": "apgd"}, uncertainty={"bootstrap": 0}, eiv={"draws": 3})
     run = identify(cfg)
     out = run.to_json()["eiv"]
     assert out["draws"] == 3 and out["applied"] and out["signals"] == "measured"
@@ -189,11 +189,11 @@ def test_pipeline_records_the_correction():
     # positions only: the corrected statistics come from the smoothed signals
     q_only = identify(run_config("single_pendulum", noise={"sigma": 0.05, "on": "q"},
                                  data={"n_trajectories": 6, "duration": 4.0},
-                                 optimizer={"name": "apgd", "bootstrap": 0}, eiv={"draws": 2}))
+                                 optimizer={"name": "apgd"}, uncertainty={"bootstrap": 0}, eiv={"draws": 2}))
     assert q_only.eiv["signals"] == "smoothed" and q_only.eiv["sigma_qd"] is None
     # exact data: nothing to correct, no correction
     exact = identify(run_config("single_pendulum", data={"n_trajectories": 6, "duration": 4.0},
-                                optimizer={"name": "apgd", "bootstrap": 0}, eiv={"draws": 3}))
+                                optimizer={"name": "apgd"}, uncertainty={"bootstrap": 0}, eiv={"draws": 3}))
     assert exact.to_json()["eiv"] == {}
 
 
@@ -218,7 +218,7 @@ def test_eiv_removes_the_coupling_bias_of_the_double_pendulum():
         for draws in errs:
             cfg = run_config("double_pendulum", seed=seed, anchor="masses",
                              noise={"sigma": 0.06, "on": "q_qd"},
-                             optimizer={"name": "apgd", "bootstrap": 0, "t_test": "cluster"},
+                             optimizer={"name": "apgd"}, uncertainty={"bootstrap": 0}, selection={"t_test": "cluster"},
                              eiv={"draws": draws})
             run = identify(cfg)
             name = "theta1_dot*theta2_dot*cos(theta1)*cos(theta2)"

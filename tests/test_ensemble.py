@@ -43,7 +43,7 @@ def test_group_statistics_add_up_to_the_normal_equations(pendulum, formulation):
     data, lag, ray = pendulum
     tau = np.random.default_rng(0).standard_normal(data.q.shape)
     data = replace(data, tau=tau)
-    cfg = FitConfig(formulation=formulation)
+    cfg = FitConfig(regression={"formulation": formulation})
     full = normal_equations([data], lag, ray, None, cfg)
     stats = group_statistics([data], lag, ray, None, cfg)
     assert stats.n_groups == 20
@@ -69,7 +69,7 @@ def test_exact_data_include_the_true_terms_always_and_no_other():
     """Exact data: every draw fits exactly on the true support, so π = 1 for each true term
     and 0 for every other; the ensemble spread is ~0; result.json and the printed model
     carry the probabilities."""
-    run = identify(run_config("single_pendulum", optimizer={"ensemble": 10}))
+    run = identify(run_config("single_pendulum", ensemble={"models": 10}))
     pi = run.fit.inclusion_probability
     assert set(pi) == set(run.fit.ensemble.free) and "theta_dot**2" not in pi  # anchor known
     for name, p in pi.items():
@@ -82,7 +82,7 @@ def test_exact_data_include_the_true_terms_always_and_no_other():
     text = format_comparison(run)
     assert "p=1.00)*cos(theta)" in text and "p=1.00)*theta_dot**2/2" in text
     # Without an ensemble: empty, and the printed model has no p=.
-    plain = identify(run_config("single_pendulum", optimizer={"bootstrap": 0}))
+    plain = identify(run_config("single_pendulum", uncertainty={"bootstrap": 0}))
     assert plain.fit.inclusion_probability == {} and plain.to_json()["ensemble_std"] == {}
     assert "p=" not in format_comparison(plain)
 
@@ -91,7 +91,7 @@ def test_noisy_pendulum_keeps_the_true_terms():
     """σ = 1e-2 on q and q̇: each true term is selected in at least 90 % of the draws, the
     ensemble median is near the truth, and the std is of the size of the bootstrap's."""
     run = identify(run_config("single_pendulum", noise={"sigma": 1e-2, "on": "q_qd"},
-                              optimizer={"ensemble": 20}))
+                              ensemble={"models": 20}))
     ens = run.fit.ensemble
     assert ens.n_models == 20 and ens.n_groups == 20
     for name in TRUE_FREE:
@@ -106,7 +106,7 @@ def test_same_seed_same_ensemble(pendulum):
     data, lag, ray = pendulum
     noisy = replace(data, qd=data.qd + 0.02 * np.random.default_rng(1).standard_normal(
         data.qd.shape))
-    cfg = FitConfig(hygiene=False, bootstrap=0, formulation="weak")
+    cfg = FitConfig(regression={"hygiene": False, "formulation": "weak"}, uncertainty={"bootstrap": 0})
     a = ensemble_fit(noisy, lag, ray, ANCHOR, cfg, n_models=5, seed=5)
     b = ensemble_fit(noisy, lag, ray, ANCHOR, replace(cfg, seed=5), n_models=5)  # config's
     assert np.array_equal(a.counts, b.counts)
@@ -122,7 +122,7 @@ def test_stability_selection_drops_a_term_that_one_trajectory_carries(pendulum):
     force τ = a·EL(θ̇²cos θ) that no other trajectory has. The single BIC fit on all the data
     takes in spurious terms to explain it; the bagged fits select them only in the draws that
     contain that trajectory (≈ 1 − 1/e of them), below the stability threshold of 0.8, so
-    ``ensemble_support`` gives back the true support."""
+    ``ensemble.support`` gives back the true support."""
     data, lag, ray = pendulum
     q, qd, qdd = (torch.as_tensor(getattr(data, k)[0]) for k in ("q", "qd", "qdd"))
     col = regression_matrix(lag, ray, q, qd, qdd)[..., lag.index("theta_dot**2*cos(theta)")]
@@ -131,8 +131,7 @@ def test_stability_selection_drops_a_term_that_one_trajectory_carries(pendulum):
     odd = replace(data, tau=tau)
     # iid t-statistics: with them the single fit keeps the term one trajectory carries
     # (the cluster-robust default already doubts it), which is what the ensemble must undo
-    cfg = FitConfig(formulation="strong", hygiene=False, bootstrap=0, ensemble=30,
-                    ensemble_support=True, t_test="iid")
+    cfg = FitConfig(regression={"formulation": "strong", "hygiene": False}, uncertainty={"bootstrap": 0}, ensemble={"models": 30, "support": True}, selection={"t_test": "iid"})
     res = fit(odd, lag, ray, known=ANCHOR, config=cfg)
     single = set(res.ensemble.single_fit_support) - set(ANCHOR)
     assert single > TRUE_FREE  # the single fit has spurious terms
@@ -143,33 +142,33 @@ def test_stability_selection_drops_a_term_that_one_trajectory_carries(pendulum):
     assert set(res.support) == TRUE_FREE | set(ANCHOR)  # the final model is the stable one
     terms = res.model.lagrangian_terms()
     assert terms["cos(theta)"] == pytest.approx(9.81, rel=1e-2)
-    # Without ensemble_support the model stays the single fit; the ensemble is reported.
-    plain = fit(odd, lag, ray, known=ANCHOR, config=replace(cfg, ensemble_support=False))
+    # Without ensemble.support the model stays the single fit; the ensemble is reported.
+    plain = fit(odd, lag, ray, known=ANCHOR, config=replace(cfg, ensemble={"models": 30, "support": False}))
     assert set(plain.support) == single | set(ANCHOR)
     assert plain.inclusion_probability == pi
 
 
 @pytest.mark.parametrize("options, field", [
-    ({"ensemble": -1}, "optimizer.ensemble"),
-    ({"ensemble": 1}, "optimizer.ensemble"),
-    ({"ensemble": 2.5}, "optimizer.ensemble"),
-    ({"ensemble": 10, "ensemble_threshold": 0.0}, "optimizer.ensemble_threshold"),
-    ({"ensemble": 10, "ensemble_threshold": 1.5}, "optimizer.ensemble_threshold"),
-    ({"ensemble_support": True}, "optimizer.ensemble_support"),
-    ({"ensemble": 10, "ensemble_support": "yes"}, "optimizer.ensemble_support"),
+    ({"models": -1}, "ensemble.models"),
+    ({"models": 1}, "ensemble.models"),
+    ({"models": 2.5}, "ensemble.models"),
+    ({"models": 10, "threshold": 0.0}, "ensemble.threshold"),
+    ({"models": 10, "threshold": 1.5}, "ensemble.threshold"),
+    ({"support": True}, "ensemble.support"),
+    ({"models": 10, "support": "yes"}, "ensemble.support"),
 ])
 def test_invalid_ensemble_settings_name_the_field(options, field):
-    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
-        FitConfig(**options).validate()
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        FitConfig(ensemble=options)
     with pytest.raises(ConfigError) as err:
-        identify(run_config("single_pendulum", optimizer=options))
-    assert field in str(err.value)
+        identify(run_config("single_pendulum", ensemble=options))
+    assert err.value.field == field
 
 
 def test_ensemble_fit_rejects_a_single_model(pendulum):
     data, lag, ray = pendulum
     with pytest.raises(ValueError, match="n_models"):
-        ensemble_fit(data, lag, ray, ANCHOR, FitConfig(hygiene=False), n_models=1)
+        ensemble_fit(data, lag, ray, ANCHOR, FitConfig(regression={"hygiene": False}), n_models=1)
     with pytest.raises(ValueError, match="threshold"):
-        ensemble_fit(data, lag, ray, ANCHOR, FitConfig(hygiene=False), n_models=3,
+        ensemble_fit(data, lag, ray, ANCHOR, FitConfig(regression={"hygiene": False}), n_models=3,
                      threshold=0.0)

@@ -37,7 +37,7 @@ TABLE1 = {
 @pytest.mark.parametrize("system", SYSTEM_NAMES)
 def test_exact_data_recovers_table1(system, mode, formulation):
     run = identify(run_config(system, mode=mode,
-                              optimizer={"name": "apgd", "formulation": formulation}))
+                              optimizer={"name": "apgd"}, regression={"formulation": formulation}))
     true_L, true_D = TABLE1[system]
     # The oracle agrees with Table 1 (the truth is in the library, on these very terms).
     assert run.truth.representable
@@ -64,7 +64,7 @@ def test_partial_prior_knowledge_moves_known_terms_right():
     identified around them (here gravity and the anchor known, passive double pendulum)."""
     known = {"theta1_dot**2": 1.0, "cos(theta1)": 19.62, "cos(theta2)": 9.81}
     run = identify(run_config("double_pendulum", anchor=None, known=known,
-                              optimizer={"name": "apgd", "formulation": "strong"}))
+                              optimizer={"name": "apgd"}, regression={"formulation": "strong"}))
     true_L, true_D = TABLE1["double_pendulum"]
     assert run.known == known
     assert run.fit.model.lagrangian_terms() == pytest.approx(true_L, rel=1e-6)
@@ -73,10 +73,10 @@ def test_partial_prior_knowledge_moves_known_terms_right():
 
 def test_wrong_prior_knowledge_shows_in_the_residual():
     """A wrong known coefficient cannot be absorbed: the fit residual is no longer ~0."""
-    strong = {"name": "apgd", "formulation": "strong"}
-    good = identify(run_config("single_pendulum", anchor=None, optimizer=strong,
+    strong = {"formulation": "strong"}
+    good = identify(run_config("single_pendulum", anchor=None, regression=strong,
                                known={"theta_dot**2": 0.5, "cos(theta)": 9.81}))
-    bad = identify(run_config("single_pendulum", anchor=None, optimizer=strong,
+    bad = identify(run_config("single_pendulum", anchor=None, regression=strong,
                               known={"theta_dot**2": 0.5, "cos(theta)": 5.0}))
     assert good.fit.residual_rms < 1e-8
     assert bad.fit.residual_rms > 1e-2
@@ -90,7 +90,7 @@ def test_degenerate_data_warn_with_the_condition_number():
 
     from lsindy_torch.identification.problem import IllConditionedWarning
 
-    cfg = run_config("cart_pendulum", optimizer={"name": "apgd", "formulation": "strong"})
+    cfg = run_config("cart_pendulum", optimizer={"name": "apgd"}, regression={"formulation": "strong"})
     cfg["system"]["initial_conditions"] = {"q": [[0, 0], [-math.pi, math.pi]],
                                            "qd": [[0, 0], [0, 0]]}
     with pytest.warns(IllConditionedWarning, match="condition number"):
@@ -99,5 +99,5 @@ def test_degenerate_data_warn_with_the_condition_number():
     with warnings.catch_warnings():
         warnings.simplefilter("error", IllConditionedWarning)
         good = identify(run_config("cart_pendulum",
-                                   optimizer={"name": "apgd", "formulation": "strong"}))
+                                   optimizer={"name": "apgd"}, regression={"formulation": "strong"}))
     assert good.to_json()["condition_number"] < 1e8

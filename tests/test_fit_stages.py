@@ -36,7 +36,7 @@ def test_the_stages_in_order():
 
 def test_the_default_fit_runs_the_unconditional_stages_and_changes_no_input(pendulum):
     data, lagrangian, rayleigh = pendulum
-    config = FitConfig(bootstrap=4)
+    config = FitConfig(uncertainty={"bootstrap": 4})
     before = copy.deepcopy(dataclasses.asdict(config))
     known = dict(KNOWN)
     names = list(lagrangian.names)
@@ -65,13 +65,13 @@ def test_the_default_fit_runs_the_unconditional_stages_and_changes_no_input(pend
 
 def test_libraries_cleaned_by_the_caller_are_not_cleaned_again(pendulum):
     data, lagrangian, rayleigh = pendulum
-    config = FitConfig(bootstrap=0)
+    config = FitConfig(uncertainty={"bootstrap": 0})
     cleaned_lag, cleaned_ray, report = clean_library(lagrangian, rayleigh,
-                                                     n_states=config.hygiene_states,
+                                                     n_states=config.regression.hygiene_states,
                                                      seed=config.seed)
     ours = fit(data, lagrangian, rayleigh, known=KNOWN, config=config)
     theirs = fit(data, cleaned_lag, cleaned_ray, known=KNOWN, config=config, cleaned=report)
-    assert config.hygiene  # not switched off to say so
+    assert config.regression.hygiene  # not switched off to say so
     assert not theirs.stages["hygiene"].cleaned_here and theirs.hygiene is report
     assert theirs.model.lagrangian_library.names == ours.model.lagrangian_library.names
     assert torch.equal(theirs.model.C, ours.model.C) and torch.equal(theirs.model.E, ours.model.E)
@@ -83,14 +83,14 @@ def test_libraries_cleaned_by_the_caller_are_not_cleaned_again(pendulum):
 def test_hygiene_off_fits_the_libraries_as_given(pendulum):
     data, lagrangian, rayleigh = pendulum
     result = fit(data, lagrangian, rayleigh, known=KNOWN,
-                 config=FitConfig(hygiene=False, bootstrap=0))
+                 config=FitConfig(regression={"hygiene": False}, uncertainty={"bootstrap": 0}))
     assert result.hygiene is None and not result.stages["hygiene"].cleaned_here
     assert result.model.lagrangian_library.names == lagrangian.names
 
 
 def test_identify_hands_fit_its_cleaned_libraries_and_keeps_its_config():
     cfg = run_config("single_pendulum", data={"n_trajectories": 4, "duration": 3.0},
-                     optimizer={"name": "apgd", "bootstrap": 0})
+                     optimizer={"name": "apgd"}, uncertainty={"bootstrap": 0})
     before = copy.deepcopy(cfg)
     run = identify(cfg)
     assert cfg == before
@@ -100,7 +100,7 @@ def test_identify_hands_fit_its_cleaned_libraries_and_keeps_its_config():
 def test_the_switched_on_refinements_run_in_their_place(pendulum):
     data, lagrangian, rayleigh = pendulum
     result = fit(data, lagrangian, rayleigh, known=KNOWN,
-                 config=FitConfig(bootstrap=0, ensemble=3, cv_rollout=True, cv_folds=2))
+                 config=FitConfig(uncertainty={"bootstrap": 0}, ensemble={"models": 3}, cv_rollout={"enabled": True, "folds": 2}))
     assert list(result.stages) == ["validate", "hygiene", "problem", "selection",
                                    "cv_rollout", "unscale", "ensemble", "uncertainty"]
     assert result.stages["cv_rollout"].outcome is result.cv_rollout

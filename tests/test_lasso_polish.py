@@ -58,7 +58,7 @@ def test_active_set_moves_reach_the_lasso_minimiser(seed, correlated, unpenalise
         pytest.skip("no finish from this start")
     assert _kkt_holds(p, lam, z)
     ref, info = lasso(p, lam, torch.zeros_like(p.b),
-                       FitConfig(optimizer="pgd", polish=False, max_iter=200_000, tol=1e-14),
+                       FitConfig(optimizer={"name": "pgd", "polish": False, "max_iter": 200_000, "tol": 1e-14}),
                        None)
     assert info.converged
     torch.testing.assert_close(z, ref, rtol=0, atol=1e-8)
@@ -81,7 +81,7 @@ def test_polished_lasso_solves_match_iterated_ones_and_take_fewer_iterations():
     for frac in (0.3, 0.03, 3e-3):
         lam = frac * float(p.b.abs().max())
         fast, fi = lasso(p, lam, x0, FitConfig(), None)
-        slow, si = lasso(p, lam, x0, FitConfig(polish=False, tol=1e-12, max_iter=100_000),
+        slow, si = lasso(p, lam, x0, FitConfig(optimizer={"polish": False, "tol": 1e-12, "max_iter": 100_000}),
                           None)
         assert fi.converged and "exact minimiser" in fi.message
         torch.testing.assert_close(fast, slow, rtol=0, atol=1e-7)
@@ -95,8 +95,8 @@ def test_polish_does_not_change_the_identified_model():
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, 2, 2)
     ray = RayleighLibrary(system.coordinates)
     known = {"theta1_dot**2": 1.0}
-    on = fit(data, lag, ray, known=known, config=FitConfig(bootstrap=0))
-    off = fit(data, lag, ray, known=known, config=FitConfig(bootstrap=0, polish=False))
+    on = fit(data, lag, ray, known=known, config=FitConfig(uncertainty={"bootstrap": 0}))
+    off = fit(data, lag, ray, known=known, config=FitConfig(uncertainty={"bootstrap": 0}, optimizer={"polish": False}))
     assert on.support == off.support
     torch.testing.assert_close(on.model.C.detach(), off.model.C.detach(), rtol=1e-6, atol=1e-9)
     assert sum(h["iterations"] for h in on.history) < sum(h["iterations"] for h in off.history)
@@ -104,7 +104,7 @@ def test_polish_does_not_change_the_identified_model():
 
 def test_polish_must_be_a_bool():
     with pytest.raises(ValueError, match="optimizer.polish"):
-        FitConfig(polish="yes").validate()
+        FitConfig(optimizer={"polish": "yes"}).validate()
 
 
 def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
@@ -123,7 +123,7 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
                                 SavitzkyGolay())
     lag, ray, _ = clean_library(PolynomialTrigLibrary(system.coordinates, system.angles, 2, 2),
                                 RayleighLibrary(system.coordinates))
-    cfg = FitConfig(bootstrap=0, hygiene=False, t_test="cluster")
+    cfg = FitConfig(uncertainty={"bootstrap": 0}, regression={"hygiene": False}, selection={"t_test": "cluster"})
     problem = build_problem(data, lag, ray, {"cos(theta2)": 9.81}, cfg,
                             anchor=MassAnchor("theta1", 2.0))
     Gg, bg = group_pieces(as_segments(data), problem, cfg)
@@ -149,8 +149,8 @@ def test_group_pieces_sum_to_the_problem_and_cluster_t_is_a_sandwich():
 
 
 def test_t_test_must_be_iid_or_cluster():
-    with pytest.raises(ValueError, match="optimizer.t_test"):
-        FitConfig(t_test="robust").validate()
+    with pytest.raises(ValueError, match="selection.t_test"):
+        FitConfig(selection={"t_test": "robust"}).validate()
 
 
 def test_cluster_t_keeps_the_damping_that_iid_t_drops():
@@ -161,9 +161,8 @@ def test_cluster_t_keeps_the_damping_that_iid_t_drops():
     from lsindy_torch.runs.pipeline import identify
     base = dict(anchor="masses", noise={"sigma": 0.1, "on": "q"})
     iid = identify(run_config("single_pendulum", **base,
-                              optimizer={"name": "apgd", "bootstrap": 0, "t_test": "iid"}))
+                              optimizer={"name": "apgd"}, uncertainty={"bootstrap": 0}, selection={"t_test": "iid"}))
     cluster = identify(run_config("single_pendulum", **base,
-                                  optimizer={"name": "apgd", "bootstrap": 0,
-                                             "t_test": "cluster"}))
+                                  optimizer={"name": "apgd"}, uncertainty={"bootstrap": 0}, selection={"t_test": "cluster"}))
     assert "theta_dot**2/2" not in iid.fit.model.dissipation_terms()
     assert cluster.metrics()["exact_support"]

@@ -35,7 +35,7 @@ same_name_schema = pytest.mark.filterwarnings(
     r"ignore:\s*'hydra/launcher/.*' is validated against ConfigStore schema:UserWarning")
 
 TINY_SWEEP = ["system=single_pendulum", "noise.sigma=0,1e-3", "data.n_trajectories=2",
-              "data.duration=1.0", "optimizer.formulation=strong", "rollout_after_train=false",
+              "data.duration=1.0", "regression.formulation=strong", "rollout_after_train=false",
               "logger=none"]
 
 

@@ -416,3 +416,26 @@ def test_concat_bad_arguments():
         ConcatLibrary([a, b])
     with pytest.raises(ValueError, match="at least one"):
         ConcatLibrary([])
+
+
+def test_our_jvp_leaves_torchs_forward_mode_as_it_was():
+    """lsindy_torch.library.base.jvp skips torch's one-time load of TorchScript
+    decompositions for backward ops while it runs (none of our terms use those ops), and
+    leaves no trace: the result equals torch.func.jvp's, and afterwards the real
+    decompositions load for a caller's own forward-mode code."""
+    import subprocess
+    import sys
+    code = (
+        "import sys, torch, torch.func\n"
+        "from lsindy_torch.library.base import jvp\n"
+        "name = 'torch._decomp.decompositions_for_jvp'\n"
+        "x, t = torch.randn(7, 2, dtype=torch.float64), torch.randn(7, 2, dtype=torch.float64)\n"
+        "f = lambda v: 0.5 * torch.sin(v) * v ** 2\n"
+        "ours = jvp(f, (x,), (t,))\n"
+        "assert name not in sys.modules\n"
+        "theirs = torch.func.jvp(f, (x,), (t,))\n"
+        "assert name in sys.modules and hasattr(sys.modules[name], 'decomposition_table_for_jvp')\n"
+        "assert all(torch.equal(a, b) for a, b in zip(ours, theirs))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr

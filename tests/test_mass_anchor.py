@@ -87,7 +87,7 @@ def test_exact_data_give_the_true_model_and_meet_the_constraint():
     c_true = torch.tensor([truth.lagrangian.get(n, 0.0) for n in lag.names], dtype=torch.float64)
     row = mass_row(lag, [data], 1)
     anchor = MassAnchor("theta2", float(row @ c_true))
-    res = fit(data, lag, ray, config=FitConfig(bootstrap=50), anchor=anchor)
+    res = fit(data, lag, ray, config=FitConfig(uncertainty={"bootstrap": 50}), anchor=anchor)
     learned = {**res.model.lagrangian_terms(), **res.model.dissipation_terms()}
     true = {**truth.lagrangian, **truth.dissipation}
     assert set(learned) == set(true)
@@ -115,7 +115,7 @@ def test_mass_anchor_fixes_the_spherical_pendulum_where_a_known_term_cannot():
     L ≈ 0); fixing the mean mass does not."""
     data, lag, ray, truth = _noisy_spherical(1e-3, "q", 0)
     true = {**truth.lagrangian, **truth.dissipation}
-    cfg = FitConfig(bootstrap=0, hygiene=False)
+    cfg = FitConfig(uncertainty={"bootstrap": 0}, regression={"hygiene": False})
     by_term = fit(data, lag, ray, known={"theta_dot**2": 0.5}, config=cfg)
     by_mass = fit(data, lag, ray, config=cfg, anchor=MassAnchor("theta", 1.0))
     learned_t = {**by_term.model.lagrangian_terms(), **by_term.model.dissipation_terms()}
@@ -157,9 +157,9 @@ def test_fit_refuses_an_unknown_coordinate_and_a_known_pivot():
     system, data = _spherical(n=3)
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, 2, 2)
     with pytest.raises(ValueError, match="not a coordinate"):
-        fit(data, lag, config=FitConfig(bootstrap=0), anchor=MassAnchor("psi", 1.0))
+        fit(data, lag, config=FitConfig(uncertainty={"bootstrap": 0}), anchor=MassAnchor("psi", 1.0))
     with pytest.raises(ValueError, match="also a known term"):
-        fit(data, lag, known={"theta_dot**2": 0.5}, config=FitConfig(bootstrap=0),
+        fit(data, lag, known={"theta_dot**2": 0.5}, config=FitConfig(uncertainty={"bootstrap": 0}),
             anchor=MassAnchor("theta", 1.0))
 
 
@@ -172,7 +172,7 @@ def test_ensemble_draws_meet_the_constraint():
     lag, ray, _ = clean_library(PolynomialTrigLibrary(system.coordinates, system.angles, 2, 2),
                                 RayleighLibrary(system.coordinates))
     anchor = MassAnchor("theta", 1.0)
-    ens = ensemble_fit(data, lag, ray, config=FitConfig(bootstrap=0, hygiene=False),
+    ens = ensemble_fit(data, lag, ray, config=FitConfig(uncertainty={"bootstrap": 0}, regression={"hygiene": False}),
                        n_models=8, anchor=anchor)
     row = mass_row(lag, [data], 0)
     assert ens.draws.shape == (8, len(lag) + len(ray))  # every draw is checked, and there are 8
@@ -187,7 +187,7 @@ def test_one_mass_per_coordinate_rules_out_the_centre_of_mass_lagrangian():
     does a mean mass per coordinate (anchor=masses)."""
     noise = {"sigma": 6e-2, "on": "q_qd"}
     free = identify(run_config("cart_pendulum", anchor="mass", noise=noise,
-                               optimizer={"name": "apgd", "admissible": False}))
+                               optimizer={"name": "apgd"}, selection={"admissible": False}))
     one = identify(run_config("cart_pendulum", anchor="mass", noise=noise))
     every = identify(run_config("cart_pendulum", anchor="masses", noise=noise))
     assert "cos(theta)" not in free.fit.model.lagrangian_terms()

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from lsindy_torch.errors import ConfigError
 from lsindy_torch.identification.config import FitConfig
 from lsindy_torch.identification.selection import support_least_squares
 from lsindy_torch.identification.problem import build_problem
@@ -21,7 +22,8 @@ from lsindy_torch.regression.hygiene import clean_library
 from lsindy_torch.dynamics.model import LagrangianModel
 from lsindy_torch.data.noise import add_noise
 from lsindy_torch.differentiation import SavitzkyGolay, estimate_derivatives
-from lsindy_torch.identification.output_error import TermDynamics, output_error_refit
+from lsindy_torch.dynamics.terms import TermDynamics
+from lsindy_torch.identification.output_error import output_error_refit
 from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.data.simulate import simulate
 from lsindy_torch.systems import make_system
@@ -54,6 +56,35 @@ def test_term_dynamics_match_the_models_autograd():
     torch.testing.assert_close(f, f_ref.detach(), rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", ["single_pendulum", "cart_pendulum", "double_pendulum",
+                                  "spherical_pendulum"])
+def test_term_dynamics_monomials_equal_the_compiled_entries(name):
+    """The monomial plan (base functions, one weight matrix with the coefficients folded
+    in) equals one compiled function per entry, on random states in float64, with one
+    coefficient set per member and with one per block of members (``bind``, whose states
+    and entries are rows of the batch)."""
+    system = make_system(name)
+    lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
+    ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2, 3), rates="both")
+    rng = np.random.default_rng(1)
+    keep_l = sorted(rng.choice(len(lag), min(12, len(lag)), replace=False).tolist())
+    dyn = TermDynamics([lag.exprs[k] for k in keep_l], list(ray.exprs), system.coordinates)
+    n, K = len(system.coordinates), len(keep_l) + len(ray)
+    q = torch.as_tensor(rng.normal(size=(60, n)) * 2)
+    qd = torch.as_tensor(rng.normal(size=(60, n)) * 2)
+    coef = torch.as_tensor(rng.normal(size=(60, K)))
+    M, f = dyn(q, qd, coef)
+    M_ref, f_ref = dyn.reference(q, qd, coef)
+    torch.testing.assert_close(M, M_ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(f, f_ref, rtol=1e-12, atol=1e-12)
+    blocks = coef[:3]                                      # 3 sets, 20 members each
+    entries = dyn.bind(blocks, 60)(torch.cat([q, qd], dim=-1).T).T   # rows in, rows out
+    M_ref, f_ref = dyn.reference(q, qd, blocks.repeat_interleave(20, dim=0))
+    torch.testing.assert_close(entries[:, :n * n].reshape(60, n, n), M_ref, rtol=1e-12,
+                               atol=1e-12)
+    torch.testing.assert_close(entries[:, n * n:], f_ref, rtol=1e-12, atol=1e-12)
+
+
 def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, damping=0.18, rate=50.0, **cfg):
     system = make_system("single_pendulum", damping=damping)
     raw = simulate(system, n_trajectories=n_trajectories, duration=5.0, rate=rate, seed=seed)
@@ -63,7 +94,7 @@ def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, damping=0.18, rate=50
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=2)
     ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2))
     lag, ray, _ = clean_library(lag, ray)
-    config = FitConfig(output_error=True, bootstrap=0, **cfg)
+    config = FitConfig(output_error={"enabled": True, **cfg}, uncertainty={"bootstrap": 0})
     problem = build_problem(data, lag, ray, {"theta_dot**2": 0.5}, config)
     names = [problem.names[k] for k in problem.free_idx]
     support = torch.tensor([n in TRUE_PENDULUM and (bool(damping) or "/" not in n)
@@ -137,7 +168,7 @@ def test_damping_law_swap_puts_the_viscous_law_back():
     """The damping-law test: started from a support with Coulomb friction |θ̇| where the
     data have viscous damping, the swap to θ̇²/2 lowers the output-error cost by far more
     than the margin and is kept; from the true support no swap is kept."""
-    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
     wrong = support.clone()
     wrong[names.index("theta_dot**2/2")] = False
     wrong[names.index("Abs(theta_dot)")] = True
@@ -157,7 +188,7 @@ def test_two_laws_on_one_rate_are_consolidated_into_the_viscous_one():
     """Coulomb |θ̇| and drag θ̇²|θ̇|/3 together stand in for viscous damping; replaced by
     θ̇²/2 alone the cost falls (one term fewer), and that is kept before any one-law swap,
     leaving the true support."""
-    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
     wrong = support.clone()
     wrong[names.index("theta_dot**2/2")] = False
     pair = ["Abs(theta_dot)", "theta_dot**2*Abs(theta_dot)/3"]
@@ -168,7 +199,7 @@ def test_two_laws_on_one_rate_are_consolidated_into_the_viscous_one():
     kept = [s for s in report["swaps"] if s.get("kept")]
     assert len(kept) == 1 and sorted(kept[0]["terms"]) == sorted(pair)
     assert kept[0]["rival"] == "theta_dot**2/2"
-    assert kept[0]["cost"] < kept[0]["cost_current"] - config.output_error_swap_margin
+    assert kept[0]["cost"] < kept[0]["cost_current"] - config.output_error.swap_margin
     assert torch.equal(x_new != 0, support)
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
 
@@ -187,7 +218,7 @@ def test_pair_swap_replaces_two_wrong_laws_at_once():
     lag = ExpressionLibrary(system.coordinates, [a.as_coeff_Mul()[1] for a in
                                                  sp.Add.make_args(sp.expand(system.lagrangian))])
     ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2))
-    config = FitConfig(output_error=True, bootstrap=0, output_error_swaps=True)
+    config = FitConfig(output_error={"enabled": True, "swaps": True}, uncertainty={"bootstrap": 0})
     problem = build_problem(data, lag, ray, {"theta_dot**2": 0.25}, config)
     names = [problem.names[k] for k in problem.free_idx]
     wrong = torch.tensor(["/" not in n or n.startswith("Abs") for n in names])
@@ -224,7 +255,7 @@ def test_damping_addition_restores_a_dropped_law():
     the margin and wins over the other laws of the rate; from the true support the rate
     has a law already, so nothing is tried."""
     problem, raw, data, config, support, report, kept = _restored(
-        "theta_dot**2/2", "added", output_error_add=True)
+        "theta_dot**2/2", "added", add=True)
     assert [a["term"] for a in kept] == ["theta_dot**2/2"]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
     assert len(report["added"]) == 3  # the laws of θ̇ in turn, then no rate is bare
@@ -247,7 +278,7 @@ def test_the_misfit_gate_refits_with_finer_steps_where_the_integrator_makes_it()
     lag = ExpressionLibrary(system.coordinates, [a.as_coeff_Mul()[1] for a in
                                                  sp.Add.make_args(sp.expand(system.lagrangian))])
     ray = RayleighLibrary(system.coordinates, powers=(1,))
-    config = FitConfig(output_error=True, bootstrap=0, output_error_add_lagrangian=True)
+    config = FitConfig(output_error={"enabled": True, "add_lagrangian": True}, uncertainty={"bootstrap": 0})
     problem = build_problem(data, lag, ray, {"theta2_dot**2": 0.5}, config)
     every = torch.ones(len(problem.free_idx), dtype=torch.bool)
     x = support_least_squares(problem.G, problem.b, every, 0.0)
@@ -267,13 +298,13 @@ def test_lagrangian_addition_restores_a_dropped_potential():
     term buys the margin, and the true support is left. From the true support the cost
     per sample is about one, below the misfit that starts the search: nothing is tried."""
     problem, raw, data, config, support, report, kept = _restored(
-        "cos(theta)", "added_lagrangian", output_error_add_lagrangian=True)
+        "cos(theta)", "added_lagrangian", add_lagrangian=True)
     assert [a["term"] for a in kept] == ["cos(theta)"]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
-    assert report["misfit"] > 5 * config.output_error_add_lagrangian_misfit
+    assert report["misfit"] > 5 * config.output_error.add_lagrangian_misfit
     x_true = support_least_squares(problem.G, problem.b, support, 0.0)
     _, report = output_error_refit(problem, x_true, [data], [raw], config)
-    assert 0.9 < report["misfit"] < config.output_error_add_lagrangian_misfit
+    assert 0.9 < report["misfit"] < config.output_error.add_lagrangian_misfit
     assert report["added_lagrangian"] == []
 
 
@@ -281,7 +312,7 @@ def test_no_damping_added_where_there_is_none():
     """An undamped pendulum: on the bare rate every law is tried, and none lowers the
     cost by the margin (each buys about one noise unit), so none is kept."""
     problem, raw, data, config, names, support = _pendulum(
-        sigma=0.02, output_error_add=True, damping=0.0)
+        sigma=0.02, add=True, damping=0.0)
     x = support_least_squares(problem.G, problem.b, support, 0.0)
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     assert len(report["added"]) == 3 and not any(a.get("kept") for a in report["added"])
@@ -292,7 +323,7 @@ def test_prune_drops_a_term_the_trajectories_do_not_need():
     """Backward elimination by likelihood: a spurious position-dependent mass added to the
     true support costs almost nothing to remove (the truth has none), the true terms cost
     thousands of noise units, so only the spurious one goes."""
-    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_prune=True)
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, prune=True)
     extra = support.clone()
     spurious = "theta_dot**2*cos(theta)"
     extra[names.index(spurious)] = True
@@ -308,7 +339,7 @@ def test_prune_takes_out_terms_that_stand_in_for_each_other_together():
     """The group removal: two spurious asymmetric forces (sin θ and sin θ cos θ; the
     truth is symmetric) are each weak alone, so both go out in one step (the cost rises
     by less than the margin per term) and the true support is left."""
-    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_prune=True)
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, prune=True)
     extra = support.clone()
     spurious = ["sin(theta)", "sin(theta)*cos(theta)"]
     for term in spurious:
@@ -317,8 +348,8 @@ def test_prune_takes_out_terms_that_stand_in_for_each_other_together():
     x_new, report = output_error_refit(problem, x, [data], [raw], config)
     first = report["pruned"][0]
     assert sorted(first["terms"]) == sorted(spurious) and first.get("kept_out")
-    assert all(t * t < config.output_error_prune_margin for t in first["t"])
-    assert first["cost"] < first["cost_current"] + 2 * config.output_error_prune_margin
+    assert all(t * t < config.output_error.prune_margin for t in first["t"])
+    assert first["cost"] < first["cost_current"] + 2 * config.output_error.prune_margin
     assert torch.equal(x_new != 0, support)
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
 
@@ -328,7 +359,7 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
     least along its own coordinate, the other terms held at the current output-error fit
     (and the dropped one at zero): ∂/∂x_a = (Gx − b)_a = 0 there."""
     from lsindy_torch.identification import output_error as oe
-    problem, raw, data, config, names, support = _pendulum(sigma=0.02, output_error_swaps=True)
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
     x = support_least_squares(problem.G, problem.b, support, 0.0)
     setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     z = setting.smoothed_states()
@@ -345,26 +376,25 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
     assert abs(float(grad[add])) < 1e-9 * float(problem.b.abs().max())
 
 
-@pytest.mark.parametrize("bad", [{"output_error": "yes"}, {"output_error_horizon": 0.0},
-                                 {"output_error_iters": 0}, {"output_error_substeps": 1.5},
-                                 {"output_error_swaps": True},
-                                 {"output_error": True, "output_error_swap_margin": -1.0},
-                                 {"output_error_prune": True},
-                                 {"output_error_add": True},
-                                 {"output_error_add_lagrangian": True},
-                                 {"output_error": True, "output_error_add_lagrangian": 1},
-                                 {"output_error": True, "output_error_add_margin": -1.0},
-                                 {"output_error": True,
-                                  "output_error_add_lagrangian_misfit": "high"},
-                                 {"output_error": True, "output_error_prune_margin": -2.0}])
-def test_bad_settings_are_rejected(bad):
-    with pytest.raises(ValueError, match="output_error"):
-        FitConfig(**bad).validate()
+@pytest.mark.parametrize("bad, field", [
+    ({"enabled": "yes"}, "enabled"), ({"horizon": 0.0}, "horizon"), ({"iters": 0}, "iters"),
+    ({"substeps": 1.5}, "substeps"), ({"swaps": True}, "swaps"),
+    ({"enabled": True, "swap_margin": -1.0}, "swap_margin"), ({"prune": True}, "prune"),
+    ({"add": True}, "add"), ({"add_lagrangian": True}, "add_lagrangian"),
+    ({"enabled": True, "add_lagrangian": 1}, "add_lagrangian"),
+    ({"enabled": True, "add_margin": -1.0}, "add_margin"),
+    ({"enabled": True, "add_lagrangian_misfit": "high"}, "add_lagrangian_misfit"),
+    ({"enabled": True, "prune_margin": -2.0}, "prune_margin"),
+    ({"horizon": 1.0, "horizon_max": 0.5}, "horizon_max")])
+def test_bad_settings_are_rejected(bad, field):
+    with pytest.raises(ConfigError) as err:
+        FitConfig(output_error=bad)
+    assert err.value.field == f"output_error.{field}"
 
 
 def test_pipeline_reports_it_and_active_data_feed_the_torque():
     cfg = run_config("single_pendulum", mode="active", rollout_after_train=False,
-                     noise={"sigma": 0.02, "on": "q"}, optimizer={"output_error": True})
+                     noise={"sigma": 0.02, "on": "q"}, output_error={"enabled": True})
     run = identify(cfg)
     oe = run.to_json()["output_error"]
     assert oe["applied"] and "output_error" in run.timings
@@ -377,5 +407,5 @@ def test_pipeline_reports_it_and_active_data_feed_the_torque():
         assert abs(coef[k] - v) < max(4 * oe["std"][k], 1e-3 * v)
         assert abs(coef[k] / v - 1) < 0.02
     off = identify(run_config("single_pendulum", rollout_after_train=False,
-                              optimizer={"bootstrap": 0}))
+                              uncertainty={"bootstrap": 0}))
     assert off.fit.output_error == {} and "output_error" not in off.timings

@@ -73,7 +73,7 @@ def test_the_test_suites_configs_pass(system, mode):
     accepted, while the same configs naming a term foreign to the system are refused,
     naming it: acceptance is a checked answer, not a check that looks at nothing."""
     for formulation in ("weak", "strong"):
-        cfg = run_config(system, mode=mode, optimizer={"name": "apgd", "formulation": formulation})
+        cfg = run_config(system, mode=mode, optimizer={"name": "apgd"}, regression={"formulation": formulation})
         assert refusal(cfg) is None
         foreign = FOREIGN_TERM[system]
         head, _, listed = refusal({**cfg, "known": {foreign: 1.0}}).partition(
@@ -168,19 +168,29 @@ BAD = [  # (dotted field, value, message regex)
                                r"trajectory \(250 samples\)$"),
     ("derivative.lam", 1.0, r"^derivative\.lam is not an option of 'savgol'; accepted: "),
     ("derivative.order", -1, r"^derivative\.order must be an integer >= 0"),
-    ("optimizer.name", "adam", r"^optimizer\.name must be one of \['apgd', 'fista', 'pgd', "
-                               r"'pgd_ls'\], got 'adam'"),
-    ("optimizer.learning_rate", 0.1, r"^optimizer\.learning_rate unknown optimizer option\(s\) "
-                                     r"\['learning_rate'\]"),
-    ("optimizer.seed", 3, r"^optimizer\.seed is set at the top level"),
-    ("optimizer.penalty", "ridge", r"^optimizer\.penalty must be 'path', 'scaled_lasso' or"),
-    ("optimizer.max_iter", 0, r"^optimizer\.max_iter must be an integer >= 1, got 0"),
-    ("optimizer.support_threshold", -1.0, r"^optimizer\.support_threshold must be non-negative"),
-    ("optimizer.formulation", "mixed", r"^optimizer\.formulation must be 'strong' or 'weak'"),
-    ("optimizer.weak_window", 0.0, r"^optimizer\.weak_window must be a finite number > 0"),
-    ("optimizer.weak_window", 6.0, r"^optimizer\.weak_window = 6\.0 s is longer than a "
+    ("optimizer.name", "adam", r"^optimizer\.name must be one of 'apgd', 'fista', 'pgd', "
+                               r"'pgd_ls', got 'adam'$"),
+    ("optimizer.learning_rate", 0.1, r"^optimizer\.learning_rate is not an option; known: name, "),
+    ("optimizer.seed", 3, r"^optimizer\.seed is not an option \(set at the top level of the "
+                          r"config, not under optimizer\)"),
+    ("optimizer.penalty", "ridge", r"^optimizer\.penalty must be one of 'path', 'scaled_lasso', "
+                                   r"'fixed', got 'ridge'$"),
+    ("optimizer.max_iter", 0, r"^optimizer\.max_iter must be an integer >= 1, got 0$"),
+    ("selection.support_threshold", -1.0, r"^selection\.support_threshold must be a number "
+                                          r">= 0, got -1\.0$"),
+    ("regression.formulation", "mixed", r"^regression\.formulation must be one of 'weak', "
+                                        r"'strong', got 'mixed'$"),
+    ("regression.weak_window", 0.0, r"^regression\.weak_window must be a number > 0, got 0\.0$"),
+    ("regression.weak_window", 6.0, r"^regression\.weak_window = 6\.0 s is longer than a "
                                    r"trajectory \(4\.98 s\)"),
-    ("optimizer.weak_power", 1, r"^optimizer\.weak_power must be an integer >= 2"),
+    ("regression.weak_power", 1, r"^regression\.weak_power must be an integer >= 2, got 1$"),
+    ("output_error.swaps", True, r"^output_error\.swaps needs output_error\.enabled=true$"),
+    ("cv_rollout.folds", 1, r"^cv_rollout\.folds must be an integer >= 2, got 1$"),
+    ("ensemble.threshold", 0.0, r"^ensemble\.threshold must be a number > 0 and <= 1, got 0\.0$"),
+    ("uncertainty.bootstrap", -2, r"^uncertainty\.bootstrap must be an integer >= 0, got -2$"),
+    ("selection", [1], r"^selection must be a mapping of its keys, got \[1\]$"),
+    ("seed", -1, r"^seed must be an integer >= 0, got -1$"),
+    ("dtype", "float16", r"^dtype must be 'float32' or 'float64', got 'float16'$"),
     ("anchor", "first", r"^anchor must be auto, mass, masses, null, .*got 'first'"),
     ("anchor", {"theta_dot**4": 1.0}, r"^anchor\.theta_dot\*\*4 is not a term of the library; "
                                       r"Lagrangian terms: theta_dot, theta_dot\*\*2"),
@@ -238,10 +248,10 @@ def test_equivalent_anchor_expression_and_rayleigh_known_terms_are_accepted():
     refused, naming it."""
     from lsindy_torch.runs.pipeline import identify
 
-    strong = {"name": "apgd", "formulation": "strong"}
+    strong = {"formulation": "strong"}
     small = {"n_trajectories": 3, "duration": 2.0}
     cfg = run_config("single_pendulum", anchor={"0.5*theta_dot**2*2": 0.5},
-                     known={"theta_dot**2/2": 0.18}, data=small, optimizer=strong)
+                     known={"theta_dot**2/2": 0.18}, data=small, regression=strong)
     assert refusal(cfg) is None
     model = identify(cfg).fit.model
     assert model.lagrangian_terms()["theta_dot**2"] == 0.5  # the anchor, on theta_dot**2
@@ -257,15 +267,14 @@ def test_derivative_window_is_checked_only_when_derivatives_are_estimated():
     long = {"name": "savgol", "window": 301, "order": 3}
     check_config(run_config("single_pendulum", derivative=long))  # σ = 0: exact derivatives
     short = {"n_trajectories": 2, "duration": 0.5, "rate": 50.0}
-    check_config(run_config("single_pendulum", data=short, optimizer={"name": "apgd",
-                                                                      "formulation": "strong"}))
+    check_config(run_config("single_pendulum", data=short, optimizer={"name": "apgd"}, regression={"formulation": "strong"}))
     with pytest.raises(ConfigError, match=r"^derivative\.window = null \(chosen by GCV\) needs "
                                           r"trajectories of at least 28 samples for order 3; "
                                           r"they have 25"):
         check_config(run_config("single_pendulum", data=short, noise={"sigma": 1e-2},
-                                optimizer={"name": "apgd", "formulation": "strong"}))
+                                optimizer={"name": "apgd"}, regression={"formulation": "strong"}))
     cfg = run_config("single_pendulum", data={"duration": 0.06}, noise={"sigma": 1e-2},
-                     optimizer={"name": "apgd", "formulation": "strong"})
+                     optimizer={"name": "apgd"}, regression={"formulation": "strong"})
     cfg["derivative"] = {"name": "spline", "lam": None}
     with pytest.raises(ConfigError, match=r"^derivative\.name 'spline' needs at least 5"):
         check_config(cfg)
@@ -365,7 +374,7 @@ def checkpoint(tmp_path_factory):
     data = simulate(system, n_trajectories=2, duration=2.0, seed=0)
     lib = PolynomialTrigLibrary(system.coordinates, system.angles, 2, 2)
     result = fit(data, lib, RayleighLibrary(system.coordinates), known={"theta_dot**2": 0.5},
-                 config=FitConfig(formulation="strong"))
+                 config=FitConfig(regression={"formulation": "strong"}))
     path = tmp_path_factory.mktemp("ckpt") / "model.pt"
     config = run_config("single_pendulum")
     save_checkpoint(path, result.model, system.angles, {"theta_dot**2": 0.5}, config=config)

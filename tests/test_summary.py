@@ -185,7 +185,7 @@ def _script(name: str, module: str) -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", module]
 
 
-TINY = ["data.n_trajectories=2", "data.duration=1.0", "optimizer.formulation=strong",
+TINY = ["data.n_trajectories=2", "data.duration=1.0", "regression.formulation=strong",
         "rollout_after_train=false", "logger=none"]
 
 

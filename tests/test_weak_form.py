@@ -65,11 +65,9 @@ def test_weak_form_keeps_the_support_where_the_strong_form_fails():
     """Double pendulum, σ = 2e-2 on q and q̇: weak form exact support, strong form not
     (with iid t-statistics; the cluster-robust default also rescues the strong form here)."""
     weak = identify(run_config("double_pendulum", noise={"sigma": 2e-2, "on": "q_qd"},
-                               optimizer={"name": "apgd", "formulation": "weak",
-                                          "t_test": "iid"}))
+                               optimizer={"name": "apgd"}, regression={"formulation": "weak"}, selection={"t_test": "iid"}))
     strong = identify(run_config("double_pendulum", noise={"sigma": 2e-2, "on": "q_qd"},
-                                 optimizer={"name": "apgd", "formulation": "strong",
-                                            "t_test": "iid"}))
+                                 optimizer={"name": "apgd"}, regression={"formulation": "strong"}, selection={"t_test": "iid"}))
     assert weak.metrics()["exact_support"]
     assert weak.metrics()["max_rel_coef_error"] < 0.05
     assert not strong.metrics()["exact_support"]
@@ -186,7 +184,7 @@ def test_group_statistics_match_the_rows_of_each_group(formulation, n_traj, chun
                                 SavitzkyGolay())
     lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2, trig_order=1)
     ray = RayleighLibrary(system.coordinates, powers=(1, 2))
-    cfg = FitConfig(formulation=formulation, chunk_size=chunk)
+    cfg = FitConfig(regression={"formulation": formulation, "chunk_size": chunk})
     stats = group_statistics([data, data.select([0])], lag, ray, None, cfg)
     rows = design_rows([data, data.select([0])], lag, ray, None, cfg,
                        min_groups=10)

@@ -6,7 +6,7 @@
 anchor: auto
 # iid t-statistics: the committed docs/paper_*.md were made with them (the default is now
 # cluster; see docs/robustness.md)
-optimizer:
+selection:
   t_test: iid
 rollout_after_train: false
 # a serial sweep of small problems: one thread each (BENCHMARKS.md, "Variation and threads")

@@ -7,7 +7,7 @@
 anchor: auto
 # iid t-statistics: the committed docs/paper_*.md were made with them (the default is now
 # cluster; see docs/robustness.md)
-optimizer:
+selection:
   t_test: iid
 defaults:
   - override /system: double_pendulum

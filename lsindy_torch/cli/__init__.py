@@ -91,6 +91,27 @@ def select_measured_data(argv: list[str]) -> list[str]:
     return list(argv)
 
 
+def renamed_overrides(argv: list[str]) -> list[str]:
+    """The overrides with the deprecated flat ``optimizer.<key>`` (see
+    :data:`lsindy_torch.identification.config.RENAMED`) written as their stage's key, each
+    with a DeprecationWarning: ``optimizer.output_error=true`` is
+    ``output_error.enabled=true``. A ``+`` (add) becomes a plain override, since the new key
+    exists in its group's config."""
+    from ..identification.config import renamed_key, warn_renamed
+
+    out = []
+    for arg in argv:
+        stripped = arg.lstrip("+~")
+        prefix = arg[:len(arg) - len(stripped)]
+        key, eq, value = stripped.partition("=")
+        new = renamed_key(key) if key.startswith("optimizer.") else None
+        if new is not None:
+            warn_renamed(key[len("optimizer."):], new)
+            arg = f"{'' if prefix == '+' else prefix}{new}{eq}{value}"
+        out.append(arg)
+    return out
+
+
 class _WithoutJobFailureLine:
     """``sys.stderr`` without Hydra's "Error executing job with overrides: [...]" line (it
     writes it straight to stderr above a failed job's error): the one-line error, or the
@@ -123,12 +144,18 @@ def report_user_errors(main: Callable[[], Any], measured_by_path: bool = False
 
     Hydra is told to re-raise (``HYDRA_FULL_ERROR=1`` for this process) so that its own
     config errors reach this wrapper instead of being printed by Hydra with exit code 1.
-    ``measured_by_path``: see :func:`select_measured_data`."""
+    ``measured_by_path``: see :func:`select_measured_data`. Deprecated keys are renamed
+    first (:func:`renamed_overrides`)."""
     @functools.wraps(main)
     def wrapped(*args, **kwargs):
         stderr, sys.stderr = sys.stderr, _WithoutJobFailureLine(sys.stderr)
         formatwarning, warnings.formatwarning = warnings.formatwarning, _one_line_warning
         debug = _debug_requested(sys.argv[1:])
+        # the renamed keys' warnings reach a console user (Python hides DeprecationWarning
+        # outside __main__)
+        warnings.filterwarnings("default", message=r"optimizer\..* is deprecated",
+                                category=DeprecationWarning)
+        sys.argv[1:] = renamed_overrides(sys.argv[1:])
         if measured_by_path:
             sys.argv[1:] = select_measured_data(sys.argv[1:])
         full_error = os.environ.get("HYDRA_FULL_ERROR")

@@ -8,6 +8,7 @@ the run directory (``outputs/diagnose/...``, or ``hydra.run.dir``).
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -25,6 +26,13 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 @hydra.main(config_path=CONF_DIR, config_name="diagnose", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
+    if container.get("threads") is None and "OMP_NUM_THREADS" not in os.environ:
+        # The diagnosis is thousands of small torch ops (Gram matrices of tens of columns,
+        # rollouts of a few states); with one thread per core each op waits for the pool,
+        # and on a shared 2-core machine at load 3 that made a 17-term library on 500
+        # samples 80 ms instead of 0.2 ms and lsindy-diagnose 52 s instead of 21 s
+        # (BENCHMARKS.md, "Diagnosis"). One thread unless threads or OMP_NUM_THREADS say.
+        container["threads"] = 1
     apply_threads(container)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     # long runs (a 1e5-sample recording, degenerate screens) say where they are

@@ -87,23 +87,38 @@ class _Trajectory:
         self.signs = np.zeros(len(terms))       # friction sign of slipping rates
         self.stuck = np.zeros(len(terms), bool)  # rates held at zero
         self.evaluations, self.max_evaluations, self.t_last = 0, max_evaluations, 0.0
+        # per friction mode (stuck set, signs): the slipping rates' friction force and the
+        # stuck rates' constraint rows; a mode holds for many right-hand sides in a row
+        self._modes: dict[bytes, tuple[np.ndarray | None, np.ndarray | None]] = {}
 
     # -- dynamics in the current mode --------------------------------------------------
     def forces(self, t: float, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``M`` and ``f`` (smooth part plus forcing, no Coulomb force) at ``(t, y)``."""
-        M, f = self.system.mass_and_force(y[: self.n], y[self.n:], t, smooth=True)
+        M, f = self.system.point_mass_and_force(y[: self.n], y[self.n:], t, smooth=True)
         if self.tau_fn is not None:
             f = f + self.tau_fn(t)
         return M, f
 
+    def _mode(self, stuck: np.ndarray, signs: np.ndarray):
+        """(friction force of the slipping rates or None, stuck rows A_S or None)."""
+        key = stuck.tobytes() + signs.tobytes()
+        mode = self._modes.get(key)
+        if mode is None:
+            slip = ~stuck
+            friction = self.A[slip].T @ (self.b[slip] * signs[slip]) if slip.any() else None
+            mode = (friction, self.A[stuck] if stuck.any() else None)
+            self._modes[key] = mode
+        return mode
+
     def mode_solve(self, M: np.ndarray, f: np.ndarray, stuck: np.ndarray, signs: np.ndarray):
         """``(q̈, μ of the stuck rates)`` with rates ``stuck`` held and the others slipping."""
-        slip = ~stuck
-        if slip.any():
-            f = f - self.A[slip].T @ (self.b[slip] * signs[slip])
-        if not stuck.any():
+        friction, As = self._mode(stuck, signs)
+        if friction is not None:
+            f = f - friction
+        if As is None:
+            if self.n == 1:  # what LAPACK's 1×1 solve computes, bit for bit, minus its overhead
+                return f / M[0, 0], np.zeros(0)
             return np.linalg.solve(M, f), np.zeros(0)
-        As = self.A[stuck]
         k = As.shape[0]
         K = np.block([[M, As.T], [As, np.zeros((k, k))]])
         x = np.linalg.solve(K, np.concatenate([f, np.zeros(k)]))

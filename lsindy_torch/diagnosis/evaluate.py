@@ -20,7 +20,7 @@ import torch
 from ..data.trajectories import Trajectories
 from ..dynamics.initial_state import fit_initial_state
 from ..dynamics.model import LagrangianModel
-from ..dynamics.rollout import input_function, rollout
+from ..dynamics.rollout import input_function, interpolated_signal, rollout
 from ..dynamics.rollout_metrics import rmse_per_coordinate, time_in_band
 from ..regression.rows import design_rows, rss_per_coordinate
 
@@ -91,6 +91,44 @@ def weak_residual_rms(model: LagrangianModel, segments: Sequence[Trajectories], 
     return (rss / counts).sqrt().numpy()
 
 
+def _rollouts(model: LagrangianModel, seg: Trajectories, plans, method: str,
+              max_seconds: float):
+    """``(plan, q_model (S', n), status)`` of each planned rollout of ``seg``, in order.
+
+    Rollouts on one time grid with one step are integrated together, as one batch: the
+    model's right-hand side is evaluated for all of them at once (a fixed-step solver
+    advances each row exactly as it would alone). Where the batch does not run to its end
+    (one rollout stopping stops them all), each is rolled out alone, as before."""
+    plans = [pl for pl in plans if pl is not None]
+    groups: dict[tuple, list] = {}
+    for pl in plans:
+        _, _, tt, _, _, opts = pl
+        batchable = method in ("rk4", "euler", "midpoint")
+        key = (tt.tobytes(), tuple(sorted(opts.items()))) if batchable else (id(pl),)
+        groups.setdefault(key, []).append(pl)
+    done: dict[int, tuple] = {}
+    for group in groups.values():
+        if len(group) > 1:
+            ks = [pl[0] for pl in group]
+            same_t = all(np.array_equal(seg.t[k], seg.t[ks[0]]) for k in ks)
+            u = (None if seg.u is None else interpolated_signal(seg.t[ks[0]], seg.u[ks])
+                 if same_t else False)
+            if u is not False:
+                res = rollout(model, np.stack([pl[3] for pl in group]),
+                              np.stack([pl[4] for pl in group]), group[0][2], u=u,
+                              method=method, options=group[0][5], max_seconds=max_seconds)
+                if res.status == "ok":
+                    for b, pl in enumerate(group):
+                        done[pl[0]] = (pl, res.q[b].numpy(), res.status)
+                    continue
+        for pl in group:
+            k, _, tt, q0, qd0, opts = pl
+            res = rollout(model, q0, qd0, tt - 0.0, u=input_function(seg, k), method=method,
+                          options=opts, max_seconds=max_seconds)
+            done[k] = (pl, res.q[0].numpy(), res.status)
+    return [done[pl[0]] for pl in plans]
+
+
 def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], angles,
                    horizon: float, band: np.ndarray, method: str = "rk4",
                    step: float | None = None, max_seconds: float = 60.0,
@@ -105,6 +143,7 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
     by ``band``)."""
     residuals, rollouts, rmses, bands, status = [], [], [], [], []
     for seg in segments:
+        plans = []  # per trajectory: (k, keep, tt, q0, qd0, options) or None
         for k in range(seg.n_trajectories):
             residuals.append(residual_series(model, seg, k))
             t = seg.t[k]
@@ -113,6 +152,7 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
             keep = (t >= t[i0]) & (t <= t[i0] + horizon + 1e-12)
             tt = t[keep]
             if tt.size < 2:
+                plans.append(None)
                 continue
             opts = {}
             if method in ("rk4", "euler", "midpoint"):
@@ -120,18 +160,17 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
                 # a fixed step bounds the chattering instead of letting an adaptive solver
                 # shrink its step without end.
                 opts["step_size"] = step or float(np.median(np.diff(tt))) / 2
-            u = input_function(seg, k)
             q0, qd0 = seg.q[k, i0], seg.qd[k, i0]
             if start == "fitted":
                 m = int(np.searchsorted(tt, tt[0] + start_window, side="right"))
                 if m >= 3:
                     q0, qd0, _ = fit_initial_state(model, tt[:m], seg.q[k][keep][:m], q0, qd0,
-                                                   band, angles, u=u, method=method,
-                                                   options=opts)
-            res = rollout(model, q0, qd0, tt - 0.0, u=u,
-                          method=method, options=opts, max_seconds=max_seconds)
+                                                   band, angles, u=input_function(seg, k),
+                                                   method=method, options=opts)
+            plans.append((k, keep, tt, q0, qd0, opts))
+        for plan, q_model, res_status in _rollouts(model, seg, plans, method, max_seconds):
+            k, keep, tt = plan[:3]
             q_true = seg.q[k][keep]
-            q_model = res.q[0].numpy()
             S = q_model.shape[0]
             # A rollout that stopped early counts the rest of the horizon at the error it
             # had when it stopped would flatter it; count the missing part as the data's
@@ -143,7 +182,7 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
                 err = np.sqrt(frac * err**2 + (1 - frac) * (spread**2 + err**2))
             rmses.append(err)
             bands.append(float(time_in_band(tt[:S], q_true[:S], q_model, band, angles)[0]))
-            status.append(res.status)
+            status.append(res_status)
             rollouts.append((tt, q_true, q_model))
     res_all = np.concatenate(residuals) if residuals else np.zeros((0, 1))
     weak = weak_residual_rms(model, segments, fit_config) if fit_config is not None else None

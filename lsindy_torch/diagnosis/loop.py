@@ -399,7 +399,7 @@ def _screen(libs: Libraries, model: LagrangianModel, effects: list[Effect], trai
         stay = [j for j in sup if j in fixed_idx]
         swapped = _swapped_out(G, b, float(y_tr @ y_tr), R,
                                [j for j in sup if j not in fixed_idx], new + stay,
-                               fit_config.t_min) + stay
+                               fit_config.selection.t_min) + stay
         if sorted(swapped) != sorted(sup):
             x_s = least_squares(G, b, swapped + new)
             on_i = [libs.coordinates.index(c) for c in e.coordinate.split("-")
@@ -520,12 +520,12 @@ CONTRIBUTION_LIMIT = 1e3
 
 def _well_posed(result: FitResult, fit_config: FitConfig) -> str | None:
     """Why the refit ``result`` cannot be trusted, or None: ill-conditioned on its support
-    (condition number above ``optimizer.condition_limit``), or a term out of proportion to
+    (condition number above ``regression.condition_limit``), or a term out of proportion to
     the data's forces."""
-    if not result.support_condition <= fit_config.condition_limit:
+    if not result.support_condition <= fit_config.regression.condition_limit:
         return (f"rejected: the refit is ill-conditioned on its support (condition number "
-                f"{result.support_condition:.3g} > optimizer.condition_limit "
-                f"{fit_config.condition_limit:.3g}): its terms cannot be told apart")
+                f"{result.support_condition:.3g} > regression.condition_limit "
+                f"{fit_config.regression.condition_limit:.3g}): its terms cannot be told apart")
     if not result.contribution_ratio <= CONTRIBUTION_LIMIT:
         return (f"rejected: a term of the refit carries {result.contribution_ratio:.3g} times "
                 f"the data's RMS force (terms cancelling each other)")
@@ -618,8 +618,12 @@ def _fit(train, libs: Libraries, known, fit_config: FitConfig, unpenalized,
     """The fit of ``libs`` on ``train``; with ``eiv``, its selected terms re-estimated from
     the errors-in-variables corrected normal equations of the same libraries; ``measured``:
     ``train`` as measured, the targets of the output-error refinement (when configured)."""
-    # the libraries are fitted as they are: cleaned before the loop, then extended by effects
-    cfg = replace(fit_config, hygiene=False)
+    # the libraries are fitted as they are: cleaned before the loop, then extended by effects;
+    # the regression fits' own bootstrap (200 draws, ~0.5 s a fit) is never read here (the
+    # screen bootstraps the effects it may add), so only the final refinement keeps it
+    cfg = replace(fit_config, regression=replace(fit_config.regression, hygiene=False),
+                  **({"uncertainty": replace(fit_config.uncertainty, bootstrap=0)}
+                     if measured is None else {}))
     corrected = None
     if eiv is not None:
         corrected = eiv.corrected(lambda d: normal_equations([d], libs.lagrangian, libs.rayleigh,
@@ -647,11 +651,11 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
     (:func:`~lsindy_torch.identification.eiv.simex_copies`): every fit's selected terms are then
     re-estimated from errors-in-variables corrected normal equations (the screen is not);
     ``measured``: ``train`` as measured, before smoothing (the output-error refinement's
-    targets, ``fit_config.output_error``); ``anchor``: mass anchors (a mean generalised
+    targets, ``fit_config.output_error.enabled``); ``anchor``: mass anchors (a mean generalised
     mass per listed coordinate, :class:`~lsindy_torch.regression.anchor.MassAnchor`) fixing the
     scale in every fit, besides or instead of ``known`` (the screen holds their pivot terms at
     the current fit's values). The loop selects effects on the regression fits;
-    with ``fit_config.output_error`` the final model is then refit with the refinement
+    with ``fit_config.output_error.enabled`` the final model is then refit with the refinement
     (see :func:`_refine_final`): the output error of a model that still lacks an effect is
     biased by it, so it is the complete model's coefficients that it estimates.
     ``progress``: called with one line per stage of the work (the step, the candidate
@@ -747,11 +751,14 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                    if e.key not in added_keys]
         say(f"step {step}: screening {len(effects)} candidate effects")
 
+        refits: dict[str, FitResult] = {}
+
         def full_refit(effect, libs=libs, step=step, count=iter(range(1, len(effects) + 1))):
             say(f"step {step}: full refit with {effect.label} ({next(count)}/{len(effects)})")
             extended, names = libs.extend(effect)
-            return _fit(train, extended, known, fit_config, unpenalized + names,
-                        anchor=anchor)
+            refits[effect.label] = _fit(train, extended, known, fit_config,
+                                        unpenalized + names, anchor=anchor)
+            return refits[effect.label]
 
         degenerate = _degeneracy(fits[-1], current_eval) is not None
         ranked = _screen(libs, model, effects, train, validation,
@@ -764,8 +771,10 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
             trial_libs, names = libs.extend(effect)
             say(f"step {step}: refitting with {effect.label}")
             try:
-                result = _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
-                              anchor=anchor)
+                # the screen's full refit of this effect is this very fit (without eiv)
+                result = (refits[effect.label] if eiv is None and effect.label in refits else
+                          _fit(train, trial_libs, known, fit_config, unpenalized + names, eiv,
+                               anchor=anchor))
             except InadmissibleError:
                 verdict = f"rejected: {NO_ADMISSIBLE_REFIT}"
                 cand.update(after_refit=verdict)
@@ -837,7 +846,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
         if config.max_steps == 0:
             stopped = "max_steps is 0: nothing screened"
     refinement: dict = {}
-    if final_config.output_error:
+    if final_config.output_error.enabled:
         say("output-error refinement of the final model")
         t1 = time.perf_counter()
         model, current_eval, refinement, refined = _refine_final(
@@ -959,9 +968,9 @@ def _chain_widened(libs: Libraries, angles) -> Libraries | None:
 
 def _regression_only(fit_config: FitConfig) -> FitConfig:
     """``fit_config`` without the output-error refinement and its likelihood tests."""
-    return replace(fit_config, output_error=False, output_error_swaps=False,
-                   output_error_add=False, output_error_add_lagrangian=False,
-                   output_error_prune=False)
+    off = replace(fit_config.output_error, enabled=False, swaps=False, add=False,
+                  add_lagrangian=False, prune=False)
+    return replace(fit_config, output_error=off)
 
 
 def _refine_final(train, measured, libs: Libraries, known, fit_config: FitConfig,

@@ -159,7 +159,7 @@ def format_steps(payload: dict) -> str:
 def _admissibility_line(adm: dict | None) -> str:
     """One line on the mass matrix and D over the fitted data (identification/admissibility.py)."""
     if not adm:
-        return "- admissibility: not checked (optimizer.admissible=false)"
+        return "- admissibility: not checked (selection.admissible=false)"
     verdict = "admissible" if adm["admissible"] else "**not admissible**"
     line = (f"- {verdict}: least eigenvalue of M(q) = ∂²L/∂q̇² over the data "
             f"{adm['min_mass_eigenvalue']:.4g} (margin {adm['mass_margin']:.3g}); least "

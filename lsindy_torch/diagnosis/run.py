@@ -29,7 +29,7 @@ from ..runs.measured_fit import (check_long_enough, differentiate, input_forces,
 from ..runs.metrics import express_in_library
 from ..data.noise import add_noise
 from ..regression.anchor import mass_anchors_from
-from ..runs.setup import kinetic_anchor, run_seeds, build_libraries, build_system, fit_config_from
+from ..runs.setup import kinetic_anchor, run_seeds, build_libraries, build_system
 from ..data.simulate import simulate
 from .rest import split_at_rest
 from .loop import DiagnoseConfig, Diagnosis, Libraries, add_input_delays, diagnose
@@ -91,7 +91,7 @@ def _check_pieces(train: list[Trajectories], val: list[Trajectories], need: floa
                         "data.split.validation='{fraction: 0.25}'), or give several "
                         "trajectories (the last ones are held out)")
     for part, group in (("training", train), ("validation", val)):
-        check_long_enough(group, need, part, "twice optimizer.weak_window")
+        check_long_enough(group, need, part, "twice regression.weak_window")
 
 
 def run_diagnosis(cfg: Mapping, progress: Callable[[str], None] | None = None
@@ -99,7 +99,8 @@ def run_diagnosis(cfg: Mapping, progress: Callable[[str], None] | None = None
     """Load or simulate the data, fit the declared model and run the diagnosis loop
     (``progress``: see :func:`~lsindy_torch.diagnosis.loop.diagnose`)."""
     cfg = copy.deepcopy(dict(cfg))
-    check_config(cfg)  # as lsindy-train does: a bad value fails in milliseconds, named
+    # as lsindy-train does: a bad value fails in milliseconds, named
+    fit_config = check_config(cfg)
     data_cfg = dict(cfg.get("data") or {})
     system = None
     if data_cfg.get("kind") == "measured":
@@ -108,16 +109,15 @@ def run_diagnosis(cfg: Mapping, progress: Callable[[str], None] | None = None
         coordinates, angles, inputs, source = md.coordinates, md.angles, md.inputs, md.source
     else:
         system, train, val, coordinates, angles, inputs, source = _simulated(cfg)
-    fit_config = fit_config_from(cfg)
-    if "t_test" not in (cfg.get("optimizer") or {}):
+    if not any("t_test" in (cfg.get(group) or {}) for group in ("selection", "optimizer")):
         # The screen and its held-out rules were built on fits with iid t-statistics; with
         # the cluster-robust ones the declared fit of a pendulum with cubic stiffness keeps
         # library terms that stand in for it, and nothing is found (tests/test_diagnose.py).
-        fit_config = replace(fit_config, t_test="iid")
+        fit_config = replace(fit_config, selection=replace(fit_config.selection, t_test="iid"))
     dcfg = diagnose_config_from(cfg)
-    _check_pieces(train, val, 2 * fit_config.weak_window)
+    _check_pieces(train, val, 2 * fit_config.regression.weak_window)
     if dcfg.drop_rest:
-        window = fit_config.weak_window
+        window = fit_config.regression.weak_window
         train, rest_train = split_at_rest(train, window, 2 * window, dcfg.rest_k, angles)
         val, rest_val = split_at_rest(val, window, 2 * window, dcfg.rest_k, angles)
         source = {**source, "rest": {"train": rest_train, "validation": rest_val}}
@@ -140,7 +140,7 @@ def run_diagnosis(cfg: Mapping, progress: Callable[[str], None] | None = None
         cfg.setdefault("system", {})
         cfg["system"] = dict(cfg["system"] or {})
     lagrangian, rayleigh = build_libraries(cfg, shim)
-    lagrangian, rayleigh, _ = clean_library(lagrangian, rayleigh, n_states=fit_config.hygiene_states,
+    lagrangian, rayleigh, _ = clean_library(lagrangian, rayleigh, n_states=fit_config.regression.hygiene_states,
                                             seed=fit_config.seed)
     forces, known, drives = input_forces(cfg, coordinates, inputs)
     known.update({str(k): float(v) for k, v in (cfg.get("known") or {}).items()})
@@ -173,7 +173,7 @@ def run_diagnosis(cfg: Mapping, progress: Callable[[str], None] | None = None
         train, val = add_input_delays(train, dcfg.delays), add_input_delays(val, dcfg.delays)
     diagnosis = diagnose(train, val, libs, known, fit_config, dcfg, angles, drives,
                          unpenalized=unpenalized, eiv=copies,
-                         measured=measured if fit_config.output_error else None,
+                         measured=measured if fit_config.output_error.enabled else None,
                          anchor=masses, progress=progress)
     if system is not None:
         m = diagnosis.final

@@ -1,12 +1,72 @@
 """Savitzky–Golay smoothing and differentiation (local polynomial least squares)."""
 from __future__ import annotations
 
+import functools
+
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy.ndimage import convolve1d
+from scipy.signal import fftconvolve, savgol_coeffs, savgol_filter
 
 from .base import Differentiator
 
-__all__ = ["SavitzkyGolay"]
+__all__ = ["SavitzkyGolay", "smooth_interp"]
+
+# The GCV window search scores every odd window up to EXHAUSTIVE_WINDOW samples (so all
+# of them, as before, for trajectories of up to 4 × that many samples: the range ends at
+# S/4); above it a geometric grid of windows (ratio GRID_RATIO, closed by the range's last
+# window), then every odd window between the neighbours of each grid point scoring within
+# REFINE_TOL of the best (a flat stretch of the curve may hold its minimum anywhere). On a
+# record of 1.3e5 samples the exhaustive scan smoothed with 16 000 windows of up to 32 000
+# samples (O(S³): hours); the grid adds about 90. Past its minimum the GCV score of a
+# fixed-degree smoother rises with the window, so the grid misses the minimum only where
+# the curve dips sharply between two grid points: on the simulated signals of
+# tests/test_differentiation.py and the multi-arm recordings the windows were the same.
+EXHAUSTIVE_WINDOW = 401
+GRID_RATIO = 1.05
+REFINE_TOL = 1e-3
+# windows of at least this many samples smooth by FFT convolution (the same interior
+# values to rounding, O(S log S) instead of O(S·w)); shorter ones by scipy's direct one
+FFT_WINDOW = 64
+
+
+def _filters(window: int, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The central weights ``(window,)`` of ``mode="interp"``, and for its two ends the
+    fit of a degree-``order`` polynomial: ``V`` ``(window, order + 1)`` (the basis at the
+    window's samples, on [−1, 1] so that it is well conditioned) and its pseudo-inverse.
+    O(window) memory; cached for the windows every trajectory's search scores."""
+    if window <= EXHAUSTIVE_WINDOW:
+        return _cached_filters(window, order)
+    return _make_filters(window, order)
+
+
+def _make_filters(window: int, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m = window // 2
+    V = np.vander((np.arange(window) - m) / max(m, 1), order + 1)
+    return savgol_coeffs(window, order), V, np.linalg.pinv(V)
+
+
+_cached_filters = functools.lru_cache(maxsize=1024)(_make_filters)
+
+
+def smooth_interp(x: np.ndarray, window: int, order: int) -> np.ndarray:
+    """``savgol_filter(x, window, order, axis=0, mode="interp")`` to rounding (the GCV
+    search's smoother): the central weights by direct convolution, or by FFT for long
+    windows, and the ends by polynomial fits; several times faster than scipy's call per
+    window on short trajectories, O(S log S) on long ones."""
+    S, m = x.shape[0], window // 2
+    if window > S:
+        raise ValueError(f"window {window} is longer than the signal ({S} samples)")
+    h, V, fit = _filters(window, order)
+    if window < FFT_WINDOW or S < 2 * window:
+        out = convolve1d(x, h, axis=0, mode="constant")
+    else:
+        out = np.empty_like(x, dtype=np.float64)
+        out[m:S - m] = fftconvolve(x, h.reshape((-1,) + (1,) * (x.ndim - 1)), mode="valid",
+                                   axes=0)
+    out[:m] = np.tensordot(V[:m], np.tensordot(fit, x[:window], axes=(1, 0)), axes=(1, 0))
+    out[S - m:] = np.tensordot(V[window - m:], np.tensordot(fit, x[S - window:], axes=(1, 0)),
+                               axes=(1, 0))
+    return out
 
 
 class SavitzkyGolay(Differentiator):
@@ -30,19 +90,52 @@ class SavitzkyGolay(Differentiator):
                 raise ValueError(f"derivative.window={self.window} is longer than the "
                                  f"trajectory ({S} samples)")
             return self.window
-        best, best_score = None, np.inf
         hi = max(self.order + 3, S // 4)
-        for w in range(self.order + 3 + (self.order + 3 + 1) % 2, hi + 1, 2):
-            smooth = savgol_filter(x, w, self.order, axis=0, mode="interp")
-            h0 = savgol_filter(np.eye(w)[w // 2], w, self.order, mode="interp")[w // 2]
-            rss = float(np.mean((x - smooth) ** 2))
-            score = rss / (1.0 - h0) ** 2
-            if score < best_score:
-                best, best_score = w, score
+        lo = self.order + 3 + (self.order + 3 + 1) % 2
+        full = list(range(lo, min(hi, EXHAUSTIVE_WINDOW) + 1, 2))
+        grid: list[int] = []
+        w = float(full[-1]) if full else float(lo)
+        while full:
+            w *= GRID_RATIO
+            k = int(round(w)) | 1
+            if k > hi:
+                break
+            if k > (grid[-1] if grid else full[-1]):
+                grid.append(k)
+        if full and hi - (hi + 1) % 2 > (grid[-1] if grid else full[-1]):
+            grid.append(hi - (hi + 1) % 2)  # the range's last odd window closes the grid
+        scores = {w: self._gcv(x, w) for w in full + grid}
+        best = self._best(scores)
         if best is None:
             raise ValueError(f"trajectory of {S} samples is too short for a Savitzky–Golay "
                              f"window of order {self.order}")
+        # every odd window between the neighbours of each grid point that scores within
+        # REFINE_TOL of the best (a flat stretch of the curve can hold its minimum anywhere)
+        cand = full + grid
+        near = [i for i, w in enumerate(cand) if w in grid
+                and scores[w] <= (1 + REFINE_TOL) * scores[best]]
+        for i in near:
+            upper = cand[i + 1] if i + 1 < len(cand) else cand[i]
+            for w in range(cand[i - 1] + 2, upper, 2):
+                if w not in scores:
+                    scores[w] = self._gcv(x, w)
+        return self._best(scores)
+
+    @staticmethod
+    def _best(scores: dict[int, float]) -> int | None:
+        """The window of the lowest score, the shortest on ties (the scan's first)."""
+        best, best_score = None, np.inf
+        for w in sorted(scores):
+            if scores[w] < best_score:
+                best, best_score = w, scores[w]
         return best
+
+    def _gcv(self, x: np.ndarray, w: int) -> float:
+        """GCV score RSS / (1 − h₀)² of window ``w`` (h₀: the filter's central weight)."""
+        smooth = smooth_interp(x, w, self.order)
+        h0 = float(_filters(w, self.order)[0][w // 2])
+        rss = float(np.mean((x - smooth) ** 2))
+        return rss / (1.0 - h0) ** 2
 
     def tuned(self, t, x):
         return SavitzkyGolay(window=self.window_for(x), order=self.order)

@@ -14,9 +14,9 @@ from typing import Sequence
 import sympy as sp
 import torch
 from torch import nn
-from torch.func import grad, jvp
+from torch.func import grad
 
-from ..library.base import Library, sympy_to_torch
+from ..library.base import Library, jvp, sympy_to_torch
 from ..library.forces import TIME, ForceLibrary
 from ..library.symbols import coordinate_symbols, to_latex
 
@@ -155,6 +155,13 @@ class LagrangianModel(nn.Module):
         """Raise :class:`SingularMassMatrixError` unless M is positive definite at every state."""
         M = self.mass_matrix(q, qd).detach()
         self._check(M, q, rtol)
+
+    @staticmethod
+    def check_mass_matrices(M: torch.Tensor, q: torch.Tensor, rtol: float = 1e-10) -> None:
+        """Raise :class:`SingularMassMatrixError` unless every mass matrix of ``M``
+        ``(N, n, n)`` (at the states ``q`` ``(N, n)``) is positive definite: its smallest
+        eigenvalue above ``rtol`` times the largest magnitude in the batch."""
+        LagrangianModel._check(M, q, rtol)
 
     @staticmethod
     def _check(M: torch.Tensor, q: torch.Tensor, rtol: float = 1e-10) -> None:

@@ -56,7 +56,8 @@ class RolloutResult:
 
     ``t`` ``(S',)``, ``q`` and ``qd`` ``(B, S', n)``; ``status`` is ``"ok"``, ``"blow_up"``,
     ``"singular_mass_matrix"`` or ``"step_limit"``; ``t_reached`` is ``t[-1]`` (the last good
-    sample); ``message`` says what happened and when; ``n_steps`` counts solver steps.
+    sample); ``message`` says what happened and when; ``n_steps`` counts solver steps;
+    ``member``: the trajectory (batch index) where the stop showed, when one did.
     """
 
     t: torch.Tensor
@@ -66,6 +67,7 @@ class RolloutResult:
     message: str
     t_reached: float
     n_steps: int = 0
+    member: int | None = None
 
     @property
     def ok(self) -> bool:
@@ -83,6 +85,9 @@ class _Stop(Exception):
         super().__init__(what)
         self.status, self.what, self.t, self.where = status, what, float(t), where
         self.t_step: float | None = None
+        # every stop that names a trajectory names it "trajectory <batch index>"
+        head, _, index = where.partition(" ")
+        self.member = int(index) if head == "trajectory" and index.isdigit() else None
 
 
 def _first(mask: torch.Tensor) -> int:
@@ -315,7 +320,8 @@ def rollout(model: LagrangianModel, q0, qd0, t, tau: Callable | None = None,
         message = (f"{stop.what} at t = {stop.t:.4g} s{where}; rollout stopped, last good "
                    f"sample at t = {t_reached:.4g} s")
     return RolloutResult(t=t_out, q=Z[..., :n].clone(), qd=Z[..., n:].clone(), status=status,
-                         message=message, t_reached=t_reached, n_steps=n_steps)
+                         message=message, t_reached=t_reached, n_steps=n_steps,
+                         member=None if stop is None else stop.member)
 
 
 def _solve(z0, grid, opts, max_steps, deadline, replay, *, model, n, tau, u, max_state, method,

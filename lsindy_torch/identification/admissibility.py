@@ -34,9 +34,8 @@ from typing import Sequence
 import numpy as np
 import torch
 from scipy.optimize import nnls
-from torch.func import jvp
 
-from ..library.base import Library
+from ..library.base import Library, jvp
 
 __all__ = ["Admissibility", "velocity_hessians", "dissipated_power", "constrained_lstsq",
            "AdmissibilityReport"]

@@ -204,7 +204,7 @@ def corrected_refit(problem: ScaledProblem, corrected: NormalEquations, x: torch
         return x, {"applied": False, "reason": f"corrected Gram not positive definite on the "
                                                f"support (least eigenvalue {float(ev.min()):.3g})"}
     pc.admissibility = problem.admissibility
-    x_c = refit(pc, support, config.refit_ridge)
+    x_c = refit(pc, support, config.selection.refit_ridge)
     if x_c is None:
         return x, {"applied": False, "reason": "no admissible model on the support from the "
                                                "corrected normal equations"}

@@ -64,7 +64,7 @@ from .selection import InadmissibleError, candidate_supports, refit, select_supp
 
 __all__ = ["EnsembleResult", "bootstrap_counts", "ensemble_fit"]
 
-DEFAULT_MODELS = 50  # bagged models when neither n_models nor config.ensemble says
+DEFAULT_MODELS = 50  # bagged models when neither n_models nor config.ensemble.models says
 
 
 def bootstrap_counts(n_groups: int, n_models: int, seed: int) -> np.ndarray:
@@ -149,40 +149,39 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
 
     Args:
         data, lagrangian, rayleigh, known, unpenalized, forces, anchor, cleaned: as for
-            ``fit`` (the libraries are cleaned here when ``config.hygiene`` is on and
+            ``fit`` (the libraries are cleaned here when ``config.regression.hygiene`` is on and
             ``cleaned`` does not say they already are; a mass anchor's constraint row is
             the mean over all the data, in every draw).
         config: the fit's settings; every draw runs the selection ``fit`` would run.
-        n_models: number of draws B ≥ 2 (default ``config.ensemble``, or 50 when that is 0).
+        n_models: number of draws B ≥ 2 (default ``config.ensemble.models``, or 50 when that is 0).
         seed: resampling seed (default ``config.seed``); same seed, same result.
         threshold: stability-selection threshold π_thr (default
-            ``config.ensemble_threshold``).
+            ``config.ensemble.threshold``).
 
     Returns:
         :class:`EnsembleResult`.
     """
     config = config or FitConfig()
-    config.validate()
     known = dict(known or {})
-    n_models = int(n_models if n_models is not None else (config.ensemble or DEFAULT_MODELS))
+    n_models = int(n_models if n_models is not None else (config.ensemble.models or DEFAULT_MODELS))
     if n_models < 2:
         raise ValueError(f"n_models must be at least 2 (an ensemble), got {n_models}")
     seed = int(config.seed if seed is None else seed)
-    threshold = float(config.ensemble_threshold if threshold is None else threshold)
+    threshold = float(config.ensemble.threshold if threshold is None else threshold)
     if not 0 < threshold <= 1:
         raise ValueError(f"threshold must be in (0, 1], got {threshold}")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    if config.hygiene and cleaned is None:
+    if config.regression.hygiene and cleaned is None:
         lagrangian, rayleigh, _ = clean_library(lagrangian, rayleigh,
-                                                n_states=config.hygiene_states,
+                                                n_states=config.regression.hygiene_states,
                                                 seed=config.seed)
     segments, forces, known_idx, unpen = problem_inputs(data, lagrangian, rayleigh, known,
                                                         config, unpenalized, forces, anchor)
     stats = group_statistics(segments, lagrangian, rayleigh, forces, config)
     m = stats.gram.shape[1]
     transform, known_idx = anchor_transform(anchor, segments, lagrangian, m, known_idx, config)
-    if config.formulation == "weak" and int(stats.n_rows.sum()) < m:
+    if config.regression.formulation == "weak" and int(stats.n_rows.sum()) < m:
         raise ValueError(f"fewer weak-form rows than candidate terms: {int(stats.n_rows.sum())} "
                          f"rows (windows × coordinates) for {m} terms; shorten weak_window")
     if stats.n_groups < 2:
@@ -195,7 +194,7 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
     def problem(ne: NormalEquations):
         prob = scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
                              warn=False, transform=transform)
-        if config.admissible:
+        if config.selection.admissible:
             if not admissibility:
                 admissibility.append(admissibility_for(segments, prob, anchor, config))
             prob.admissibility = admissibility[0]
@@ -225,12 +224,12 @@ def ensemble_fit(data: "Trajectories | Sequence[Trajectories]", lagrangian: Libr
     # the unpenalised terms, which every draw keeps by decision; refit on all the data.
     keep = (n_sel >= threshold * n_models - 1e-9).to(full.excited.device)
     keep = (keep & full.excited) | ((full.weights == 0) & full.excited)
-    x = refit(full, keep, config.refit_ridge)
+    x = refit(full, keep, config.selection.refit_ridge)
     if x is None:
         raise InadmissibleError(
             f"the stability-selected support ({int(keep.sum())} terms at inclusion "
             f"probability {threshold}) has no physically admissible refit on all the data; "
-            f"keep the BIC-selected fit (optimizer.ensemble_support=false)")
+            f"keep the BIC-selected fit (ensemble.support=false)")
     x = torch.where(keep, x, torch.zeros_like(x))
     coef = full.coefficients(x)
     model = model_from_coefficients(full, coef)

@@ -7,25 +7,25 @@ order (the optional ones run when their setting is on):
 
 1. ``validate`` — the config's values and the data's form;
 2. ``hygiene`` — the candidate libraries cleaned (:mod:`lsindy_torch.regression.hygiene`),
-   unless the caller says they already are (``cleaned``) or ``config.hygiene`` is off;
+   unless the caller says they already are (``cleaned``) or ``config.regression.hygiene`` is off;
 3. ``problem`` — normal equations, known terms moved right, mass anchors, columns scaled to
    unit RMS, the admissibility constraint (:mod:`.problem`);
 4. ``selection`` — the sparse phase's λ path with a pruned refit of each candidate
    support and the BIC choice among them, interleaved because an exact refit ends the
    path (:mod:`.selection`);
-5. ``cv_rollout`` (``config.cv_rollout``) — dropped terms offered back, kept when they
+5. ``cv_rollout`` (``config.cv_rollout.enabled``) — dropped terms offered back, kept when they
    lower the cross-validated rollout error (:mod:`.cv_rollout`);
 6. ``eiv`` (``corrected`` given) — the selected terms re-estimated from the
    errors-in-variables corrected normal equations (:mod:`.eiv`);
-7. ``output_error`` (``config.output_error``) — the coefficients refined by fitting the
+7. ``output_error`` (``config.output_error.enabled``) — the coefficients refined by fitting the
    model's trajectories to the measured ones (:mod:`.output_error`);
 8. ``unscale`` — the column scaling undone: physical coefficients, known ones put back,
    and the model;
-9. ``ensemble`` (``config.ensemble`` > 0) — the selection repeated on bootstrap draws
+9. ``ensemble`` (``config.ensemble.models`` > 0) — the selection repeated on bootstrap draws
    (inclusion probabilities; with ``ensemble_support`` the stability-selected support
    replaces the fit's) (:mod:`.ensemble`);
 10. ``uncertainty`` — the coefficients' standard deviations: output error's own when it
-    was applied, else a block bootstrap (``config.bootstrap`` draws).
+    was applied, else a block bootstrap (``config.uncertainty.bootstrap`` draws).
 
 :func:`fit` runs them and assembles the :class:`FitResult` (with every report in
 ``FitResult.stages``).
@@ -119,7 +119,7 @@ class ValidationReport(StageReport):
 
 @dataclass(frozen=True, kw_only=True)
 class HygieneStageReport(StageReport):
-    hygiene: HygieneReport | None   # None: not cleaned (config.hygiene off)
+    hygiene: HygieneReport | None   # None: not cleaned (config.regression.hygiene off)
     cleaned_here: bool              # False: the caller's report (fit's ``cleaned``), or none
 
 
@@ -152,7 +152,7 @@ class UnscaleReport(StageReport):
 @dataclass(frozen=True, kw_only=True)
 class EnsembleReport(StageReport):
     ensemble: EnsembleResult
-    support_replaced: bool   # config.ensemble_support: the stability-selected fit is the model
+    support_replaced: bool   # config.ensemble.support: the stability-selected fit is the model
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -163,8 +163,7 @@ class UncertaintyReport(StageReport):
 
 # ---- the stages -------------------------------------------------------------------------
 def stage_validate(state: FitState) -> tuple[FitState, ValidationReport]:
-    """The config's values (FitConfig.validate) and the data as a list of segments."""
-    state.config.validate()
+    """The data as a list of segments (the config checked itself when it was made)."""
     segments = as_segments(state.inputs.data)
     return (replace(state, segments=segments),
             ValidationReport(n_segments=len(segments),
@@ -172,14 +171,14 @@ def stage_validate(state: FitState) -> tuple[FitState, ValidationReport]:
 
 
 def stage_hygiene(state: FitState) -> tuple[FitState, HygieneStageReport]:
-    """The libraries cleaned, unless already (``cleaned``) or ``config.hygiene`` is off."""
+    """The libraries cleaned, unless already (``cleaned``) or ``config.regression.hygiene`` is off."""
     t0 = time.perf_counter()
     inputs, config = state.inputs, state.config
     lagrangian, rayleigh, report = inputs.lagrangian, inputs.rayleigh, inputs.cleaned
-    here = config.hygiene and report is None
+    here = config.regression.hygiene and report is None
     if here:
         lagrangian, rayleigh, report = clean_library(lagrangian, rayleigh,
-                                                     n_states=config.hygiene_states,
+                                                     n_states=config.regression.hygiene_states,
                                                      seed=config.seed)
     return (replace(state, lagrangian=lagrangian, rayleigh=rayleigh, hygiene=report),
             HygieneStageReport(hygiene=report, cleaned_here=here,
@@ -265,11 +264,11 @@ def stage_ensemble(state: FitState) -> tuple[FitState, EnsembleReport]:
     names, coef = prob.names, state.coef
     ens.single_fit_terms = {names[k]: float(coef[k]) for k in range(len(names))
                             if coef[k] != 0}
-    if config.ensemble_support:
+    if config.ensemble.support:
         # The stability-selected support, refit on all data, replaces the BIC fit.
         coef = ens.coefficients.to(dtype=coef.dtype, device=coef.device)
         state = replace(state, coef=coef, x=coef[prob.free_idx] * prob.scale, model=ens.model)
-    return state, EnsembleReport(ensemble=ens, support_replaced=config.ensemble_support,
+    return state, EnsembleReport(ensemble=ens, support_replaced=config.ensemble.support,
                                  timings={"ensemble": time.perf_counter() - t0})
 
 
@@ -279,11 +278,11 @@ def stage_uncertainty(state: FitState) -> tuple[FitState, UncertaintyReport]:
     oe, config = state.refinements.get("output_error", {}), state.config
     if oe.get("applied") and oe.get("std"):
         return state, UncertaintyReport(std=dict(oe["std"]), source="output_error")
-    if not config.bootstrap:
+    if not config.uncertainty.bootstrap:
         return state, UncertaintyReport(std={}, source=None)
     t0 = time.perf_counter()
     std = coefficient_std(state.segments, state.model, dict(state.inputs.known), config,
-                          config.bootstrap, config.seed, transform=state.problem.transform)
+                          config.uncertainty.bootstrap, config.seed, transform=state.problem.transform)
     return state, UncertaintyReport(std=std, source="bootstrap",
                                     timings={"uncertainty": time.perf_counter() - t0})
 
@@ -303,11 +302,11 @@ FIT_STAGES: tuple[Stage, ...] = (
     Stage("hygiene", stage_hygiene),
     Stage("problem", stage_problem),
     Stage("selection", stage_selection),
-    Stage("cv_rollout", stage_cv_rollout, when=lambda inputs: inputs.config.cv_rollout),
+    Stage("cv_rollout", stage_cv_rollout, when=lambda inputs: inputs.config.cv_rollout.enabled),
     Stage("eiv", stage_eiv, when=lambda inputs: inputs.corrected is not None),
-    Stage("output_error", stage_output_error, when=lambda inputs: inputs.config.output_error),
+    Stage("output_error", stage_output_error, when=lambda inputs: inputs.config.output_error.enabled),
     Stage("unscale", stage_unscale),
-    Stage("ensemble", stage_ensemble, when=lambda inputs: bool(inputs.config.ensemble)),
+    Stage("ensemble", stage_ensemble, when=lambda inputs: bool(inputs.config.ensemble.models)),
     Stage("uncertainty", stage_uncertainty),
 )
 
@@ -330,7 +329,7 @@ class FitResult:
     candidates: list[dict] = field(default_factory=list)
     condition: float = 1.0
     coefficient_std: dict[str, float] = field(default_factory=dict)
-    # With config.ensemble > 0 (see ensemble.py), per free term: the fraction of bagged
+    # With config.ensemble.models > 0 (see ensemble.py), per free term: the fraction of bagged
     # models that select it, and the spread of its coefficient over them (zeros included)
     inclusion_probability: dict[str, float] = field(default_factory=dict)
     ensemble_std: dict[str, float] = field(default_factory=dict)
@@ -342,11 +341,11 @@ class FitResult:
     # the errors-in-variables re-estimate (fit's ``corrected``): {applied, change: {term:
     # corrected − uncorrected coefficient}} or {applied: False, reason}; empty when off
     eiv: dict = field(default_factory=dict)
-    # the forward selection by cross-validated rollout error (config.cv_rollout; see
+    # the forward selection by cross-validated rollout error (config.cv_rollout.enabled; see
     # cv_rollout.py): {error_start, error, steps: [{term, t, error_before, error_after}],
     # tried: [{term, t, error}]}; empty when off
     cv_rollout: dict = field(default_factory=dict)
-    # the output-error refinement (config.output_error; see output_error.py): {applied,
+    # the output-error refinement (config.output_error.enabled; see output_error.py): {applied,
     # reason?, cost_start, cost, iterations, windows, change, std}
     output_error: dict = field(default_factory=dict)
     # where the model stands on the data (admissibility.py): {min_mass_eigenvalue,
@@ -379,7 +378,7 @@ def fit(data: Trajectories | Sequence[Trajectories], lagrangian: Library,
             ``known`` must anchor the scale (a known force gain does too).
         forces: optional generalised-force candidates (inputs with unknown gain, effects
             that are neither in L nor in D), learned as the model's ``F``.
-        lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.hygiene`` is
+        lagrangian, rayleigh: candidate libraries (cleaned here unless ``config.regression.hygiene`` is
             off or ``cleaned`` says they already are).
         cleaned: the report of the hygiene (:func:`~lsindy_torch.regression.hygiene.clean_library`)
             the caller already ran on these libraries: they are fitted as they are and the
@@ -396,7 +395,7 @@ def fit(data: Trajectories | Sequence[Trajectories], lagrangian: Library,
             (``FitResult.eiv`` says whether, and by how much). The bootstrap uncertainties
             and the ensemble stay those of the uncorrected rows.
         measured: the measured signals behind ``data`` (same trajectories, before
-            smoothing): the targets of the output-error refinement (``config.output_error``),
+            smoothing): the targets of the output-error refinement (``config.output_error.enabled``),
             whose q̇ is fitted too when it was measured; None: ``data``'s q.
         callback: ``callback(phase, info)``, for monitoring. Phase 1 calls it after every
             solver iteration with ``info`` = {iteration, lam, lr, data_loss, penalty, objective,

@@ -39,7 +39,7 @@ coefficients, where a torchdiffeq function has one set of parameters; (3) window
 (``output_error_substeps`` refines it, and the add-Lagrangian test checks its misfit at
 twice the substeps). The rollout needs the opposite: long horizons at a set tolerance,
 and guards that stop on a singular mass matrix or a blow-up. Both integrate the same
-equations, M(q) q̈ = f(q, q̇) of the selected terms (``TermDynamics`` here,
+equations, M(q) q̈ = f(q, q̇) of the selected terms (``dynamics.terms.TermDynamics`` here,
 ``LagrangianModel`` there), and ``tests/test_output_error.py`` checks that both give the
 same M and f.
 """
@@ -49,142 +49,78 @@ import math
 from typing import Sequence
 
 import numpy as np
-import sympy as sp
 import torch
 
 from ..data.trajectories import Trajectories
-from ..dynamics.model import euler_lagrange_exprs
+from ..dynamics.terms import TermDynamics, spd_solve_columns
 from ..dynamics.rollout_metrics import wrapped_difference
-from ..library.base import sympy_to_torch
 from .config import FitConfig
 from .cv_rollout import rollout_windows
 from .eiv import noise_std
 from .problem import ScaledProblem
 
 
-__all__ = ["output_error_refit", "TermDynamics"]
+__all__ = ["output_error_refit"]
 
 
-class TermDynamics:
-    """The equations of motion of selected terms, linear in their coefficients: for
-    Lagrangian terms φ_k the mass contributions M_k = ∂²φ_k/∂q̇² ``(n, n)`` and forces
-    ∂φ_k/∂q − (∂²φ_k/∂q̇∂q) q̇ ``(n,)``, for Rayleigh terms ψ_j the force −∂ψ_j/∂q̇, so
-    that M = Σ c_k M_k and the force is Σ c_k f_k (+ the force library's Σ F_j f_j)."""
-
-    def __init__(self, lagrangian_exprs: Sequence[sp.Expr], rayleigh_exprs: Sequence[sp.Expr],
-                 coordinates: Sequence[str]):
-        n = self.n = len(coordinates)
-        self.p, self.h = len(lagrangian_exprs), len(rayleigh_exprs)
-        mass, force = [], []
-        for e in lagrangian_exprs:
-            m, f = euler_lagrange_exprs(e, sp.Integer(0), coordinates)
-            mass, force = mass + m, force + f
-        for e in rayleigh_exprs:
-            force += euler_lagrange_exprs(sp.Integer(0), e, coordinates)[1]
-        self._mass = _Compiled(mass, coordinates, n * n)
-        self._force = _Compiled(force, coordinates, n)
-
-    def __call__(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor
-                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """M ``(B, n, n)`` and force ``(B, n)`` at states ``q, qd`` ``(B, n)`` for
-        coefficients ``coef`` ``(p + h,)`` or one set per state ``(B, p + h)`` (Lagrangian,
-        then Rayleigh terms)."""
-        B, n = q.shape
-        coef = coef.expand(B, -1)
-        M = self._mass.contract(q, qd, coef[:, :self.p]).reshape(B, n, n)
-        return M, self._force.contract(q, qd, coef)
-
-
-class _Compiled:
-    """Σ_k c_k e_k(q, q̇) for expressions ``e`` listed term by term, ``per`` entries a term:
-    the constant entries as one weighted sum, the others compiled once."""
-
-    def __init__(self, exprs: Sequence[sp.Expr], coordinates: Sequence[str], per: int):
-        self.per = per
-        const = [i for i, e in enumerate(exprs) if sp.sympify(e).is_number and e != 0]
-        varying = [i for i, e in enumerate(exprs) if not sp.sympify(e).is_number]
-        as_long = lambda v: torch.as_tensor(v, dtype=torch.long)
-        # (term, entry within the term) of every constant and every varying entry
-        self.c_term, self.c_pos = as_long([i // per for i in const]), as_long([i % per for i in const])
-        self.c_val = torch.as_tensor([float(exprs[i]) for i in const], dtype=torch.float64)
-        self.v_term, self.v_pos = (as_long([i // per for i in varying]),
-                                   as_long([i % per for i in varying]))
-        self._fn = sympy_to_torch([exprs[i] for i in varying], coordinates) if varying else None
-
-    def contract(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:
-        """``(B, per)``: Σ_k coef_bk e_k(q_b, q̇_b) for ``coef`` ``(B, K)``."""
-        out = q.new_zeros(q.shape[0], self.per)
-        dev = q.device
-        if self.c_term.numel():
-            out = out.index_add(1, self.c_pos.to(dev),
-                                coef[:, self.c_term.to(dev)] * self.c_val.to(dev, q.dtype))
-        if self._fn is not None:
-            out = out.index_add(1, self.v_pos.to(dev),
-                                coef[:, self.v_term.to(dev)] * self._fn(q, qd))
-        return out
-
-
-def _spd_solve(M: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
-    """M⁻¹ f for ``M`` ``(B, n, n)`` (a mass matrix: symmetric positive definite, so no
-    pivoting) and ``f`` ``(B, n)``, by Gaussian elimination in elementwise ops: on the
-    tiny batched systems of the integrator (2100 of 2 × 2 a call) ``torch.linalg.solve``
-    takes about 130 µs here, this about 40 µs."""
-    n = f.shape[-1]
-    A = [[M[:, i, j] for j in range(n)] for i in range(n)]
-    b = [f[:, i] for i in range(n)]
-    for k in range(n):
-        for i in range(k + 1, n):
-            w = A[i][k] / A[k][k]
-            for j in range(k + 1, n):
-                A[i][j] = A[i][j] - w * A[k][j]
-            b[i] = b[i] - w * b[k]
-    x = [None] * n
-    for i in reversed(range(n)):
-        acc = b[i]
-        for j in range(i + 1, n):
-            acc = acc - A[i][j] * x[j]
-        x[i] = acc / A[i][i]
-    return torch.stack(x, dim=-1)
-
-
-def _interp(v: torch.Tensor | None, i: int, w: float) -> torch.Tensor | None:
-    return None if v is None else (1 - w) * v[:, i] + w * v[:, i + 1]
+def _interp_rows(v: torch.Tensor | None, i: int, w: float) -> torch.Tensor | None:
+    """``v`` ``(c, B, S)`` interpolated between samples i and i + 1: ``(c, B)``."""
+    return None if v is None else (1 - w) * v[..., i] + w * v[..., i + 1]
 
 
 def _simulate(dyn: TermDynamics, forces, coef: torch.Tensor, z0: torch.Tensor,
               rel: Sequence[float], tau: torch.Tensor | None, u: torch.Tensor | None,
               t0: torch.Tensor, substeps: int) -> torch.Tensor:
     """States ``(B, S, 2n)`` on the relative grid ``rel`` (S floats) from ``z0`` ``(B, 2n)``
-    by RK4 (``substeps`` per sample interval), coefficients ``coef`` ``(B, K)`` per
-    member; ``tau`` ``(B, S, n)``, ``u`` ``(B, S, n_u)`` interpolated linearly in between;
-    ``t0`` ``(B,)`` the windows' absolute start times."""
+    by RK4 (``substeps`` per sample interval), coefficients ``coef`` ``(R, K)``: one set
+    per consecutive block of B / R members (R = B: one per member); ``tau`` ``(B, S, n)``,
+    ``u`` ``(B, S, n_u)`` interpolated linearly in between; ``t0`` ``(B,)`` the windows'
+    absolute start times."""
     n = dyn.n
     lc = dyn.p + dyn.h
+    B = z0.shape[0]
+    terms = dyn.bind(coef[:, :lc], B)  # the coefficients folded in once
+    F = (coef[:, lc:].repeat_interleave(B // coef.shape[0], dim=0)
+         if forces is not None else None)
+
+    nn2 = n * n
+    # the state in rows, (2n, B): every op below runs on contiguous rows of the batch
+    tau_t = None if tau is None else tau.permute(2, 0, 1)                # (n, B, S)
+    u_t = None if u is None else u.permute(2, 0, 1)
 
     def rhs(z, i, w, s):
-        q, qd = z[:, :n], z[:, n:]
-        M, f = dyn(q, qd, coef[:, :lc])
-        ta = _interp(tau, i, w)
-        if ta is not None:
-            f = f + ta
-        if forces is not None:
-            f = f + forces.generalised_force(coef[:, lc:], q, qd, _interp(u, i, w), t0 + s)
-        return torch.cat([qd, _spd_solve(M, f)], dim=-1)
+        entries = terms(z)                                              # (n² + n, B)
+        ta = _interp_rows(tau_t, i, w)
+        if ta is not None or forces is not None:
+            f = entries[nn2:]
+            if ta is not None:
+                f = f + ta
+            if forces is not None:
+                f = f + forces.generalised_force(F, z[:n].T, z[n:].T,
+                                                 _interp_rows(u_t, i, w).T if u is not None
+                                                 else None, t0 + s).T
+            rows = (*entries[:nn2].unbind(0), *f.unbind(0))
+        else:
+            rows = entries.unbind(0)
+        acc = spd_solve_columns(rows[:nn2], rows[nn2:])
+        return torch.stack([*z.unbind(0)[n:], *acc], dim=0)
 
-    out = [z0]
-    z = z0
+    out = z0.new_empty(len(rel), 2 * n, B)
+    z = z0.T.contiguous()
+    out[0] = z
     for i in range(len(rel) - 1):
         h = (rel[i + 1] - rel[i]) / substeps
         for k in range(substeps):
             a = k / substeps
             s0 = rel[i] + k * h
             k1 = rhs(z, i, a, s0)
-            k2 = rhs(z + 0.5 * h * k1, i, a + 0.5 / substeps, s0 + 0.5 * h)
-            k3 = rhs(z + 0.5 * h * k2, i, a + 0.5 / substeps, s0 + 0.5 * h)
-            k4 = rhs(z + h * k3, i, a + 1.0 / substeps, s0 + h)
-            z = z + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out.append(z)
-    return torch.stack(out, dim=1)
+            k2 = rhs(torch.add(z, k1, alpha=0.5 * h), i, a + 0.5 / substeps, s0 + 0.5 * h)
+            k3 = rhs(torch.add(z, k2, alpha=0.5 * h), i, a + 0.5 / substeps, s0 + 0.5 * h)
+            k4 = rhs(torch.add(z, k3, alpha=h), i, a + 1.0 / substeps, s0 + h)
+            # z + h/6 (k1 + 2 k2 + 2 k3 + k4), in four ops
+            z = torch.add(z, torch.add(k1 + k4, k2 + k3, alpha=2.0), alpha=h / 6)
+        out[i + 1] = z
+    return out.permute(2, 0, 1).contiguous()                            # (B, S, 2n)
 
 
 class _Batch:
@@ -221,6 +157,8 @@ class _Problem:
         self.admissible = None  # xs ↦ bool, the constraint LM steps keep (see OutputErrorSetting)
 
     def simulate(self, b: _Batch, coef: torch.Tensor, z0: torch.Tensor, reps: int = 1):
+        """States of ``reps`` copies of the batch's windows from ``z0`` ``(reps·B, 2n)``,
+        copy r with the coefficients ``coef[r]`` (``coef`` ``(reps, K)``)."""
         rep = lambda v: None if v is None else v.repeat(reps, *([1] * (v.dim() - 1)))
         return _simulate(self.dyn, self.forces, coef, z0, b.rel, rep(b.tau), rep(b.u),
                          rep(b.t0), self.substeps)
@@ -235,21 +173,29 @@ class _Problem:
         return d / self.sigma
 
     def cost(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]) -> float:
-        coef = self.coef_of(xs)[None]
-        total = 0.0
-        for b, z in zip(self.batches, zs):
-            r = self.residuals(b, self.simulate(b, coef.expand(len(b), -1), z))
-            v = float((r ** 2).sum())
-            if not math.isfinite(v):
-                return math.inf
-            total += v
-        return total
+        return self.cost_and_states(xs, zs)[0]
 
-    def linearise(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]):
+    def cost_and_states(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]):
+        """(cost, the simulated states of every batch); the states are cut short when the
+        cost is not finite (the first batch that is not ends the sum: inf)."""
+        coef = self.coef_of(xs)[None]
+        total, sims = 0.0, []
+        for b, z in zip(self.batches, zs):
+            sim = self.simulate(b, coef, z)
+            sims.append(sim)
+            v = float((self.residuals(b, sim) ** 2).sum())
+            if not math.isfinite(v):
+                return math.inf, sims
+            total += v
+        return total, sims
+
+    def linearise(self, xs: torch.Tensor, zs: Sequence[torch.Tensor], with_cost: bool = False):
         """Gauss–Newton blocks at (xs, zs): H = JₓᵀJₓ ``(p, p)``, g = Jₓᵀr ``(p,)``, and per
         batch (JzᵀJz ``(B, 2n, 2n)``, JzᵀJₓ ``(B, 2n, p)``, Jzᵀr ``(B, 2n)``). The p
         coefficient directions and the 2n state directions (each applied to every window at
-        once: a window's residuals depend on its own state only) by central differences."""
+        once: a window's residuals depend on its own state only) by central differences.
+        ``with_cost``: (cost, blocks, states) instead, the cost and the simulated states
+        those of the batch's unperturbed member (:meth:`cost_and_states` at (xs, zs))."""
         p, s2 = xs.numel(), 2 * self.n
         T = p + s2
         hx = 1e-5 * xs.abs().clamp_min(1e-3 * float(xs.abs().max().clamp_min(1e-12)))
@@ -264,12 +210,17 @@ class _Problem:
         g = torch.zeros(p, dtype=xs.dtype, device=xs.device)
         blocks = []
         steps = torch.cat([hx, self.dz])
+        total, sims = 0.0, []
         for b, z in zip(self.batches, zs):
             B = len(b)
             reps = 2 * T + 1
             z0 = (z[None] + dZ[:, None]).reshape(reps * B, s2)
-            coef = coefs[:, None].expand(reps, B, -1).reshape(reps * B, -1)
-            r = self.residuals(b, self.simulate(b, coef, z0, reps), reps)
+            sim = self.simulate(b, coefs, z0, reps)
+            r = self.residuals(b, sim, reps)
+            if with_cost:
+                sims.append(sim[:B])
+                v = float((r[:B] ** 2).sum())
+                total = total + v if math.isfinite(v) else math.inf
             r = r.reshape(reps, B, -1)
             J = ((r[1:T + 1] - r[T + 1:]) / (2 * steps[:, None, None])).permute(1, 2, 0)
             r0 = r[0]
@@ -279,38 +230,55 @@ class _Problem:
             blocks.append((torch.einsum("bri,brj->bij", Jz, Jz),
                            torch.einsum("bri,brj->bij", Jz, Jx),
                            torch.einsum("bri,br->bi", Jz, r0)))
+        if with_cost:
+            return total, (H, g, blocks), sims
         return H, g, blocks
 
     def states(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]):
         """The simulated states ``(B, S, 2n)`` of every batch."""
         coef = self.coef_of(xs)[None]
-        return [self.simulate(b, coef.expand(len(b), -1), z) for b, z in zip(self.batches, zs)]
+        return [self.simulate(b, coef, z) for b, z in zip(self.batches, zs)]
 
 
-def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float):
-    """(xs, zs, cost, iterations, last linearisation) of LM from (xs, zs), stopped when a
-    step lowers the cost by less than ``rtol`` of it or by less than 0.01 (the residuals
-    are in noise units: a change far below a standard error)."""
-    c = prob.cost(xs, zs)
+def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float,
+                         start: tuple[float, list] | None = None):
+    """(xs, zs, cost, iterations, last linearisation, simulated states) of LM from (xs, zs),
+    stopped when a step lowers the cost by less than ``rtol`` of it or by less than 0.01
+    (the residuals are in noise units: a change far below a standard error). ``start``:
+    the (cost, states) at (xs, zs) when known (:meth:`_Problem.cost_and_states`).
+
+    An iteration's first trial point is simulated with its difference members at once
+    (:meth:`_Problem.linearise` ``with_cost``): when the step is taken, as most are, that
+    is the next iteration's linearisation, and the trial's cost comes with it; a retried
+    step (larger damping) is simulated alone. Same steps, costs and linearisations as
+    linearising every iteration's point anew."""
+    c, sims = start if start is not None else prob.cost_and_states(xs, zs)
     mu, lin, it = 1e-3, None, 0
+    ahead = None  # the linearisation at the current point, when the taken step made it
     for it in range(1, iters + 1):
-        H, g, blocks = lin = prob.linearise(xs, zs)
+        H, g, blocks = lin = ahead if ahead is not None else prob.linearise(xs, zs)
+        ahead = None
         taken, drop = False, 0.0
+        tries = 0
         while mu < 1e12:
             dx, dzs = _lm_step(H, g, blocks, mu)
             x_try = xs + dx
             z_try = [z + dz for z, dz in zip(zs, dzs)]
-            c_try = prob.cost(x_try, z_try)
+            if tries == 0 and it < iters:
+                c_try, lin_try, sims_try = prob.linearise(x_try, z_try, with_cost=True)
+            else:
+                (c_try, sims_try), lin_try = prob.cost_and_states(x_try, z_try), None
+            tries += 1
             # a step that leaves the admissible set is no step (admissibility.py)
             if c_try < c and (prob.admissible is None or prob.admissible(x_try)):
                 drop = (c - c_try) / max(c, 1e-300)
-                xs, zs, c, taken = x_try, z_try, c_try, True
+                xs, zs, c, sims, taken, ahead = x_try, z_try, c_try, sims_try, True, lin_try
                 mu = max(mu / 3, 1e-9)
                 break
             mu *= 4
         if not taken or drop < rtol or drop * c < 0.01:
             break
-    return xs, zs, c, it, lin
+    return xs, zs, c, it, lin, sims
 
 
 class OutputErrorSetting:
@@ -338,7 +306,7 @@ class OutputErrorSetting:
                                   device=self.device)
         self.angles = getattr(problem.lagrangian, "angles", None)
         longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in self.segments)
-        self.top = min(longest, config.output_error_horizon_max or longest)
+        self.top = min(longest, config.output_error.horizon_max or longest)
         self.dt = min(float(np.median(np.diff(s.t, axis=-1))) for s in self.segments)
 
     def smoothed_states(self) -> list[torch.Tensor]:
@@ -400,7 +368,7 @@ class OutputErrorSetting:
         ``_MIN_SAMPLES`` intervals) until every one does."""
         config, n = self.config, self.n
         support, dyn, forces, coef_of = self.model(x)
-        horizon = min(config.output_error_horizon, self.top) if horizons is None else horizons[0]
+        horizon = min(config.output_error.horizon, self.top) if horizons is None else horizons[0]
         xs = x[support].clone()
         out: dict = {"x": None, "stages": []}
         stages = out["stages"]
@@ -409,12 +377,12 @@ class OutputErrorSetting:
             if not batches:
                 return {**out, "reason": "no window of two samples or more"}
             prob = _Problem(dyn, forces, coef_of, batches, self.sigma, n, self.angles,
-                            substeps or config.output_error_substeps, self.dz)
+                            substeps or config.output_error.substeps, self.dz)
             prob.admissible = self.admissible(support)
             zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
             n_res = sum(b.y.numel() for b in batches)
             try:
-                c0 = prob.cost(xs, zs)
+                c0, sims0 = prob.cost_and_states(xs, zs)
             except (RuntimeError, torch.linalg.LinAlgError) as err:
                 c0, why = math.inf, f"the selected model does not integrate: {err}"
             else:
@@ -436,8 +404,9 @@ class OutputErrorSetting:
             last = (horizon >= self.top - 1e-9 if horizons is None
                     else horizon == horizons[-1])
             # the shorter stages only bring the start into the optimum's basin
-            xs_new, zs_new, c, it, lin = _levenberg_marquardt(
-                prob, xs, zs, iters or config.output_error_iters, 1e-10 if last else 1e-3)
+            xs_new, zs_new, c, it, lin, sims = _levenberg_marquardt(
+                prob, xs, zs, iters or config.output_error.iters, 1e-10 if last else 1e-3,
+                start=(c0, sims0))
             per = c / n_res
             entry = {"horizon": horizon, "windows": sum(map(len, batches)),
                      "cost_per_sample": per, "iterations": it}
@@ -454,7 +423,7 @@ class OutputErrorSetting:
                         "windows": entry["windows"], "s2": c / max(n_res - n_par, 1),
                         "horizon": horizon, "support": support})
             with torch.no_grad():
-                for b, sim in zip(batches, prob.states(xs, zs_new)):
+                for b, sim in zip(batches, sims):
                     for j, (k, i0, i1) in enumerate(b.windows):
                         z_est[b.seg][k, i0:i1] = sim[j]
             if last:
@@ -573,7 +542,7 @@ def _damping_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[d
             for j in [k for k in group if fitted["x"][k] != 0]:
                 alts = [r for r in group if fitted["x"][r] == 0]
                 best = _best_trial(setting, fitted, [(j, r) for r in alts], names, tried)
-                got = _accepted(setting, best, config.output_error_swap_margin,
+                got = _accepted(setting, best, config.output_error.swap_margin,
                                 fitted["cost"], "kept")
                 if got is not None:
                     fitted, swapped = got, True
@@ -597,7 +566,7 @@ def pair_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict,
                   for i, (g1, j1) in enumerate(single) for g2, j2 in single[i + 1:]
                   for r1 in g1 if r1 != j1 for r2 in g2 if r2 != j2]
         got = _accepted(setting, _best_trial(setting, fitted, trials, names, tried),
-                        config.output_error_swap_margin, fitted["cost"], "kept")
+                        config.output_error.swap_margin, fitted["cost"], "kept")
         if got is None:
             break
         fitted = got
@@ -621,8 +590,8 @@ def _consolidated(setting: OutputErrorSetting, fitted: dict, group: list[int], c
     selected = [k for k in group if fitted["x"][k] != 0]
     if len(selected) < 2:
         return None
-    allowed = (config.output_error_prune_margin * (len(selected) - 1)
-               - config.output_error_swap_margin)
+    allowed = (config.output_error.prune_margin * (len(selected) - 1)
+               - config.output_error.swap_margin)
     trials = [(selected, r) for r in group if r not in selected]
     best = _best_trial(setting, fitted, trials, names, tried)
     return _accepted(setting, best, -allowed, fitted["cost"], "kept")
@@ -637,7 +606,7 @@ def _damping_additions(setting: OutputErrorSetting, fitted: dict, config) -> tup
     def bare(fitted):
         return [r for group in _rate_groups(setting.problem)
                 if not any(fitted["x"][k] != 0 for k in group) for r in group]
-    return _forward(setting, fitted, config.output_error_add_margin, bare, None)
+    return _forward(setting, fitted, config.output_error.add_margin, bare, None)
 
 
 def _lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
@@ -654,7 +623,7 @@ def _lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config) -> 
     def excluded(fitted):
         return [i for i, k in enumerate(problem.free_idx)
                 if k < m_l and fitted["x"][i] == 0 and bool(problem.excited[i])]
-    return _forward(setting, fitted, config.output_error_add_margin, excluded,
+    return _forward(setting, fitted, config.output_error.add_margin, excluded,
                     _LAGRANGIAN_PASSES)
 
 
@@ -682,11 +651,11 @@ def misfit(setting: OutputErrorSetting, fitted: dict, config) -> float:
     pendulum at σ = 1e-4 on q, seed 1, true support: 1.10 per sample, 0.87 with two
     substeps)."""
     per = fitted["cost"] / fitted["n_res"]
-    if not per > config.output_error_add_lagrangian_misfit:
+    if not per > config.output_error.add_lagrangian_misfit:
         return per
     z = [v.clone() for v in fitted["z"]]
     finer = setting.run(fitted["x"], z, [fitted["horizon"]], _RIVAL_ITERS,
-                        2 * config.output_error_substeps)
+                        2 * config.output_error.substeps)
     return min(per, finer["cost"] / finer["n_res"]) if finer["x"] is not None else per
 
 
@@ -703,17 +672,17 @@ def _where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tupl
     added (a law chosen to stand in for it may be wrong). Returns (fit, report entries:
     misfit, added_lagrangian, pair_swaps?, swaps_again?)."""
     report: dict = {"misfit": misfit(setting, fitted, config), "added_lagrangian": []}
-    gate = config.output_error_add_lagrangian_misfit
+    gate = config.output_error.add_lagrangian_misfit
     if not report["misfit"] > gate:
         return fitted, report
-    if config.output_error_swaps:
+    if config.output_error.swaps:
         fitted, report["pair_swaps"] = pair_swaps(setting, fitted, config)
         if _kept(report["pair_swaps"]):
             report["misfit"] = misfit(setting, fitted, config)
             if not report["misfit"] > gate:
                 return fitted, report
     fitted, report["added_lagrangian"] = _lagrangian_additions(setting, fitted, config)
-    if config.output_error_swaps and _kept(report["added_lagrangian"]):
+    if config.output_error.swaps and _kept(report["added_lagrangian"]):
         fitted, report["swaps_again"] = _damping_swaps(setting, fitted, config)
     return fitted, report
 
@@ -741,7 +710,7 @@ def _prune(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, lis
     removal rejected. A removal's cost after ``_PRUNE_ITERS`` iterations bounds its optimum
     from above, so an accepted removal is never one the converged fit would reject; the
     fit is converged once at the end."""
-    problem, margin = setting.problem, config.output_error_prune_margin
+    problem, margin = setting.problem, config.output_error.prune_margin
     names = [problem.names[k] for k in problem.free_idx]
     tried: list[dict] = []
     fitted = _prune_group(setting, fitted, margin, names, tried)
@@ -835,12 +804,12 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
         return x, {**report, "reason": fitted.get("reason", "no step lowered the output error")}
     fitted = {**fitted, "z": z_est}
     # the damping laws first: a wrong one leaves a misfit that L terms would stand in for
-    steps = (("added", _damping_additions, config.output_error_add),
-             ("swaps", _damping_swaps, config.output_error_swaps))
+    steps = (("added", _damping_additions, config.output_error.add),
+             ("swaps", _damping_swaps, config.output_error.swaps))
     for key, step, on in steps:
         if on:
             fitted, report[key] = step(setting, fitted, config)
-    if config.output_error_add_lagrangian:
+    if config.output_error.add_lagrangian:
         fitted, more = _where_it_misfits(setting, fitted, config)
         if "swaps_again" in more:
             report["swaps"] += more.pop("swaps_again")
@@ -854,7 +823,7 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
         report["stages_after_swaps"] = again["stages"]
         if again["x"] is not None:
             fitted = {**again, "z": fitted["z"]}
-    if config.output_error_prune:
+    if config.output_error.prune:
         fitted, report["pruned"] = _prune(setting, fitted, config)
     x_new = fitted["x"]
     names = problem.names
@@ -911,11 +880,7 @@ def _std(problem, support, x, lin, s2) -> dict[str, float]:
         cov = _covariance(lin, s2)
     except torch.linalg.LinAlgError:
         return {}
-    base = x.clone()
-
-    def phys(xs):
-        return problem.coefficients(base.clone().index_put((support,), xs))
-    Jc = torch.func.jacfwd(phys)(x[support])                      # (m, p)
+    Jc = problem.coefficient_jacobian(support, x.dtype)           # (m, p)
     var = torch.einsum("mi,ij,mj->m", Jc, cov, Jc).clamp_min(0)
     coef = problem.coefficients(x)
     return {problem.names[k]: float(var[k].sqrt()) for k in range(len(problem.names))

@@ -172,6 +172,17 @@ class ScaledProblem:
         coef[self.free_idx] = x / self.scale
         return coef if self.transform is None else self.transform.coefficients(coef)
 
+    def coefficient_jacobian(self, support: torch.Tensor, dtype=torch.float64) -> torch.Tensor:
+        """``(m, p)``: ∂ coefficients / ∂ x[support] (the map is linear), as forward-mode
+        autodiff of :meth:`coefficients` gives it (the unit tangents divided by the scale,
+        through the anchor transform), without tracing it."""
+        support = torch.as_tensor(support, dtype=torch.long).reshape(-1)
+        free = torch.as_tensor(self.free_idx, dtype=torch.long)[support]
+        D = torch.zeros(len(self.c_known), support.numel(), dtype=dtype,
+                        device=self.c_known.device)
+        D[free, torch.arange(support.numel())] = 1.0 / self.scale[support].to(dtype)
+        return D if self.transform is None else self.transform.coefficients(D)
+
     def residual_rms(self, coef: torch.Tensor) -> float:
         """RMS of Θc − τ over all rows, for physical coefficients ``coef`` ``(m,)``."""
         r = float(coef @ (self.G_all @ coef) - 2 * self.b_all @ coef + self.yy)
@@ -219,7 +230,7 @@ def problem_inputs(data: "Trajectories | Sequence[Trajectories]", lagrangian: Li
     p = len(lagrangian)
     h = len(rayleigh) if rayleigh is not None else 0
     m = p + h + (len(forces) if forces is not None else 0)
-    check_data(segments, m, config.formulation == "weak", forces)
+    check_data(segments, m, config.regression.formulation == "weak", forces)
     if all(d.tau is None for d in segments) and not known and not as_anchors(anchor):
         raise UserError("passive data fix L only up to a scale: anchor it with a known term "
                         "(known={'theta_dot**2': 0.5}, say), a mean mass "
@@ -241,7 +252,7 @@ def anchor_transform(anchor: "MassAnchor | Sequence[MassAnchor] | None",
         return None, known_idx
     coordinates = segments[0].coordinates
     tr = AnchorTransform.build(anchor, lagrangian, n_columns, segments, coordinates,
-                               config.chunk_size, getattr(torch, config.dtype),
+                               config.regression.chunk_size, getattr(torch, config.dtype),
                                torch.device(config.device))
     for pivot, value in zip(tr.pivots, tr.values.tolist()):
         if pivot in known_idx:
@@ -294,7 +305,7 @@ def scale_problem(ne, lagrangian: Library, rayleigh: Library | None,
     names = (lagrangian.names + (rayleigh.names if rayleigh is not None else [])
              + (forces.names if forces is not None else []))
     # stacklevel 4: the warning points at the caller of build_problem (fit, say)
-    cond = (condition_check(Gs, [names[k] for k in free_idx], config.condition_limit, 4)
+    cond = (condition_check(Gs, [names[k] for k in free_idx], config.regression.condition_limit, 4)
             if warn else math.nan)
     return ScaledProblem(Gs, bs, float(yy_free), weights, excited, L, R, rms_y, scale,
                          free_idx, c_known, raw[0], raw[1], float(yy), lagrangian, rayleigh,
@@ -361,7 +372,7 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
          + (len(forces) if forces is not None else 0))
     t0 = time.perf_counter()
     stats = None
-    if config.t_test == "cluster" and config.t_min is not None:
+    if config.selection.t_test == "cluster" and config.selection.t_min is not None:
         # The cluster-robust t-statistics need every group's normal equations: build those
         # and sum them, rather than building Θ twice.
         stats = group_statistics(segments, lagrangian, rayleigh, forces, config)
@@ -369,14 +380,14 @@ def build_problem(data: "Trajectories | Sequence[Trajectories]", lagrangian: Lib
                              int(stats.n_rows.sum()))
     else:
         ne = normal_equations(segments, lagrangian, rayleigh, forces, config)
-    if config.formulation == "weak" and ne.n_rows < m:
+    if config.regression.formulation == "weak" and ne.n_rows < m:
         raise DataError(f"fewer weak-form rows than candidate terms: {ne.n_rows} rows "
                         f"(windows × coordinates) for {m} terms; shorten weak_window")
     transform, known_idx = anchor_transform(anchor, segments, lagrangian, m, known_idx, config)
     timings["theta"] = time.perf_counter() - t0
     problem = scale_problem(ne, lagrangian, rayleigh, forces, known_idx, unpen, config,
                             transform=transform)
-    if config.admissible:
+    if config.selection.admissible:
         t0 = time.perf_counter()
         problem.admissibility = admissibility_for(segments, problem, anchor, config)
         timings["admissibility"] = time.perf_counter() - t0

@@ -102,7 +102,7 @@ def lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConfi
     """
     G, b, c = problem.G, problem.b, problem.c
     x = nn.Parameter(x0.clone())
-    opt = OPTIMIZERS[config.optimizer]([{"params": [x], "l1": lam * problem.weights}],
+    opt = OPTIMIZERS[config.optimizer.name]([{"params": [x], "l1": lam * problem.weights}],
                                        lr=1.0 / problem.L)
 
     def closure():
@@ -126,14 +126,14 @@ def lasso(problem: ScaledProblem, lam: float, x0: torch.Tensor, config: FitConfi
                              "data_loss": data_loss, "penalty": penalty,
                              "objective": data_loss + penalty, "active": int((xs != 0).sum()),
                              "coefficients": problem.coefficients(xs), "names": names})
-        if config.polish and k % POLISH_EVERY == 0:
+        if config.optimizer.polish and k % POLISH_EVERY == 0:
             z = kkt_solution(problem, lam, x.detach())
             if z is not None:
                 exact.append(z)
                 return True
         return False
 
-    info = minimize(opt, closure, max_iter=config.max_iter, tol=config.tol, callback=hook)
+    info = minimize(opt, closure, max_iter=config.optimizer.max_iter, tol=config.optimizer.tol, callback=hook)
     if exact:
         z = exact[0]
         info.converged = True
@@ -157,16 +157,16 @@ def candidate_supports(problem: ScaledProblem, config: FitConfig, callback, hist
         raise DataError("the data carry no signal to fit: every library column is "
                         "orthogonal to the right-hand side (constant signals, or an all-zero "
                         "input / known term?); check that the coordinates move")
-    floor = config.lambda_floor * lam_max
-    if config.penalty == "fixed":
-        x, info = lasso(problem, float(config.lam), x, config, callback)
-        history.append({"lam": float(config.lam), "sigma": problem.sigma(x),
+    floor = config.optimizer.lambda_floor * lam_max
+    if config.optimizer.penalty == "fixed":
+        x, info = lasso(problem, float(config.optimizer.lam), x, config, callback)
+        history.append({"lam": float(config.optimizer.lam), "sigma": problem.sigma(x),
                         "iterations": info.iterations, "active": int((x != 0).sum())})
-        yield {"support": x != 0, "lam": float(config.lam), "info": info}
-    elif config.penalty == "scaled_lasso":
+        yield {"support": x != 0, "lam": float(config.optimizer.lam), "info": info}
+    elif config.optimizer.penalty == "scaled_lasso":
         lam0 = math.sqrt(2 * math.log(max(n, 2)) / problem.rows)
         lam = max(problem.rms_y * lam0, floor)
-        for _ in range(config.scaled_lasso_iters):
+        for _ in range(config.optimizer.scaled_lasso_iters):
             x, info = lasso(problem, lam, x, config, callback)
             sigma = problem.sigma(x)
             history.append({"lam": lam, "sigma": sigma, "iterations": info.iterations,
@@ -178,7 +178,7 @@ def candidate_supports(problem: ScaledProblem, config: FitConfig, callback, hist
                 break
         yield {"support": x != 0, "lam": history[-1]["lam"], "info": info}
     else:  # "path": a geometric λ grid from λ_max down to the floor, warm-started
-        n_lam = max(2, config.path_length)
+        n_lam = max(2, config.optimizer.path_length)
         for lam in np.geomspace(lam_max, max(floor, 1e-300), n_lam)[1:]:
             x, info = lasso(problem, float(lam), x, config, callback)
             history.append({"lam": float(lam), "sigma": problem.sigma(x),
@@ -255,24 +255,24 @@ def prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig
     # they are in the model by decision, not by selection.
     keep = (problem.weights == 0) & problem.excited
     support = (support & problem.excited) | keep
-    x = refit(problem, support, config.refit_ridge)
+    x = refit(problem, support, config.selection.refit_ridge)
     if x is None:  # no admissible model on this support: not a candidate
         return None
     threshold = None
-    for _ in range(config.max_refit_passes):
+    for _ in range(config.selection.max_refit_passes):
         if threshold is None:
             # Relative to the larger of RMS(y) and the largest term's contribution: with a
             # known input, y = τ can be much smaller than the terms that balance each other.
             big = float(x.abs().max()) if x.numel() else 0.0
-            threshold = config.support_threshold * max(problem.rms_y, big)
+            threshold = config.selection.support_threshold * max(problem.rms_y, big)
         new_support = ((x.abs() > threshold) & support) | keep
         if bool((new_support == support).all()):
             break
-        x_new = refit(problem, new_support, config.refit_ridge)
+        x_new = refit(problem, new_support, config.selection.refit_ridge)
         if x_new is None:  # the small terms keep the model admissible: they stay
             break
         support, x = new_support, x_new
-    if config.t_min is not None:
+    if config.selection.t_min is not None:
         # terms whose removal leaves no admissible model are needed, whatever their t
         needed = torch.zeros_like(support)
         while bool(support.any()):
@@ -280,12 +280,12 @@ def prune_refit(problem: ScaledProblem, support: torch.Tensor, config: FitConfig
             t = t_statistics(problem, x, idx).abs()
             t = torch.where(keep[idx] | needed[idx], torch.full_like(t, math.inf), t)
             j = int(torch.argmin(t))
-            if (float(t[j]) >= config.t_min or not math.isfinite(float(t[j]))
+            if (float(t[j]) >= config.selection.t_min or not math.isfinite(float(t[j]))
                     or problem.sigma(x) <= problem.exact_rms):
                 break
             trial = support.clone()
             trial[idx[j]] = False
-            x_new = refit(problem, trial, config.refit_ridge)
+            x_new = refit(problem, trial, config.selection.refit_ridge)
             if x_new is None:
                 needed[idx[j]] = True
                 continue
@@ -328,7 +328,7 @@ def select_support(problem: ScaledProblem, candidates, config: FitConfig, callba
         support = tuple(torch.nonzero(x_c).flatten().tolist())
         repeats = repeats + 1 if support == last else 1
         last = support
-        if config.path_patience and repeats >= config.path_patience:
+        if config.optimizer.path_patience and repeats >= config.optimizer.path_patience:
             break
     if best is None:
         raise InadmissibleError(
@@ -336,7 +336,7 @@ def select_support(problem: ScaledProblem, candidates, config: FitConfig, callba
             "(a mass matrix ∂²L/∂q̇² positive definite at every sample, with a margin of "
             "1e-3 of the anchor's mass, and dissipative Rayleigh forces): the library needs "
             "a kinetic term in every coordinate's velocity, and the anchor must fix the "
-            "scale (optimizer.admissible=false fits without the constraint)")
+            "scale (selection.admissible=false fits without the constraint)")
     return best[1], best[2], seen
 
 

@@ -11,16 +11,21 @@ every sample's directional derivative).
 """
 from __future__ import annotations
 
+import cmath
+import contextlib
+import sys
+import types
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import sympy as sp
 import torch
-from torch.func import jvp, vmap
+import torch.func
+from torch.func import vmap
 
 from .symbols import coordinate_symbols, to_latex
 
-__all__ = ["Library", "ExpressionLibrary", "sympy_to_torch", "unit_jvps"]
+__all__ = ["Library", "ExpressionLibrary", "sympy_to_torch", "unit_jvps", "jvp"]
 
 _TORCH_FUNCS = {
     "sin": torch.sin, "cos": torch.cos, "tan": torch.tan, "exp": torch.exp, "log": torch.log,
@@ -44,13 +49,13 @@ def sympy_to_torch(
     q_sym, qd_sym = coordinate_symbols(coordinates)
     args = [*q_sym, *qd_sym, *extra]
     exprs = [sp.sympify(e).replace(sp.sign, _TORCH_SIGN) for e in exprs]
-    fns = [sp.lambdify(args, e, modules=[_TORCH_FUNCS, "math"]) for e in exprs]
+    # one function for all expressions, their common subexpressions computed once
+    fn = sp.lambdify(args, exprs, modules=[_TORCH_FUNCS, "math"], cse=True)
 
     def f(q: torch.Tensor, qd: torch.Tensor, *rest: torch.Tensor) -> torch.Tensor:
         cols = [*q.unbind(-1), *qd.unbind(-1), *rest]
         out = []
-        for fn in fns:
-            v = fn(*cols)
+        for v in fn(*cols):
             if not isinstance(v, torch.Tensor) or v.shape != q.shape[:-1]:
                 v = torch.as_tensor(v, dtype=q.dtype, device=q.device) + torch.zeros_like(q[..., 0])
             out.append(v)
@@ -98,7 +103,10 @@ class Library:
             target = sp.sympify(name, locals={str(s): s for s in (*q, *qd)})
         except (sp.SympifyError, SyntaxError, TypeError) as exc:
             raise ValueError(f"term {name!r} is not in the library and does not parse: {exc}")
+        point = {s: sp.Float(0.3 + 0.17 * k) for k, s in enumerate((*q, *qd))}
         for i, e in enumerate(self.exprs):
+            if _differ_at(e, target, point):
+                continue  # not the same function: no need to ask simplify (~0.3 s a term)
             if sp.simplify(e - target) == 0:
                 return i
         raise ValueError(f"term {name!r} is not in the library; it has: {', '.join(names)}")
@@ -115,6 +123,18 @@ class Library:
     def to_spec(self) -> dict:  # pragma: no cover
         """A plain dict (JSON/torch.save friendly) that :func:`library_from_spec` rebuilds."""
         raise NotImplementedError
+
+
+def _differ_at(a: sp.Expr, b: sp.Expr, point: dict) -> bool:
+    """Whether ``a`` and ``b`` take clearly different values at ``point`` (so a − b is not
+    identically zero); False where that cannot be told numerically."""
+    try:
+        va, vb = complex(a.evalf(subs=point)), complex(b.evalf(subs=point))
+    except (TypeError, ValueError, ZeroDivisionError):
+        return False
+    if not (cmath.isfinite(va) and cmath.isfinite(vb)):
+        return False
+    return abs(va - vb) > 1e-8 * (1.0 + abs(va) + abs(vb))
 
 
 class ExpressionLibrary(Library):
@@ -140,6 +160,40 @@ class ExpressionLibrary(Library):
     def to_spec(self) -> dict:
         return {"kind": "expression", "coordinates": list(self.coordinates),
                 "exprs": [str(e) for e in self.exprs]}
+
+
+# torch's first forward-mode call imports ``torch._decomp.decompositions_for_jvp``, which
+# compiles TorchScript decompositions of eleven ops (trace and the backward kernels of
+# nll_loss, softmax, log_sigmoid, layer and batch norm): about 1.2 s of CPU, a third of a
+# cold run of a small system, for ops no library term uses. While our own jvps run, that
+# module is a placeholder; a jvp that needed one of those ops would fail loudly, not
+# silently. Afterwards the placeholder is gone, so a user's own forward-mode code in the
+# same process loads the real decompositions as usual.
+_JVP_DECOMPOSITIONS = "torch._decomp.decompositions_for_jvp"
+
+
+@contextlib.contextmanager
+def _without_backward_decompositions():
+    if _JVP_DECOMPOSITIONS in sys.modules:  # loaded already, or ours (a nested jvp)
+        yield
+        return
+    placeholder = types.ModuleType(_JVP_DECOMPOSITIONS)
+    sys.modules[_JVP_DECOMPOSITIONS] = placeholder
+    try:
+        yield
+    finally:
+        if sys.modules.get(_JVP_DECOMPOSITIONS) is placeholder:
+            del sys.modules[_JVP_DECOMPOSITIONS]
+        parent = sys.modules.get("torch._decomp")
+        if getattr(parent, "decompositions_for_jvp", None) is placeholder:
+            delattr(parent, "decompositions_for_jvp")
+
+
+def jvp(f, primals: tuple, tangents: tuple):
+    """:func:`torch.func.jvp` (``(f(primals), J·tangents)``), without the one-time load of
+    torch's TorchScript decompositions for backward ops (see the comment above)."""
+    with _without_backward_decompositions():
+        return torch.func.jvp(f, primals, tangents)
 
 
 def unit_jvps(f, x: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,7 @@ import numpy as np
 import sympy as sp
 import torch
 
-from .base import Library, unit_jvps
+from .base import Library, jvp, unit_jvps
 from .symbols import coordinate_symbols
 
 __all__ = ["PolynomialTrigLibrary", "ConcatLibrary", "library_from_spec"]
@@ -209,7 +209,6 @@ class PolynomialTrigLibrary(Library):
         p-column products are formed only once per coordinate: several times cheaper than
         nested jvps through the whole library, and equal to them to rounding.
         """
-        from torch.func import jvp
 
         _, (poly_sel, trig_sel) = self._plan
         Sp, St = poly_sel.to(q), trig_sel.to(q)

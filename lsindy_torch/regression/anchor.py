@@ -33,10 +33,9 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import torch
-from torch.func import jvp
 
 from ..errors import UserError
-from ..library.base import Library
+from ..library.base import Library, jvp
 from .euler_lagrange import NormalEquations
 
 __all__ = ["MassAnchor", "AnchorTransform", "as_anchors", "mass_row", "mass_anchors_from"]

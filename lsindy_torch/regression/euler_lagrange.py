@@ -17,9 +17,8 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import torch
-from torch.func import jvp
 
-from ..library.base import Library, unit_jvps
+from ..library.base import Library, jvp, unit_jvps
 
 __all__ = ["lagrangian_columns", "generic_lagrangian_columns", "euler_lagrange_parts",
            "rayleigh_columns", "regression_matrix", "NormalEquations",

@@ -42,11 +42,11 @@ def normal_equations(segments: list[Trajectories], lagrangian: Library,
     device = torch.device(config.device)
     total = None
     for data in segments:
-        if config.formulation == "weak":
-            form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+        if config.regression.formulation == "weak":
+            form = WeakForm(config.regression.weak_window, config.regression.weak_stride, config.regression.weak_power)
             ne = accumulate_weak_normal_equations(lagrangian, rayleigh, data, form, dtype,
                                                   device, forces=forces,
-                                                  chunk_size=config.chunk_size)
+                                                  chunk_size=config.regression.chunk_size)
         else:
             as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
             extra = None
@@ -59,7 +59,7 @@ def normal_equations(segments: list[Trajectories], lagrangian: Library,
             ne = accumulate_normal_equations(
                 lagrangian, rayleigh, as_t(data.flat("q")), as_t(data.flat("qd")),
                 as_t(data.flat("qdd")), as_t(data.flat("tau")) if data.tau is not None else None,
-                chunk_size=config.chunk_size, forces=extra,
+                chunk_size=config.regression.chunk_size, forces=extra,
                 held=as_t(data.flat("held")) if data.held is not None else None)
         total = ne if total is None else total.merge(ne)
     return total
@@ -95,23 +95,23 @@ class GroupStatistics:
 def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
                      rayleigh: Library | None, forces: ForceLibrary | None,
                      config: FormSettings, min_groups: int = 10) -> GroupStatistics:
-    """Per-group normal equations of all m = p + h + f columns, in ``config.formulation``.
+    """Per-group normal equations of all m = p + h + f columns, in ``config.regression.formulation``.
 
     Groups are trajectories (of all segments, in order); when there are fewer than
     ``min_groups`` trajectories, each is cut into ⌈min_groups / T⌉ consecutive blocks of
     rows (rows are in time order within a trajectory), with the row order and grouping of
     :func:`~lsindy_torch.regression.rows.design_rows`. Rows are built for batches of trajectories of
-    about ``config.chunk_size`` samples, so memory does not grow with the data.
+    about ``config.regression.chunk_size`` samples, so memory does not grow with the data.
     """
     n_traj = sum(seg.n_trajectories for seg in segments)
     blocks = max(1, math.ceil(min_groups / max(n_traj, 1)))
     dtype = getattr(torch, config.dtype)
     device = torch.device(config.device)
-    if config.formulation == "weak":
+    if config.regression.formulation == "weak":
         # Batched over trajectories and windows, as the fit's own normal equations are.
-        form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+        form = WeakForm(config.regression.weak_window, config.regression.weak_stride, config.regression.weak_power)
         parts = [weak_group_normal_equations(lagrangian, rayleigh, seg, form, blocks, dtype,
-                                             device, forces, config.chunk_size)
+                                             device, forces, config.regression.chunk_size)
                  for seg in segments]
         return GroupStatistics(*(torch.cat([p[i] for p in parts]) for i in range(4)))
     # Strong form: per-sample rows in chunks of about chunk_size samples (rows.strong_row_chunks).
@@ -119,7 +119,7 @@ def group_statistics(segments: Sequence[Trajectories], lagrangian: Library,
     for seg in segments:
         R = seg.n_samples * seg.n_dof
         block = (torch.arange(R, device=device) * blocks) // R
-        pieces = strong_row_chunks(lagrangian, rayleigh, seg, forces, dtype, config.chunk_size,
+        pieces = strong_row_chunks(lagrangian, rayleigh, seg, forces, dtype, config.regression.chunk_size,
                                    device)
         for chunks in pieces:
             G = torch.zeros(blocks, 0, 0, dtype=dtype, device=device)

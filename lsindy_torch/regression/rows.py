@@ -98,17 +98,17 @@ def strong_rows(lagrangian, rayleigh, seg: Trajectories, forces, dtype, chunk_si
 
 def design_rows(segments: Sequence[Trajectories], lagrangian, rayleigh, forces,
                 config, min_groups: int = 10) -> Rows:
-    """Rows of every trajectory of every segment, in ``config.formulation`` (a FitConfig)."""
+    """Rows of every trajectory of every segment, in ``config.regression.formulation`` (a FitConfig)."""
     dtype = getattr(torch, config.dtype)
     thetas, ys, coords, traj = [], [], [], []
     for seg in segments:
-        if config.formulation == "weak":
-            form = WeakForm(config.weak_window, config.weak_stride, config.weak_power)
+        if config.regression.formulation == "weak":
+            form = WeakForm(config.regression.weak_window, config.regression.weak_stride, config.regression.weak_power)
             per_traj = weak_rows_all(lagrangian, rayleigh, seg, form, dtype, forces,
-                                     config.chunk_size)
+                                     config.regression.chunk_size)
         else:
             per_traj = strong_rows(lagrangian, rayleigh, seg, forces, dtype,
-                                   config.chunk_size)
+                                   config.regression.chunk_size)
         for theta, y in per_traj:
             thetas.append(theta.detach())
             ys.append(y.detach())

@@ -4,7 +4,7 @@
 raises :class:`ConfigError` (a ``ValueError``) whose message starts with the dotted name of
 the offending field, e.g. ``noise.sigma must be a finite number >= 0, got -0.1``. Where a
 stage of the engine already has a rule (the system registry, the library and differentiator
-constructors, :meth:`FitConfig.validate`, the optimizer registry) that rule is applied here,
+constructors, the parts of :class:`FitConfig`, the optimizer registry) that rule is applied here,
 so the run fails in milliseconds instead of after the simulation.
 
 Measured data (``data.kind == "measured"``) are checked by their loader: the simulated
@@ -20,17 +20,10 @@ from typing import Any, Mapping
 
 import torch
 
-from ..errors import UserError
+from ..errors import ConfigError
+from ..identification.config import FitConfig, config_section
 
 __all__ = ["ConfigError", "check_config"]
-
-
-class ConfigError(UserError):
-    """A config value is invalid; ``field`` is its dotted name."""
-
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field} {message}")
-        self.field = field
 
 
 def _is_number(x) -> bool:
@@ -68,27 +61,18 @@ def _from_engine(exc: Exception, field: str, prefix: str) -> ConfigError:
     return ConfigError(field, f"rejected: {msg}")
 
 
-def _section(cfg: Mapping, key: str) -> Mapping:
-    value = cfg.get(key)
-    if value is None:
-        return {}
-    if not isinstance(value, Mapping):
-        raise ConfigError(key, f"must be a mapping, got {value!r}")
-    return value
-
-
-def check_config(cfg: Mapping) -> None:
-    """Raise :class:`ConfigError` naming the first invalid field of the run config ``cfg``."""
+def check_config(cfg: Mapping) -> FitConfig:
+    """Raise :class:`ConfigError` naming the first invalid field of the run config ``cfg``;
+    return the run's :class:`FitConfig` (built and checked here, once)."""
     if not isinstance(cfg, Mapping):
         raise ConfigError("config", f"must be a mapping, got {type(cfg).__name__}")
     mode = cfg.get("mode", "passive")
     if mode not in ("passive", "active"):
         raise ConfigError("mode", f"must be 'passive' or 'active', got {mode!r}")
-    _number(cfg, "seed", "seed", 0, integer=True, minimum=0)
     if cfg.get("threads") is not None:
         _number(cfg, "threads", "threads", None, integer=True, minimum=1)
-    _check_dtype_device(cfg)
-    data = _section(cfg, "data")
+    _check_device(cfg)
+    data = config_section(cfg, "data")
     kind = data.get("kind", "simulated")
     if kind not in ("simulated", "measured"):
         raise ConfigError("data.kind", f"must be 'simulated' or 'measured', got {kind!r}")
@@ -100,17 +84,15 @@ def check_config(cfg: Mapping) -> None:
     sigma = _check_noise(cfg)
     # derivatives are estimated only from noisy or measured data: check what will be used
     _check_derivative(cfg, samples if (measured or sigma > 0) else None)
-    _check_optimizer(cfg, span)
+    config = _check_fit(cfg, span)
     _check_eiv(cfg)
     # on measured data the libraries are built on the data's coordinates, not the system's
     libraries = _check_library(cfg, system) if system is not None and not measured else None
     _check_anchor_and_known(cfg, mode, libraries, measured)
+    return config
 
 
-def _check_dtype_device(cfg: Mapping) -> None:
-    dtype = cfg.get("dtype", "float64")
-    if dtype not in ("float32", "float64"):
-        raise ConfigError("dtype", f"must be 'float32' or 'float64', got {dtype!r}")
+def _check_device(cfg: Mapping) -> None:
     device = cfg.get("device", "cpu")
     try:
         dev = torch.device(str(device))
@@ -137,7 +119,7 @@ def _check_system(cfg: Mapping, required: bool):
     section = cfg.get("system")
     if not required and not (isinstance(section, Mapping) and section.get("name")):
         return None  # measured data: a system section may only carry library settings
-    s = _section(cfg, "system")
+    s = config_section(cfg, "system")
     name = s.get("name")
     if name not in SYSTEMS:
         raise ConfigError("system.name", f"{name!r} unknown; known: {sorted(SYSTEMS)}")
@@ -174,7 +156,7 @@ def _check_simulated_data(data: Mapping, mode: str, system) -> tuple[int, float]
 def _check_forcing(data: Mapping, system) -> None:
     from ..data.forcing import Multisine
 
-    f = dict(_section(data, "forcing") or {"kind": "multisine"})
+    f = dict(config_section(data, "forcing") or {"kind": "multisine"})
     kind = f.pop("kind", "multisine")
     if kind != "multisine":
         raise ConfigError("data.forcing.kind", f"must be 'multisine', got {kind!r}")
@@ -193,7 +175,7 @@ def _check_forcing(data: Mapping, system) -> None:
 
 
 def _check_noise(cfg: Mapping) -> float:
-    noise = _section(cfg, "noise")
+    noise = config_section(cfg, "noise")
     sigma = _number(noise, "sigma", "noise.sigma", 0.0, minimum=0)
     on = noise.get("on", "q_qd")
     if on not in ("q_qd", "q"):
@@ -204,7 +186,7 @@ def _check_noise(cfg: Mapping) -> float:
 def _check_eiv(cfg: Mapping) -> None:
     from ..identification.eiv import EIVConfig
 
-    e = dict(_section(cfg, "eiv"))
+    e = dict(config_section(cfg, "eiv"))
     fields = EIVConfig.__dataclass_fields__
     unknown = sorted(set(e) - set(fields))
     if unknown:
@@ -220,7 +202,7 @@ def _check_derivative(cfg: Mapping, samples: int | None) -> None:
     trajectory length is known and derivatives will be estimated): the window fits."""
     from ..differentiation import DIFFERENTIATORS
 
-    d = dict(_section(cfg, "derivative") or {"name": "savgol"})
+    d = dict(config_section(cfg, "derivative") or {"name": "savgol"})
     name = d.pop("name", "savgol")
     smooth = d.pop("smooth", True)
     if not isinstance(smooth, bool):
@@ -262,54 +244,22 @@ def _check_derivative(cfg: Mapping, samples: int | None) -> None:
                                              f"trajectory, the data have {samples}")
 
 
-# FitConfig fields the pipeline fills from the top level (and `name`), not from optimizer.*
-_TOP_LEVEL = {"seed", "device", "dtype", "optimizer"}
-# integer options of FitConfig and their least value
-_INT_OPTIONS = {"max_iter": 1, "path_length": 1, "scaled_lasso_iters": 1, "path_patience": 0,
-                "max_refit_passes": 1, "hygiene_states": 1, "chunk_size": 1, "weak_power": 2}
-
-
-def _check_optimizer(cfg: Mapping, span: float | None) -> None:
-    """Options against :class:`FitConfig`'s fields and :meth:`FitConfig.validate`; the weak
+def _check_fit(cfg: Mapping, span: float | None) -> FitConfig:
+    """The :class:`FitConfig` the run will use, from the fit's groups (``optimizer``,
+    ``regression``, ``selection``, ...), whose parts check their own values; and the weak
     form's window against the trajectory span (when known)."""
-    from ..identification.config import FitConfig
-
-    opt = dict(_section(cfg, "optimizer"))
-    name = opt.pop("name", "apgd")
-    fields = set(FitConfig.__dataclass_fields__)
-    top = _TOP_LEVEL & set(opt)
-    if top:
-        raise ConfigError(f"optimizer.{sorted(top)[0]}", "is set at the top level of the "
-                                                         "config, not under optimizer")
-    unknown = sorted(set(opt) - fields)
-    if unknown:
-        raise ConfigError(f"optimizer.{unknown[0]}", f"unknown optimizer option(s) {unknown}; "
-                                                     f"known: {sorted(fields - _TOP_LEVEL)}")
-    for key, lo in _INT_OPTIONS.items():
-        if key in opt:
-            _number(opt, key, f"optimizer.{key}", None, integer=True, minimum=lo)
-    try:
-        fc = FitConfig(optimizer=name, **opt)
-        fc.validate()
-    except ValueError as exc:
-        raise _from_engine(exc, "optimizer", "optimizer.") from None
-    except TypeError as exc:
-        raise ConfigError("optimizer", f"has a value of the wrong type: {exc}") from None
-    if fc.formulation != "weak":
-        return
-    _number(opt, "weak_window", "optimizer.weak_window", fc.weak_window, positive=True)
-    if fc.weak_stride is not None:
-        _number(opt, "weak_stride", "optimizer.weak_stride", fc.weak_stride, positive=True)
-    _number(opt, "weak_power", "optimizer.weak_power", fc.weak_power, integer=True, minimum=2)
-    if span is not None and fc.weak_window > span:
-        raise ConfigError("optimizer.weak_window", f"= {fc.weak_window} s is longer than a "
-                                                   f"trajectory ({span:.4g} s)")
+    fc = FitConfig.from_mapping(cfg)
+    window = fc.regression.weak_window
+    if fc.regression.formulation == "weak" and span is not None and window > span:
+        raise ConfigError("regression.weak_window", f"= {window} s is longer than a "
+                                                    f"trajectory ({span:.4g} s)")
+    return fc
 
 
 def _library_setting(cfg: Mapping, key: str, default) -> tuple[Any, str]:
     """(value, field): ``library.<key>`` when set, else the system's suggestion, else
     ``default`` -- the pipeline's precedence."""
-    value = _section(cfg, "library").get(key)
+    value = config_section(cfg, "library").get(key)
     if value is not None:
         return value, f"library.{key}"
     value = ((cfg.get("system") or {}).get("library") or {}).get(key)
@@ -339,7 +289,7 @@ def _check_library(cfg: Mapping, system):
                                            total_order=total, **settings)
     except ValueError as exc:
         raise _from_engine(exc, "library", "library") from None
-    ray = _section(_section(cfg, "library"), "rayleigh")
+    ray = config_section(config_section(cfg, "library"), "rayleigh")
     powers = ray.get("powers", (0, 1, 2, 3))
     if isinstance(powers, (str, bytes)) or not hasattr(powers, "__iter__") or \
             not all(_is_int(n) and n >= 0 for n in powers):

@@ -22,7 +22,8 @@ from ..identification.fit import fit
 from ..library.forces import ForceLibrary
 from ..regression.anchor import MassAnchor, mass_anchors_from
 from .result import RunResult
-from .setup import add_fit_timings, cleaned_libraries, fit_config_from
+from ..identification.config import FitConfig
+from .setup import add_fit_timings, cleaned_libraries
 
 __all__ = ["measured_segments", "differentiate", "input_forces", "measured_anchor",
            "missing_anchor_error", "identify_measured", "measured_system"]
@@ -47,14 +48,14 @@ def _duration(seg: Trajectories) -> float:
 
 
 def check_long_enough(segments: Sequence[Trajectories], need: float, part: str,
-                      what: str = "optimizer.weak_window") -> None:
+                      what: str = "regression.weak_window") -> None:
     """Name segments all too short for the weak form's window (``need`` s) instead of
     letting the fit fail on too few rows, or the rest detector call them "at rest"."""
     longest = max((_duration(s) for s in segments), default=0.0)
     if longest < need:
         raise DataError(f"every {part} segment is too short for the window: the longest lasts "
                         f"{longest:.4g} s, the fit needs {need:.4g} s ({what}); record longer "
-                        f"trajectories, shorten optimizer.weak_window, or change data.split")
+                        f"trajectories, shorten regression.weak_window, or change data.split")
 
 
 def measured_system(md: MeasuredData) -> SimpleNamespace:
@@ -124,10 +125,10 @@ def measured_anchor(anchor, known: dict, lagrangian, coordinates, forces, inputs
     raise missing_anchor_error(lagrangian, coordinates, inputs)
 
 
-def identify_measured(cfg: Mapping, callback=None):
+def identify_measured(cfg: Mapping, config: FitConfig, callback=None):
     """:func:`lsindy_torch.runs.pipeline.identify` for ``data.kind: measured``: a
     :class:`~lsindy_torch.runs.result.RunResult` without truth, ``source`` describing the
-    data."""
+    data; ``config``: the run's fit settings (from :func:`~.config_checks.check_config`)."""
     if int((cfg.get("eiv") or {}).get("draws") or 0):
         raise UserError("eiv.draws > 0 is not available for measured data in lsindy-train; "
                         "use lsindy-diagnose (diagnose.max_steps=0 fits the declared model "
@@ -142,9 +143,8 @@ def identify_measured(cfg: Mapping, callback=None):
     train = differentiate(raw, diff, smooth)
     timings["derivatives"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    config = fit_config_from(cfg)
-    if config.formulation == "weak":
-        check_long_enough(train, config.weak_window, "training")
+    if config.regression.formulation == "weak":
+        check_long_enough(train, config.regression.weak_window, "training")
     system = measured_system(md)
     with_system = {**dict(cfg), "system": dict(cfg.get("system") or {})}
     lagrangian, rayleigh, report = cleaned_libraries(with_system, system, config)

@@ -21,7 +21,8 @@ containers by the entry point; this module never imports Hydra)::
     derivative: {name, window, order, smooth}   (smooth false: measured q, q̇ kept raw)
     eiv:        {draws, sigma_q, sigma_qd, signals}   (errors-in-variables refit,
                 identification/eiv.py)
-    optimizer:  {name, ...FitConfig fields}
+    optimizer, regression, selection, cv_rollout, output_error, ensemble, uncertainty:
+                the fit's parts, {key: value} each (FitConfig.from_mapping)
     seed, device, dtype
 """
 from __future__ import annotations
@@ -46,7 +47,7 @@ from .config_checks import check_config
 from .measured_fit import identify_measured
 from .metrics import TruthInLibrary, express_in_library
 from .result import RunResult
-from .setup import (add_fit_timings, build_system, cleaned_libraries, fit_config_from,
+from .setup import (add_fit_timings, build_system, cleaned_libraries,
                     kinetic_anchor, run_seeds)
 
 __all__ = ["identify"]
@@ -60,7 +61,7 @@ def _true_mass_anchors(truth: TruthInLibrary, lagrangian, data, config: FitConfi
     velocity-quadratic term of its own."""
     dtype = getattr(torch, config.dtype)
     c = torch.tensor([truth.lagrangian.get(n, 0.0) for n in lagrangian.names], dtype=dtype)
-    rows = [mass_row(lagrangian, [data], i, config.chunk_size, dtype)
+    rows = [mass_row(lagrangian, [data], i, config.regression.chunk_size, dtype)
             for i in range(len(data.coordinates))]
     kinetic = [k for k, (n, deg) in enumerate(zip(lagrangian.names,
                                                    lagrangian.velocity_degree()))
@@ -90,9 +91,9 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     ``callback(phase, info)`` is passed to :func:`~lsindy_torch.identification.fit.fit` for
     monitoring (a :class:`~.tensorboard_logger.TensorBoardLogger`, say).
     """
-    check_config(cfg)
+    config = check_config(cfg)
     if (cfg.get("data") or {}).get("kind") == "measured":
-        return identify_measured(cfg, callback=callback)
+        return identify_measured(cfg, config, callback=callback)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     seeds = run_seeds(int(cfg.get("seed", 0)))
@@ -127,7 +128,6 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     timings["derivatives"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    config = fit_config_from(cfg)
     # Hygiene runs here (not inside fit) so the truth and the anchor refer to the same terms.
     lagrangian, rayleigh, report = cleaned_libraries(cfg, system, config)
     truth = express_in_library(system.lagrangian, system.dissipation, lagrangian, rayleigh,

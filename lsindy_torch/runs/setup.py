@@ -1,5 +1,5 @@
 """What a run builds from its config before the fit, for simulated and measured data alike:
-the system, the candidate libraries (cleaned), the :class:`FitConfig`, the anchor of the
+the system, the candidate libraries (cleaned), the anchor of the
 true L, the random stages' seeds, and the stage timings the run records.
 """
 from __future__ import annotations
@@ -17,8 +17,8 @@ from ..regression.hygiene import HygieneReport, clean_library
 from ..systems import MechanicalSystem, make_system
 from .metrics import TruthInLibrary
 
-__all__ = ["build_system", "build_libraries", "cleaned_libraries", "fit_config_from",
-           "kinetic_anchor", "run_seeds", "add_fit_timings"]
+__all__ = ["build_system", "build_libraries", "cleaned_libraries", "kinetic_anchor",
+           "run_seeds", "add_fit_timings"]
 
 
 def build_system(cfg: Mapping) -> MechanicalSystem:
@@ -55,24 +55,13 @@ def build_libraries(cfg: Mapping, system: MechanicalSystem):
 def cleaned_libraries(cfg: Mapping, system, config: FitConfig
                       ) -> tuple[PolynomialTrigLibrary, RayleighLibrary, HygieneReport | None]:
     """``(lagrangian, rayleigh, hygiene report or None)``: the configured libraries of
-    ``system``, cleaned when ``config.hygiene`` (pass the report to ``fit(cleaned=...)``,
+    ``system``, cleaned when ``config.regression.hygiene`` (pass the report to ``fit(cleaned=...)``,
     which then does not clean them again)."""
     lagrangian, rayleigh = build_libraries(cfg, system)
-    if not config.hygiene:
+    if not config.regression.hygiene:
         return lagrangian, rayleigh, None
-    return clean_library(lagrangian, rayleigh, n_states=config.hygiene_states,
+    return clean_library(lagrangian, rayleigh, n_states=config.regression.hygiene_states,
                          seed=config.seed)
-
-
-def fit_config_from(cfg: Mapping) -> FitConfig:
-    opt = dict(cfg.get("optimizer") or {})
-    name = opt.pop("name", "apgd")
-    fields = FitConfig.__dataclass_fields__
-    unknown = sorted(set(opt) - set(fields))
-    if unknown:
-        raise UserError(f"unknown optimizer option(s) {unknown}; known: {sorted(fields)}")
-    return FitConfig(optimizer=name, seed=int(cfg.get("seed", 0)),
-                     device=cfg.get("device", "cpu"), dtype=cfg.get("dtype", "float64"), **opt)
 
 
 def kinetic_anchor(truth: TruthInLibrary, lagrangian: PolynomialTrigLibrary) -> dict[str, float]:

@@ -300,6 +300,17 @@ class MechanicalSystem:
         out, batch = self._evaluate("smooth" if smooth else "full", q, qd, t)
         return out[..., : n * n].reshape(batch + (n, n)), out[..., n * n:]
 
+    def point_mass_and_force(self, q: np.ndarray, qd: np.ndarray, t: float = 0.0,
+                             smooth: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`mass_and_force` at one state (``q``, ``qd`` ``(n,)``, scalar ``t``), the
+        same values without the batch bookkeeping: the per-trajectory simulator calls it
+        once per right-hand side (10⁵ times for 16 stick-slip trajectories of 10 s), where
+        that bookkeeping cost as much as the equations themselves."""
+        n = self.n_dof
+        values = self._compile("smooth" if smooth else "full")(*q, *qd, t)
+        out = np.array(values, dtype=np.float64)
+        return out[: n * n].reshape(n, n), out[n * n:]
+
     def acceleration(self, q, qd, tau=None, t=None) -> np.ndarray:
         """Generic q̈ ``(..., n)`` solving ``M q̈ = τ + F_ext + ∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂D/∂q̇``.
 

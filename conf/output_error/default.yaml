@@ -1,0 +1,15 @@
+# Output-error refinement (FitConfig.output_error, identification/output_error.py): the
+# selected coefficients refined by fitting the model's trajectories to the measured samples.
+enabled: false
+horizon: 0.5             # [s] first windows, each with its own initial state; then doubled
+horizon_max: null        # [s] up to this (null: whole trajectories)
+iters: 30                # Levenberg–Marquardt iterations at most
+substeps: 1              # RK4 steps per sample interval
+swaps: false             # true: test each selected damping law against the other powers of its rate
+swap_margin: 10.0        # ... kept when the cost (noise units) falls by more than this
+add: false               # true: on a rate with no damping law, add the law that lowers the cost most
+add_margin: 10.0         # ... when it falls by more than this
+add_lagrangian: false    # true: add the excluded Lagrangian term that lowers the cost most (margin as above), repeatedly
+add_lagrangian_misfit: 1.1  # ... only when the cost per sample (noise units) is above this; a right model has about 1
+prune: false             # true: drop selected terms whose removal raises the cost by less than the margin
+prune_margin: 10.0

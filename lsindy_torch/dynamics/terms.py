@@ -1,0 +1,285 @@
+"""The equations of motion of a set of terms, linear in their coefficients, for integrators
+that carry many coefficient sets at once.
+
+:class:`TermDynamics` gives, for selected Lagrangian terms φ_k and Rayleigh terms ψ_j, the
+mass matrix M = Σ c_k ∂²φ_k/∂q̇² and the force Σ c_k (∂φ_k/∂q − (∂²φ_k/∂q̇∂q) q̇) −
+Σ e_j ∂ψ_j/∂q̇ for any coefficients, one set per block of states (:meth:`TermDynamics.bind`):
+the output-error refinement's RK4 over its difference members
+(``identification/output_error.py``) and the cross-validated rollouts over their folds
+(``identification/cv_rollout.py``). :func:`spd_solve_columns` solves the small batched
+systems M q̈ = f in elementwise ops.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import sympy as sp
+import torch
+
+from ..library.base import sympy_to_torch
+from ..library.symbols import coordinate_symbols
+from .model import euler_lagrange_exprs
+
+__all__ = ["TermDynamics", "spd_solve_columns"]
+
+
+class TermDynamics:
+    """The equations of motion of selected terms, linear in their coefficients: for
+    Lagrangian terms φ_k the mass contributions M_k = ∂²φ_k/∂q̇² ``(n, n)`` and forces
+    ∂φ_k/∂q − (∂²φ_k/∂q̇∂q) q̇ ``(n,)``, for Rayleigh terms ψ_j the force −∂ψ_j/∂q̇, so
+    that M = Σ c_k M_k and the force is Σ c_k f_k (+ the force library's Σ F_j f_j).
+
+    Every entry is written out as a sum of monomials in a few base functions (q, q̇,
+    sin q, cos q and any other function of the state, e.g. the sign of a rate) with
+    constant weights (:class:`_MonomialPlan`): an evaluation is then the distinct monomials
+    once (a power table, one gather, one product) and one matrix product with the
+    coefficients folded into the weights (:meth:`bind`, once per integration). Entries
+    that are not such sums (a user's own expressions) fall back to one compiled function
+    per entry (:class:`_Compiled`)."""
+
+    def __init__(self, lagrangian_exprs: Sequence[sp.Expr], rayleigh_exprs: Sequence[sp.Expr],
+                 coordinates: Sequence[str]):
+        n = self.n = len(coordinates)
+        self.p, self.h = len(lagrangian_exprs), len(rayleigh_exprs)
+        mass, force = [], []
+        for e in lagrangian_exprs:
+            m, f = euler_lagrange_exprs(e, sp.Integer(0), coordinates)
+            mass, force = mass + m, force + f
+        for e in rayleigh_exprs:
+            force += euler_lagrange_exprs(sp.Integer(0), e, coordinates)[1]
+        self._mass_exprs, self._force_exprs = mass, force
+        self.coordinates = tuple(coordinates)
+        # entries per term: the mass (n²) then the force (n) of each Lagrangian term, the
+        # force of each Rayleigh term
+        entries = [[*mass[k * n * n:(k + 1) * n * n], *force[k * n:(k + 1) * n]]
+                   for k in range(self.p)]
+        entries += [[sp.Integer(0)] * (n * n) + force[(self.p + j) * n:(self.p + j + 1) * n]
+                    for j in range(self.h)]
+        self._plan = _MonomialPlan.build(entries, coordinates)
+        self._slow = None
+        if self._plan is None:
+            self._slow = (_Compiled(mass, coordinates, n * n), _Compiled(force, coordinates, n))
+
+    def reference(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+        """M and force as :meth:`__call__`, by one compiled function per entry (the
+        fallback; the tests' reference for the monomial plan)."""
+        B, n = q.shape
+        coef = coef.expand(B, -1)
+        mass, force = self._slow or (_Compiled(self._mass_exprs, self.coordinates, n * n),
+                                     _Compiled(self._force_exprs, self.coordinates, n))
+        M = mass.contract(q, qd, coef[:, :self.p]).reshape(B, n, n)
+        return M, force.contract(q, qd, coef)
+
+    def bind(self, coef: torch.Tensor, members: int):
+        """``z ↦ entries``, in rows: ``z`` ``(2n, members)`` the states (q, then q̇, a row
+        each), ``coef`` ``(R, p + h)`` one coefficient set per consecutive block of
+        ``members // R`` members; the entries ``(n² + n, members)`` are M row-major, then
+        the force."""
+        n = self.n
+        if self._plan is None:
+            full = coef.repeat_interleave(members // coef.shape[0], dim=0)
+
+            def slow(z):
+                M, f = self.reference(z[:n].T, z[n:].T, full)
+                return torch.cat([M.reshape(-1, n * n), f], dim=-1).T.contiguous()
+            return slow
+        return self._plan.bind(coef, members, n)
+
+    def __call__(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor]:
+        """M ``(B, n, n)`` and force ``(B, n)`` at states ``q, qd`` ``(B, n)`` for
+        coefficients ``coef`` ``(p + h,)`` or one set per state ``(B, p + h)`` (Lagrangian,
+        then Rayleigh terms)."""
+        B, n = q.shape
+        coef = coef.reshape(-1, self.p + self.h)
+        out = self.bind(coef, B)(torch.cat([q, qd], dim=-1).T).T
+        return out[:, :n * n].reshape(B, n, n), out[:, n * n:]
+
+
+class _MonomialPlan:
+    """Entries ``e_ks`` (term k, slot s) as Σ_j A_kjs φ_j(q, q̇) over distinct monomials φ_j
+    of base functions: the coordinates q and rates q̇, sin q and cos q, and any other
+    function of the state found (evaluated by one compiled function)."""
+
+    def __init__(self, A, factors, degree, trig, extra_fn, n_extra):
+        self.A = A                # (K, J, E) constant weights
+        self.factors = factors    # (J, L) indices into the power table (0: the constant 1)
+        self.degree = degree      # the highest power of a base function
+        self.trig = trig          # sin q, cos q among the base functions
+        self.extra_fn = extra_fn  # (q, q̇) ↦ (B, n_extra) the other base functions
+        self.n_extra = n_extra
+
+    @classmethod
+    def build(cls, entries: list[list[sp.Expr]], coordinates: Sequence[str]
+              ) -> "_MonomialPlan | None":
+        """The plan of ``entries`` (per term, its E slots), or None when some entry is not
+        a polynomial in base functions."""
+        q, qd = coordinate_symbols(coordinates)
+        n = len(q)
+        column = {s: i for i, s in enumerate((*q, *qd))}
+        extras: list[sp.Expr] = []
+
+        def base_index(b: sp.Expr) -> int | None:
+            # columns: q (n), q̇ (n), sin q (n), cos q (n), the others
+            if b in column:
+                return column[b]
+            if isinstance(b, (sp.sin, sp.cos)) and b.args[0] in column \
+                    and column[b.args[0]] < n:
+                return (2 if isinstance(b, sp.sin) else 3) * n + column[b.args[0]]
+            if b.is_Add or b.is_Mul or b.is_Pow or b.is_number or not b.free_symbols:
+                return None
+            if not b.free_symbols <= set(column):
+                return None
+            if b not in extras:
+                extras.append(b)
+            return 4 * n + extras.index(b)
+
+        monomials: dict[tuple, int] = {}
+        weights: list[tuple[int, int, int, float]] = []
+        for k, slots in enumerate(entries):
+            for s, e in enumerate(slots):
+                e = sp.expand(sp.sympify(e))
+                if e == 0:
+                    continue
+                for term in sp.Add.make_args(e):
+                    c, rest = term.as_coeff_Mul()
+                    if not c.is_Number or not c.is_real:
+                        return None
+                    key = []
+                    for b, p in ({} if rest == 1 else rest.as_powers_dict()).items():
+                        i = base_index(b)
+                        if i is None or not (p.is_Integer and p > 0):
+                            return None
+                        key.append((i, int(p)))
+                    key = tuple(sorted(key))
+                    j = monomials.setdefault(key, len(monomials))
+                    weights.append((k, j, s, float(c)))
+        if not monomials:
+            monomials[()] = 0
+        K, E = len(entries), len(entries[0]) if entries else 0
+        A = torch.zeros(K, len(monomials), E, dtype=torch.float64)
+        for k, j, s, c in weights:
+            A[k, j, s] += c
+        degree = max((p for key in monomials for _, p in key), default=1)
+        width = 4 * n + len(extras)
+        L = max((len(key) for key in monomials), default=0)
+        factors = torch.zeros(len(monomials), max(L, 1), dtype=torch.long)
+        for key, j in monomials.items():
+            for m, (i, p) in enumerate(key):
+                factors[j, m] = 1 + (p - 1) * width + i
+        trig = any(n <= i < 4 * n for key in monomials for i, _ in key)
+        extra_fn = _rows_function(extras, coordinates) if extras else None
+        return cls(A, factors, degree, trig, extra_fn, len(extras))
+
+    def bind(self, coef: torch.Tensor, members: int, n: int):
+        """:meth:`TermDynamics.bind`, in rows: the weights with the coefficients folded in
+        ``(R, E, J)``, and a buffer for the power table ``(1 + width · degree, members)``
+        (the constant 1, then the base functions to the powers 1..degree, each block
+        ``width = 4n + extras`` rows), its views made once. Every base function, monomial
+        and entry is a contiguous row of the batch, so that each op runs on contiguous
+        memory, and a call is a few ops on the whole batch."""
+        R = coef.shape[0]
+        per = members // R
+        dev, dtype = coef.device, coef.dtype
+        K, J, E = self.A.shape
+        WT = (coef @ self.A.to(dev, dtype).reshape(K, J * E)).reshape(R, J, E).transpose(1, 2)
+        WT = WT.contiguous()                                           # (R, E, J)
+        WT0 = WT[0]
+        factors = self.factors.to(dev).reshape(-1)
+        L = self.factors.shape[1]
+        width = 4 * n + self.n_extra
+        buf = torch.zeros(1 + width * self.degree, members, dtype=dtype, device=dev)
+        buf[0] = 1.0
+        z_v, q_v = buf[1:1 + 2 * n], buf[1:1 + n]
+        sin_v, cos_v = buf[1 + 2 * n:1 + 3 * n], buf[1 + 3 * n:1 + 4 * n]
+        extra_v = buf[1 + 4 * n:1 + width]
+        powers = [buf[1 + e * width:1 + (e + 1) * width] for e in range(self.degree)]
+        trig, extra_fn = self.trig, self.extra_fn
+
+        def evaluate(z: torch.Tensor) -> torch.Tensor:
+            z_v.copy_(z)
+            if trig:
+                torch.sin(q_v, out=sin_v)
+                torch.cos(q_v, out=cos_v)
+            if extra_fn is not None:
+                extra_v.copy_(torch.stack(extra_fn(*z_v.unbind(0)), dim=0))
+            for e in range(1, len(powers)):
+                torch.mul(powers[e - 1], powers[0], out=powers[e])
+            phi = buf.index_select(0, factors)
+            if L > 1:
+                phi = phi.view(J, L, members).prod(1)
+            if R == 1:
+                return WT0 @ phi
+            out = torch.bmm(WT, phi.view(J, R, per).transpose(0, 1))     # (R, E, per)
+            return out.transpose(0, 1).reshape(E, members)
+        return evaluate
+
+
+def _rows_function(exprs: Sequence[sp.Expr], coordinates: Sequence[str]):
+    """``(q_1, …, q_n, q̇_1, …, q̇_n) ↦ [e(q, q̇) for e in exprs]``, each a row ``(B,)`` (as
+    :func:`~lsindy_torch.library.base.sympy_to_torch` compiles them, constants broadcast)."""
+    q, qd = coordinate_symbols(coordinates)
+    f = sympy_to_torch(exprs, coordinates)
+    n = len(q)
+
+    def rows(*cols: torch.Tensor) -> list[torch.Tensor]:
+        return list(f(torch.stack(cols[:n], dim=-1), torch.stack(cols[n:], dim=-1)).unbind(-1))
+    return rows
+
+
+class _Compiled:
+    """Σ_k c_k e_k(q, q̇) for expressions ``e`` listed term by term, ``per`` entries a term:
+    the constant entries as one weighted sum, the others compiled once."""
+
+    def __init__(self, exprs: Sequence[sp.Expr], coordinates: Sequence[str], per: int):
+        self.per = per
+        const = [i for i, e in enumerate(exprs) if sp.sympify(e).is_number and e != 0]
+        varying = [i for i, e in enumerate(exprs) if not sp.sympify(e).is_number]
+        as_long = lambda v: torch.as_tensor(v, dtype=torch.long)
+        # (term, entry within the term) of every constant and every varying entry
+        self.c_term, self.c_pos = as_long([i // per for i in const]), as_long([i % per for i in const])
+        self.c_val = torch.as_tensor([float(exprs[i]) for i in const], dtype=torch.float64)
+        self.v_term, self.v_pos = (as_long([i // per for i in varying]),
+                                   as_long([i % per for i in varying]))
+        self._fn = sympy_to_torch([exprs[i] for i in varying], coordinates) if varying else None
+
+    def contract(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor) -> torch.Tensor:
+        """``(B, per)``: Σ_k coef_bk e_k(q_b, q̇_b) for ``coef`` ``(B, K)``."""
+        out = q.new_zeros(q.shape[0], self.per)
+        dev = q.device
+        if self.c_term.numel():
+            out = out.index_add(1, self.c_pos.to(dev),
+                                coef[:, self.c_term.to(dev)] * self.c_val.to(dev, q.dtype))
+        if self._fn is not None:
+            out = out.index_add(1, self.v_pos.to(dev),
+                                coef[:, self.v_term.to(dev)] * self._fn(q, qd))
+        return out
+
+
+def spd_solve_columns(m: Sequence[torch.Tensor], b: Sequence[torch.Tensor]
+                       ) -> list[torch.Tensor]:
+    """M⁻¹ f for a mass matrix M (symmetric positive definite, so no pivoting) by Gaussian
+    elimination in elementwise ops, on columns: ``m`` the n² entries of M row-major, ``b``
+    the n of f, each ``(B,)``; returns the n columns of the solution. On the tiny batched
+    systems of the integrator (2100 of 2 × 2 a call) ``torch.linalg.solve`` took about
+    130 µs here, elementwise ops about 40 µs. ``addcmul`` does a multiply
+    and a subtraction in one op (the systems are small: the ops' count is the cost)."""
+    n = len(b)
+    if n == 1:
+        return [b[0] / m[0]]
+    A = [[m[i * n + j] for j in range(n)] for i in range(n)]
+    b = list(b)
+    for k in range(n):
+        for i in range(k + 1, n):
+            w = A[i][k] / A[k][k]
+            for j in range(k + 1, n):
+                A[i][j] = torch.addcmul(A[i][j], w, A[k][j], value=-1.0)
+            b[i] = torch.addcmul(b[i], w, b[k], value=-1.0)
+    x = [None] * n
+    for i in reversed(range(n)):
+        acc = b[i]
+        for j in range(i + 1, n):
+            acc = torch.addcmul(acc, A[i][j], x[j], value=-1.0)
+        x[i] = acc / A[i][i]
+    return x
