@@ -354,6 +354,59 @@ def test_prune_takes_out_terms_that_stand_in_for_each_other_together():
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
 
 
+def test_scores_are_the_cost_decrease_of_a_converged_refit_with_the_term():
+    """The score (Rao) statistic of adding one term, from one linearisation at the current
+    fit, against its oracle: the decrease of the cost after the output-error fit with the
+    term added, converged. From the pendulum's true support less its damping: the viscous
+    law (a decrease near 1000), a kinetic term that partly stands in for it (about 100), a
+    term the data do not need (a few noise units), and sin²θ, a null direction given
+    cos θ (sin² + cos² = 1 with the constant gone): zero."""
+    from lsindy_torch.identification import output_error as oe
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, add=True)
+    less = support.clone()
+    less[names.index("theta_dot**2/2")] = False
+    x = support_least_squares(problem.G, problem.b, less, 0.0)
+    setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
+    z = setting.smoothed_states()
+    fitted = {**setting.run(x, z, None), "z": z}
+    terms = ["theta_dot**2/2", "theta_dot**2*sin(theta)", "sin(theta)", "sin(theta)**2"]
+    got = oe.scores(setting, fitted, [[names.index(t)] for t in terms])
+    for term, score in zip(terms, got):
+        trial = fitted["x"].clone()
+        trial[names.index(term)] = 1e-12
+        refit = setting.run(trial, [v.clone() for v in fitted["z"]], [fitted["horizon"]])
+        decrease = fitted["cost"] - refit["cost"]
+        assert score >= -1e-6 and abs(score - decrease) <= 0.03 * decrease + 0.5, term
+    assert got[0] > 500 and 50 < got[1] < 200 and got[2] < 10 and abs(got[3]) < 1e-2
+
+
+def test_the_screen_skips_the_trials_that_cannot_pass_and_changes_no_decision():
+    """``output_error.screen``: from Coulomb friction where the data are viscous, the
+    swap to the viscous law has a score far above the margin and is kept, as without the
+    screen, with the same coefficients; from the true support every rival law scores
+    below half the margin, so no trial is run and the fit is the unscreened one."""
+    import dataclasses
+    from lsindy_torch.identification.config import OutputErrorConfig
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
+    screened = dataclasses.replace(config, output_error=OutputErrorConfig(
+        **{**dataclasses.asdict(config.output_error), "screen": 0.5}))
+    wrong = support.clone()
+    wrong[names.index("theta_dot**2/2")] = False
+    wrong[names.index("Abs(theta_dot)")] = True
+    for start in (wrong, support):
+        x = support_least_squares(problem.G, problem.b, start, 0.0)
+        x_all, all_trials = output_error_refit(problem, x, [data], [raw], config)
+        x_scr, some = output_error_refit(problem, x, [data], [raw], screened)
+        assert torch.equal(x_all, x_scr)
+        run = [e for e in some["swaps"] if not e.get("skipped")]
+        assert [e for e in all_trials["swaps"] if e.get("kept")] == \
+            [{k: v for k, v in e.items() if k != "score"} for e in run if e.get("kept")]
+        skipped = [e for e in some["swaps"] if e.get("skipped")]
+        assert all(e["score"] < 0.5 * config.output_error.swap_margin for e in skipped)
+        assert len(skipped) + len(run) == len(all_trials["swaps"])
+    assert not run and skipped  # from the true support: nothing to run
+
+
 def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypatch):
     """A rival or added term starts where the regression's quadratic ½xᵀGx − bᵀx is
     least along its own coordinate, the other terms held at the current output-error fit
@@ -385,7 +438,7 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
     ({"enabled": True, "add_margin": -1.0}, "add_margin"),
     ({"enabled": True, "add_lagrangian_misfit": "high"}, "add_lagrangian_misfit"),
     ({"enabled": True, "prune_margin": -2.0}, "prune_margin"),
-    ({"horizon": 1.0, "horizon_max": 0.5}, "horizon_max")])
+    ({"horizon": 1.0, "horizon_max": 0.5}, "horizon_max"), ({"screen": -1.0}, "screen")])
 def test_bad_settings_are_rejected(bad, field):
     with pytest.raises(ConfigError) as err:
         FitConfig(output_error=bad)

@@ -13,3 +13,4 @@ add_lagrangian: false    # true: add the excluded Lagrangian term that lowers th
 add_lagrangian_misfit: 1.1  # ... only when the cost per sample (noise units) is above this; a right model has about 1
 prune: false             # true: drop selected terms whose removal raises the cost by less than the margin
 prune_margin: 10.0
+screen: null             # a number s: a swap or addition trial runs only where its score (the Gauss–Newton cost decrease from adding its term(s)) is at least s margins; 0: every trial, its score recorded

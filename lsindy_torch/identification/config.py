@@ -254,8 +254,14 @@ class OutputErrorConfig(_Part):
     # a selected term dropped when its removal raises the cost by less than the margin
     prune: bool = False
     prune_margin: float = 10.0
+    # the score screen of the swap and addition trials: null runs every trial; a number s
+    # runs a trial only where the Gauss–Newton decrease of the cost from adding its new
+    # term(s) to the current fit (a bound on the trial's own decrease, to first order) is
+    # at least s margins; 0 runs every trial and records that score beside its cost
+    screen: float | None = None
 
     def validate(self) -> None:
+        self._number("screen", least=0, optional=True)
         self._bool("enabled", "swaps", "add", "add_lagrangian", "prune")
         for key in ("swaps", "add", "add_lagrangian", "prune"):
             self._needs(key, "enabled")

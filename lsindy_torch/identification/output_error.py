@@ -24,7 +24,9 @@ do, each comparing costs (noise units) with a margin: damping added on rates wit
 (``output_error_add``), damping laws swapped (``output_error_swaps``; a rate's several laws
 consolidated into one first), Lagrangian terms added where the fit still misfits
 (``output_error_add_lagrangian``; the laws tested again after), terms dropped
-(``output_error_prune``), in that order. The refinement is kept only when its first stage
+(``output_error_prune``), in that order. With ``output_error.screen`` a trial of a swap or
+an addition is run only where its score statistic (:func:`scores`, one linearisation for
+all the trials of a round) says it could pass its margin. The refinement is kept only when its first stage
 converges to a finite cost below the start's; the report says why not otherwise. The
 coefficient uncertainties are then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
 
@@ -308,6 +310,7 @@ class OutputErrorSetting:
         longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in self.segments)
         self.top = min(longest, config.output_error.horizon_max or longest)
         self.dt = min(float(np.median(np.diff(s.t, axis=-1))) for s in self.segments)
+        self.trials: dict = {}  # trial_fit's results by (fit, drop, add)
 
     def smoothed_states(self) -> list[torch.Tensor]:
         return [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=self.dtype,
@@ -475,7 +478,28 @@ def trial_fit(setting: "OutputErrorSetting", fitted: dict, drop: int | Sequence[
     and each added term from the regression's coordinate step, (b_a − G_a·x) / G_aa with
     the others held there (in turn): its best stand-in for the dropped terms plus what the
     current fit leaves (a full regression refit can move the other terms to where the
-    model does not integrate). Returns (run result, its window states)."""
+    model does not integrate). Returns (run result, its window states).
+
+    A trial is deterministic in (the current fit, drop, add): one already made from the
+    same fit is taken from ``setting.trials`` (a later pass of the damping-law test
+    repeats the trials of every rate whose fit has not changed since)."""
+    key = _trial_key(fitted, drop, add)
+    if key in setting.trials:
+        got, z = setting.trials[key]
+        return dict(got), [v.clone() for v in z]
+    got, z = _trial_fit(setting, fitted, drop, add)
+    setting.trials[key] = (dict(got), [v.clone() for v in z])
+    return got, z
+
+
+def _trial_key(fitted: dict, drop, add) -> tuple:
+    norm = lambda v: None if v is None else (int(v),) if isinstance(v, int) else tuple(
+        int(k) for k in v)
+    return (fitted["x"].detach().cpu().numpy().tobytes(), float(fitted["cost"]),
+            float(fitted["horizon"]), norm(drop), norm(add))
+
+
+def _trial_fit(setting, fitted: dict, drop, add) -> tuple[dict, list[torch.Tensor]]:
     G, b = setting.problem.G, setting.problem.b
     trial = fitted["x"].clone()
     if drop is not None:
@@ -487,13 +511,63 @@ def trial_fit(setting: "OutputErrorSetting", fitted: dict, drop: int | Sequence[
     return setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS), z
 
 
-def _best_trial(setting, fitted, trials, names, tried: list):
+def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[int]]
+           ) -> list[float]:
+    """The score (Rao) statistics of adding each set of free terms to the current fit: the
+    Gauss–Newton decrease of the cost (noise units), with every window state free,
+
+        Δ_A = g_UᵀS_UU⁻¹g_U − g_PᵀS_PP⁻¹g_P,    U = P ∪ A,
+
+    S and g the Hessian and gradient of the cost in the coefficients with the window states
+    eliminated (their Schur complement), linearised once at the fit with the terms of every
+    set at zero; P the fit's support. Each is the first-order cost decrease from adding A,
+    and a bound on that of a trial that adds A and drops support terms (the trial's model
+    is nested in the one with A added), so a trial with a score far below its margin cannot
+    pass it (:func:`_best_trial` with ``output_error.screen``)."""
+    extra = sorted({int(a) for A in sets for a in A} - set(fitted["support"].tolist()))
+    x = fitted["x"].clone()
+    x[torch.as_tensor(extra, dtype=torch.long)] = 1e-12  # in the model, at (nearly) zero
+    support, dyn, forces, coef_of = setting.model(x)
+    batches = setting.batches(fitted["horizon"])
+    z_est = fitted["z"]
+    zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
+    prob = _Problem(dyn, forces, coef_of, batches, setting.sigma, setting.n, setting.angles,
+                    setting.config.output_error.substeps, setting.dz)
+    H, g, blocks = prob.linearise(x[support], zs)
+    S, invs = _reduced(H, blocks, 0.0)
+    for (_, Bm, gz), Ai in zip(blocks, invs):
+        g = g - torch.einsum("bki,bkl,bl->i", Bm, Ai, gz)
+    where = {int(k): i for i, k in enumerate(support.tolist())}
+    base = [where[int(k)] for k in fitted["support"].tolist()]
+
+    def decrease(idx: list[int]) -> float:
+        gi = g[idx]
+        try:
+            return float(gi @ torch.linalg.solve(S[idx][:, idx], gi))
+        except torch.linalg.LinAlgError:
+            return math.inf  # no bound
+    d0 = decrease(base)
+    return [decrease(base + [where[int(a)] for a in A if int(a) not in base]) - d0
+            for A in sets]
+
+
+def _added(add) -> list[int]:
+    return [] if add is None else [add] if isinstance(add, int) else list(add)
+
+
+def _best_trial(setting, fitted, trials, names, tried: list, margin: float | None = None):
     """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)] (each a
     free-term index, a list of them, or None), each logged in ``tried``; None when none
-    integrates."""
+    integrates. ``margin``: the decrease a trial must beat to be kept; with
+    ``output_error.screen`` s, a trial whose score (:func:`scores`) is below s·margin is
+    logged as skipped and not run (None: every trial runs)."""
     best = None
-    for drop, add in trials:
-        got, z = trial_fit(setting, fitted, drop, add)
+    screen = setting.config.output_error.screen
+    score = ([None] * len(trials) if screen is None or margin is None or not trials
+             else scores(setting, fitted, [_added(add) for _, add in trials]))
+    for (drop, add), sc in zip(trials, score):
+        skip = sc is not None and screen > 0 and sc < screen * margin
+        got, z = ({"x": None}, None) if skip else trial_fit(setting, fitted, drop, add)
         if drop is None:
             entry = {"term": names[add]}
         elif isinstance(drop, int):
@@ -504,6 +578,10 @@ def _best_trial(setting, fitted, trials, names, tried: list):
         else:
             entry = {"terms": [names[j] for j in drop], "rivals": [names[a] for a in add]}
         entry.update(cost=got.get("cost", math.inf), cost_current=fitted["cost"])
+        if sc is not None:
+            entry["score"] = sc
+        if skip:
+            entry["skipped"] = True
         tried.append(entry)
         if got["x"] is not None and (best is None or got["cost"] < best[0]["cost"]):
             best = (got, z, entry)
@@ -541,9 +619,10 @@ def _damping_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[d
                 fitted, swapped = got, True
             for j in [k for k in group if fitted["x"][k] != 0]:
                 alts = [r for r in group if fitted["x"][r] == 0]
-                best = _best_trial(setting, fitted, [(j, r) for r in alts], names, tried)
-                got = _accepted(setting, best, config.output_error.swap_margin,
-                                fitted["cost"], "kept")
+                margin = config.output_error.swap_margin
+                best = _best_trial(setting, fitted, [(j, r) for r in alts], names, tried,
+                                   margin)
+                got = _accepted(setting, best, margin, fitted["cost"], "kept")
                 if got is not None:
                     fitted, swapped = got, True
         if not swapped:
@@ -565,8 +644,9 @@ def pair_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict,
         trials = [([j1, j2], [r1, r2])
                   for i, (g1, j1) in enumerate(single) for g2, j2 in single[i + 1:]
                   for r1 in g1 if r1 != j1 for r2 in g2 if r2 != j2]
-        got = _accepted(setting, _best_trial(setting, fitted, trials, names, tried),
-                        config.output_error.swap_margin, fitted["cost"], "kept")
+        margin = config.output_error.swap_margin
+        got = _accepted(setting, _best_trial(setting, fitted, trials, names, tried, margin),
+                        margin, fitted["cost"], "kept")
         if got is None:
             break
         fitted = got
@@ -636,7 +716,8 @@ def _forward(setting: OutputErrorSetting, fitted: dict, margin: float, candidate
     tried: list[dict] = []
     done = 0
     while passes is None or done < passes:
-        best = _best_trial(setting, fitted, [(None, r) for r in candidates(fitted)], names, tried)
+        best = _best_trial(setting, fitted, [(None, r) for r in candidates(fitted)], names,
+                           tried, margin)
         got = _accepted(setting, best, margin, fitted["cost"], "kept")
         if got is None:
             break
