@@ -11,11 +11,11 @@ defaults:
   - optimizer: apgd
   - regression: default
   - selection: default
-  - cv_rollout: default
-  - output_error: default
+  - cv_rollout: none          # the loop's fits are regression fits (output_error.enabled=true:
+  - output_error: none        # the final model refined by output error, see below)
   - ensemble: default
   - uncertainty: default
-  - eiv: default
+  - eiv: none
   - _self_
 
 seed: 0
@@ -47,7 +47,7 @@ selection:
 # null: the noise level estimated from the data. On the simulated single pendulum with
 # Coulomb friction at σ = 1e-2 on q it moves the coefficient towards the truth (mean error
 # over five seeds −5.8 % → −3.7 %; tests/test_diagnose.py)
-# (conf/eiv/default.yaml: draws: 0, off)
+# (off here: eiv=none in the defaults above; eiv.draws=10 turns it on)
 data:
   n_validation: 4   # simulated: extra trajectories held out for the screening and rollouts
 diagnose:

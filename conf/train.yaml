@@ -1,6 +1,8 @@
 # lsindy-train: simulate a system, identify L and D, compare with the truth.
-# Overrides: system=<name> noise.sigma=<s> seed=<k> mode=active optimizer=fista
-#            output_error.enabled=true eiv.draws=10 ...
+# Overrides: system=<name> noise.sigma=<s> seed=<k> mode=active optimizer=fista ...
+# The default fit is the whole stack: the regression, then cv_rollout, eiv and output_error
+# with its likelihood tests (docs/robustness.md); cv_rollout=none eiv=none output_error=none is
+# the regression fit alone (the paper_* presets' protocol).
 defaults:
   - system: double_pendulum
   - data: paper
@@ -10,11 +12,11 @@ defaults:
   - optimizer: apgd          # the solver; the fit's stages have a group each (FitConfig's
   - regression: default      # parts, lsindy_torch/identification/config.py), e.g.
   - selection: default       # output_error.enabled=true selection.t_test=iid
-  - cv_rollout: default
-  - output_error: default
+  - cv_rollout: default      # on (cv_rollout=none: off)
+  - output_error: default    # on, every test (output_error=none: off)
   - ensemble: default
   - uncertainty: default
-  - eiv: default
+  - eiv: default             # on, 10 draws (eiv=none: off)
   - logger: tensorboard
   - rollout: default
   - _self_

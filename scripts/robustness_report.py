@@ -1,20 +1,13 @@
 """Issue 4's robustness target, checked on sweeps of `+experiment=robustness`.
 
     lsindy-train -m +experiment=robustness hydra/launcher=joblib \\
-        hydra.sweep.dir=outputs/multirun/robust_mass                  # anchor=mass
+        hydra.sweep.dir=outputs/multirun/robust_default               # the default fit
     lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
-        hydra.sweep.dir=outputs/multirun/robust_masses
-    lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=auto \\
-        hydra.sweep.dir=outputs/multirun/robust_auto
-    lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
-        selection.t_test=cluster hydra.sweep.dir=outputs/multirun/robust_masses_cluster
-    lsindy-train -m +experiment=robustness hydra/launcher=joblib anchor=masses \\
-        selection.t_test=cluster eiv.draws=10 \\
-        hydra.sweep.dir=outputs/multirun/robust_masses_cluster_eiv   # and so on per variant
-    python scripts/robustness_report.py mass=outputs/multirun/robust_mass \\
-        masses=outputs/multirun/robust_masses auto=outputs/multirun/robust_auto \\
-        masses+cluster=outputs/multirun/robust_masses_cluster \\
-        masses+cluster+eiv=outputs/multirun/robust_masses_cluster_eiv \\
+        hydra.sweep.dir=outputs/multirun/robust_masses                # one mass per coordinate
+    lsindy-train -m +experiment=robustness hydra/launcher=joblib cv_rollout=none eiv=none \\
+        output_error=none hydra.sweep.dir=outputs/multirun/robust_regression  # the regression alone
+    python scripts/robustness_report.py default=outputs/multirun/robust_default \\
+        masses=outputs/multirun/robust_masses regression=outputs/multirun/robust_regression \\
         --out docs/robustness.md --json docs/robustness.json
 
 Target, per system, noise setting (on q and q̇; on q only) and paper noise level σ ≤ 1e-1:
@@ -98,6 +91,8 @@ def describe(runs: dict) -> str:
     for key in ("add", "add_lagrangian", "swaps", "prune"):
         if oe.get(key):
             parts.append(f"output_error.{key}=true")
+    if oe.get("enabled") and oe.get("screen") is not None:
+        parts.append(f"output_error.screen={oe['screen']:g}")
     systems = sorted({key[0] for key in runs})
     if len(systems) < len(TABLE1):
         parts.append("system=" + ",".join(systems))
@@ -108,6 +103,18 @@ def describe(runs: dict) -> str:
     if sigmas != sorted(SIGMAS):
         parts.append("noise.sigma=" + ",".join(f"{x:g}" for x in sigmas))
     return " ".join(parts)
+
+
+def run_times(runs: dict) -> dict:
+    """Median, 90th percentile and largest ``timings.total`` of a sweep's runs (the run
+    inside its process: data, derivatives, library, fit; no interpreter start)."""
+    ts = sorted(r["timings"]["total"] for rs in runs.values() for r in rs)
+    return {"median": statistics.median(ts), "p90": ts[min(len(ts) - 1, int(0.9 * len(ts)))],
+            "max": ts[-1], "runs": len(ts)}
+
+
+def time_cell(t: dict) -> str:
+    return f"{t['median']:.3g}, {t['p90']:.3g}, {t['max']:.3g}"
 
 
 def cell(v: dict) -> str:
@@ -164,79 +171,47 @@ def main() -> None:
     out["passed"] = passed
     out["covered"] = covered
     out["best"] = best
-    variants = ["| variant | settings | meet the target | exact support in ≥ 9/10 seeds |",
-                "|---|---|---|---|"]
+    out["run_time"] = {lab: run_times(data[lab]) for lab in labels}
+    variants = ["| variant | settings | meet the target | exact support in ≥ 9/10 seeds "
+                "| run time [s]: median, 90 %, max |",
+                "|---|---|---|---|---|"]
     variants += [f"| {lab} | `{out['variants'][lab]}` | {passed[lab]}/{covered[lab]} | "
-                 f"{exact[lab]}/{covered[lab]} |" for lab in labels]
-    variants += [f"| best per setting | the best variant of each setting | "
-                 f"{best['pass']}/{best['settings']} | {best['support']}/{best['settings']} |"]
+                 f"{exact[lab]}/{covered[lab]} | {time_cell(out['run_time'][lab])} |"
+                 for lab in labels]
+    if len(labels) > 1:
+        variants += [f"| best per setting | the best variant of each setting | "
+                     f"{best['pass']}/{best['settings']} | {best['support']}/{best['settings']} "
+                     "| |"]
     intro = [
         "# Robustness: issue 4's target on the four Table 1 systems", "",
         f"Made by `{out['command']}` from the sweeps named there: "
         "`lsindy-train -m +experiment=robustness hydra/launcher=joblib "
-        "hydra.sweep.dir=<dir>` with the overrides of each variant below (480 runs each, "
-        "10–20 min on 2 cores). Protocol: passive, the default library and settings (weak "
-        "form, Savitzky–Golay derivatives with the window chosen by GCV), Gaussian noise "
-        "independent per channel and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ "
-        "estimated too), ten seeds per setting.", "",
-        "The variants: `anchor=mass` fixes the scale by the true mean ∂²L/∂q̇_i² over the "
-        "data for one coordinate (see `lsindy_torch/regression/anchor.py`); `anchor=masses` by "
-        "one such "
-        "mean mass per coordinate (more prior knowledge: one number per coordinate instead of "
-        "one in all); `anchor=auto` fixes the first true kinetic coefficient, the paper's "
-        "protocol. `selection.t_test=cluster` takes the standard errors of the backward "
-        "elimination's t-statistics from a sandwich over groups of trajectories instead of "
-        "independent rows. `eiv.draws=10` re-estimates the selected terms from "
-        "errors-in-variables corrected normal equations (simulation–extrapolation over 10 "
-        "re-noised copies of the measured signals, the noise level estimated from the data; "
-        "see `lsindy_torch/identification/eiv.py`): it changes coefficients, never the support. "
-        "`cv_rollout.enabled=true` offers the terms the t-test dropped back, one at a "
-        "time (the five with the largest |t| ≥ 3), and keeps one when it lowers the "
-        "cross-validated rollout error (5 folds of trajectories, 2 s windows) by more than "
-        "5 % and in at least `cv_rollout.agree` (0.6) of the held-out windows (see "
-        "`lsindy_torch/identification/cv_rollout.py`): it can only add terms. "
-        "`output_error.enabled=true` re-estimates the selected terms by output error: the "
-        "model's own RK4 trajectories fitted to the measured samples by Levenberg–Marquardt, "
-        "an initial state per window, the windows doubling from 0.5 s (1 s where the "
-        "variant says `output_error.horizon=1`) to whole trajectories "
-        "(the maximum-likelihood estimate for white noise on the measurements; see "
-        "`lsindy_torch/identification/output_error.py`): by itself it changes coefficients, "
-        "never the "
-        "support. Three likelihood tests on top of it can change the support, each "
-        "comparing output-error costs (a negative log-likelihood in noise units) with a "
-        "margin of 10: `output_error.add=true` adds damping on a rate that has "
-        "none (every law of the rate tried in turn, the best kept when the cost falls by "
-        "more than the margin); `output_error.swaps=true`, the damping-law test, "
-        "replaces each selected Rayleigh term in turn by the other powers of its rate (|q̇|, "
-        "q̇²/2, q̇²|q̇|/3, q̇⁴/4) and keeps a swap that lowers the cost by more than the "
-        "margin, and where a rate has several laws selected it first tries each other law of "
-        "the rate in their place (kept when the cost rises by less than the margin per law "
-        "removed, less one margin); `output_error.add_lagrangian=true` acts where "
-        "the cost per sample after those tests is above `output_error.add_lagrangian_misfit` "
-        "= 1.1 (a right model's is about 1; measured again with two RK4 substeps where the "
-        "integrator's own error may make it): it swaps the laws of two rates at once, then "
-        "adds excluded Lagrangian terms, the best at a time while the cost falls by more "
-        "than the margin (at most three), and tests the laws again; "
-        "`output_error.prune=true` drops selected terms, weakest |t| first, "
-        "while the cost rises by less than the margin. The output-error variants ran on a "
-        "subset of the grid (the systems, noise settings and levels named in the variant), "
-        "where the other variants miss; the other cells of their columns are \"—\". "
-        "`derivative=kalman` estimates the derivatives by Kalman/RTS smoothing with "
-        "maximum-likelihood noise parameters instead of Savitzky–Golay. "
-        "`derivative.smooth=false` feeds the measured q and q̇ to the weak form unsmoothed "
-        "(run with noise on q and q̇ only: `noise.on=q_qd` on the sweep's command line). "
-        "With `anchor=masses` the pivot terms (θ̇², ẋ², …) follow from the constraints, so "
+        "hydra.sweep.dir=<dir>` with the overrides of each variant (480 runs each, two at a "
+        "time on 2 cores; the sweeps' commands are in `scripts/robustness_report.py`). "
+        "Protocol: passive, the default library and settings (weak form, Savitzky–Golay "
+        "derivatives with the window chosen by GCV), Gaussian noise independent per channel "
+        "and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ estimated too), ten seeds "
+        "per setting.", "",
+        "The variants. `default` is what `lsindy-train` runs with no flags: the scale "
+        "anchored by one number (`anchor=mass`: the true mean ∂²L/∂q̇_i² over the data for "
+        "the coordinate of the first kinetic term, as much prior knowledge as the paper's "
+        "one known coefficient; `lsindy_torch/regression/anchor.py`), the regression with "
+        "its backward elimination on cluster t-statistics, then the forward selection by "
+        "cross-validated rollout error (`cv_rollout`), the errors-in-variables correction "
+        "(`eiv`, 10 draws) and the output-error refinement with its likelihood tests of the "
+        "support (`output_error`: damping added on bare rates, damping laws swapped, "
+        "Lagrangian terms added where the fit still misfits, pruning; each trial screened "
+        "by its score statistic, `output_error.screen=0.5`). "
+        "[docs/guide/method.md](guide/method.md) describes each stage. "
+        "`masses` anchors one mean mass per coordinate (more prior knowledge: one number per "
+        "coordinate); the pivot terms (θ̇², ẋ², …) then follow from the constraints, so "
         "where a coordinate's mass is constant its coefficient is exact by construction and "
-        "counts as such in the errors.", "",
-        "Carried-over runs: the tests added last act only in some runs, and every run is "
-        "deterministic (seeded), so a sweep with them reran only the runs where they can "
-        "act and copied the others' `result.json` from the sweep without them, whose code "
-        "path those runs take unchanged (two copied runs rerun gave identical coefficients). "
-        "`masses+eiv+cv+oe+all` reran 30 runs: those with two laws of one rate among the "
-        "swap step's trials, or a cost per sample above 1.09 before it, in "
-        "`masses+eiv+cv+oe+step`'s sweep; the rest are that sweep's. "
-        "`masses+eiv+cv+oe+step` reran, with the consolidation of a rate's laws, the 26 "
-        "runs of the first kind. The full sweep command gives the same results.", "",
+        "counts as such in the errors. `regression` is the regression alone "
+        "(`cv_rollout=none eiv=none output_error=none`), the default before the stack "
+        "became it.", "",
+        "Run time: `timings.total` of each run's `result.json` (the run inside its process; "
+        "no interpreter start), two runs at a time on the 2 cores; the speed benchmarks are "
+        "in [BENCHMARKS.md](../BENCHMARKS.md).", "",
         "Target per setting: the exact support in at least 9 of 10 seeds and a median "
         "relative coefficient error (median over seeds of each run's median over the true "
         "terms) at most half the paper's Table 1 median error. The paper's errors come from "
@@ -245,7 +220,7 @@ def main() -> None:
         "correct spherical-pendulum model), only the support part applies. A miss says by how "
         "much: the support count, and the error as a multiple of the limit. Each cell: exact "
         "support (seeds), median error, verdict. The last summary row counts a setting as met "
-        "when any variant meets it there.", ""] + variants + [""]
+        "when any variant meets it there."] + variants + [""]
     text = "\n".join(intro + head) + "\n"
     emit(text, args.out)
     if args.json:

@@ -27,11 +27,40 @@ def _yaml(group: str, option: str = "default") -> dict:
     return OmegaConf.to_container(OmegaConf.load(Path(CONF_DIR) / group / f"{option}.yaml"))
 
 
+# lsindy-train's default turns these on (conf/<group>/default.yaml); FitConfig() and the
+# groups' `none` option are the regression alone
+STACK = {"cv_rollout": {"enabled": True},
+         "output_error": {"enabled": True, "swaps": True, "add": True, "add_lagrangian": True,
+                          "prune": True}}
+
+
+def _composed(group: str, option: str) -> dict:
+    """The group option as Hydra composes it: a `defaults: [default, _self_]` file over
+    the group's default."""
+    values = _yaml(group, option)
+    if values.pop("defaults", None) == ["default", "_self_"]:
+        values = {**_yaml(group), **values}
+    return values
+
+
 @pytest.mark.parametrize("group", PARTS)
 def test_each_part_defaults_are_its_group_yaml(group):
-    """The dataclass and the yaml a user edits say the same: same keys, same values."""
+    """The dataclass and the yaml a user edits say the same: same keys, same values; where
+    lsindy-train's default adds a stage, FitConfig() is the group's `none` option and the
+    default differs from it in exactly the keys that turn the stage on."""
+    if group in STACK:
+        assert dataclasses.asdict(getattr(FitConfig(), group)) == _composed(group, "none")
+        default, none = _yaml(group), _composed(group, "none")
+        assert {k: v for k, v in default.items() if none[k] != v} == STACK[group]
+        return
     values = _yaml(group, "apgd" if group == "optimizer" else "default")
     assert dataclasses.asdict(getattr(FitConfig(), group)) == values
+
+
+def test_the_errors_in_variables_default_and_none():
+    from lsindy_torch.identification.eiv import EIVConfig
+    assert dataclasses.asdict(EIVConfig()) == _composed("eiv", "none")
+    assert _yaml("eiv")["draws"] == 10
 
 
 def test_one_optimizer_file_and_one_line_variants():

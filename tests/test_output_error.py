@@ -381,15 +381,16 @@ def test_scores_are_the_cost_decrease_of_a_converged_refit_with_the_term():
 
 
 def test_the_screen_skips_the_trials_that_cannot_pass_and_changes_no_decision():
-    """``output_error.screen``: from Coulomb friction where the data are viscous, the
+    """``output_error.screen`` (0.5 by default): from Coulomb friction where the data are viscous, the
     swap to the viscous law has a score far above the margin and is kept, as without the
     screen, with the same coefficients; from the true support every rival law scores
     below half the margin, so no trial is run and the fit is the unscreened one."""
     import dataclasses
     from lsindy_torch.identification.config import OutputErrorConfig
-    problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
-    screened = dataclasses.replace(config, output_error=OutputErrorConfig(
-        **{**dataclasses.asdict(config.output_error), "screen": 0.5}))
+    problem, raw, data, screened, names, support = _pendulum(sigma=0.02, swaps=True)
+    assert screened.output_error.screen == 0.5  # the default
+    config = dataclasses.replace(screened, output_error=OutputErrorConfig(
+        **{**dataclasses.asdict(screened.output_error), "screen": None}))
     wrong = support.clone()
     wrong[names.index("theta_dot**2/2")] = False
     wrong[names.index("Abs(theta_dot)")] = True

@@ -1,6 +1,6 @@
 # Forward selection by cross-validated rollout error (FitConfig.cv_rollout,
-# identification/cv_rollout.py): dropped terms offered back, kept when they lower it.
-enabled: false
+# identification/cv_rollout.py): dropped terms offered back, kept when they lower it. On by default; cv_rollout=none: off.
+enabled: true
 folds: 5                 # folds of trajectories for that rollout error
 horizon: 2.0             # [s] rollout windows, back to back from `edge` s into each trajectory
 edge: 0.3

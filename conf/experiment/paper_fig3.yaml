@@ -11,6 +11,10 @@ selection:
   t_test: iid
 defaults:
   - override /system: double_pendulum
+  # the paper's protocol: the regression fit alone (the default's refinements off)
+  - override /cv_rollout: none
+  - override /eiv: none
+  - override /output_error: none
 
 noise: {sigma: 1.0e-3}
 

@@ -1,4 +1,9 @@
 # @package _global_
+defaults:
+  # the paper's protocol: the regression fit alone (the default's refinements off)
+  - override /cv_rollout: none
+  - override /eiv: none
+  - override /output_error: none
 # Paper Table 1: the four systems at the paper's noise levels, three seeds.
 #   lsindy-train -m +experiment=paper_table1
 #   lsindy-summary outputs/multirun/<time>

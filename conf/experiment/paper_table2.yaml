@@ -11,6 +11,10 @@ selection:
   t_test: iid
 defaults:
   - override /system: double_pendulum
+  # the paper's protocol: the regression fit alone (the default's refinements off)
+  - override /cv_rollout: none
+  - override /eiv: none
+  - override /output_error: none
 
 grid: {m: 1.0, l: 1.0, b: 0.2}
 system:

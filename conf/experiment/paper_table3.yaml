@@ -10,6 +10,10 @@ selection:
   t_test: iid
 defaults:
   - override /system: double_pendulum
+  # the paper's protocol: the regression fit alone (the default's refinements off)
+  - override /cv_rollout: none
+  - override /eiv: none
+  - override /output_error: none
 
 grid: {b1: 0.1, b2: 0.1}
 system:

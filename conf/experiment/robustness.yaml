@@ -3,10 +3,11 @@ defaults:
   - override /logger: none
 
 # Issue 4's robustness grid: the four Table 1 systems at the paper's noise levels, in both
-# noise settings, ten seeds, with the scale anchored by the mean mass (anchor=mass).
-#   lsindy-train -m +experiment=robustness                  # 480 runs, ~15 min on one core
-#   lsindy-train -m +experiment=robustness anchor=auto      # the same with a known term
-#   lsindy-train -m +experiment=robustness anchor=masses eiv.draws=10   # and so on
+# noise settings, ten seeds, with the scale anchored by the mean mass (anchor=mass), the
+# default fit.
+#   lsindy-train -m +experiment=robustness hydra/launcher=joblib   # 480 runs, ~1 h on 2 cores
+#   lsindy-train -m +experiment=robustness anchor=masses ...       # one mean mass per coordinate
+#   lsindy-train -m +experiment=robustness cv_rollout=none eiv=none output_error=none  # the regression alone
 #   python scripts/robustness_report.py label=<sweep dir> ... --out docs/robustness.md
 rollout_after_train: false
 threads: 1

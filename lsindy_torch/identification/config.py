@@ -258,7 +258,7 @@ class OutputErrorConfig(_Part):
     # runs a trial only where the Gauss–Newton decrease of the cost from adding its new
     # term(s) to the current fit (a bound on the trial's own decrease, to first order) is
     # at least s margins; 0 runs every trial and records that score beside its cost
-    screen: float | None = None
+    screen: float | None = 0.5
 
     def validate(self) -> None:
         self._number("screen", least=0, optional=True)

@@ -23,7 +23,8 @@ By itself the refinement does not change the support; the likelihood tests on to
 do, each comparing costs (noise units) with a margin: damping added on rates with none
 (``output_error_add``), damping laws swapped (``output_error_swaps``; a rate's several laws
 consolidated into one first), Lagrangian terms added where the fit still misfits
-(``output_error_add_lagrangian``; the laws tested again after), terms dropped
+(``output_error_add_lagrangian``, also where the windows could not be lengthened to whole
+trajectories; then the windows lengthened again and the damping tests repeated), terms dropped
 (``output_error_prune``), in that order. With ``output_error.screen`` a trial of a swap or
 an addition is run only where its score statistic (:func:`scores`, one linearisation for
 all the trials of a round) says it could pass its margin. The refinement is kept only when its first stage
@@ -749,22 +750,26 @@ def _where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tupl
     ``output_error_add_lagrangian_misfit``; the trials refit whole trajectories, and a
     right L leaves no misfit to explain): pair swaps of the laws (with
     ``output_error_swaps``: two wrong laws leave a misfit too, that L terms would stand in
-    for), then the Lagrangian additions, then the laws tested again where an L term was
-    added (a law chosen to stand in for it may be wrong). Returns (fit, report entries:
-    misfit, added_lagrangian, pair_swaps?, swaps_again?)."""
+    for), then the Lagrangian additions (where one is kept, :func:`output_error_refit`
+    lengthens the windows again and repeats the damping tests). A fit whose windows could not be
+    lengthened to whole trajectories (a longer stage rejected: the model stops tracking)
+    misfits too, whatever its cost per sample on the short windows, where each window's own
+    initial state absorbs what the model lacks (the cart pendulum at 6e-2 on q with one
+    mass anchored: an L without gravity, 1.0 per sample on 0.5 s windows, 24 on 2 s).
+    Returns (fit, report entries: misfit, short_horizon?, added_lagrangian, pair_swaps?)."""
     report: dict = {"misfit": misfit(setting, fitted, config), "added_lagrangian": []}
     gate = config.output_error.add_lagrangian_misfit
-    if not report["misfit"] > gate:
+    if fitted["horizon"] < setting.top - 1e-9:
+        report["short_horizon"] = fitted["horizon"]
+    if not (report["misfit"] > gate or "short_horizon" in report):
         return fitted, report
     if config.output_error.swaps:
         fitted, report["pair_swaps"] = pair_swaps(setting, fitted, config)
         if _kept(report["pair_swaps"]):
             report["misfit"] = misfit(setting, fitted, config)
-            if not report["misfit"] > gate:
+            if not (report["misfit"] > gate or "short_horizon" in report):
                 return fitted, report
     fitted, report["added_lagrangian"] = _lagrangian_additions(setting, fitted, config)
-    if config.output_error.swaps and _kept(report["added_lagrangian"]):
-        fitted, report["swaps_again"] = _damping_swaps(setting, fitted, config)
     return fitted, report
 
 
@@ -892,8 +897,6 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
             fitted, report[key] = step(setting, fitted, config)
     if config.output_error.add_lagrangian:
         fitted, more = _where_it_misfits(setting, fitted, config)
-        if "swaps_again" in more:
-            report["swaps"] += more.pop("swaps_again")
         report.update(more)
     changed = any(_kept(report.get(key, []))
                   for key in ("added", "swaps", "pair_swaps", "added_lagrangian"))
@@ -904,6 +907,13 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
         report["stages_after_swaps"] = again["stages"]
         if again["x"] is not None:
             fitted = {**again, "z": fitted["z"]}
+    if _kept(report.get("added_lagrangian", [])):
+        # the laws were chosen beside the L that lacked the term (a law may have stood in
+        # for it, a weak one been left out) and on the windows it allowed: tested again
+        for key, step, on in steps:
+            if on:
+                fitted, again = step(setting, fitted, config)
+                report[key] += again
     if config.output_error.prune:
         fitted, report["pruned"] = _prune(setting, fitted, config)
     x_new = fitted["x"]

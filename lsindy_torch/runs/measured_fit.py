@@ -18,12 +18,14 @@ from ..data.trajectories import Trajectories
 from ..differentiation import estimate_derivatives
 from ..differentiation import from_config as derivative_from_config
 from ..errors import DataError, UserError
+from ..identification.eiv import EIVConfig, simex_copies
 from ..identification.fit import fit
+from ..regression.normal_equations import normal_equations
 from ..library.forces import ForceLibrary
 from ..regression.anchor import MassAnchor, mass_anchors_from
 from .result import RunResult
 from ..identification.config import FitConfig
-from .setup import add_fit_timings, cleaned_libraries
+from .setup import add_fit_timings, cleaned_libraries, run_seeds
 
 __all__ = ["measured_segments", "differentiate", "input_forces", "measured_anchor",
            "missing_anchor_error", "identify_measured", "measured_system"]
@@ -129,10 +131,6 @@ def identify_measured(cfg: Mapping, config: FitConfig, callback=None):
     """:func:`lsindy_torch.runs.pipeline.identify` for ``data.kind: measured``: a
     :class:`~lsindy_torch.runs.result.RunResult` without truth, ``source`` describing the
     data; ``config``: the run's fit settings (from :func:`~.config_checks.check_config`)."""
-    if int((cfg.get("eiv") or {}).get("draws") or 0):
-        raise UserError("eiv.draws > 0 is not available for measured data in lsindy-train; "
-                        "use lsindy-diagnose (diagnose.max_steps=0 fits the declared model "
-                        "alone, with the correction)")
     timings: dict[str, float] = {}
     t_all = t0 = time.perf_counter()
     md = measured_segments(cfg)
@@ -156,9 +154,23 @@ def identify_measured(cfg: Mapping, config: FitConfig, callback=None):
     unpenalized = tuple(n for n in (forces.names if forces is not None else [])
                         if n not in known)
     timings["library"] = time.perf_counter() - t0
+    eiv_cfg = EIVConfig(**(cfg.get("eiv") or {}))
+    corrected, eiv = None, {}
+    if eiv_cfg.draws and any(s.qdd is not None for s in raw):
+        eiv = {"applied": False, "reason": "the data carry measured accelerations: the "
+               "correction re-noises q and q̇ and estimates the rest"}
+    elif eiv_cfg.draws:
+        # the segments' signals re-noised together (one noise level for the recording)
+        t0 = time.perf_counter()
+        copies = simex_copies(raw, diff, eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"])
+        corrected = copies.corrected(lambda d: normal_equations([d], lagrangian, rayleigh,
+                                                                forces, config))
+        eiv = dict(copies.info)
+        timings["eiv"] = time.perf_counter() - t0
     result = fit(train, lagrangian, rayleigh, known=known, config=config, callback=callback,
-                 forces=forces, anchor=mass_anchor, unpenalized=unpenalized,
+                 forces=forces, anchor=mass_anchor, unpenalized=unpenalized, corrected=corrected,
                  measured=raw if any(s.qdd is None for s in raw) else None, cleaned=report)
+    eiv.update(result.eiv)
     add_fit_timings(timings, result, t_all)
     return RunResult(config=dict(cfg), system=system, data=train, fit=result, truth=None,
-                     known=known, timings=timings, source=md.source)
+                     known=known, timings=timings, source=md.source, eiv=eiv)

@@ -1,0 +1,3 @@
+# No forward selection by cross-validated rollout error.
+defaults: [default, _self_]
+enabled: false
