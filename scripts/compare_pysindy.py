@@ -73,14 +73,9 @@ from lsindy_torch.systems import make_system  # noqa: E402
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)  # the paper's levels
-METHODS = ("default", "ours", "stlsq", "sindy_pi", "weak", "ensemble")
-LABELS = {"default": "ours, the default", "ours": "ours, regression alone",
-          "stlsq": "SINDy (STLSQ)", "sindy_pi": "SINDy-PI", "weak": "weak SINDy",
-          "ensemble": "ensemble SINDy"}
-# lsindy-train's default fit beyond the regression (conf/cv_rollout, eiv, output_error)
-STACK = {"cv_rollout": {"enabled": True}, "eiv": {"draws": 10},
-         "output_error": {"enabled": True, "add": True, "add_lagrangian": True, "swaps": True,
-                          "prune": True, "screen": 0.5}}
+METHODS = ("ours", "stlsq", "sindy_pi", "weak", "ensemble")
+LABELS = {"ours": "ours (xL-SINDy)", "stlsq": "SINDy (STLSQ)", "sindy_pi": "SINDy-PI",
+          "weak": "weak SINDy", "ensemble": "ensemble SINDy"}
 STLSQ_THRESHOLDS = tuple(float(v) for v in np.logspace(-3, 1, 9))  # 1e-3 ... 10
 PI_ALPHAS = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # SINDy-PI's l1 weight λ = α · (samples)
 PARSIMONY = 1.10       # the sparsest grid value whose held-out score is within 10 % of the best
@@ -237,7 +232,8 @@ class Cell:
                 "library": {"rayleigh": {"powers": [0, 1, 2, 3], "rates": "absolute"}},
                 "noise": {"sigma": self.sigma, "on": "q_qd"},
                 "derivative": {"name": "savgol", "window": None, "order": 3},
-                "optimizer": {"name": "apgd"}, "selection": {"t_test": "cluster"}}
+                # iid t-statistics, as docs/pysindy_comparison.md was made (default: cluster)
+                "optimizer": {"name": "apgd", "t_test": "iid"}}
 
 
 def prepare(cell: Cell) -> Cell:
@@ -656,16 +652,13 @@ def support_text(support: dict) -> str:
 
 
 # ---- ours --------------------------------------------------------------------------------
-def run_ours(cell, stack: bool = False) -> tuple[Identified, object]:
-    """``identify()`` on the cell: the regression alone, or with ``stack`` the default fit
-    (the regression and the refinements of ``STACK``)."""
-    run = identify({**cell.config(), **(STACK if stack else {})})
+def run_ours(cell) -> tuple[Identified, object]:
+    run = identify(cell.config())
     for name in ("q", "qd", "qdd"):  # the same data as the peers got
         if not np.array_equal(getattr(run.data, name), getattr(cell.data, name)):
             raise AssertionError(f"identify() built other data ({name}) than the comparison")
     model = run.fit.model
-    fit = sum(run.timings.get(k, 0.0) for k in ("library", "theta", "solve", "refit", "eiv",
-                                                 "cv_rollout", "output_error"))
+    fit = sum(run.timings[k] for k in ("library", "theta", "solve", "refit"))
     n = cell.system.n_dof
 
     def qdd(z):
@@ -682,7 +675,7 @@ def run_ours(cell, stack: bool = False) -> tuple[Identified, object]:
                         pass
                 return out
     met = run.metrics()
-    out = Identified("default" if stack else "ours", qdd, fit, fit)
+    out = Identified("ours", qdd, fit, fit)
     out.support = {k: met[k] for k in ("exact_support", "true_positives", "false_positives",
                                        "false_negatives")}
     out.extra = {"lagrangian": model.lagrangian_terms(), "dissipation": model.dissipation_terms(),
@@ -789,8 +782,8 @@ def run_cell(system_name: str, sigma: float, seed: int, methods=METHODS,
         t0 = time.perf_counter()
         ours_model = None
         try:
-            if method in ("ours", "default"):
-                model, ours_model = run_ours(cell, stack=method == "default")
+            if method == "ours":
+                model, ours_model = run_ours(cell)
             elif method in ("stlsq", "ensemble"):
                 if selection is None:
                     selection = select_stlsq(cell)
@@ -900,14 +893,10 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
          "estimate of q̈ (and the smoothed q, q̇; window by GCV), i.e. exactly the arrays "
          "`identify()` fits (checked element by element). At σ = 0 the simulator's exact q̈ is "
          "used (as in `identify()`). Seeds: " + ", ".join(map(str, seeds)) + ".",
-         "* **ours, regression alone** (the default before the refinements became it): "
-         "`identify()` with the regression (weak form, APGD, λ path + BIC and cluster "
-         "t-tests, passive with the mass anchor: the true mean ∂²L/∂q̇_i² over the data for the "
+         "* **ours**: `identify()` with the default configuration (weak form, APGD, λ path + "
+         "BIC, passive with the mass anchor: the true mean ∂²L/∂q̇_i² over the data for the "
          "coordinate of the first kinetic term, `anchor=mass`), the default "
-         "Lagrangian library (polynomial × trig, degree 2 / order 2) and Rayleigh library. "
-         "**ours, the default**: the same with what `lsindy-train` adds by default "
-         "(`cv_rollout`, `eiv` with 10 draws, `output_error` with its likelihood tests and "
-         "the score screen; docs/robustness.md).",
+         "Lagrangian library (polynomial × trig, degree 2 / order 2) and Rayleigh library.",
          "* **PySINDy** identifies ż = (q̇, q̈) from z = (q, q̇); only the q̈ rows matter (the "
          "q̇ rows are the kinematics and are used exactly in the rollouts). Explicit library "
          "(STLSQ, weak, ensemble): products of polynomial monomials of degree ≤ 2 in the "
@@ -954,8 +943,7 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
          "of q, the worst coordinate (angles wrapped); *diverged at t*: a non-finite state or "
          f"|z| ≥ {MAX_STATE:g}, a singular learned mass matrix / implicit system, a solver "
          "failure or the 60 s / 1e5-step cap. *Fit [s]*: wall time of the final fit (ours: "
-         "library hygiene + regression matrix + solve + refits, and for the default its "
-         "refinements, no simulation or derivatives; "
+         "library hygiene + regression matrix + solve + refits, no simulation or derivatives; "
          "PySINDy: `model.fit` / the SINDy-PI solves); *with selection*: plus the held-out "
          "hyperparameter sweep (ours selects inside its fit).", ""]
     for system in systems:
@@ -969,8 +957,7 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
                     L.append(f"| {LABELS[method]} | {sigma:g} | " + " | ".join(cell_text(recs)) + " |")
         L.append("")
     L += summary(by, systems, methods, sigmas)
-    L += timing_ratios(by, systems, methods, sigmas, "default")
-    L += timing_ratios(by, systems, methods, sigmas, "ours")
+    L += timing_ratios(by, systems, methods, sigmas)
     L += sindy_pi_check(by, systems, sigmas)
     L += caveats()
     return "\n".join(L) + "\n"
@@ -989,16 +976,15 @@ def validation_line(system: str, seed: int) -> str:
             + (" (q̇0 as drawn)." if any(np.any(st[1]) for st in states) else " (at rest)."))
 
 
-def timing_ratios(by, systems, methods, sigmas, ref: str = "ours") -> list[str]:
-    """Per system, the median ratio of every other method's time to ``ref``'s."""
-    peers = [m for m in methods if m != ref]
-    if ref not in methods or not peers:
+def timing_ratios(by, systems, methods, sigmas) -> list[str]:
+    peers = [m for m in methods if m != "ours"]
+    if "ours" not in methods or not peers:
         return []
-    L = [f"## Wall time: others ÷ {LABELS[ref]} (same run)", "",
-         f"Per system, the median over σ (and seeds) of t(method) / t({LABELS[ref]}), range "
-         f"in brackets; > 1: {LABELS[ref]} is faster. First for the final fit alone, then for "
-         "the fit with the hyperparameter selection (ours selects inside its fit, so its time "
-         "is the same in both).", "",
+    L = ["## Wall time: PySINDy ÷ ours (same run)", "",
+         "Per system, the median over σ (and seeds) of t(PySINDy method) / t(ours), range in "
+         "brackets; > 1: ours is faster. First for the final fit alone, then for the fit with "
+         "the hyperparameter selection (ours selects inside its fit, so its time is the same "
+         "in both).", "",
          "| system | " + " | ".join(f"{LABELS[m]}: fit | {LABELS[m]}: with selection"
                                    for m in peers) + " |",
          "|---|" + "---|---|" * len(peers)]
@@ -1008,7 +994,7 @@ def timing_ratios(by, systems, methods, sigmas, ref: str = "ours") -> list[str]:
             for key in ("fit_time", "fit_and_selection_time"):
                 ratios = []
                 for sigma in sigmas:
-                    ours = {r["seed"]: r for r in by.get((ref, system, sigma), [])}
+                    ours = {r["seed"]: r for r in by.get(("ours", system, sigma), [])}
                     for r in by.get((m, system, sigma), []):
                         o = ours.get(r["seed"])
                         if o and math.isfinite(r[key]) and math.isfinite(o[key]) and o[key] > 0:
@@ -1017,11 +1003,6 @@ def timing_ratios(by, systems, methods, sigmas, ref: str = "ours") -> list[str]:
                              f"{np.median(ratios):.3g} [{min(ratios):.3g}–{max(ratios):.3g}]")
         L.append(f"| {system} | " + " | ".join(cells) + " |")
     return L + [""]
-
-
-def _ref(by) -> str:
-    """Our method the peers' checks are stated against: the default where it ran."""
-    return "default" if any(k[0] == "default" for k in by) else "ours"
 
 
 def sindy_pi_check(by, systems, sigmas) -> list[str]:
@@ -1036,7 +1017,7 @@ def sindy_pi_check(by, systems, sigmas) -> list[str]:
          "|---|---|---|---|---|---|---|"]
     for system in systems:
         for sigma in sigmas:
-            pi, ours = by.get(("sindy_pi", system, sigma)), by.get((_ref(by), system, sigma))
+            pi, ours = by.get(("sindy_pi", system, sigma)), by.get(("ours", system, sigma))
             if not pi:
                 continue
             a = cell_text(pi)
@@ -1129,11 +1110,11 @@ def verdict(by, systems, sigmas) -> list[str]:
         text = (f"* **{system}**: SINDy-PI's implicit equations have the exact support at σ ∈ "
                 f"{_fmt_levels(exact)}; its q̈ error is below {GOOD_QDD:.0%} with a rollout that "
                 f"does not diverge at σ ∈ {_fmt_levels(good)}.")
-        if any(k[:2] == (_ref(by), system) for k in by):
-            text += (f" Ours ({LABELS[_ref(by)]}): exact support at σ ∈ "
-                     f"{_fmt_levels(_levels(by, _ref(by), system, sigmas, _exact))}, q̈ error below "
+        if any(k[:2] == ("ours", system) for k in by):
+            text += (f" Ours: exact support at σ ∈ "
+                     f"{_fmt_levels(_levels(by, 'ours', system, sigmas, _exact))}, q̈ error below "
                      f"{GOOD_QDD:.0%} with a finite rollout at σ ∈ "
-                     f"{_fmt_levels(_levels(by, _ref(by), system, sigmas, _good))}.")
+                     f"{_fmt_levels(_levels(by, 'ours', system, sigmas, _good))}.")
         if system in ("cart_pendulum", "double_pendulum") and 1e-4 in sigmas:
             failed = [v for v in sigmas if v not in exact and v not in good]
             tail = [v for v in failed if all(w in failed for w in sigmas if w >= v)]

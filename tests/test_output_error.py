@@ -308,6 +308,35 @@ def test_lagrangian_addition_restores_a_dropped_potential():
     assert report["added_lagrangian"] == []
 
 
+def test_windows_that_cannot_be_lengthened_start_the_lagrangian_search(monkeypatch):
+    """The gate of the Lagrangian additions: a fit held to windows shorter than whole
+    trajectories misfits where its cost per sample on the next longer windows (refit with
+    twice the substeps) is above the gate, whatever it is on its own windows; then the
+    search runs. The true model on 0.5 s windows tracks the next, 1 s ones to the noise,
+    so there it does not, nor on whole trajectories. The search itself is recorded, not
+    run, and the longer misfit is set by hand for the gate's other branch."""
+    from lsindy_torch.identification import output_error as oe
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, add_lagrangian=True)
+    x = support_least_squares(problem.G, problem.b, support, 0.0)
+    setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
+    searched = []
+    monkeypatch.setattr(oe, "_lagrangian_additions",
+                        lambda s, fitted, c: (searched.append(fitted["horizon"]) or fitted, []))
+    fits = {}
+    for horizons in ([0.5], None):
+        z = setting.smoothed_states()
+        fits[bool(horizons)] = fitted = {**setting.run(x, z, horizons), "z": z}
+        _, report = oe._where_it_misfits(setting, fitted, config)
+        assert report["misfit"] < config.output_error.add_lagrangian_misfit
+        assert "short_horizon" not in report
+        assert ("longer_misfit" in report) == (horizons is not None)
+    assert 0.8 < oe.longer_misfit(setting, fits[True], config) < 1.1
+    assert searched == []
+    monkeypatch.setattr(oe, "longer_misfit", lambda *a: 5.0)
+    _, report = oe._where_it_misfits(setting, fits[True], config)
+    assert report["short_horizon"] == 0.5 and searched == [0.5]
+
+
 def test_no_damping_added_where_there_is_none():
     """An undamped pendulum: on the bare rate every law is tried, and none lowers the
     cost by the margin (each buys about one noise unit), so none is kept."""

@@ -741,6 +741,20 @@ def misfit(setting: OutputErrorSetting, fitted: dict, config) -> float:
     return min(per, finer["cost"] / finer["n_res"]) if finer["x"] is not None else per
 
 
+def longer_misfit(setting: OutputErrorSetting, fitted: dict, config) -> float:
+    """The cost per sample on the next longer windows (twice the fit's, or whole
+    trajectories), refit there (``_RIVAL_ITERS`` iterations) with twice the RK4 substeps:
+    where a fit's windows could not be lengthened, whether its model stops tracking (a
+    misfit above the gate) or only the integrator's error grew against a tiny noise level
+    (exact data: the double pendulum's true model at σ = 0, 1.0–1.4 per sample on 1 s
+    windows with one substep, its noise level estimated at 5e-6)."""
+    h = fitted["horizon"]
+    longer = 2 * h if 2 * h <= setting.top / 1.5 else setting.top
+    z = [v.clone() for v in fitted["z"]]
+    got = setting.run(fitted["x"], z, [longer], _RIVAL_ITERS, 2 * config.output_error.substeps)
+    return got["cost"] / got["n_res"] if got["x"] is not None else math.inf
+
+
 def _kept(entries: list[dict]) -> bool:
     return any(e.get("kept") for e in entries)
 
@@ -752,15 +766,19 @@ def _where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tupl
     ``output_error_swaps``: two wrong laws leave a misfit too, that L terms would stand in
     for), then the Lagrangian additions (where one is kept, :func:`output_error_refit`
     lengthens the windows again and repeats the damping tests). A fit whose windows could not be
-    lengthened to whole trajectories (a longer stage rejected: the model stops tracking)
-    misfits too, whatever its cost per sample on the short windows, where each window's own
-    initial state absorbs what the model lacks (the cart pendulum at 6e-2 on q with one
-    mass anchored: an L without gravity, 1.0 per sample on 0.5 s windows, 24 on 2 s).
-    Returns (fit, report entries: misfit, short_horizon?, added_lagrangian, pair_swaps?)."""
+    lengthened to whole trajectories (a longer stage rejected) misfits too where its cost
+    per sample on the next longer windows is above the gate (:func:`longer_misfit`), whatever
+    it is on its own short windows, where each window's own initial state absorbs what the
+    model lacks (the cart pendulum at 6e-2 on q with one mass anchored: an L without
+    gravity, 1.0 per sample on 0.5 s windows, 24 on 2 s). Returns (fit, report entries:
+    misfit, longer_misfit?, short_horizon? (where that counted), added_lagrangian,
+    pair_swaps?)."""
     report: dict = {"misfit": misfit(setting, fitted, config), "added_lagrangian": []}
     gate = config.output_error.add_lagrangian_misfit
-    if fitted["horizon"] < setting.top - 1e-9:
-        report["short_horizon"] = fitted["horizon"]
+    if not report["misfit"] > gate and fitted["horizon"] < setting.top - 1e-9:
+        report["longer_misfit"] = longer_misfit(setting, fitted, config)
+        if report["longer_misfit"] > gate:
+            report["short_horizon"] = fitted["horizon"]
     if not (report["misfit"] > gate or "short_horizon" in report):
         return fitted, report
     if config.output_error.swaps:
