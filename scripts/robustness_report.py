@@ -127,6 +127,7 @@ def main() -> None:
     ap.add_argument("runs", nargs="+", help="label=sweep_dir (the first label is the target)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--note", default=None, help="a paragraph on how the sweeps were run")
     args = ap.parse_args()
     labelled = [tuple(a.split("=", 1)) if "=" in a else (Path(a).name, a) for a in args.runs]
     data = {label: load(d) for label, d in labelled}
@@ -202,16 +203,18 @@ def main() -> None:
         "support (`output_error`: damping added on bare rates, damping laws swapped, "
         "Lagrangian terms added where the fit still misfits, pruning; each trial screened "
         "by its score statistic, `output_error.screen=0.5`). "
-        "[docs/guide/method.md](guide/method.md) describes each stage. "
-        "`masses` anchors one mean mass per coordinate (more prior knowledge: one number per "
-        "coordinate); the pivot terms (θ̇², ẋ², …) then follow from the constraints, so "
-        "where a coordinate's mass is constant its coefficient is exact by construction and "
-        "counts as such in the errors. `regression` is the regression alone "
-        "(`cv_rollout=none eiv=none output_error=none`), the default before the stack "
-        "became it.", "",
+        "[docs/guide/method.md](guide/method.md) describes each stage."
+        + (" `masses` anchors one mean mass per coordinate (more prior knowledge: one number "
+           "per coordinate); the pivot terms (θ̇², ẋ², …) then follow from the constraints, "
+           "so where a coordinate's mass is constant its coefficient is exact by "
+           "construction and counts as such in the errors." if "masses" in labels else "")
+        + (" `regression` is the regression alone (`cv_rollout=none eiv=none "
+           "output_error=none`), the default before the refinements became it."
+           if "regression" in labels else ""), "",
         "Run time: `timings.total` of each run's `result.json` (the run inside its process; "
-        "no interpreter start), two runs at a time on the 2 cores; the speed benchmarks are "
-        "in [BENCHMARKS.md](../BENCHMARKS.md).", "",
+        "no interpreter start), two runs at a time on the 2 cores of a machine shared with "
+        "other jobs (a measure of the cost, not a benchmark: those are in "
+        "[BENCHMARKS.md](../BENCHMARKS.md)).", "",
         "Target per setting: the exact support in at least 9 of 10 seeds and a median "
         "relative coefficient error (median over seeds of each run's median over the true "
         "terms) at most half the paper's Table 1 median error. The paper's errors come from "
@@ -220,7 +223,8 @@ def main() -> None:
         "correct spherical-pendulum model), only the support part applies. A miss says by how "
         "much: the support count, and the error as a multiple of the limit. Each cell: exact "
         "support (seeds), median error, verdict. The last summary row counts a setting as met "
-        "when any variant meets it there."] + variants + [""]
+        "when any variant meets it there.", ""] + ([args.note, ""] if args.note else []) \
+        + variants + [""]
     text = "\n".join(intro + head) + "\n"
     emit(text, args.out)
     if args.json:
