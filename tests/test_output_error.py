@@ -320,20 +320,20 @@ def test_windows_that_cannot_be_lengthened_start_the_lagrangian_search(monkeypat
     x = support_least_squares(problem.G, problem.b, support, 0.0)
     setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     searched = []
-    monkeypatch.setattr(oe, "_lagrangian_additions",
+    monkeypatch.setattr(oe, "lagrangian_additions",
                         lambda s, fitted, c: (searched.append(fitted["horizon"]) or fitted, []))
     fits = {}
     for horizons in ([0.5], None):
         z = setting.smoothed_states()
         fits[bool(horizons)] = fitted = {**setting.run(x, z, horizons), "z": z}
-        _, report = oe._where_it_misfits(setting, fitted, config)
+        _, report = oe.where_it_misfits(setting, fitted, config)
         assert report["misfit"] < config.output_error.add_lagrangian_misfit
         assert "short_horizon" not in report
         assert ("longer_misfit" in report) == (horizons is not None)
     assert 0.8 < oe.longer_misfit(setting, fits[True], config) < 1.1
     assert searched == []
     monkeypatch.setattr(oe, "longer_misfit", lambda *a: 5.0)
-    _, report = oe._where_it_misfits(setting, fits[True], config)
+    _, report = oe.where_it_misfits(setting, fits[True], config)
     assert report["short_horizon"] == 0.5 and searched == [0.5]
 
 

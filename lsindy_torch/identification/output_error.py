@@ -690,7 +690,7 @@ def _damping_additions(setting: OutputErrorSetting, fitted: dict, config) -> tup
     return _forward(setting, fitted, config.output_error.add_margin, bare, None)
 
 
-def _lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
+def lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
     """Forward selection of Lagrangian terms by likelihood: every excited L term not in the
     support added in turn (:func:`trial_fit`), the best kept when it lowers the cost by more
     than ``output_error_add_margin``, at most ``_LAGRANGIAN_PASSES`` times. At high noise the
@@ -759,7 +759,7 @@ def _kept(entries: list[dict]) -> bool:
     return any(e.get("kept") for e in entries)
 
 
-def _where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, dict]:
+def where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, dict]:
     """The tests that run only where the fit still misfits (:func:`misfit` above
     ``output_error_add_lagrangian_misfit``; the trials refit whole trajectories, and a
     right L leaves no misfit to explain): pair swaps of the laws (with
@@ -787,7 +787,7 @@ def _where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tupl
             report["misfit"] = misfit(setting, fitted, config)
             if not (report["misfit"] > gate or "short_horizon" in report):
                 return fitted, report
-    fitted, report["added_lagrangian"] = _lagrangian_additions(setting, fitted, config)
+    fitted, report["added_lagrangian"] = lagrangian_additions(setting, fitted, config)
     return fitted, report
 
 
@@ -914,7 +914,7 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
         if on:
             fitted, report[key] = step(setting, fitted, config)
     if config.output_error.add_lagrangian:
-        fitted, more = _where_it_misfits(setting, fitted, config)
+        fitted, more = where_it_misfits(setting, fitted, config)
         report.update(more)
     changed = any(_kept(report.get(key, []))
                   for key in ("added", "swaps", "pair_swaps", "added_lagrangian"))
