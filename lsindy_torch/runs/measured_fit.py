@@ -18,7 +18,7 @@ from ..data.trajectories import Trajectories
 from ..differentiation import estimate_derivatives
 from ..differentiation import from_config as derivative_from_config
 from ..errors import DataError, UserError
-from ..identification.eiv import EIVConfig, simex_copies
+from ..identification.eiv import EIVConfig, simex_normal_equations
 from ..identification.fit import fit
 from ..regression.normal_equations import normal_equations
 from ..library.forces import ForceLibrary
@@ -162,10 +162,10 @@ def identify_measured(cfg: Mapping, config: FitConfig, callback=None):
     elif eiv_cfg.draws:
         # the segments' signals re-noised together (one noise level for the recording)
         t0 = time.perf_counter()
-        copies = simex_copies(raw, diff, eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"])
-        corrected = copies.corrected(lambda d: normal_equations([d], lagrangian, rayleigh,
-                                                                forces, config))
-        eiv = dict(copies.info)
+        corrected, eiv = simex_normal_equations(
+            raw, diff, lambda d: normal_equations([d], lagrangian, rayleigh, forces, config),
+            eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"])
+        eiv = dict(eiv)
         timings["eiv"] = time.perf_counter() - t0
     result = fit(train, lagrangian, rayleigh, known=known, config=config, callback=callback,
                  forces=forces, anchor=mass_anchor, unpenalized=unpenalized, corrected=corrected,
