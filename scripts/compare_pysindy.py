@@ -1,5 +1,6 @@
-"""Our method next to PySINDy's (SINDy with STLSQ, SINDy-PI, weak SINDy, ensemble SINDy), on
-the same simulated data and protocol.
+"""Our method (lsindy-train's default, and the regression alone: the previous default) next
+to PySINDy's (SINDy with STLSQ, SINDy-PI, weak SINDy, ensemble SINDy), on the same simulated
+data and protocol.
 
     python scripts/compare_pysindy.py --out docs/pysindy_comparison.md
 
@@ -73,9 +74,13 @@ from lsindy_torch.systems import make_system  # noqa: E402
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)  # the paper's levels
-METHODS = ("ours", "stlsq", "sindy_pi", "weak", "ensemble")
-LABELS = {"ours": "ours (xL-SINDy)", "stlsq": "SINDy (STLSQ)", "sindy_pi": "SINDy-PI",
-          "weak": "weak SINDy", "ensemble": "ensemble SINDy"}
+METHODS = ("default", "ours", "stlsq", "sindy_pi", "weak", "ensemble")
+LABELS = {"default": "ours: the default", "ours": "ours: regression alone",
+          "stlsq": "SINDy (STLSQ)", "sindy_pi": "SINDy-PI", "weak": "weak SINDy",
+          "ensemble": "ensemble SINDy"}
+OURS = ("default", "ours")  # lsindy-train's default; the regression alone (the previous default)
+REGRESSION_ALONE = ("cv_rollout=none", "eiv=none", "output_error=none")
+CONF = Path(__file__).resolve().parent.parent / "conf"
 STLSQ_THRESHOLDS = tuple(float(v) for v in np.logspace(-3, 1, 9))  # 1e-3 ... 10
 PI_ALPHAS = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1)  # SINDy-PI's l1 weight λ = α · (samples)
 PARSIMONY = 1.10       # the sparsest grid value whose held-out score is within 10 % of the best
@@ -223,17 +228,19 @@ class Cell:
     truth_rows: list = field(default_factory=list)   # per q̈ row: coefficients or None
     implicit_truth: list = field(default_factory=list)  # rows of M q̈ − f in the PI library
 
-    def config(self) -> dict:
-        return {"system": {"name": self.system_name, "params": {},
-                           "library": {"poly_order": 2, "trig_order": 2}},
-                "seed": self.seed, "mode": "passive", "anchor": "mass", "known": {},
-                "data": {"n_trajectories": self.n_trajectories, "duration": self.duration,
-                         "rate": self.rate},
-                "library": {"rayleigh": {"powers": [0, 1, 2, 3], "rates": "absolute"}},
-                "noise": {"sigma": self.sigma, "on": "q_qd"},
-                "derivative": {"name": "savgol", "window": None, "order": 3},
-                # iid t-statistics, as docs/pysindy_comparison.md was made (default: cluster)
-                "optimizer": {"name": "apgd", "t_test": "iid"}}
+    def config(self, method: str = "default") -> dict:
+        """What ``lsindy-train`` runs on this cell (conf/train.yaml composed, as its entry
+        point does): its default, or with ``method="ours"`` the regression alone."""
+        from hydra import compose, initialize_config_dir
+        from omegaconf import OmegaConf
+        overrides = [f"system={self.system_name}", f"seed={self.seed}",
+                     f"noise.sigma={self.sigma!r}", "noise.on=q_qd",
+                     f"data.n_trajectories={self.n_trajectories}",
+                     f"data.duration={self.duration!r}", f"data.rate={self.rate!r}"]
+        overrides += list(REGRESSION_ALONE) if method == "ours" else []
+        with initialize_config_dir(config_dir=str(CONF), version_base=None):
+            cfg = compose("train", overrides=overrides)
+        return OmegaConf.to_container(cfg, resolve=True)
 
 
 def prepare(cell: Cell) -> Cell:
@@ -652,13 +659,17 @@ def support_text(support: dict) -> str:
 
 
 # ---- ours --------------------------------------------------------------------------------
-def run_ours(cell) -> tuple[Identified, object]:
-    run = identify(cell.config())
+def run_ours(cell, method: str = "default") -> tuple[Identified, object]:
+    """``identify()`` as ``lsindy-train`` runs it (``method``: "default", or "ours" for the
+    regression alone). Fit time: every stage after the data and their derivatives (library
+    hygiene, regression, and for the default the EIV, cross-validated rollout and
+    output-error stages)."""
+    run = identify(cell.config(method))
     for name in ("q", "qd", "qdd"):  # the same data as the peers got
         if not np.array_equal(getattr(run.data, name), getattr(cell.data, name)):
             raise AssertionError(f"identify() built other data ({name}) than the comparison")
     model = run.fit.model
-    fit = sum(run.timings[k] for k in ("library", "theta", "solve", "refit"))
+    fit = sum(v for k, v in run.timings.items() if k not in ("data", "derivatives", "total"))
     n = cell.system.n_dof
 
     def qdd(z):
@@ -675,7 +686,7 @@ def run_ours(cell) -> tuple[Identified, object]:
                         pass
                 return out
     met = run.metrics()
-    out = Identified("ours", qdd, fit, fit)
+    out = Identified(method, qdd, fit, fit)
     out.support = {k: met[k] for k in ("exact_support", "true_positives", "false_positives",
                                        "false_negatives")}
     out.extra = {"lagrangian": model.lagrangian_terms(), "dissipation": model.dissipation_terms(),
@@ -782,8 +793,8 @@ def run_cell(system_name: str, sigma: float, seed: int, methods=METHODS,
         t0 = time.perf_counter()
         ours_model = None
         try:
-            if method == "ours":
-                model, ours_model = run_ours(cell)
+            if method in OURS:
+                model, ours_model = run_ours(cell, method)
             elif method in ("stlsq", "ensemble"):
                 if selection is None:
                     selection = select_stlsq(cell)
@@ -893,10 +904,15 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
          "estimate of q̈ (and the smoothed q, q̇; window by GCV), i.e. exactly the arrays "
          "`identify()` fits (checked element by element). At σ = 0 the simulator's exact q̈ is "
          "used (as in `identify()`). Seeds: " + ", ".join(map(str, seeds)) + ".",
-         "* **ours**: `identify()` with the default configuration (weak form, APGD, λ path + "
-         "BIC, passive with the mass anchor: the true mean ∂²L/∂q̇_i² over the data for the "
-         "coordinate of the first kinetic term, `anchor=mass`), the default "
-         "Lagrangian library (polynomial × trig, degree 2 / order 2) and Rayleigh library.",
+         "* **ours: the default**: `identify()` on `conf/train.yaml` as `lsindy-train` composes "
+         "it with no flags but the data's (weak form, APGD, λ path + BIC, t-test refits with "
+         "the admissibility constraint, then errors-in-variables (SIMEX, 10 draws), forward "
+         "selection by cross-validated rollout and the output-error refinement with its "
+         "likelihood tests; passive with the mass anchor: the true mean ∂²L/∂q̇_i² over the "
+         "data for the coordinate of the first kinetic term, `anchor=mass`), the default "
+         "Lagrangian library (polynomial × trig, degree 2 / order 2) and Rayleigh library. "
+         "**ours: regression alone**: the same with `" + " ".join(REGRESSION_ALONE) + "` "
+         "(the previous default).",
          "* **PySINDy** identifies ż = (q̇, q̈) from z = (q, q̇); only the q̈ rows matter (the "
          "q̇ rows are the kinematics and are used exactly in the rollouts). Explicit library "
          "(STLSQ, weak, ensemble): products of polynomial monomials of degree ≤ 2 in the "
@@ -943,7 +959,9 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
          "of q, the worst coordinate (angles wrapped); *diverged at t*: a non-finite state or "
          f"|z| ≥ {MAX_STATE:g}, a singular learned mass matrix / implicit system, a solver "
          "failure or the 60 s / 1e5-step cap. *Fit [s]*: wall time of the final fit (ours: "
-         "library hygiene + regression matrix + solve + refits, no simulation or derivatives; "
+         "every stage after the data and their derivatives — library hygiene, regression "
+         "matrix, solve, refits, and for the default its EIV, cross-validated rollout and "
+         "output-error stages; "
          "PySINDy: `model.fit` / the SINDy-PI solves); *with selection*: plus the held-out "
          "hyperparameter sweep (ours selects inside its fit).", ""]
     for system in systems:
@@ -957,7 +975,8 @@ def report(records: list[dict], cmd: str, out: Path, runtime: float, meta: dict)
                     L.append(f"| {LABELS[method]} | {sigma:g} | " + " | ".join(cell_text(recs)) + " |")
         L.append("")
     L += summary(by, systems, methods, sigmas)
-    L += timing_ratios(by, systems, methods, sigmas)
+    for ref in OURS:
+        L += timing_ratios(by, systems, methods, sigmas, ref)
     L += sindy_pi_check(by, systems, sigmas)
     L += caveats()
     return "\n".join(L) + "\n"
@@ -976,15 +995,16 @@ def validation_line(system: str, seed: int) -> str:
             + (" (q̇0 as drawn)." if any(np.any(st[1]) for st in states) else " (at rest)."))
 
 
-def timing_ratios(by, systems, methods, sigmas) -> list[str]:
-    peers = [m for m in methods if m != "ours"]
-    if "ours" not in methods or not peers:
+def timing_ratios(by, systems, methods, sigmas, ref) -> list[str]:
+    """Per system, the median ratio t(method) / t(``ref``) over σ and seeds."""
+    peers = [m for m in methods if m != ref]
+    if ref not in methods or not peers:
         return []
-    L = ["## Wall time: PySINDy ÷ ours (same run)", "",
-         "Per system, the median over σ (and seeds) of t(PySINDy method) / t(ours), range in "
-         "brackets; > 1: ours is faster. First for the final fit alone, then for the fit with "
-         "the hyperparameter selection (ours selects inside its fit, so its time is the same "
-         "in both).", "",
+    L = [f"## Wall time: each method ÷ {LABELS[ref]} (same run)", "",
+         f"Per system, the median over σ (and seeds) of t(method) / t({LABELS[ref]}), range in "
+         "brackets; > 1: the method is slower. First for the final fit alone, then for the fit "
+         "with the hyperparameter selection (ours selects inside its fit, so its time is the "
+         "same in both).", "",
          "| system | " + " | ".join(f"{LABELS[m]}: fit | {LABELS[m]}: with selection"
                                    for m in peers) + " |",
          "|---|" + "---|---|" * len(peers)]
@@ -994,7 +1014,7 @@ def timing_ratios(by, systems, methods, sigmas) -> list[str]:
             for key in ("fit_time", "fit_and_selection_time"):
                 ratios = []
                 for sigma in sigmas:
-                    ours = {r["seed"]: r for r in by.get(("ours", system, sigma), [])}
+                    ours = {r["seed"]: r for r in by.get((ref, system, sigma), [])}
                     for r in by.get((m, system, sigma), []):
                         o = ours.get(r["seed"])
                         if o and math.isfinite(r[key]) and math.isfinite(o[key]) and o[key] > 0:
@@ -1005,19 +1025,25 @@ def timing_ratios(by, systems, methods, sigmas) -> list[str]:
     return L + [""]
 
 
+def _ref(by) -> str:
+    """Ours as compared: the default where it ran, else the regression alone."""
+    return "default" if any(k[0] == "default" for k in by) else "ours"
+
+
 def sindy_pi_check(by, systems, sigmas) -> list[str]:
     """The paper's claim on SINDy-PI, stated with our numbers (filled in by ``verdict``)."""
     if not any(k[0] == "sindy_pi" for k in by):
         return []
+    ref = _ref(by)
     L = ["## SINDy-PI: the paper's claim", "",
          "The paper reports that SINDy-PI handles only σ = 1e-4 on the damped cart and double "
          "pendulum. Here, per system and σ: SINDy-PI's support (implicit equations against the "
-         "true rows of M q̈ = f), q̈ error and rollout, next to ours.", "",
+         f"true rows of M q̈ = f), q̈ error and rollout, next to {LABELS[ref]}.", "",
          "| system | σ | SINDy-PI support | SINDy-PI q̈ error | SINDy-PI rollout | ours q̈ error | ours rollout |",
          "|---|---|---|---|---|---|---|"]
     for system in systems:
         for sigma in sigmas:
-            pi, ours = by.get(("sindy_pi", system, sigma)), by.get(("ours", system, sigma))
+            pi, ours = by.get(("sindy_pi", system, sigma)), by.get((ref, system, sigma))
             if not pi:
                 continue
             a = cell_text(pi)
@@ -1047,7 +1073,8 @@ def caveats() -> list[str]:
         "mode the scale of L and D is not identifiable (L and D scaled together give the same "
         "motion), so this fixes only the scale and changes no q̈; PySINDy's explicit q̈ needs "
         "no such choice.",
-        "* Ours' fit time includes its library hygiene and, inside `identify()`'s library "
+        "* Ours' fit time includes its library hygiene (each stage's time is in the JSON, "
+        "`timings`) and, inside `identify()`'s library "
         "stage, the expansion of the truth in the library for its report (bookkeeping, not "
         "fitting): a slight overstatement of our cost. SINDy-PI's hyperparameter sweep solves "
         "its l1 problems on the R factor of the feature matrix's QR decomposition (the same "
@@ -1110,11 +1137,12 @@ def verdict(by, systems, sigmas) -> list[str]:
         text = (f"* **{system}**: SINDy-PI's implicit equations have the exact support at σ ∈ "
                 f"{_fmt_levels(exact)}; its q̈ error is below {GOOD_QDD:.0%} with a rollout that "
                 f"does not diverge at σ ∈ {_fmt_levels(good)}.")
-        if any(k[:2] == ("ours", system) for k in by):
-            text += (f" Ours: exact support at σ ∈ "
-                     f"{_fmt_levels(_levels(by, 'ours', system, sigmas, _exact))}, q̈ error below "
+        ref = _ref(by)
+        if any(k[:2] == (ref, system) for k in by):
+            text += (f" Ours ({LABELS[ref].split(': ')[1]}): exact support at σ ∈ "
+                     f"{_fmt_levels(_levels(by, ref, system, sigmas, _exact))}, q̈ error below "
                      f"{GOOD_QDD:.0%} with a finite rollout at σ ∈ "
-                     f"{_fmt_levels(_levels(by, 'ours', system, sigmas, _good))}.")
+                     f"{_fmt_levels(_levels(by, ref, system, sigmas, _good))}.")
         if system in ("cart_pendulum", "double_pendulum") and 1e-4 in sigmas:
             failed = [v for v in sigmas if v not in exact and v not in good]
             tail = [v for v in failed if all(w in failed for w in sigmas if w >= v)]
@@ -1219,7 +1247,7 @@ def plot(records: list[dict], path: Path) -> None:
     zero_at = (min(positive) / 10) if positive else 1e-5
     x_of = lambda s: s if s > 0 else zero_at
     fig, axes = plt.subplots(2, len(systems), figsize=(4.2 * len(systems), 7.5), squeeze=False)
-    markers = dict(zip(METHODS, "osD^v"))
+    markers = dict(zip(METHODS, "PosD^v"))
     for j, system in enumerate(systems):
         for row, (key, label) in enumerate((("qdd", "q̈ relative RMS error"),
                                             ("rollout", "rollout RMSE, 5 s (× = diverged)"))):

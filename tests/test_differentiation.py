@@ -336,3 +336,20 @@ def test_savgol_window_grid_finds_the_exhaustive_minimum(S, rate, sigma, f):
     for w in [w for w in (65, 301, 701) if 2 * w <= S]:
         np.testing.assert_allclose(smooth_interp(x, w, 3),
                                    savgol_filter(x, w, 3, axis=0, mode="interp"), atol=1e-12)
+
+
+@pytest.mark.parametrize("S, window, order", [(250, 7, 3), (250, 63, 3), (250, 65, 2),
+                                              (2000, 301, 4), (250, 249, 3)])
+def test_savgol_derivatives_are_scipys_savgol_filter(S, window, order):
+    """smooth_and_differentiate's filter (direct or FFT convolution inside, one product per
+    end) gives scipy's ``savgol_filter(..., deriv=d, delta=dt, mode="interp")`` to rounding
+    for d = 0, 1, 2, on several signals at once."""
+    from scipy.signal import savgol_filter
+
+    from lsindy_torch.differentiation.savgol import smooth_interp
+    dt = 0.02
+    x = np.cumsum(np.random.default_rng(3).standard_normal((S, 3)), axis=0)
+    for d in (0, 1, 2):
+        ref = savgol_filter(x, window, order, deriv=d, delta=dt, axis=0, mode="interp")
+        got = smooth_interp(x, window, order, d, dt)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10 * np.abs(ref).max())

@@ -5,7 +5,7 @@ import functools
 
 import numpy as np
 from scipy.ndimage import convolve1d
-from scipy.signal import fftconvolve, savgol_coeffs, savgol_filter
+from scipy.signal import fftconvolve, savgol_coeffs
 
 from .base import Differentiator
 
@@ -29,34 +29,47 @@ REFINE_TOL = 1e-3
 FFT_WINDOW = 64
 
 
-def _filters(window: int, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The central weights ``(window,)`` of ``mode="interp"``, and for its two ends the
-    fit of a degree-``order`` polynomial: ``V`` ``(window, order + 1)`` (the basis at the
-    window's samples, on [−1, 1] so that it is well conditioned) and its pseudo-inverse.
-    O(window) memory; cached for the windows every trajectory's search scores."""
+def _filters(window: int, order: int, deriv: int = 0
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For the ``deriv``-th derivative with unit sample step: the central weights
+    ``(window,)`` of ``mode="interp"``, and for its two ends the fit of a degree-``order``
+    polynomial: ``V`` ``(window, order + 1)`` (the ``deriv``-th derivative of the basis at
+    the window's samples, the basis on u = (i − m)/m ∈ [−1, 1] so that the fit is well
+    conditioned) and the pseudo-inverse of the basis itself. O(window) memory; cached for
+    the windows every trajectory's search scores."""
     if window <= EXHAUSTIVE_WINDOW:
-        return _cached_filters(window, order)
-    return _make_filters(window, order)
+        return _cached_filters(window, order, deriv)
+    return _make_filters(window, order, deriv)
 
 
-def _make_filters(window: int, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    m = window // 2
-    V = np.vander((np.arange(window) - m) / max(m, 1), order + 1)
-    return savgol_coeffs(window, order), V, np.linalg.pinv(V)
+def _make_filters(window: int, order: int, deriv: int = 0
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m = max(window // 2, 1)
+    u = (np.arange(window) - window // 2) / m
+    powers = np.arange(order, -1, -1)  # np.vander's columns: u^order ... u^0
+    V = np.vander(u, order + 1)
+    # d^k/di^k u^p = p!/(p−k)! u^(p−k) / m^k  (u = (i − m)/m)
+    falling = np.ones(order + 1)
+    for k in range(deriv):
+        falling *= np.maximum(powers - k, 0)
+    Vd = falling * np.where(powers >= deriv, u[:, None] ** np.maximum(powers - deriv, 0), 0.0)
+    return savgol_coeffs(window, order, deriv=deriv), Vd / m ** deriv, np.linalg.pinv(V)
 
 
 _cached_filters = functools.lru_cache(maxsize=1024)(_make_filters)
 
 
-def smooth_interp(x: np.ndarray, window: int, order: int) -> np.ndarray:
-    """``savgol_filter(x, window, order, axis=0, mode="interp")`` to rounding (the GCV
-    search's smoother): the central weights by direct convolution, or by FFT for long
-    windows, and the ends by polynomial fits; several times faster than scipy's call per
-    window on short trajectories, O(S log S) on long ones."""
+def smooth_interp(x: np.ndarray, window: int, order: int, deriv: int = 0,
+                  delta: float = 1.0) -> np.ndarray:
+    """``savgol_filter(x, window, order, deriv, delta, axis=0, mode="interp")`` to rounding
+    (the GCV search's smoother, and the derivatives): the central weights by direct
+    convolution, or by FFT for long windows, and the ends by polynomial fits evaluated
+    in one product (scipy fits each end of each signal with ``polyfit``); several times
+    faster on short trajectories, O(S log S) on long ones. ``x``: ``(S, ...)``."""
     S, m = x.shape[0], window // 2
     if window > S:
         raise ValueError(f"window {window} is longer than the signal ({S} samples)")
-    h, V, fit = _filters(window, order)
+    h, V, fit = _filters(window, order, deriv)
     if window < FFT_WINDOW or S < 2 * window:
         out = convolve1d(x, h, axis=0, mode="constant")
     else:
@@ -66,7 +79,7 @@ def smooth_interp(x: np.ndarray, window: int, order: int) -> np.ndarray:
     out[:m] = np.tensordot(V[:m], np.tensordot(fit, x[:window], axes=(1, 0)), axes=(1, 0))
     out[S - m:] = np.tensordot(V[window - m:], np.tensordot(fit, x[S - window:], axes=(1, 0)),
                                axes=(1, 0))
-    return out
+    return out / delta ** deriv if deriv else out
 
 
 class SavitzkyGolay(Differentiator):
@@ -143,5 +156,5 @@ class SavitzkyGolay(Differentiator):
     def smooth_and_differentiate(self, t, x):
         dt = float(np.median(np.diff(t)))
         w = self.window_for(x)
-        f = lambda d: savgol_filter(x, w, self.order, deriv=d, delta=dt, axis=0, mode="interp")
+        f = lambda d: smooth_interp(np.asarray(x, dtype=np.float64), w, self.order, d, dt)
         return f(0), f(1), f(2)

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from matplotlib.figure import Figure
 
 __all__ = ["rollout_figure"]
 
@@ -45,6 +44,8 @@ def rollout_figure(t_train, q_train_true, q_train_learned, t_val, q_val_true, q_
     parts = [(t1, _np(q_train_true), _np(q_train_learned)),
              (t2 + shift, _np(q_val_true), _np(q_val_learned))]
     n = len(coordinates)
+    from matplotlib.figure import Figure  # here: matplotlib's import (~0.5 s) only for a figure
+
     fig = Figure(figsize=(9, 2.4 * n + 0.6))
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     stopped_label = "rollout stopped"
