@@ -21,10 +21,12 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 from collections import defaultdict
 from pathlib import Path
 
-from _report import emit
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _report import emit  # noqa: E402
 
 from lsindy_torch.identification.config import stage_groups
 from lsindy_torch.runs.paper import TABLE1, paper_median_error
@@ -111,6 +113,40 @@ def run_times(runs: dict) -> dict:
     ts = sorted(r["timings"]["total"] for rs in runs.values() for r in rs)
     return {"median": statistics.median(ts), "p90": ts[min(len(ts) - 1, int(0.9 * len(ts)))],
             "max": ts[-1], "runs": len(ts)}
+
+
+# what a stage changed in a run's support, read from its report in result.json
+STAGE_CHANGES = {
+    "cv_rollout: a term kept back": lambda r: bool((r.get("cv_rollout") or {}).get("steps")),
+    "output_error: damping added on a bare rate": lambda r: _kept(r, "added"),
+    "output_error: a damping law swapped": lambda r: _kept(r, "swaps")
+    or _kept(r, "pair_swaps"),
+    "output_error: a Lagrangian term added": lambda r: _kept(r, "added_lagrangian"),
+    "output_error: terms pruned": lambda r: any(
+        e.get("kept_out") for e in (r.get("output_error") or {}).get("pruned") or []),
+}
+
+
+def _kept(r: dict, key: str) -> bool:
+    entries = (r.get("output_error") or {}).get(key) or []
+    return any(isinstance(e, dict) and e.get("kept") for e in entries)
+
+
+def stage_changes(runs: dict) -> list[str]:
+    """Per stage, the runs (per system) where it changed the support, and how many of those
+    ended with the exact support: what each stage of the fit does over the grid."""
+    systems = [s for s in TABLE1 if any(k[0] == s for k in runs)]
+    rows = ["| stage: what it changed | " + " | ".join(systems) + " | all |",
+            "|---|" + "---|" * (len(systems) + 1)]
+    for what, changed in STAGE_CHANGES.items():
+        cells, total, total_exact = [], 0, 0
+        for system in systems:
+            rs = [r for k, v in runs.items() if k[0] == system for r in v if changed(r)]
+            exact = sum(bool(r["exact_support"]) for r in rs)
+            cells.append(f"{len(rs)} ({exact})")
+            total, total_exact = total + len(rs), total_exact + exact
+        rows.append(f"| {what} | " + " | ".join(cells) + f" | {total} ({total_exact}) |")
+    return rows
 
 
 def time_cell(t: dict) -> str:
@@ -225,7 +261,20 @@ def main() -> None:
         "support (seeds), median error, verdict. The last summary row counts a setting as met "
         "when any variant meets it there.", ""] + ([args.note, ""] if args.note else []) \
         + variants + [""]
-    text = "\n".join(intro + head) + "\n"
+    acting = [lab for lab in labels if any(
+        f(r) for rs in data[lab].values() for r in rs for f in STAGE_CHANGES.values())]
+    tail = []
+    for lab in acting:
+        tail += ["", f"## What each stage changed ({lab})", "",
+                 f"Runs of the `{lab}` sweep (per system, of 120) in which a stage changed the "
+                 "support, read from each run's stage reports in `result.json`; in brackets "
+                 "those that ended with the exact support. A run counts once per stage "
+                 "(whatever the number of terms); the errors-in-variables correction "
+                 "changes coefficients only and has no row.", ""] + stage_changes(data[lab])
+        out.setdefault("stage_changes", {})[lab] = {
+            what: sum(changed(r) for rs in data[lab].values() for r in rs)
+            for what, changed in STAGE_CHANGES.items()}
+    text = "\n".join(intro + head + tail) + "\n"
     emit(text, args.out)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))

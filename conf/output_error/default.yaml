@@ -12,7 +12,7 @@ swap_margin: 10.0        # ... kept when the cost (noise units) falls by more th
 add: true                # on a rate with no damping law, add the law that lowers the cost most
 add_margin: 10.0         # ... when it falls by more than this
 add_lagrangian: true     # add the excluded Lagrangian term that lowers the cost most (margin as above), repeatedly
-add_lagrangian_misfit: 1.1  # ... only when the cost per sample (noise units) is above this; a right model has about 1
+add_lagrangian_misfit: 1.0  # ... only when the cost per sample (noise units) is above this; a right model has about 1
 prune: true              # drop selected terms whose removal raises the cost by less than the margin
 prune_margin: 10.0
 screen: 0.5              # a number s: a swap or addition trial runs only where its score (the Gauss–Newton cost decrease from adding its term(s)) is at least s margins; 0: every trial, its score recorded

@@ -247,10 +247,12 @@ class OutputErrorConfig(_Part):
     add: bool = False
     add_margin: float = 10.0
     # each excluded L term in turn, the best added when the cost falls by more than
-    # add_margin; only when the fit's cost per sample is above ``add_lagrangian_misfit`` (a
-    # right model's is about one): the trials refit whole trajectories and cost minutes
+    # add_margin; only when the fit's cost per sample is above ``add_lagrangian_misfit``: a
+    # right model's is about one, so at 1.0 the search runs wherever the fit explains the
+    # data less well than the noise (the score screen makes it cheap where nothing passes;
+    # 1.1 missed wrong models at 1.01-1.06 on the spherical pendulum and the cart)
     add_lagrangian: bool = False
-    add_lagrangian_misfit: float = 1.1
+    add_lagrangian_misfit: float = 1.0
     # a selected term dropped when its removal raises the cost by less than the margin
     prune: bool = False
     prune_margin: float = 10.0
