@@ -36,10 +36,23 @@ SUPPORT_FRACTION = 0.9
 
 
 def load(sweep_dir: str) -> dict[tuple[str, str, float], list[dict]]:
+    """The runs of a sweep per setting. A run that failed (``error.json``: its stage stopped
+    with an error) counts as a run without the exact support and with an infinite error,
+    never with the result.json an earlier run may have left in its directory."""
     runs = defaultdict(list)
     for path in sorted(Path(sweep_dir).rglob("result.json")):
+        if (path.parent / "error.json").exists():
+            continue
         r = json.loads(path.read_text())
         runs[(r["system"], r.get("noise_on", "q_qd"), float(r["noise_sigma"]))].append(r)
+    for path in sorted(Path(sweep_dir).rglob("error.json")):
+        over = dict(o.lstrip("+").split("=", 1) for o in json.loads(path.read_text())
+                    .get("overrides", []) if "=" in o)
+        if "system" not in over:
+            continue
+        runs[(over["system"], over.get("noise.on", "q_qd"), float(over.get("noise.sigma", 0)))
+             ].append({"exact_support": False, "median_rel_coef_error": float("inf"),
+                       "failed": json.loads(path.read_text()).get("error", "?")})
     return runs
 
 
@@ -52,11 +65,13 @@ def verdict(rs: list[dict], system: str, sigma: float) -> dict:
     limit = None if paper is None or paper == 0 else 0.5 * paper
     need = -(-SUPPORT_FRACTION * n // 1)  # ceil(0.9 n)
     misses = []
+    failed = sum("failed" in r for r in rs)
     if exact < need:
-        misses.append(f"support {exact}/{n} (needs {int(need)})")
+        misses.append(f"support {exact}/{n} (needs {int(need)}"
+                      + (f"; {failed} run{'s' if failed > 1 else ''} failed)" if failed else ")"))
     if limit is not None and med > limit:
         misses.append(f"error {med / limit:.2g}× the limit")
-    return {"runs": n, "exact_support": exact, "median_error": med,
+    return {"runs": n, "failed": failed, "exact_support": exact, "median_error": med,
             "paper_median_error": paper, "error_limit": limit,
             "pass": not misses, "misses": misses}
 
@@ -65,7 +80,7 @@ def describe(runs: dict) -> str:
     """The settings a sweep varied from the defaults that matter here, read from one run's
     config: anchor, t-test, errors-in-variables draws, smoothing of measured signals, the
     rollout forward step."""
-    every = [r["config"] for rs in runs.values() for r in rs]
+    every = [r["config"] for rs in runs.values() for r in rs if "config" in r]
     cfg = every[0]
     # runs of an older release keep these keys flat under optimizer: read them where they are
     groups, eiv = stage_groups(cfg, warn=False), cfg.get("eiv") or {}
@@ -110,7 +125,7 @@ def describe(runs: dict) -> str:
 def run_times(runs: dict) -> dict:
     """Median, 90th percentile and largest ``timings.total`` of a sweep's runs (the run
     inside its process: data, derivatives, library, fit; no interpreter start)."""
-    ts = sorted(r["timings"]["total"] for rs in runs.values() for r in rs)
+    ts = sorted(r["timings"]["total"] for rs in runs.values() for r in rs if "timings" in r)
     return {"median": statistics.median(ts), "p90": ts[min(len(ts) - 1, int(0.9 * len(ts)))],
             "max": ts[-1], "runs": len(ts)}
 

@@ -962,7 +962,13 @@ def _reduced(H, blocks, mu):
     invs = []
     for A, Bm, _ in blocks:
         Ad = A + mu * torch.diag_embed(torch.diagonal(A, dim1=-2, dim2=-1).clamp_min(1e-300))
-        Ai = torch.linalg.inv(Ad)
+        try:
+            Ai = torch.linalg.inv(Ad)
+        except torch.linalg.LinAlgError:
+            # a window whose residuals do not fix its whole initial state (the cart at 1e-1
+            # on q, seed 2, stopped here on "linalg.inv: ... singular"): the pseudo-inverse
+            # gives the undetermined directions a zero step
+            Ai = torch.linalg.pinv(Ad, hermitian=True)
         S = S - torch.einsum("bki,bkl,blj->ij", Bm, Ai, Bm)
         invs.append(Ai)
     return S, invs
