@@ -175,9 +175,7 @@ class PolynomialTrigLibrary(Library):
     def _monomial_values(B: torch.Tensor, level_ops) -> torch.Tensor:
         """``(N, m)`` monomials of one variable block ``B`` ``(N, v)``, degree by degree:
         each new column is a lower-degree column times one variable."""
-        # the constant column from B, not torch.ones: a factory call inside torch.func.jvp
-        # makes torch import torch._dynamo (about 1.5 s, once per process)
-        vals = B[..., :1] * 0.0 + 1.0
+        vals = torch.ones(B.shape[:-1] + (1,), dtype=B.dtype, device=B.device)
         for parent_sel, var_sel in level_ops:
             new = (vals @ parent_sel.to(B)) * (B @ var_sel.to(B))
             vals = torch.cat([vals, new], dim=-1)
