@@ -46,13 +46,13 @@ def load(sweep_dir: str) -> dict[tuple[str, str, float], list[dict]]:
         r = json.loads(path.read_text())
         runs[(r["system"], r.get("noise_on", "q_qd"), float(r["noise_sigma"]))].append(r)
     for path in sorted(Path(sweep_dir).rglob("error.json")):
-        over = dict(o.lstrip("+").split("=", 1) for o in json.loads(path.read_text())
-                    .get("overrides", []) if "=" in o)
+        err = json.loads(path.read_text())
+        over = dict(o.lstrip("+").split("=", 1) for o in err.get("overrides", []) if "=" in o)
         if "system" not in over:
             continue
         runs[(over["system"], over.get("noise.on", "q_qd"), float(over.get("noise.sigma", 0)))
              ].append({"exact_support": False, "median_rel_coef_error": float("inf"),
-                       "failed": json.loads(path.read_text()).get("error", "?")})
+                       "failed": err.get("error", "?")})
     return runs
 
 

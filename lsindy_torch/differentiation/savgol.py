@@ -156,5 +156,5 @@ class SavitzkyGolay(Differentiator):
     def smooth_and_differentiate(self, t, x):
         dt = float(np.median(np.diff(t)))
         w = self.window_for(x)
-        f = lambda d: smooth_interp(np.asarray(x, dtype=np.float64), w, self.order, d, dt)
-        return f(0), f(1), f(2)
+        x = np.asarray(x, dtype=np.float64)
+        return tuple(smooth_interp(x, w, self.order, d, dt) for d in (0, 1, 2))

@@ -735,10 +735,15 @@ def misfit(setting: OutputErrorSetting, fitted: dict, config) -> float:
     per = fitted["cost"] / fitted["n_res"]
     if not per > config.output_error.add_lagrangian_misfit:
         return per
+    return min(per, _finer_misfit(setting, fitted, fitted["horizon"], config))
+
+
+def _finer_misfit(setting: OutputErrorSetting, fitted: dict, horizon: float, config) -> float:
+    """Cost per sample of the fit refit (``_RIVAL_ITERS`` iterations) on windows of
+    ``horizon`` with twice the RK4 substeps (inf where that refit fails)."""
     z = [v.clone() for v in fitted["z"]]
-    finer = setting.run(fitted["x"], z, [fitted["horizon"]], _RIVAL_ITERS,
-                        2 * config.output_error.substeps)
-    return min(per, finer["cost"] / finer["n_res"]) if finer["x"] is not None else per
+    got = setting.run(fitted["x"], z, [horizon], _RIVAL_ITERS, 2 * config.output_error.substeps)
+    return got["cost"] / got["n_res"] if got["x"] is not None else math.inf
 
 
 def longer_misfit(setting: OutputErrorSetting, fitted: dict, config) -> float:
@@ -750,9 +755,7 @@ def longer_misfit(setting: OutputErrorSetting, fitted: dict, config) -> float:
     windows with one substep, its noise level estimated at 5e-6)."""
     h = fitted["horizon"]
     longer = 2 * h if 2 * h <= setting.top / 1.5 else setting.top
-    z = [v.clone() for v in fitted["z"]]
-    got = setting.run(fitted["x"], z, [longer], _RIVAL_ITERS, 2 * config.output_error.substeps)
-    return got["cost"] / got["n_res"] if got["x"] is not None else math.inf
+    return _finer_misfit(setting, fitted, longer, config)
 
 
 def _kept(entries: list[dict]) -> bool:

@@ -165,7 +165,6 @@ def identify_measured(cfg: Mapping, config: FitConfig, callback=None):
         corrected, eiv = simex_normal_equations(
             raw, diff, lambda d: normal_equations([d], lagrangian, rayleigh, forces, config),
             eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"])
-        eiv = dict(eiv)
         timings["eiv"] = time.perf_counter() - t0
     result = fit(train, lagrangian, rayleigh, known=known, config=config, callback=callback,
                  forces=forces, anchor=mass_anchor, unpenalized=unpenalized, corrected=corrected,
