@@ -237,7 +237,7 @@ def test_hydra_only_in_the_console_scripts():
 
 
 # Each layer may import the layers before it in this list (and itself), never later ones.
-LAYERS = ["errors", "version", "library", "optim", "systems", "data", "differentiation",
+LAYERS = ["errors", "version", "lean_torch", "library", "optim", "systems", "data", "differentiation",
           "regression", "dynamics", "identification", "runs", "diagnosis", "cli"]
 
 

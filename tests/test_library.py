@@ -421,8 +421,9 @@ def test_concat_bad_arguments():
 def test_our_jvp_leaves_torchs_forward_mode_as_it_was():
     """lsindy_torch.library.base.jvp skips torch's one-time load of TorchScript
     decompositions for backward ops while it runs (none of our terms use those ops), and
-    leaves no trace: the result equals torch.func.jvp's, and afterwards the real
-    decompositions load for a caller's own forward-mode code."""
+    of torch._dynamo (a nested jvp with a constant runs torch's Python references, which
+    import it only to mark themselves untraceable), and leaves no trace: the results equal
+    torch.func.jvp's, and afterwards the real modules load for a caller's own code."""
     import subprocess
     import sys
     code = (
@@ -431,11 +432,18 @@ def test_our_jvp_leaves_torchs_forward_mode_as_it_was():
         "name = 'torch._decomp.decompositions_for_jvp'\n"
         "x, t = torch.randn(7, 2, dtype=torch.float64), torch.randn(7, 2, dtype=torch.float64)\n"
         "f = lambda v: 0.5 * torch.sin(v) * v ** 2\n"
-        "ours = jvp(f, (x,), (t,))\n"
+        "e = torch.tensor([1.0, 0.0], dtype=torch.float64).expand(7, 2)\n"
+        "def nested(jvp_):\n"
+        "    return jvp_(lambda v: jvp_(f, (v,), (e,))[1], (x,), (t,))\n"
+        "ours, ours2 = jvp(f, (x,), (t,)), nested(jvp)\n"
         "assert name not in sys.modules\n"
-        "theirs = torch.func.jvp(f, (x,), (t,))\n"
+        "assert 'torch._dynamo' not in sys.modules and '_dynamo' not in vars(torch)\n"
+        "theirs, theirs2 = torch.func.jvp(f, (x,), (t,)), nested(torch.func.jvp)\n"
         "assert name in sys.modules and hasattr(sys.modules[name], 'decomposition_table_for_jvp')\n"
-        "assert all(torch.equal(a, b) for a, b in zip(ours, theirs))\n")
+        "assert hasattr(sys.modules['torch._dynamo'], 'optimize')\n"
+        "again = nested(jvp)\n"
+        "for a, b in [(ours, theirs), (ours2, theirs2), (again, theirs2)]:\n"
+        "    assert all(torch.equal(u, v) for u, v in zip(a, b))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr

@@ -349,6 +349,30 @@ def test_batch_failure_reports_the_failing_trajectory():
     assert np.isfinite(ok.q).all()
 
 
+@pytest.mark.parametrize("system, duration", [
+    (SinglePendulum(damping_kind="coulomb"), 10.0),
+    (DoublePendulum(damping=(3.0, 2.0), damping_kind="coulomb"), 3.0),
+    (DoublePendulum(damping=(1.0, 1.0), damping_kind="coulomb", damping_rates="relative"), 3.0),
+], ids=["single", "double", "double-joint"])
+def test_stick_slip_batched_matches_per_trajectory(system, duration):
+    # Coulomb systems integrate as one stack too, segment by segment between the friction
+    # events of all trajectories: the same stick and slip phases (bit for bit at rest, where
+    # the projection makes a held rate exactly 0), states to the tolerance's level. (Shorter
+    # for the chaotic double pendulum, which amplifies 1e-10 differences over 10 s.)
+    a = simulate(system, n_trajectories=6, duration=duration, seed=0,
+                 forcing=Multisine(amplitude=2.0) if "relative" in repr(system) else None)
+    b = simulate(system, n_trajectories=6, duration=duration, seed=0, batch=False,
+                 forcing=Multisine(amplitude=2.0) if "relative" in repr(system) else None)
+    np.testing.assert_array_equal(a.q[:, 0], b.q[:, 0])
+    for name in ("q", "qd", "qdd"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.abs(x - y).max() <= 1e-7 * np.abs(y).max(), name
+    rates = np.stack([tr.qd @ np.array([a_ for _, a_ in system.coulomb_terms()]).T
+                      for tr in (a, b)])
+    np.testing.assert_array_equal(rates[0] == 0.0, rates[1] == 0.0)
+    assert (rates[0] == 0.0).sum() > 20  # the test sees stick phases
+
+
 def _bench_scaling():
     import importlib.util
     from pathlib import Path

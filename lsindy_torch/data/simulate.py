@@ -39,8 +39,15 @@ one scipy computes for a lone trajectory) is below 1, so each trajectory is inte
 least as accurately as alone; results agree with the per-trajectory path to about the
 tolerance (1e-10 relative, checked in ``tests/test_simulate.py``), not bit for bit. If the batch
 fails (a blow-up, the evaluation budget, non-finite values), the per-trajectory path is run
-instead, so failures are reported exactly as before, naming the trajectory. Systems with
-Coulomb terms, other solver methods, and ``batch=False`` use the per-trajectory path.
+instead, so failures are reported exactly as before, naming the trajectory.
+
+With Coulomb terms the stack is integrated segment by segment: every trajectory's friction
+events are events of the stacked ODE, the first to fire ends the segment, that trajectory
+alone makes its stick test and changes mode, and all restart from there (each in its own
+mode: slipping rates' friction, stuck sets solved together per set). For 20 single
+pendulums over 10 s that is about 140 segments and 9·10³ stacked right-hand sides instead of
+1.5·10⁵ single ones (4 s → 1 s). Other solver methods, and ``batch=False``, use the
+per-trajectory path.
 
 ``qdd`` is ``system.acceleration(q, qd, tau, t)`` at the samples, except where a Coulomb rate
 is exactly zero (stuck, or starting to slip from rest, e.g. at t = 0): there it is the
@@ -310,7 +317,7 @@ _BATCH_METHODS = {name: _batched(cls, norm) for name, cls, norm in
 
 
 def _batchable(system: MechanicalSystem, method) -> bool:
-    return (isinstance(method, str) and method in _BATCH_METHODS and not system.coulomb_terms()
+    return (isinstance(method, str) and method in _BATCH_METHODS
             and not system.smooth_dissipation.has(sp.Abs, sp.sign))
 
 
@@ -365,6 +372,157 @@ def _run_batch(system: MechanicalSystem, y0: np.ndarray, tau_fns, t_samples: np.
     return np.ascontiguousarray(states)
 
 
+class _StickSlipBatch:
+    """All trajectories of a system with Coulomb terms as one stacked ODE (see the module
+    docstring): segment by segment, each ended by the first friction event of any
+    trajectory. Only that trajectory's mode changes (its own :class:`_Trajectory` makes the
+    stick test); the others go on in theirs. Raises :class:`_BatchFailed` on any trouble."""
+
+    def __init__(self, system: MechanicalSystem, tau_fns, max_evaluations: int) -> None:
+        self.system, self.n, self.T = system, system.n_dof, len(tau_fns)
+        self.runs = [_Trajectory(system, f, max_evaluations) for f in tau_fns]
+        self.tau = None if tau_fns[0] is None else _stacked_forcing(tau_fns)
+        self.evaluations, self.max_evaluations = 0, max_evaluations
+        self._key, self._values = None, None
+
+    def _set_modes(self) -> None:
+        """Per trajectory: the friction of its slipping rates ``(T, n)``; per stuck set: the
+        trajectories held by it, its rows A_S and the projection onto A_S q̈ = 0."""
+        self.friction = np.zeros((self.T, self.n))
+        groups: dict[bytes, list] = {}
+        for i, run in enumerate(self.runs):
+            friction, As = run._mode(run.stuck, run.signs)
+            if friction is not None:
+                self.friction[i] = friction
+            if As is not None:
+                groups.setdefault(run.stuck.tobytes(), [As, []])[1].append(i)
+        # q̈ − A_Sᵀ (A_S A_Sᵀ)⁻¹ A_S q̈, as in _Trajectory.mode_solve (exactly 0 for a rate
+        # that is one coordinate's q̇)
+        self.groups = [(As, As.T @ np.linalg.solve(As @ As.T, As), np.array(idx))
+                       for As, idx in groups.values()]
+        self._key = None
+
+    def _accelerations(self, t: float, Y: np.ndarray):
+        """``q̈`` ``(T, n)`` of every trajectory in its mode, and ``{i: μ}`` of the held ones
+        (the batched form of :meth:`_Trajectory.mode_solve`)."""
+        n = self.n
+        M, f = self.system.mass_and_force(Y[:, :n], Y[:, n:], t, smooth=True)
+        if self.tau is not None:
+            f = f + self.tau(t)
+        g = f - self.friction
+        if n == 1:  # as _Trajectory.mode_solve: f / M, what LAPACK's 1×1 solve computes
+            qdd = g / M[:, 0]
+        else:
+            qdd = np.linalg.solve(M, g[..., None])[..., 0]
+        mu = {}
+        for As, W, idx in self.groups:
+            k = As.shape[0]
+            K = np.zeros((idx.size, n + k, n + k))
+            K[:, :n, :n], K[:, :n, n:], K[:, n:, :n] = M[idx], As.T, As
+            x = np.linalg.solve(K, np.concatenate([g[idx], np.zeros((idx.size, k))], 1)[..., None])
+            qdd[idx] = x[:, :n, 0] - x[:, :n, 0] @ W
+            mu.update(zip(idx.tolist(), x[:, n:, 0]))
+        return qdd, mu
+
+    def rhs(self, t: float, y: np.ndarray) -> np.ndarray:
+        self.evaluations += 1
+        if self.evaluations > self.max_evaluations:
+            raise _BatchFailed()
+        Y = y.reshape(self.T, 2 * self.n)
+        return np.concatenate([Y[:, self.n:], self._accelerations(t, Y)[0]], 1).reshape(-1)
+
+    def _event_values(self, t: float, y: np.ndarray) -> list:
+        """All event functions' values at ``(t, y)``, in the order of
+        :meth:`_Trajectory.events`; computed once per state, since scipy asks each event
+        function in turn at the same state."""
+        key = (t, y.tobytes())
+        if key != self._key:
+            Y = y.reshape(self.T, 2 * self.n)
+            rates = Y[:, self.n:] @ self.runs[0].A.T  # (T, terms)
+            mu = self._accelerations(t, Y)[1] if self.groups else {}
+            values = []
+            for i, run in enumerate(self.runs):
+                pos = 0
+                for j in range(len(run.b)):
+                    if not run.stuck[j]:
+                        values.append(run.signs[j] * rates[i, j] + _EVENT_OFFSET)
+                    else:
+                        values += [mu[i][pos] - run.b[j], mu[i][pos] + run.b[j]]
+                        pos += 1
+            self._key, self._values = key, values
+        return self._values
+
+    def _event_functions(self) -> list:
+        out = []
+        for i, run in enumerate(self.runs):
+            for ev in run.events():
+                f = lambda t, y, k=len(out): self._event_values(t, y)[k]
+                f.terminal, f.direction, f.tag = True, ev.direction, (i,) + ev.tag
+                out.append(f)
+        return out
+
+    def run(self, y0: np.ndarray, t_samples: np.ndarray, method: str, rtol, atol, max_step):
+        """States ``(T, S, 2n)`` and the one-sided q̈ at rest ``(T, S, n)`` (NaN elsewhere)."""
+        T, n, S = self.T, self.n, len(t_samples)
+        states = np.empty((T, S, 2 * n))
+        stuck_qdd = np.full((T, S, n), np.nan)
+        t0 = float(t_samples[0])
+        y = np.stack([run.settle(t0, y0[i]) for i, run in enumerate(self.runs)])
+        t_end, filled = float(t_samples[-1]), 0
+        switches, stalled = np.zeros(T, int), np.zeros(T, int)
+        while True:
+            self._set_modes()
+            if t0 >= t_end:
+                states[:, filled:] = y[:, None]
+                k, filled = range(filled, S), S
+            else:
+                events = self._event_functions()
+                sol = solve_ivp(self.rhs, (t0, t_end), y.reshape(-1), t_eval=t_samples[filled:],
+                                method=_BATCH_METHODS[method], events=events or None,
+                                rtol=rtol, atol=atol, max_step=max_step, n_batch=T)
+                if sol.status == -1:
+                    raise _BatchFailed()
+                m = np.size(sol.t)
+                if m:
+                    states[:, filled:filled + m] = np.asarray(sol.y).reshape(T, 2 * n, m) \
+                        .transpose(0, 2, 1)
+                k = range(filled, filled + m)
+                filled += m
+            for i, run in enumerate(self.runs):  # at rest: the one-sided q̈ actually used
+                for j in k:
+                    if run.stuck.any() or (np.abs(run.A @ states[i, j, n:]) <= _ZERO_RATE).any():
+                        stuck_qdd[i, j] = run.solve(float(t_samples[j]), states[i, j])[0]
+            if filled >= S:
+                return states, stuck_qdd
+            fired = [(te[0], ev.tag, ye[0]) for te, ye, ev in
+                     zip(sol.t_events, sol.y_events, events) if te.size]
+            t_event, (i, kind, j, s), y_event = min(fired, key=lambda e: e[0])
+            switches[i] += 1
+            stalled[i] = stalled[i] + 1 if t_event <= t0 + 1e-12 else 0
+            if switches[i] > _MAX_SWITCHES or stalled[i] > _MAX_STALLED:
+                raise _BatchFailed()  # the lone run of trajectory i says what went wrong
+            y = y_event.reshape(T, 2 * n).copy()
+            run = self.runs[i]
+            y[i] = (run.settle(t_event, y[i], zero=[j]) if kind == "zero"
+                    else run.settle(t_event, y[i], release=(j, s)))
+            t0 = float(t_event)
+
+
+def _run_stick_slip_batch(system: MechanicalSystem, y0: np.ndarray, tau_fns, t_samples,
+                          method: str, rtol, atol, max_step, max_evaluations: int):
+    """:class:`_StickSlipBatch` of all trajectories; :class:`_BatchFailed` on any failure."""
+    batch = _StickSlipBatch(system, tau_fns, 2 * max_evaluations)
+    try:
+        with np.errstate(all="ignore"):
+            states, stuck_qdd = batch.run(y0, t_samples, method, rtol, atol, max_step)
+    except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError,
+            _Budget) as err:
+        raise _BatchFailed() from err
+    if not np.isfinite(states).all():
+        raise _BatchFailed()
+    return states, stuck_qdd
+
+
 def _nonsmooth_hint(system: MechanicalSystem) -> str:
     if system.smooth_dissipation.has(sp.Abs, sp.sign):
         return ("; its dissipation has Abs terms that the stick-slip handling does not "
@@ -396,8 +554,8 @@ def simulate(
     per trajectory (default: 20× what steps of ``max_step`` would take, plus 10⁵), so stiff
     or chattering dynamics fail in seconds instead of hanging. Returns exact ``q``, ``qd``, ``qdd`` and (if forced) ``tau``.
     Raises :class:`IntegrationError` (a RuntimeError) naming the trajectory and time reached.
-    ``batch`` (default True): integrate all trajectories together where the system has no
-    Coulomb terms (see the module docstring); False forces the per-trajectory path.
+    ``batch`` (default True): integrate all trajectories together (see the module
+    docstring); False forces the per-trajectory path.
     """
     S = int(round(duration * rate))
     if S < 1 or rate <= 0 or n_trajectories < 1:
@@ -424,10 +582,15 @@ def simulate(
     states_all = None
     if batch and _batchable(system, method):
         try:
-            states_all = _run_batch(system, y0, tau_fns, t, method, rtol, atol, max_step,
-                                    max_evaluations)
+            if system.coulomb_terms():
+                states_all, stuck_qdd = _run_stick_slip_batch(
+                    system, y0, tau_fns, t, method, rtol, atol, max_step, max_evaluations)
+            else:
+                states_all = _run_batch(system, y0, tau_fns, t, method, rtol, atol, max_step,
+                                        max_evaluations)
         except _BatchFailed:
             states_all = None  # rerun one by one: reports the failing trajectory exactly
+            stuck_qdd = np.full_like(q, np.nan)
     if states_all is not None:
         q[:], qd[:] = states_all[..., :n], states_all[..., n:]
     for i in range(n_trajectories if states_all is None else 0):

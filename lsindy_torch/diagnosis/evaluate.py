@@ -27,19 +27,23 @@ from ..regression.rows import design_rows, rss_per_coordinate
 __all__ = ["residual_series", "residual_periodogram", "Evaluation", "evaluate_model"]
 
 
-def residual_series(model: LagrangianModel, seg: Trajectories, k: int = 0) -> np.ndarray:
-    """``(S, n)`` generalised-force residual of trajectory ``k`` of ``seg`` (needs q̈)."""
+def residual_series(model: LagrangianModel, seg: Trajectories, k: int | None = 0) -> np.ndarray:
+    """``(S, n)`` generalised-force residual of trajectory ``k`` of ``seg`` (needs q̈);
+    ``k=None``: of every trajectory, ``(T, S, n)``, in one batch (one call of the model's
+    derivatives instead of T: their cost is mostly per call)."""
     as_t = lambda a: torch.as_tensor(a, dtype=torch.float64)
-    q, qd, qdd = as_t(seg.q[k]), as_t(seg.qd[k]), as_t(seg.qdd[k])
+    pick = (lambda a: a[k]) if k is not None else (lambda a: a.reshape((-1,) + a.shape[2:]))
+    q, qd, qdd = as_t(pick(seg.q)), as_t(pick(seg.qd)), as_t(pick(seg.qdd))
     M, force = model.mass_and_force(q, qd)
     r = (M @ qdd.unsqueeze(-1)).squeeze(-1) - force
-    applied = model.applied_force(q, qd, as_t(seg.u[k]) if seg.u is not None else None,
-                                  as_t(seg.t[k]))
+    applied = model.applied_force(q, qd, as_t(pick(seg.u)) if seg.u is not None else None,
+                                  as_t(pick(seg.t)))
     if applied is not None:
         r = r - applied
     if seg.tau is not None:
-        r = r - as_t(seg.tau[k])
-    return r.detach().numpy()
+        r = r - as_t(pick(seg.tau))
+    r = r.detach().numpy()
+    return r if k is not None else r.reshape(seg.q.shape)
 
 
 def residual_periodogram(model: LagrangianModel, segments: Sequence[Trajectories], i: int
@@ -49,13 +53,14 @@ def residual_periodogram(model: LagrangianModel, segments: Sequence[Trajectories
     the first one's frequency grid); None when no trajectory has 16 samples."""
     acc, freqs = None, None
     for seg in segments:
+        series = residual_series(model, seg, None)
         for k in range(seg.n_trajectories):
             t = seg.t[k]
             if t.size < 16:
                 continue
             dt = float(np.median(np.diff(t)))
             grid = np.arange(t[0], t[-1], dt)
-            r = np.interp(grid, t, residual_series(model, seg, k)[:, i])
+            r = np.interp(grid, t, series[k][:, i])
             f = np.fft.rfftfreq(grid.size, dt)
             p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
             freqs, acc = (f, p) if freqs is None else (freqs, acc + np.interp(freqs, f, p))
@@ -144,8 +149,8 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
     residuals, rollouts, rmses, bands, status = [], [], [], [], []
     for seg in segments:
         plans = []  # per trajectory: (k, keep, tt, q0, qd0, options) or None
+        residuals += list(residual_series(model, seg, None))
         for k in range(seg.n_trajectories):
-            residuals.append(residual_series(model, seg, k))
             t = seg.t[k]
             # Start inside the segment: a smoother's q̇ at the end points is its worst.
             i0 = int(np.searchsorted(t, t[0] + edge)) if t[-1] - t[0] > edge + horizon else 0

@@ -38,10 +38,9 @@ def _binned(x: np.ndarray, r: np.ndarray, bins: int = 24) -> tuple[np.ndarray, n
 def _residuals(model, segments):
     rs, qs, qds = [], [], []
     for seg in segments:
-        for k in range(seg.n_trajectories):
-            rs.append(residual_series(model, seg, k))
-            qs.append(seg.q[k])
-            qds.append(seg.qd[k])
+        rs += list(residual_series(model, seg, None))
+        qs += list(seg.q)
+        qds += list(seg.qd)
     return np.concatenate(rs), np.concatenate(qs), np.concatenate(qds)
 
 

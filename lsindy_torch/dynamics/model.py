@@ -14,11 +14,11 @@ from typing import Sequence
 import sympy as sp
 import torch
 from torch import nn
-from torch.func import grad
 
-from ..library.base import Library, jvp, sympy_to_torch
+from ..library.base import Library, sympy_to_torch
 from ..library.forces import TIME, ForceLibrary
 from ..library.symbols import coordinate_symbols, to_latex
+from ..regression.euler_lagrange import lagrangian_columns, rayleigh_columns
 
 __all__ = ["LagrangianModel", "SingularMassMatrixError", "CompiledDynamics",
            "euler_lagrange_exprs"]
@@ -132,19 +132,22 @@ class LagrangianModel(nn.Module):
         return self.rayleigh_library(q, qd) @ self.E
 
     def mass_and_force(self, q: torch.Tensor, qd: torch.Tensor):
-        """M ``(N, n, n)``, and the force ``∂L/∂q − N q̇ − ∂D/∂q̇`` ``(N, n)``."""
-        L_sum = lambda q_, qd_: self.lagrangian(q_, qd_).sum()
-        D_sum = lambda q_, qd_: self.dissipation(q_, qd_).sum()
-        p_of = grad(L_sum, argnums=1)  # ∂L/∂q̇, (N, n); sample-wise, so the sum is harmless
-        n = q.shape[-1]
-        cols = []
-        for j in range(n):
-            e = torch.zeros_like(qd)
-            e[..., j] = 1.0
-            cols.append(jvp(lambda v: p_of(q, v), (qd,), (e,))[1])
-        M = torch.stack(cols, dim=-1)
-        Nqd = jvp(lambda u: p_of(u, qd), (q,), (qd,))[1]
-        force = grad(L_sum, argnums=0)(q, qd) - Nqd - grad(D_sum, argnums=1)(q, qd)
+        """M ``(N, n, n)``, and the force ``∂L/∂q − N q̇ − ∂D/∂q̇`` ``(N, n)``.
+
+        From the Euler–Lagrange columns of the library (its own fast form where it has one),
+        since ``EL(L) = d/dt ∂L/∂q̇ − ∂L/∂q = M q̈ + N q̇ − ∂L/∂q`` is affine in q̈: at q̈ = 0
+        it is minus the force, at q̈ = e_j that plus column j of M; the n + 1 accelerations
+        go through as one batch. (``torch.func.grad`` instead would load all of
+        torch._dynamo on its first call, see lsindy_torch.lean_torch.)"""
+        N, n = q.shape
+        accel = torch.cat([torch.zeros(1, n), torch.eye(n)]).to(q)  # (n + 1, n)
+        EL = lagrangian_columns(self.lagrangian_library, q.repeat(n + 1, 1), qd.repeat(n + 1, 1),
+                                accel.repeat_interleave(N, dim=0)) @ self.C
+        EL = EL.reshape(n + 1, N, n)
+        M = (EL[1:] - EL[0]).permute(1, 2, 0)  # (N, i, j): q̈ = e_j gives column j
+        force = -EL[0]
+        if self.rayleigh_library is not None and len(self.rayleigh_library):
+            force = force - rayleigh_columns(self.rayleigh_library, q, qd) @ self.E
         return M, force
 
     def mass_matrix(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:

@@ -12,9 +12,6 @@ every sample's directional derivative).
 from __future__ import annotations
 
 import cmath
-import contextlib
-import sys
-import types
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -23,6 +20,7 @@ import torch
 import torch.func
 from torch.func import vmap
 
+from ..lean_torch import lean_forward_mode
 from .symbols import coordinate_symbols, to_latex
 
 __all__ = ["Library", "ExpressionLibrary", "sympy_to_torch", "unit_jvps", "jvp"]
@@ -162,37 +160,11 @@ class ExpressionLibrary(Library):
                 "exprs": [str(e) for e in self.exprs]}
 
 
-# torch's first forward-mode call imports ``torch._decomp.decompositions_for_jvp``, which
-# compiles TorchScript decompositions of eleven ops (trace and the backward kernels of
-# nll_loss, softmax, log_sigmoid, layer and batch norm): about 1.2 s of CPU, a third of a
-# cold run of a small system, for ops no library term uses. While our own jvps run, that
-# module is a placeholder; a jvp that needed one of those ops would fail loudly, not
-# silently. Afterwards the placeholder is gone, so a user's own forward-mode code in the
-# same process loads the real decompositions as usual.
-_JVP_DECOMPOSITIONS = "torch._decomp.decompositions_for_jvp"
-
-
-@contextlib.contextmanager
-def _without_backward_decompositions():
-    if _JVP_DECOMPOSITIONS in sys.modules:  # loaded already, or ours (a nested jvp)
-        yield
-        return
-    placeholder = types.ModuleType(_JVP_DECOMPOSITIONS)
-    sys.modules[_JVP_DECOMPOSITIONS] = placeholder
-    try:
-        yield
-    finally:
-        if sys.modules.get(_JVP_DECOMPOSITIONS) is placeholder:
-            del sys.modules[_JVP_DECOMPOSITIONS]
-        parent = sys.modules.get("torch._decomp")
-        if getattr(parent, "decompositions_for_jvp", None) is placeholder:
-            delattr(parent, "decompositions_for_jvp")
-
-
 def jvp(f, primals: tuple, tangents: tuple):
-    """:func:`torch.func.jvp` (``(f(primals), J·tangents)``), without the one-time load of
-    torch's TorchScript decompositions for backward ops (see the comment above)."""
-    with _without_backward_decompositions():
+    """:func:`torch.func.jvp` (``(f(primals), J·tangents)``), without the one-time loads of
+    torch's TorchScript decompositions for backward ops and of torch._dynamo
+    (:mod:`lsindy_torch.lean_torch`)."""
+    with lean_forward_mode():
         return torch.func.jvp(f, primals, tangents)
 
 

@@ -38,6 +38,8 @@ import torch
 from torch import Tensor
 from torch.optim import Optimizer
 
+from ..lean_torch import without_dynamo
+
 
 __all__ = ["ProximalOptimizer", "Closure"]
 
@@ -74,7 +76,8 @@ class ProximalOptimizer(Optimizer):
 
     # ------------------------------------------------------------------ groups
     def add_param_group(self, param_group: dict) -> None:
-        super().add_param_group(param_group)
+        with without_dynamo():  # torch wraps it for torch.compile (lsindy_torch.lean_torch)
+            super().add_param_group(param_group)
         group = self.param_groups[-1]
         lr = group["lr"]
         if not (isinstance(lr, (int, float)) and lr > 0 and math.isfinite(lr)):
@@ -123,7 +126,8 @@ class ProximalOptimizer(Optimizer):
     def load_state_dict(self, state_dict: dict) -> None:
         """Load as torch does, keeping momentum but re-evaluating f at the next step (the
         cached f, ∇f belong to whatever closure the saved optimizer ran)."""
-        super().load_state_dict(state_dict)
+        with without_dynamo():
+            super().load_state_dict(state_dict)
         self._cache_ok = False
         self._plan_key = None
         self._refresh_plan()
