@@ -349,7 +349,32 @@ def test_savgol_derivatives_are_scipys_savgol_filter(S, window, order):
     from lsindy_torch.differentiation.savgol import smooth_interp
     dt = 0.02
     x = np.cumsum(np.random.default_rng(3).standard_normal((S, 3)), axis=0)
+    # scipy's savgol_coeffs fits raw powers of the sample offsets (150⁴ beside 1 for a
+    # 301-sample quartic window): its weights are off by up to 7e-9 relative there, ours
+    # are the exact ones to 3e-15 (test_savgol_weights_are_the_exact_least_squares_weights)
+    tol = 1e-7 if (window, order) == (301, 4) else 1e-10
     for d in (0, 1, 2):
         ref = savgol_filter(x, window, order, deriv=d, delta=dt, axis=0, mode="interp")
         got = smooth_interp(x, window, order, d, dt)
-        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+        np.testing.assert_allclose(got, ref, rtol=0, atol=tol * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("window, order, deriv", [(7, 3, 1), (65, 2, 0), (301, 4, 2)])
+def test_savgol_weights_are_the_exact_least_squares_weights(window, order, deriv):
+    """The central weights of the filter: the deriv-th derivative at the window's centre
+    of the least-squares polynomial, from the normal equations in exact rational
+    arithmetic (the oracle) and from the filter in float64."""
+    from fractions import Fraction
+
+    import sympy as sp
+
+    from lsindy_torch.differentiation.savgol import smooth_interp
+    m = window // 2
+    A = sp.Matrix([[Fraction(i - m) ** c for c in range(order + 1)] for i in range(window)])
+    coef = (A.T * A).LUsolve(A.T)  # (order + 1, window): the fit's coefficients per sample
+    exact = np.array([float(sp.factorial(deriv) * coef[deriv, j]) for j in range(window)])
+    # the filter's response to a unit impulse at the centre sample of a window-long signal
+    # reads the weight of every offset: out[m] = Σ_j w_j x_j
+    got = np.array([smooth_interp(np.eye(window)[j], window, order, deriv)[m]
+                    for j in range(window)])
+    np.testing.assert_allclose(got, exact, rtol=0, atol=1e-13 * np.abs(exact).max())

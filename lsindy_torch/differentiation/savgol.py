@@ -4,8 +4,8 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+import scipy.fft
 from scipy.ndimage import convolve1d
-from scipy.signal import fftconvolve, savgol_coeffs
 
 from .base import Differentiator
 
@@ -53,10 +53,24 @@ def _make_filters(window: int, order: int, deriv: int = 0
     for k in range(deriv):
         falling *= np.maximum(powers - k, 0)
     Vd = falling * np.where(powers >= deriv, u[:, None] ** np.maximum(powers - deriv, 0), 0.0)
-    return savgol_coeffs(window, order, deriv=deriv), Vd / m ** deriv, np.linalg.pinv(V)
+    Vd, fit = Vd / m ** deriv, np.linalg.pinv(V)
+    # the central weights: the fitted polynomial's derivative at the window's centre, as a
+    # convolution kernel (reversed); scipy.signal's savgol_coeffs to rounding, without
+    # importing scipy.signal (0.5 s of every cold start)
+    return (Vd[window // 2] @ fit)[::-1].copy(), Vd, fit
 
 
 _cached_filters = functools.lru_cache(maxsize=1024)(_make_filters)
+
+
+def _fft_valid(x: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """``(S − w + 1, ...)``: the "valid" part of the convolution of ``x`` ``(S, ...)`` with
+    ``h`` ``(w,)`` along axis 0, by FFT (scipy.signal.fftconvolve's to rounding)."""
+    S, w = x.shape[0], h.size
+    n = scipy.fft.next_fast_len(S + w - 1, real=True)
+    H = scipy.fft.rfft(h, n).reshape((-1,) + (1,) * (x.ndim - 1))
+    full = scipy.fft.irfft(scipy.fft.rfft(x, n, axis=0) * H, n, axis=0)
+    return full[w - 1:S]
 
 
 def smooth_interp(x: np.ndarray, window: int, order: int, deriv: int = 0,
@@ -74,8 +88,7 @@ def smooth_interp(x: np.ndarray, window: int, order: int, deriv: int = 0,
         out = convolve1d(x, h, axis=0, mode="constant")
     else:
         out = np.empty_like(x, dtype=np.float64)
-        out[m:S - m] = fftconvolve(x, h.reshape((-1,) + (1,) * (x.ndim - 1)), mode="valid",
-                                   axes=0)
+        out[m:S - m] = _fft_valid(x, h)
     out[:m] = np.tensordot(V[:m], np.tensordot(fit, x[:window], axes=(1, 0)), axes=(1, 0))
     out[S - m:] = np.tensordot(V[window - m:], np.tensordot(fit, x[S - window:], axes=(1, 0)),
                                axes=(1, 0))
