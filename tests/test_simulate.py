@@ -349,20 +349,20 @@ def test_batch_failure_reports_the_failing_trajectory():
     assert np.isfinite(ok.q).all()
 
 
-@pytest.mark.parametrize("system, duration", [
-    (SinglePendulum(damping_kind="coulomb"), 10.0),
-    (DoublePendulum(damping=(3.0, 2.0), damping_kind="coulomb"), 3.0),
-    (DoublePendulum(damping=(1.0, 1.0), damping_kind="coulomb", damping_rates="relative"), 3.0),
-], ids=["single", "double", "double-joint"])
-def test_stick_slip_batched_matches_per_trajectory(system, duration):
+@pytest.mark.parametrize("system, duration, forcing", [
+    (SinglePendulum(damping_kind="coulomb"), 10.0, None),
+    (DoublePendulum(damping=(3.0, 2.0), damping_kind="coulomb"), 3.0, None),
+    (DoublePendulum(damping=(1.0, 1.0), damping_kind="coulomb", damping_rates="relative"), 3.0,
+     Multisine(amplitude=2.0)),
+], ids=["single", "double", "double-joint-forced"])
+def test_stick_slip_batched_matches_per_trajectory(system, duration, forcing):
     # Coulomb systems integrate as one stack too, segment by segment between the friction
     # events of all trajectories: the same stick and slip phases (bit for bit at rest, where
     # the projection makes a held rate exactly 0), states to the tolerance's level. (Shorter
     # for the chaotic double pendulum, which amplifies 1e-10 differences over 10 s.)
-    a = simulate(system, n_trajectories=6, duration=duration, seed=0,
-                 forcing=Multisine(amplitude=2.0) if "relative" in repr(system) else None)
+    a = simulate(system, n_trajectories=6, duration=duration, seed=0, forcing=forcing)
     b = simulate(system, n_trajectories=6, duration=duration, seed=0, batch=False,
-                 forcing=Multisine(amplitude=2.0) if "relative" in repr(system) else None)
+                 forcing=forcing)
     np.testing.assert_array_equal(a.q[:, 0], b.q[:, 0])
     for name in ("q", "qd", "qdd"):
         x, y = getattr(a, name), getattr(b, name)

@@ -277,6 +277,10 @@ class _BatchFailed(Exception):
     """The stacked integration did not complete: rerun trajectory by trajectory."""
 
 
+# numerical failures of a stacked run: the per-trajectory rerun says which trajectory and why
+_BATCH_ERRORS = (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError)
+
+
 def _rk_rms(self, K, h, scale):
     """Largest per-trajectory RMS error norm (scipy's norm for RK23/RK45, row by row)."""
     e = (self._estimate_error(K, h) / scale).reshape(self.n_batch, -1)
@@ -362,7 +366,7 @@ def _run_batch(system: MechanicalSystem, y0: np.ndarray, tau_fns, t_samples: np.
             sol = solve_ivp(rhs, (float(t_samples[0]), float(t_samples[-1])), y0.reshape(-1),
                             method=_BATCH_METHODS[method], t_eval=t_samples, rtol=rtol,
                             atol=atol, max_step=max_step, n_batch=T)
-    except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError) as err:
+    except _BATCH_ERRORS as err:
         raise _BatchFailed() from err
     if sol.status != 0 or np.size(sol.t) != S:
         raise _BatchFailed()
@@ -511,12 +515,12 @@ class _StickSlipBatch:
 def _run_stick_slip_batch(system: MechanicalSystem, y0: np.ndarray, tau_fns, t_samples,
                           method: str, rtol, atol, max_step, max_evaluations: int):
     """:class:`_StickSlipBatch` of all trajectories; :class:`_BatchFailed` on any failure."""
+    # twice a lone trajectory's budget: every trajectory's events restart the whole stack
     batch = _StickSlipBatch(system, tau_fns, 2 * max_evaluations)
     try:
         with np.errstate(all="ignore"):
             states, stuck_qdd = batch.run(y0, t_samples, method, rtol, atol, max_step)
-    except (np.linalg.LinAlgError, FloatingPointError, ValueError, ZeroDivisionError,
-            _Budget) as err:
+    except _BATCH_ERRORS as err:
         raise _BatchFailed() from err
     if not np.isfinite(states).all():
         raise _BatchFailed()
@@ -590,7 +594,6 @@ def simulate(
                                         max_evaluations)
         except _BatchFailed:
             states_all = None  # rerun one by one: reports the failing trajectory exactly
-            stuck_qdd = np.full_like(q, np.nan)
     if states_all is not None:
         q[:], qd[:] = states_all[..., :n], states_all[..., n:]
     for i in range(n_trajectories if states_all is None else 0):

@@ -55,8 +55,8 @@ def _make_filters(window: int, order: int, deriv: int = 0
     Vd = falling * np.where(powers >= deriv, u[:, None] ** np.maximum(powers - deriv, 0), 0.0)
     Vd, fit = Vd / m ** deriv, np.linalg.pinv(V)
     # the central weights: the fitted polynomial's derivative at the window's centre, as a
-    # convolution kernel (reversed); scipy.signal's savgol_coeffs to rounding, without
-    # importing scipy.signal (0.5 s of every cold start)
+    # convolution kernel (reversed): scipy.signal's savgol_coeffs without importing
+    # scipy.signal (0.5 s of every cold start), and better conditioned than its raw powers
     return (Vd[window // 2] @ fit)[::-1].copy(), Vd, fit
 
 
@@ -76,7 +76,7 @@ def _fft_valid(x: np.ndarray, h: np.ndarray) -> np.ndarray:
 def smooth_interp(x: np.ndarray, window: int, order: int, deriv: int = 0,
                   delta: float = 1.0) -> np.ndarray:
     """``savgol_filter(x, window, order, deriv, delta, axis=0, mode="interp")`` to rounding
-    (the GCV search's smoother, and the derivatives): the central weights by direct
+    where scipy's own weights are (the GCV search's smoother, and the derivatives): the central weights by direct
     convolution, or by FFT for long windows, and the ends by polynomial fits evaluated
     in one product (scipy fits each end of each signal with ``polyfit``); several times
     faster on short trajectories, O(S log S) on long ones. ``x``: ``(S, ...)``."""
