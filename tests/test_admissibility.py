@@ -165,3 +165,70 @@ def test_a_library_without_inertia_raises_a_named_error():
     with pytest.raises(InadmissibleError, match="admissible"):
         fit(data, lag, None, known={"cos(theta)": 9.81},
             config=FitConfig(uncertainty={"bootstrap": 0}, regression={"hygiene": False}))
+
+
+class _Plain:
+    """The least a refit reads of a problem: unscaled, no anchor transform, no known terms."""
+
+    def __init__(self, G, b):
+        self.G, self.b = G, b
+        self.c_known = torch.zeros_like(b)
+        self.free_idx = list(range(b.numel()))
+        self.scale = torch.ones_like(b)
+        self.transform = None
+
+    def coefficients(self, x):
+        return x.clone()
+
+
+def test_cutting_planes_reach_the_qps_minimiser_whatever_cuts_came_before():
+    """One coordinate, M(q_s) = c₀ + c₁ cos q_s + c₂ cos 2q_s + c₃ q_s² (linear in c) ≥ ε
+    at 400 samples; the least squares alone is indefinite near q = ±π. The refit on each
+    support equals the minimiser of the same QP with all 400 linear constraints, found by
+    SLSQP (scipy), to 1e-6; refits after other supports (whose cuts and hot samples the
+    loop keeps) give what a fresh constraint gives on that support alone."""
+    from scipy.optimize import minimize
+    from lsindy_torch.identification.admissibility import Admissibility
+
+    # shuffled, so that no sample's index says where it is
+    q = torch.linspace(-3.1, 3.1, 400, dtype=torch.float64)[torch.randperm(
+        400, generator=torch.Generator().manual_seed(0))]
+    Hk = torch.stack([torch.ones_like(q), torch.cos(q), torch.cos(2 * q), q ** 2], 1)
+    H = Hk[:, :, None, None]
+    rng = np.random.default_rng(3)
+    B = rng.normal(size=(12, 4))
+    G = torch.as_tensor(B.T @ B + 0.5 * np.eye(4))
+    x_ls = torch.tensor([0.2, 1.0, 0.4, -0.02], dtype=torch.float64)
+    b = G @ x_ls
+    eps = 1e-3
+    problem = _Plain(G, b)
+
+    def qp(sup):
+        idx = np.flatnonzero(sup)
+        Gs, bs, A = G.numpy()[np.ix_(idx, idx)], b.numpy()[idx], Hk.numpy()[:, idx]
+        start = np.zeros(idx.size)
+        start[0] = 1.0                          # M = 1: feasible (every support has c₀)
+        res = minimize(lambda x: 0.5 * x @ Gs @ x - bs @ x, start,
+                       jac=lambda x: Gs @ x - bs, method="SLSQP",
+                       constraints=[{"type": "ineq", "fun": lambda x: A @ x - eps,
+                                     "jac": lambda x: A}],
+                       options={"ftol": 1e-13, "maxiter": 500})
+        assert res.success, res.message
+        x = np.zeros(4)
+        x[idx] = res.x
+        return x
+
+    supports = [[1, 1, 1, 1], [1, 1, 0, 1], [1, 1, 1, 0], [1, 1, 0, 0], [1, 0, 1, 1]]
+    warm = Admissibility(H, [0, 1, 2, 3], torch.zeros(400, 0, dtype=torch.float64), 4, 1.0)
+    for sup in supports:
+        mask = torch.tensor(sup, dtype=torch.bool)
+        got = warm.refit(problem, mask)
+        fresh = Admissibility(H, [0, 1, 2, 3], torch.zeros(400, 0, dtype=torch.float64),
+                              4, 1.0).refit(problem, mask)
+        want = qp(np.array(sup, dtype=bool))
+        assert got is not None and fresh is not None
+        np.testing.assert_allclose(got.numpy(), want, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(got.numpy(), fresh.numpy(), rtol=1e-6, atol=1e-7)
+        assert float((Hk @ got).min()) >= eps * (1 - 1e-6)
+    # the least squares itself was inadmissible, so cuts were made and kept
+    assert float((Hk @ x_ls).min()) < 0 and warm.n_cuts > 0

@@ -46,21 +46,24 @@ def residual_series(model: LagrangianModel, seg: Trajectories, k: int | None = 0
     return r if k is not None else r.reshape(seg.q.shape)
 
 
-def residual_periodogram(model: LagrangianModel, segments: Sequence[Trajectories], i: int
+def residual_periodogram(model: LagrangianModel, segments: Sequence[Trajectories], i: int,
+                         series: Sequence[np.ndarray] | None = None
                          ) -> tuple[np.ndarray, np.ndarray] | None:
     """Frequencies [Hz] and power of coordinate ``i``'s residual, a Hann-windowed
     periodogram averaged over the trajectories (each resampled onto its median step, on
-    the first one's frequency grid); None when no trajectory has 16 samples."""
+    the first one's frequency grid); None when no trajectory has 16 samples. ``series``:
+    the residuals ``(T, S, n)`` of each segment, when already computed."""
     acc, freqs = None, None
-    for seg in segments:
-        series = residual_series(model, seg, None)
+    if series is None:
+        series = [residual_series(model, seg, None) for seg in segments]
+    for seg, seg_series in zip(segments, series):
         for k in range(seg.n_trajectories):
             t = seg.t[k]
             if t.size < 16:
                 continue
             dt = float(np.median(np.diff(t)))
             grid = np.arange(t[0], t[-1], dt)
-            r = np.interp(grid, t, series[k][:, i])
+            r = np.interp(grid, t, seg_series[k][:, i])
             f = np.fft.rfftfreq(grid.size, dt)
             p = np.abs(np.fft.rfft((r - r.mean()) * np.hanning(grid.size))) ** 2
             freqs, acc = (f, p) if freqs is None else (freqs, acc + np.interp(freqs, f, p))
@@ -96,42 +99,49 @@ def weak_residual_rms(model: LagrangianModel, segments: Sequence[Trajectories], 
     return (rss / counts).sqrt().numpy()
 
 
-def _rollouts(model: LagrangianModel, seg: Trajectories, plans, method: str,
-              max_seconds: float):
-    """``(plan, q_model (S', n), status)`` of each planned rollout of ``seg``, in order.
+def _rollouts(model: LagrangianModel, items, method: str, max_seconds: float):
+    """``(seg, plan, q_model (S', n), status)`` of each planned rollout, in order; ``items``:
+    ``(seg, plan)`` pairs, a plan ``(k, keep, tt, q0, qd0, options)`` of trajectory k of
+    ``seg`` (None: nothing to roll out).
 
-    Rollouts on one time grid with one step are integrated together, as one batch: the
-    model's right-hand side is evaluated for all of them at once (a fixed-step solver
-    advances each row exactly as it would alone). Where the batch does not run to its end
-    (one rollout stopping stops them all), each is rolled out alone, as before."""
-    plans = [pl for pl in plans if pl is not None]
+    Rollouts on one time grid with one step are integrated together, as one batch, across
+    trajectories and segments: the model's right-hand side is evaluated for all of them at
+    once (a fixed-step solver advances each row exactly as it would alone). Where the batch
+    does not run to its end (one rollout stopping stops them all), each is rolled out
+    alone, as before."""
+    items = [(seg, pl) for seg, pl in items if pl is not None]
     groups: dict[tuple, list] = {}
-    for pl in plans:
+    for n, (seg, pl) in enumerate(items):
         _, _, tt, _, _, opts = pl
         batchable = method in ("rk4", "euler", "midpoint")
-        key = (tt.tobytes(), tuple(sorted(opts.items()))) if batchable else (id(pl),)
-        groups.setdefault(key, []).append(pl)
+        key = (tt.tobytes(), tuple(sorted(opts.items()))) if batchable else (n,)
+        groups.setdefault(key, []).append(n)
     done: dict[int, tuple] = {}
     for group in groups.values():
         if len(group) > 1:
-            ks = [pl[0] for pl in group]
-            same_t = all(np.array_equal(seg.t[k], seg.t[ks[0]]) for k in ks)
-            u = (None if seg.u is None else interpolated_signal(seg.t[ks[0]], seg.u[ks])
-                 if same_t else False)
+            members = [items[n] for n in group]
+            seg0, pl0 = members[0]
+            grid = seg0.t[pl0[0]]
+            same_t = all(np.array_equal(seg.t[pl[0]], grid) for seg, pl in members)
+            has_u = [seg.u is not None for seg, _ in members]
+            if all(has_u) and same_t:
+                u = interpolated_signal(grid, np.stack([seg.u[pl[0]] for seg, pl in members]))
+            else:
+                u = None if not any(has_u) else False
             if u is not False:
-                res = rollout(model, np.stack([pl[3] for pl in group]),
-                              np.stack([pl[4] for pl in group]), group[0][2], u=u,
-                              method=method, options=group[0][5], max_seconds=max_seconds)
+                res = rollout(model, np.stack([pl[3] for _, pl in members]),
+                              np.stack([pl[4] for _, pl in members]), pl0[2], u=u,
+                              method=method, options=pl0[5], max_seconds=max_seconds)
                 if res.status == "ok":
-                    for b, pl in enumerate(group):
-                        done[pl[0]] = (pl, res.q[b].numpy(), res.status)
+                    for b, n in enumerate(group):
+                        done[n] = (*items[n], res.q[b].numpy(), res.status)
                     continue
-        for pl in group:
-            k, _, tt, q0, qd0, opts = pl
+        for n in group:
+            seg, (k, _, tt, q0, qd0, opts) = items[n]
             res = rollout(model, q0, qd0, tt - 0.0, u=input_function(seg, k), method=method,
                           options=opts, max_seconds=max_seconds)
-            done[k] = (pl, res.q[0].numpy(), res.status)
-    return [done[pl[0]] for pl in plans]
+            done[n] = (*items[n], res.q[0].numpy(), res.status)
+    return [done[n] for n in range(len(items))]
 
 
 def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], angles,
@@ -147,8 +157,8 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
     (``"fitted"``, :func:`~lsindy_torch.dynamics.initial_state.fit_initial_state`, errors scaled
     by ``band``)."""
     residuals, rollouts, rmses, bands, status = [], [], [], [], []
+    items = []  # per trajectory of every segment: (seg, (k, keep, tt, q0, qd0, options))
     for seg in segments:
-        plans = []  # per trajectory: (k, keep, tt, q0, qd0, options) or None
         residuals += list(residual_series(model, seg, None))
         for k in range(seg.n_trajectories):
             t = seg.t[k]
@@ -157,7 +167,6 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
             keep = (t >= t[i0]) & (t <= t[i0] + horizon + 1e-12)
             tt = t[keep]
             if tt.size < 2:
-                plans.append(None)
                 continue
             opts = {}
             if method in ("rk4", "euler", "midpoint"):
@@ -172,23 +181,23 @@ def evaluate_model(model: LagrangianModel, segments: Sequence[Trajectories], ang
                     q0, qd0, _ = fit_initial_state(model, tt[:m], seg.q[k][keep][:m], q0, qd0,
                                                    band, angles, u=input_function(seg, k),
                                                    method=method, options=opts)
-            plans.append((k, keep, tt, q0, qd0, opts))
-        for plan, q_model, res_status in _rollouts(model, seg, plans, method, max_seconds):
-            k, keep, tt = plan[:3]
-            q_true = seg.q[k][keep]
-            S = q_model.shape[0]
-            # A rollout that stopped early counts the rest of the horizon at the error it
-            # had when it stopped would flatter it; count the missing part as the data's
-            # own spread instead (the error of predicting nothing).
-            err = rmse_per_coordinate(q_true[:S], q_model, angles).numpy()
-            if S < q_true.shape[0]:
-                spread = q_true.std(axis=0)
-                frac = S / q_true.shape[0]
-                err = np.sqrt(frac * err**2 + (1 - frac) * (spread**2 + err**2))
-            rmses.append(err)
-            bands.append(float(time_in_band(tt[:S], q_true[:S], q_model, band, angles)[0]))
-            status.append(res_status)
-            rollouts.append((tt, q_true, q_model))
+            items.append((seg, (k, keep, tt, q0, qd0, opts)))
+    for seg, plan, q_model, res_status in _rollouts(model, items, method, max_seconds):
+        k, keep, tt = plan[:3]
+        q_true = seg.q[k][keep]
+        S = q_model.shape[0]
+        # A rollout that stopped early counts the rest of the horizon at the error it
+        # had when it stopped would flatter it; count the missing part as the data's
+        # own spread instead (the error of predicting nothing).
+        err = rmse_per_coordinate(q_true[:S], q_model, angles).numpy()
+        if S < q_true.shape[0]:
+            spread = q_true.std(axis=0)
+            frac = S / q_true.shape[0]
+            err = np.sqrt(frac * err**2 + (1 - frac) * (spread**2 + err**2))
+        rmses.append(err)
+        bands.append(float(time_in_band(tt[:S], q_true[:S], q_model, band, angles)[0]))
+        status.append(res_status)
+        rollouts.append((tt, q_true, q_model))
     res_all = np.concatenate(residuals) if residuals else np.zeros((0, 1))
     weak = weak_residual_rms(model, segments, fit_config) if fit_config is not None else None
     return Evaluation(weak_residual_rms=weak, residual_rms=np.sqrt((res_all**2).mean(axis=0)),

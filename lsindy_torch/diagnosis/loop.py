@@ -26,7 +26,7 @@ from ..library.forces import ForceLibrary
 from ..library.lagrangian import ConcatLibrary
 from ..dynamics.model import LagrangianModel
 from .catalogue import Effect, default_catalogue, user_effect
-from .evaluate import Evaluation, evaluate_model, residual_periodogram
+from .evaluate import Evaluation, evaluate_model, residual_periodogram, residual_series
 from ..regression.rows import bootstrap_std, design_rows, least_squares, rss_per_coordinate
 
 __all__ = ["DiagnoseConfig", "Diagnosis", "diagnose", "add_input_delays", "Libraries"]
@@ -235,8 +235,9 @@ def add_input_delays(segments: Sequence[Trajectories], delays: Sequence[int]
 def _spectrum_peaks(model, segments, coordinates) -> dict[str, float]:
     """Per coordinate, the strongest nonzero frequency [Hz] of the residual spectrum."""
     peaks: dict[str, float] = {}
+    series = [residual_series(model, seg, None) for seg in segments]
     for i, c in enumerate(coordinates):
-        spectrum = residual_periodogram(model, segments, i)
+        spectrum = residual_periodogram(model, segments, i, series)
         if spectrum is not None and spectrum[0].size > 2:
             freqs, power = spectrum
             peaks[c] = float(freqs[1 + int(np.argmax(power[1:]))])

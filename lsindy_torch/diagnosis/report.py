@@ -35,21 +35,28 @@ def _binned(x: np.ndarray, r: np.ndarray, bins: int = 24) -> tuple[np.ndarray, n
     return centres, means
 
 
-def _residuals(model, segments):
+def _series(run) -> dict[str, list[np.ndarray]]:
+    """The residuals ``(T, S, n)`` of every validation segment under the models before and
+    after, computed once for all the figures."""
+    d = run.diagnosis
+    return {label: [residual_series(model, seg, None) for seg in run.validation]
+            for label, model in (("before", d.initial), ("after", d.final))}
+
+
+def _residuals(series: list[np.ndarray], segments):
     rs, qs, qds = [], [], []
-    for seg in segments:
-        rs += list(residual_series(model, seg, None))
+    for seg_series, seg in zip(series, segments):
+        rs += list(seg_series)
         qs += list(seg.q)
         qds += list(seg.qd)
     return np.concatenate(rs), np.concatenate(qs), np.concatenate(qds)
 
 
-def _figure_binned(run, which: str, path: Path) -> None:
-    d = run.diagnosis
+def _figure_binned(run, series, which: str, path: Path) -> None:
     n = len(run.coordinates)
     fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 3.4), squeeze=False)
-    for label, model, style in (("before", d.initial, "o-"), ("after", d.final, "s-")):
-        r, q, qd = _residuals(model, run.validation)
+    for label, style in (("before", "o-"), ("after", "s-")):
+        r, q, qd = _residuals(series[label], run.validation)
         x = qd if which == "velocity" else q
         for i, c in enumerate(run.coordinates):
             cx, m = _binned(x[:, i], r[:, i])
@@ -66,13 +73,13 @@ def _figure_binned(run, which: str, path: Path) -> None:
     plt.close(fig)
 
 
-def _figure_spectrum(run, path: Path) -> None:
+def _figure_spectrum(run, series, path: Path) -> None:
     d = run.diagnosis
     n = len(run.coordinates)
     fig, axes = plt.subplots(1, n, figsize=(4.5 * n, 3.4), squeeze=False)
     for label, model in (("before", d.initial), ("after", d.final)):
         for i, c in enumerate(run.coordinates):
-            spectrum = residual_periodogram(model, run.validation, i)
+            spectrum = residual_periodogram(model, run.validation, i, series[label])
             if spectrum is not None:
                 axes[0, i].semilogy(spectrum[0][1:], spectrum[1][1:], label=label, lw=0.9)
     for i, c in enumerate(run.coordinates):
@@ -246,9 +253,10 @@ def write_diagnosis(run, run_dir: str | Path, command: str | None = None) -> dic
              "model": run_dir / "model.pt"}
     text = json.dumps(payload, indent=2, default=_default)
     atomic_write_bytes(paths["diagnosis"], lambda fh: fh.write(text.encode()))
-    _figure_binned(run, "velocity", run_dir / "residual_vs_velocity.png")
-    _figure_binned(run, "position", run_dir / "residual_vs_position.png")
-    _figure_spectrum(run, run_dir / "residual_spectrum.png")
+    series = _series(run)
+    _figure_binned(run, series, "velocity", run_dir / "residual_vs_velocity.png")
+    _figure_binned(run, series, "position", run_dir / "residual_vs_position.png")
+    _figure_spectrum(run, series, run_dir / "residual_spectrum.png")
     _figure_rollout(run, run_dir / "rollout.png")
     md = _report_md(run, payload, command)
     atomic_write_bytes(paths["report"], lambda fh: fh.write(md.encode()))

@@ -36,6 +36,7 @@ import torch
 from scipy.optimize import nnls
 
 from ..library.base import Library, jvp
+from ..library.parts import per_part
 
 __all__ = ["Admissibility", "velocity_hessians", "dissipated_power", "constrained_lstsq",
            "AdmissibilityReport"]
@@ -71,37 +72,53 @@ def dissipated_power(library: Library, q: torch.Tensor, qd: torch.Tensor) -> tor
     return jvp(lambda w: library(q, w), (qd,), (qd,))[1]
 
 
+# The small dense algebra of the refits goes through torch, whose threads follow the run's
+# ``threads`` (numpy's OpenBLAS starts its own for a 15 x 15 Cholesky and spins them, which
+# doubled the CPU time of a diagnosis on two cores and slows parallel sweep jobs).
+def _triangular(L: np.ndarray, rhs: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """L⁻¹ rhs (Lᵀ⁻¹ rhs with ``transpose``) for lower-triangular L; rhs ``(k,)`` or
+    ``(k, c)``."""
+    Lt = torch.from_numpy(L)
+    B = torch.from_numpy(np.ascontiguousarray(rhs))
+    X = torch.linalg.solve_triangular(Lt.T if transpose else Lt,
+                                      B[:, None] if B.ndim == 1 else B, upper=transpose)
+    return (X[:, 0] if B.ndim == 1 else X).numpy()
+
+
 def _solve_spd(A: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cholesky factor L of A (jittered when A is only semidefinite) and A⁻¹ rhs."""
     jitter = 0.0
     scale = max(float(np.trace(A)) / max(A.shape[0], 1), 1e-300)
+    At = torch.from_numpy(np.ascontiguousarray(A, dtype=np.float64))
+    eye = torch.eye(A.shape[0], dtype=At.dtype)
     for _ in range(8):
-        try:
-            Lc = np.linalg.cholesky(A + jitter * np.eye(A.shape[0]))
+        Lt, info = torch.linalg.cholesky_ex(At + jitter * eye)
+        if int(info) == 0:
             break
-        except np.linalg.LinAlgError:
-            jitter = scale * (1e-13 if jitter == 0 else 100 * jitter / scale)
+        jitter = scale * (1e-13 if jitter == 0 else 100 * jitter / scale)
     else:
         raise np.linalg.LinAlgError("not positive semidefinite")
-    y = np.linalg.solve(Lc, rhs)
-    return Lc, np.linalg.solve(Lc.T, y)
+    Lc = Lt.numpy()
+    return Lc, _triangular(Lc, _triangular(Lc, np.asarray(rhs, dtype=np.float64)), True)
 
 
-def constrained_lstsq(G: np.ndarray, b: np.ndarray, A: np.ndarray, h: np.ndarray
+def constrained_lstsq(G: np.ndarray, b: np.ndarray, A: np.ndarray, h: np.ndarray,
+                      factor: tuple[np.ndarray, np.ndarray] | None = None
                       ) -> np.ndarray | None:
     """argmin ½xᵀGx − bᵀx subject to A x ≥ h, or None when the constraints are infeasible.
 
     With G = LLᵀ and w = Lᵀ(x − x₀), x₀ = G⁻¹b, the problem is the least-distance problem
     min ‖w‖ s.t. E w ≥ f (E = A L⁻ᵀ, f = h − A x₀), whose solution is w = −r_{1:c}/r_{c+1}
     with r the residual of the non-negative least squares ‖[Eᵀ; fᵀ] u − e_{c+1}‖, u ≥ 0;
-    r = 0 means infeasible (Lawson & Hanson, Algorithm LDP)."""
-    Lc, x0 = _solve_spd(G, b)
+    r = 0 means infeasible (Lawson & Hanson, Algorithm LDP). ``factor``: (L, x₀) of an
+    earlier call on the same G, b (the cutting-plane loop re-solves with more cuts)."""
+    Lc, x0 = _solve_spd(G, b) if factor is None else factor
     if A.shape[0] == 0:
         return x0
-    E = np.linalg.solve(Lc, A.T).T          # A L⁻ᵀ, (k, c)
     f = h - A @ x0
     if bool(np.all(f <= 0)):
         return x0
+    E = _triangular(Lc, A.T).T          # A L⁻ᵀ, (k, c)
     # Row scaling leaves the feasible set alone and keeps the NNLS well balanced.
     norm = np.maximum(np.linalg.norm(E, axis=1), 1e-300)
     E, f = E / norm[:, None], f / norm
@@ -113,7 +130,17 @@ def constrained_lstsq(G: np.ndarray, b: np.ndarray, A: np.ndarray, h: np.ndarray
     if not r[-1] < -1e-12:
         return None
     w = -r[:-1] / r[-1]
-    return x0 + np.linalg.solve(Lc.T, w)
+    return x0 + _triangular(Lc, w, True)
+
+
+def _symmetric(upper: torch.Tensor, n: int) -> torch.Tensor:
+    """``(S, n, n)`` symmetric matrices from their upper-triangle entries ``(n(n+1)/2, S)``
+    (in :func:`torch.triu_indices` order)."""
+    rows, cols = torch.triu_indices(n, n)
+    M = torch.empty(upper.shape[1], n, n, dtype=upper.dtype, device=upper.device)
+    M[:, rows, cols] = upper.T
+    M[:, cols, rows] = upper.T
+    return M
 
 
 @dataclass
@@ -157,9 +184,11 @@ class Admissibility:
     m_known: float | None
     margin: float = MARGIN
     _m_ref: float | None = field(default=None, repr=False)
-    # the cuts a·coef ≥ level found by the refits, over all m physical coefficients
-    _cut_rows: list = field(default_factory=list, repr=False)
-    _cut_levels: list = field(default_factory=list, repr=False)
+    # the cuts a·coef ≥ level found by the refits, over all m physical coefficients: rows
+    # [:_n_cuts] of a store that doubles when full (torch, not numpy: its products keep to
+    # torch's threads, where numpy's BLAS would spin up its own for these sizes)
+    _cut_store: tuple[torch.Tensor, torch.Tensor] | None = field(default=None, repr=False)
+    _n_cuts: int = field(default=0, repr=False)
 
     @classmethod
     def build(cls, segments: Sequence, lagrangian: Library, rayleigh: Library | None,
@@ -168,34 +197,66 @@ class Admissibility:
         as_t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)
         q = torch.cat([as_t(s.flat("q")) for s in segments])
         qd = torch.cat([as_t(s.flat("qd")) for s in segments])
-        H = velocity_hessians(lagrangian, q, qd)
+        # part by part, remembered: the diagnosis refits the same declared part many times
+        H = per_part(lagrangian, "velocity_hessians", lambda lib: velocity_hessians(lib, q, qd),
+                     (q, qd), dim=1)
         kinetic = torch.nonzero(H.abs().amax(dim=(0, 2, 3)) > 0).flatten().tolist()
         H = H[:, kinetic].contiguous()
         if rayleigh is not None and len(rayleigh):
-            P = dissipated_power(rayleigh, q, qd)
+            P = per_part(rayleigh, "dissipated_power", lambda lib: dissipated_power(lib, q, qd),
+                         (q, qd))
         else:
             P = torch.zeros(q.shape[0], 0, dtype=dtype, device=device)
         return cls(H, kinetic, P, len(lagrangian), m_known, margin)
 
     # -- evaluation -------------------------------------------------------------------
+    def _entries(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The upper-triangle entries of every sample's H as one ``(n(n+1)/2 · N, k)``
+        matrix (entry-major: (0,0), (0,1), ..., (1,1), ...), and the kinetic columns as an
+        index tensor: one matrix-vector product gives every sample's M."""
+        cached = self.__dict__.get("_entries_cache")
+        if cached is None:
+            N, k, n, _ = self.H.shape
+            rows, cols = torch.triu_indices(n, n)
+            tri = self.H[:, :, rows, cols].permute(2, 0, 1).reshape(-1, k).contiguous()
+            cached = self.__dict__["_entries_cache"] = (
+                tri, torch.as_tensor(self.kinetic, dtype=torch.long, device=self.H.device))
+        return cached
+
+    def _upper(self, coef: torch.Tensor, samples: torch.Tensor | None = None) -> torch.Tensor:
+        """``(n(n+1)/2, N)``: the upper-triangle entries of M(z_s) at ``coef`` ``(m,)``
+        (at the listed ``samples`` only: ``(n(n+1)/2, len(samples))``)."""
+        tri, kinetic = self._entries()
+        c = coef[kinetic].to(tri.dtype)
+        if samples is None:
+            return (tri @ c).reshape(-1, self.H.shape[0])
+        return self._rows_at(samples) @ c
+
+    def _rows_at(self, samples: torch.Tensor) -> torch.Tensor:
+        """``(n(n+1)/2, len(samples), k)``: :meth:`_entries` at ``samples`` (kept for the
+        last index asked: the hot samples change only when a cut is added)."""
+        cached = self.__dict__.get("_rows_cache")
+        if cached is None or cached[0] is not samples:
+            tri = self._entries()[0].reshape(-1, self.H.shape[0], self.H.shape[1])
+            cached = self.__dict__["_rows_cache"] = (samples, tri[:, samples])
+        return cached[1]
+
     def mass(self, coef: torch.Tensor) -> torch.Tensor:
         """``(N, n, n)``: M(z_s) of physical coefficients ``coef`` ``(m,)``."""
-        N, k, n, _ = self.H.shape
-        flat = self.__dict__.get("_flat")
-        if flat is None:  # (N·n·n, k): one matrix-vector product per evaluation
-            flat = self.__dict__["_flat"] = self.H.permute(0, 2, 3, 1).reshape(-1, k)
-        return (flat @ coef[self.kinetic].to(self.H.dtype)).reshape(N, n, n)
+        return _symmetric(self._upper(coef), self.H.shape[-1])
 
-    def least_eigenvalues(self, coef: torch.Tensor) -> torch.Tensor:
-        """``(N,)``: λ_min(M(z_s)), in closed form for one and two coordinates."""
-        M = self.mass(coef)
-        n = M.shape[-1]
+    def least_eigenvalues(self, coef: torch.Tensor, samples: torch.Tensor | None = None
+                          ) -> torch.Tensor:
+        """``(N,)``: λ_min(M(z_s)), in closed form for one and two coordinates (at the
+        listed ``samples`` only: ``(len(samples),)``)."""
+        n = self.H.shape[-1]
+        upper = self._upper(coef, samples)
         if n == 1:
-            return M[:, 0, 0]
+            return upper[0]
         if n == 2:
-            a, b, d = M[:, 0, 0], M[:, 0, 1], M[:, 1, 1]
+            a, b, d = upper
             return 0.5 * (a + d) - torch.sqrt((0.5 * (a - d)) ** 2 + b ** 2)
-        return torch.linalg.eigvalsh(M)[:, 0]
+        return torch.linalg.eigvalsh(_symmetric(upper, n))[:, 0]
 
     def power(self, coef: torch.Tensor) -> torch.Tensor:
         """``(N,)``: q̇ᵀ∂D/∂q̇ at every sample."""
@@ -232,6 +293,11 @@ class Admissibility:
         ev = torch.linalg.eigvalsh(self.mass(problem.coefficients(x)))
         self._m_ref = float(ev.abs().amax(dim=1).mean())
 
+    @property
+    def n_cuts(self) -> int:
+        """How many cuts the refits have found so far (each kept for every later refit)."""
+        return self._n_cuts
+
     # -- the constrained refit --------------------------------------------------------
     def refit(self, problem, support: torch.Tensor, ridge: float = 0.0,
               G: torch.Tensor | None = None, b: torch.Tensor | None = None
@@ -254,41 +320,74 @@ class Admissibility:
         # coef(x) = c0 + J x on the support (the anchor transform and scaling are linear)
         c0 = problem.coefficients(torch.zeros_like(problem.b))
         J = self._jacobian(problem, idx)
+        eps = self.margin * self.reference_mass()
+        try:
+            factor = _solve_spd(G, b)
+        except np.linalg.LinAlgError:
+            return None
         for _ in range(MAX_CUTS):
             # every cut found so far, on any support, is a valid inequality of the set
             A, h = self._pool(J, c0)
             if A is None:
                 return None
             try:
-                sol = constrained_lstsq(G, b, A, h)
+                sol = constrained_lstsq(G, b, A, h, factor)
             except np.linalg.LinAlgError:
                 return None
             if sol is None:
                 return None
             x[idx] = torch.as_tensor(sol, dtype=x.dtype, device=x.device)
-            coef = problem.coefficients(x)
-            cuts = self._cuts(coef, self.margin * self.reference_mass())
+            coef = c0 + J @ x[idx]
+            # Any violated cut serves (the loop ends at the constrained minimiser whichever
+            # it adds), so the samples that gave cuts before are asked first: the scan of
+            # every sample is then mostly the final check only.
+            cuts = self._cuts(coef, eps, hot=True) or self._cuts(coef, eps)
             if not cuts:
                 return x.clone()
-            self._cut_rows.extend(a for a, _ in cuts)
-            self._cut_levels.extend(level for _, level in cuts)
+            self._add_cuts(cuts)
+            self._note_hot([s for _, _, s in cuts if s is not None])
         return None
+
+    def _note_hot(self, samples: list[int]) -> None:
+        hot = self.__dict__.setdefault("_hot", [])
+        new = [s for s in samples if s not in hot]
+        if new:
+            hot.extend(new)
+            self.__dict__["_hot_index"] = torch.as_tensor(hot, dtype=torch.long,
+                                                          device=self.H.device)
+
+    def _add_cuts(self, cuts: list) -> None:
+        """Append cuts (a ``(m,)``, level, _) to the store: rows a, and their levels."""
+        a0 = cuts[0][0]
+        need = self._n_cuts + len(cuts)
+        if self._cut_store is None or need > self._cut_store[0].shape[0]:
+            cap = max(2 * need, 64)
+            rows = torch.zeros(cap, a0.numel(), dtype=torch.float64, device=a0.device)
+            levels = torch.zeros(cap, dtype=torch.float64, device=a0.device)
+            if self._cut_store is not None:
+                rows[:self._n_cuts] = self._cut_store[0][:self._n_cuts]
+                levels[:self._n_cuts] = self._cut_store[1][:self._n_cuts]
+            self._cut_store = (rows, levels)
+        for a, level, _ in cuts:
+            self._cut_store[0][self._n_cuts] = a
+            self._cut_store[1][self._n_cuts] = level
+            self._n_cuts += 1
 
     def _pool(self, J: torch.Tensor, c0: torch.Tensor):
         """The cut pool on a support: rows ``(c, k)`` and levels ``(c,)`` of (aJ) x ≥
         level − a·c0 (numpy), dropping cuts the support cannot touch; (None, None) when
         one of those is violated (the support is infeasible)."""
         k = J.shape[1]
-        if not self._cut_rows:
+        if not self._n_cuts:
             return np.zeros((0, k)), np.zeros(0)
-        A = torch.stack(self._cut_rows).to(J.dtype)
-        rows = A @ J
-        h = torch.as_tensor(self._cut_levels, dtype=J.dtype, device=J.device) - A @ c0
-        norm = rows.abs().amax(dim=1)
+        A = self._cut_store[0][:self._n_cuts]
+        rows = (A @ J.to(A.dtype)).numpy(force=True)
+        h = (self._cut_store[1][:self._n_cuts] - A @ c0.to(A.dtype)).numpy(force=True)
+        norm = np.abs(rows).max(axis=1)
         live = norm > 1e-13 * max(float(norm.max()), 1e-300)
-        if bool((~live & (h > 1e-12 * max(float(h.abs().max()), 1e-300))).any()):
+        if bool((~live & (h > 1e-12 * max(float(np.abs(h).max()), 1e-300))).any()):
             return None, None
-        return rows[live].cpu().numpy(), h[live].cpu().numpy()
+        return rows[live], h[live]
 
     def _jacobian(self, problem, idx: torch.Tensor) -> torch.Tensor:
         """``(m, |idx|)``: ∂coef/∂x on the support (scatter, unscale, anchor transform)."""
@@ -300,20 +399,31 @@ class Admissibility:
             J = problem.transform.T.to(dtype=J.dtype, device=J.device) @ J
         return J
 
-    def _cuts(self, coef: torch.Tensor, eps: float) -> list[tuple[torch.Tensor, float]]:
+    def _cuts(self, coef: torch.Tensor, eps: float, hot: bool = False
+              ) -> list[tuple[torch.Tensor, float, int | None]]:
         """The violated cuts at ``coef``: the worst sample's mass direction and the worst
-        sample's power, as (a ``(m,)``, level) meaning a·coef ≥ level."""
+        sample's power, as (a ``(m,)``, level, the mass cut's sample) meaning a·coef ≥
+        level; ``hot``: the mass matrix asked only at the samples that gave mass cuts
+        before (none when there are none yet); the power, a product with few columns, is
+        always asked at every sample."""
         m = coef.numel()
         cuts = []
-        if len(self.kinetic):
-            lam = self.least_eigenvalues(coef)
+        pick = self.__dict__.get("_hot_index") if hot else None
+        if len(self.kinetic) and (pick is not None or not hot):
+            lam = self.least_eigenvalues(coef, pick)
             s = int(torch.argmin(lam))
-            if not float(lam[s]) >= eps * (1 - 1e-9) or not float(lam[s]) > 0:
-                v = torch.linalg.eigh(self.mass(coef)[s])[1][:, 0]
+            low = float(lam[s])
+            if pick is not None:
+                s = int(pick[s])
+            if not low >= eps * (1 - 1e-9) or not low > 0:
+                n = self.H.shape[-1]
+                Hs = self.H[s].reshape(-1, n * n)                    # (k, n²)
+                Ms = (coef[self._entries()[1]].to(Hs.dtype) @ Hs).reshape(n, n)
+                v = torch.linalg.eigh(Ms)[1][:, 0]
                 a = torch.zeros(m, dtype=coef.dtype, device=coef.device)
-                a[self.kinetic] = torch.einsum("i,kij,j->k", v, self.H[s], v).to(coef.dtype)
+                a[self.kinetic] = (Hs @ torch.outer(v, v).reshape(-1)).to(coef.dtype)
                 # a little above ε, so rounding leaves the re-solved point admissible
-                cuts.append((a, eps * (1 + 1e-6) if eps > 0 else 1e-12))
+                cuts.append((a, eps * (1 + 1e-6) if eps > 0 else 1e-12, s))
         if self.P.shape[1]:
             pw = self.power(coef)
             s = int(torch.argmin(pw))
@@ -321,5 +431,5 @@ class Admissibility:
             if float(pw[s]) < -tol:
                 a = torch.zeros(m, dtype=coef.dtype, device=coef.device)
                 a[self.p:self.p + self.P.shape[1]] = self.P[s].to(coef.dtype)
-                cuts.append((a, 0.0))
+                cuts.append((a, 0.0, None))
         return cuts

@@ -118,6 +118,11 @@ class Library:
     def subset(self, keep: Sequence[int]) -> "Library":  # pragma: no cover
         raise NotImplementedError
 
+    def leaves(self) -> list["Library"]:
+        """The libraries whose terms this one's are, side by side, in order (itself, unless
+        it is a concatenation)."""
+        return [self]
+
     def to_spec(self) -> dict:  # pragma: no cover
         """A plain dict (JSON/torch.save friendly) that :func:`library_from_spec` rebuilds."""
         raise NotImplementedError

@@ -255,6 +255,9 @@ class ConcatLibrary(Library):
     def evaluate(self, q: torch.Tensor, qd: torch.Tensor) -> torch.Tensor:
         return torch.cat([p.evaluate(q, qd) for p in self.parts], dim=-1)
 
+    def leaves(self) -> list[Library]:
+        return [leaf for p in self.parts for leaf in p.leaves()]
+
     def subset(self, keep: Sequence[int]) -> Library:
         keep = sorted(int(k) for k in keep)
         new, start = [], 0

@@ -36,6 +36,7 @@ import torch
 
 from ..errors import UserError
 from ..library.base import Library, jvp
+from ..library.parts import per_part
 from .euler_lagrange import NormalEquations
 
 __all__ = ["MassAnchor", "AnchorTransform", "as_anchors", "mass_row", "mass_anchors_from"]
@@ -71,10 +72,11 @@ def mass_row(library: Library, segments: Sequence, index: int, chunk_size: int =
             e = torch.zeros_like(qd)
             e[:, index] = 1.0
 
-            def first(v):
-                return jvp(lambda w: library(q, w), (v,), (e,))[1]
+            def summed(lib, q=q, qd=qd, e=e):
+                first = lambda v: jvp(lambda w: lib(q, w), (v,), (e,))[1]
+                return jvp(first, (qd,), (e,))[1].sum(0)
 
-            second = jvp(first, (qd,), (e,))[1].sum(0)
+            second = per_part(library, f"mass_row_{index}", summed, (q, qd))
             total = second if total is None else total + second
             count += q.shape[0]
     return total / max(count, 1)

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from ..library.base import Library, unit_jvps
+from ..library.parts import per_part
 from .euler_lagrange import NormalEquations
 from .held_rates import window_projectors
 
@@ -138,13 +139,21 @@ def _weak_block(lagrangian: Library, rayleigh: Library | None, forces, V: torch.
     """
     G, S, n = q.shape
     qf, qdf = q.reshape(-1, n), qd.reshape(-1, n)
-    dphi_dqd = unit_jvps(lambda v: lagrangian(qf, v), qdf).reshape(n, G, S, -1)
-    dphi_dq = unit_jvps(lambda x: lagrangian(x, qdf), qf).reshape(n, G, S, -1)
-    blocks = [-(torch.einsum("ms,igsp->gmip", dV, dphi_dqd)
-                + torch.einsum("ms,igsp->gmip", V, dphi_dq))]
+
+    def lagrangian_block(lib):
+        dphi_dqd = unit_jvps(lambda v: lib(qf, v), qdf).reshape(n, G, S, -1)
+        dphi_dq = unit_jvps(lambda x: lib(x, qdf), qf).reshape(n, G, S, -1)
+        return -(torch.einsum("ms,igsp->gmip", dV, dphi_dqd)
+                 + torch.einsum("ms,igsp->gmip", V, dphi_dq))
+
+    def rayleigh_block(lib):
+        dpsi = unit_jvps(lambda v: lib(qf, v), qdf).reshape(n, G, S, -1)
+        return torch.einsum("ms,igsp->gmip", V, dpsi)
+
+    # part by part, remembered: the diagnosis refits the same declared part many times
+    blocks = [per_part(lagrangian, "weak_lagrangian", lagrangian_block, (V, dV, q, qd))]
     if rayleigh is not None and len(rayleigh):
-        dpsi = unit_jvps(lambda v: rayleigh(qf, v), qdf).reshape(n, G, S, -1)
-        blocks.append(torch.einsum("ms,igsp->gmip", V, dpsi))
+        blocks.append(per_part(rayleigh, "weak_rayleigh", rayleigh_block, (V, q, qd)))
     if forces is not None and len(forces):
         uf = u.reshape(G * S, -1) if u is not None else None
         cols = forces.columns(qf, qdf, uf, t.reshape(-1)).reshape(G, S, n, -1)
