@@ -102,35 +102,51 @@ def _solve_spd(A: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Lc, _triangular(Lc, _triangular(Lc, np.asarray(rhs, dtype=np.float64)), True)
 
 
-def constrained_lstsq(G: np.ndarray, b: np.ndarray, A: np.ndarray, h: np.ndarray,
-                      factor: tuple[np.ndarray, np.ndarray] | None = None
-                      ) -> np.ndarray | None:
-    """argmin ½xᵀGx − bᵀx subject to A x ≥ h, or None when the constraints are infeasible.
+class _LeastDistance:
+    """argmin ½xᵀGx − bᵀx subject to A x ≥ h for a G, b fixed and cuts (rows of A, h) that
+    only grow: each cut is put in the least-distance form of :func:`constrained_lstsq` once.
 
     With G = LLᵀ and w = Lᵀ(x − x₀), x₀ = G⁻¹b, the problem is the least-distance problem
     min ‖w‖ s.t. E w ≥ f (E = A L⁻ᵀ, f = h − A x₀), whose solution is w = −r_{1:c}/r_{c+1}
     with r the residual of the non-negative least squares ‖[Eᵀ; fᵀ] u − e_{c+1}‖, u ≥ 0;
-    r = 0 means infeasible (Lawson & Hanson, Algorithm LDP). ``factor``: (L, x₀) of an
-    earlier call on the same G, b (the cutting-plane loop re-solves with more cuts)."""
-    Lc, x0 = _solve_spd(G, b) if factor is None else factor
-    if A.shape[0] == 0:
-        return x0
-    f = h - A @ x0
-    if bool(np.all(f <= 0)):
-        return x0
-    E = _triangular(Lc, A.T).T          # A L⁻ᵀ, (k, c)
-    # Row scaling leaves the feasible set alone and keeps the NNLS well balanced.
-    norm = np.maximum(np.linalg.norm(E, axis=1), 1e-300)
-    E, f = E / norm[:, None], f / norm
-    K = np.vstack([E.T, f[None, :]])
-    e = np.zeros(K.shape[0])
-    e[-1] = 1.0
-    u, _ = nnls(K, e, maxiter=50 * K.shape[1] + 100)
-    r = K @ u - e
-    if not r[-1] < -1e-12:
-        return None
-    w = -r[:-1] / r[-1]
-    return x0 + _triangular(Lc, w, True)
+    r = 0 means infeasible (Lawson & Hanson, Algorithm LDP)."""
+
+    def __init__(self, L: np.ndarray, x0: np.ndarray):
+        self.L, self.x0 = L, x0
+        self.E = np.zeros((0, x0.size))
+        self.f = np.zeros(0)
+
+    def add(self, A: np.ndarray, h: np.ndarray) -> None:
+        if not A.shape[0]:
+            return
+        E = _triangular(self.L, A.T).T          # A L⁻ᵀ, (c, k)
+        f = h - A @ self.x0
+        # Row scaling leaves the feasible set alone and keeps the NNLS well balanced.
+        norm = np.maximum(np.linalg.norm(E, axis=1), 1e-300)
+        self.E = np.vstack([self.E, E / norm[:, None]])
+        self.f = np.concatenate([self.f, f / norm])
+
+    def solve(self) -> np.ndarray | None:
+        if not self.f.size or bool(np.all(self.f <= 0)):
+            return self.x0
+        K = np.vstack([self.E.T, self.f[None, :]])
+        e = np.zeros(K.shape[0])
+        e[-1] = 1.0
+        u, _ = nnls(K, e, maxiter=50 * K.shape[1] + 100)
+        r = K @ u - e
+        if not r[-1] < -1e-12:
+            return None
+        return self.x0 + _triangular(self.L, -r[:-1] / r[-1], True)
+
+
+def constrained_lstsq(G: np.ndarray, b: np.ndarray, A: np.ndarray, h: np.ndarray
+                      ) -> np.ndarray | None:
+    """argmin ½xᵀGx − bᵀx subject to A x ≥ h, or None when the constraints are infeasible
+    (a least-distance problem solved by non-negative least squares, see
+    :class:`_LeastDistance`)."""
+    system = _LeastDistance(*_solve_spd(G, b))
+    system.add(A, h)
+    return system.solve()
 
 
 def _symmetric(upper: torch.Tensor, n: int) -> torch.Tensor:
@@ -141,6 +157,36 @@ def _symmetric(upper: torch.Tensor, n: int) -> torch.Tensor:
     M[:, rows, cols] = upper.T
     M[:, cols, rows] = upper.T
     return M
+
+
+def _certified(upper: np.ndarray, n: int, level: float) -> bool:
+    """Whether every matrix of ``upper`` ``(n(n+1)/2, S)`` (upper-triangle entries) has
+    λ_min ≥ ``level`` and > 0, without the eigenvalues for n ≤ 2: a 2 × 2 symmetric
+    [[a, b], [b, d]] has λ_min ≥ ℓ iff a ≥ ℓ, d ≥ ℓ and (a − ℓ)(d − ℓ) ≥ b² (the check of
+    most refits finds nothing, so it is the one to make cheap)."""
+    if n == 2:
+        a, b, d = upper[0] - level, upper[1], upper[2] - level
+        det = a * d - b * b
+        if level > 0:
+            return bool(a.min() >= 0 and d.min() >= 0 and det.min() >= 0)
+        return bool(a.min() > 0 and det.min() > 0)
+    lam = _least_eigenvalues(upper, n)
+    return bool(lam.min() >= level and lam.min() > 0)
+
+
+def _least_eigenvalues(upper: np.ndarray, n: int) -> np.ndarray:
+    """``(S,)``: λ_min of the symmetric matrices with upper-triangle entries ``upper``."""
+    if n == 1:
+        return upper[0]
+    if n == 2:
+        a, b, d = upper
+        return 0.5 * (a + d) - np.sqrt((0.5 * (a - d)) ** 2 + b ** 2)
+    return torch.linalg.eigvalsh(_symmetric(torch.from_numpy(upper), n))[:, 0].numpy()
+
+
+def _least_eigenvector(M: np.ndarray) -> np.ndarray:
+    """A unit eigenvector of the least eigenvalue of the symmetric ``M`` ``(n, n)``."""
+    return torch.linalg.eigh(torch.from_numpy(np.ascontiguousarray(M)))[1][:, 0].numpy()
 
 
 @dataclass
@@ -223,40 +269,28 @@ class Admissibility:
                 tri, torch.as_tensor(self.kinetic, dtype=torch.long, device=self.H.device))
         return cached
 
-    def _upper(self, coef: torch.Tensor, samples: torch.Tensor | None = None) -> torch.Tensor:
-        """``(n(n+1)/2, N)``: the upper-triangle entries of M(z_s) at ``coef`` ``(m,)``
-        (at the listed ``samples`` only: ``(n(n+1)/2, len(samples))``)."""
+    def _upper(self, coef: torch.Tensor) -> torch.Tensor:
+        """``(n(n+1)/2, N)``: the upper-triangle entries of M(z_s) at ``coef`` ``(m,)``."""
         tri, kinetic = self._entries()
-        c = coef[kinetic].to(tri.dtype)
-        if samples is None:
-            return (tri @ c).reshape(-1, self.H.shape[0])
-        return self._rows_at(samples) @ c
+        return (tri @ coef[kinetic].to(tri.dtype)).reshape(-1, self.H.shape[0])
 
-    def _rows_at(self, samples: torch.Tensor) -> torch.Tensor:
-        """``(n(n+1)/2, len(samples), k)``: :meth:`_entries` at ``samples`` (kept for the
-        last index asked: the hot samples change only when a cut is added)."""
-        cached = self.__dict__.get("_rows_cache")
-        if cached is None or cached[0] is not samples:
+    def _hot_rows(self, pick: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """The hot samples ``pick`` (numpy) and :meth:`_entries` at them, ``(n(n+1)/2,
+        len(pick), k)`` (kept for the last index asked: it changes only with a cut)."""
+        cached = self._numpy()
+        if cached["hot"] is None or cached["hot"][0] is not pick:
             tri = self._entries()[0].reshape(-1, self.H.shape[0], self.H.shape[1])
-            cached = self.__dict__["_rows_cache"] = (samples, tri[:, samples])
-        return cached[1]
+            cached["hot"] = (pick, pick.numpy(force=True), tri[:, pick].numpy(force=True))
+        return cached["hot"][1], cached["hot"][2]
 
     def mass(self, coef: torch.Tensor) -> torch.Tensor:
         """``(N, n, n)``: M(z_s) of physical coefficients ``coef`` ``(m,)``."""
         return _symmetric(self._upper(coef), self.H.shape[-1])
 
-    def least_eigenvalues(self, coef: torch.Tensor, samples: torch.Tensor | None = None
-                          ) -> torch.Tensor:
-        """``(N,)``: λ_min(M(z_s)), in closed form for one and two coordinates (at the
-        listed ``samples`` only: ``(len(samples),)``)."""
-        n = self.H.shape[-1]
-        upper = self._upper(coef, samples)
-        if n == 1:
-            return upper[0]
-        if n == 2:
-            a, b, d = upper
-            return 0.5 * (a + d) - torch.sqrt((0.5 * (a - d)) ** 2 + b ** 2)
-        return torch.linalg.eigvalsh(_symmetric(upper, n))[:, 0]
+    def least_eigenvalues(self, coef: torch.Tensor) -> torch.Tensor:
+        """``(N,)``: λ_min(M(z_s)), in closed form for one and two coordinates."""
+        upper = self._upper(coef)
+        return torch.from_numpy(_least_eigenvalues(upper.numpy(force=True), self.H.shape[-1]))
 
     def power(self, coef: torch.Tensor) -> torch.Tensor:
         """``(N,)``: q̇ᵀ∂D/∂q̇ at every sample."""
@@ -322,16 +356,18 @@ class Admissibility:
         J = self._jacobian(problem, idx)
         eps = self.margin * self.reference_mass()
         try:
-            factor = _solve_spd(G, b)
+            system = _LeastDistance(*_solve_spd(G, b))
         except np.linalg.LinAlgError:
             return None
+        # every cut found so far, on any support, is a valid inequality of the set
+        pool = self._pool(J, c0, 0, None)
+        if pool is None:
+            return None
+        (A, h), biggest = pool
         for _ in range(MAX_CUTS):
-            # every cut found so far, on any support, is a valid inequality of the set
-            A, h = self._pool(J, c0)
-            if A is None:
-                return None
             try:
-                sol = constrained_lstsq(G, b, A, h, factor)
+                system.add(A, h)
+                sol = system.solve()
             except np.linalg.LinAlgError:
                 return None
             if sol is None:
@@ -344,8 +380,13 @@ class Admissibility:
             cuts = self._cuts(coef, eps, hot=True) or self._cuts(coef, eps)
             if not cuts:
                 return x.clone()
+            start = self._n_cuts
             self._add_cuts(cuts)
             self._note_hot([s for _, _, s in cuts if s is not None])
+            pool = self._pool(J, c0, start, biggest)
+            if pool is None:
+                return None
+            (A, h), biggest = pool
         return None
 
     def _note_hot(self, samples: list[int]) -> None:
@@ -358,7 +399,7 @@ class Admissibility:
 
     def _add_cuts(self, cuts: list) -> None:
         """Append cuts (a ``(m,)``, level, _) to the store: rows a, and their levels."""
-        a0 = cuts[0][0]
+        a0 = torch.as_tensor(cuts[0][0])
         need = self._n_cuts + len(cuts)
         if self._cut_store is None or need > self._cut_store[0].shape[0]:
             cap = max(2 * need, 64)
@@ -369,25 +410,28 @@ class Admissibility:
                 levels[:self._n_cuts] = self._cut_store[1][:self._n_cuts]
             self._cut_store = (rows, levels)
         for a, level, _ in cuts:
-            self._cut_store[0][self._n_cuts] = a
+            self._cut_store[0][self._n_cuts] = torch.as_tensor(a, dtype=torch.float64)
             self._cut_store[1][self._n_cuts] = level
             self._n_cuts += 1
 
-    def _pool(self, J: torch.Tensor, c0: torch.Tensor):
-        """The cut pool on a support: rows ``(c, k)`` and levels ``(c,)`` of (aJ) x ≥
-        level − a·c0 (numpy), dropping cuts the support cannot touch; (None, None) when
-        one of those is violated (the support is infeasible)."""
+    def _pool(self, J: torch.Tensor, c0: torch.Tensor, start: int, biggest: float | None):
+        """Cuts ``start:`` of the store on a support: ((rows ``(c, k)``, levels ``(c,)``)
+        of (aJ) x ≥ level − a·c0 (numpy), the largest row norm so far), dropping cuts the
+        support cannot touch (a row norm below 1e-13 of the largest: ``biggest``, or
+        these rows' own when None); None when one of those is violated (the support is
+        infeasible)."""
         k = J.shape[1]
-        if not self._n_cuts:
-            return np.zeros((0, k)), np.zeros(0)
-        A = self._cut_store[0][:self._n_cuts]
+        if self._n_cuts <= start:
+            return (np.zeros((0, k)), np.zeros(0)), biggest or 0.0
+        A = self._cut_store[0][start:self._n_cuts]
         rows = (A @ J.to(A.dtype)).numpy(force=True)
-        h = (self._cut_store[1][:self._n_cuts] - A @ c0.to(A.dtype)).numpy(force=True)
+        h = (self._cut_store[1][start:self._n_cuts] - A @ c0.to(A.dtype)).numpy(force=True)
         norm = np.abs(rows).max(axis=1)
-        live = norm > 1e-13 * max(float(norm.max()), 1e-300)
+        biggest = max(float(norm.max()), biggest or 0.0)
+        live = norm > 1e-13 * max(biggest, 1e-300)
         if bool((~live & (h > 1e-12 * max(float(np.abs(h).max()), 1e-300))).any()):
-            return None, None
-        return rows[live], h[live]
+            return None
+        return (rows[live], h[live]), biggest
 
     def _jacobian(self, problem, idx: torch.Tensor) -> torch.Tensor:
         """``(m, |idx|)``: ∂coef/∂x on the support (scatter, unscale, anchor transform)."""
@@ -399,37 +443,61 @@ class Admissibility:
             J = problem.transform.T.to(dtype=J.dtype, device=J.device) @ J
         return J
 
+    def _numpy(self) -> dict:
+        """numpy copies of what a cut search reads (its many small products are cheaper
+        there): H ``(N, k, n, n)``, P ``(N, h)``, the kinetic index, and the hot samples'
+        upper-triangle rows ``(n(n+1)/2, h, k)`` for the current hot index."""
+        cached = self.__dict__.get("_numpy_cache")
+        if cached is None:
+            cached = self.__dict__["_numpy_cache"] = {
+                "H": self.H.numpy(force=True), "P": self.P.numpy(force=True),
+                "kinetic": np.asarray(self.kinetic, dtype=np.int64), "hot": None}
+        return cached
+
     def _cuts(self, coef: torch.Tensor, eps: float, hot: bool = False
-              ) -> list[tuple[torch.Tensor, float, int | None]]:
+              ) -> list[tuple[np.ndarray, float, int | None]]:
         """The violated cuts at ``coef``: the worst sample's mass direction and the worst
         sample's power, as (a ``(m,)``, level, the mass cut's sample) meaning a·coef ≥
         level; ``hot``: the mass matrix asked only at the samples that gave mass cuts
         before (none when there are none yet); the power, a product with few columns, is
         always asked at every sample."""
-        m = coef.numel()
+        c = coef.numpy(force=True).astype(np.float64)
+        arrays = self._numpy()
+        m = c.size
         cuts = []
         pick = self.__dict__.get("_hot_index") if hot else None
+        level = eps * (1 - 1e-9)
         if len(self.kinetic) and (pick is not None or not hot):
-            lam = self.least_eigenvalues(coef, pick)
-            s = int(torch.argmin(lam))
-            low = float(lam[s])
+            ck = c[arrays["kinetic"]]
             if pick is not None:
-                s = int(pick[s])
-            if not low >= eps * (1 - 1e-9) or not low > 0:
-                n = self.H.shape[-1]
-                Hs = self.H[s].reshape(-1, n * n)                    # (k, n²)
-                Ms = (coef[self._entries()[1]].to(Hs.dtype) @ Hs).reshape(n, n)
-                v = torch.linalg.eigh(Ms)[1][:, 0]
-                a = torch.zeros(m, dtype=coef.dtype, device=coef.device)
-                a[self.kinetic] = (Hs @ torch.outer(v, v).reshape(-1)).to(coef.dtype)
-                # a little above ε, so rounding leaves the re-solved point admissible
-                cuts.append((a, eps * (1 + 1e-6) if eps > 0 else 1e-12, s))
-        if self.P.shape[1]:
-            pw = self.power(coef)
-            s = int(torch.argmin(pw))
-            tol = 1e-9 * float(pw.abs().max())
+                samples, rows = self._hot_rows(pick)
+                upper = rows @ ck                                   # (n(n+1)/2, h)
+            else:
+                samples = None
+                tri = self._entries()[0]
+                upper = (tri @ torch.from_numpy(ck).to(tri.dtype)).numpy(force=True).reshape(
+                    -1, self.H.shape[0])
+            n = self.H.shape[-1]
+            if not _certified(upper, n, level):
+                lam = _least_eigenvalues(upper, n)
+                s = int(np.argmin(lam))
+                low = float(lam[s])
+                if samples is not None:
+                    s = int(samples[s])
+                if not low >= level or not low > 0:
+                    Hs = arrays["H"][s].reshape(-1, n * n)          # (k, n²)
+                    v = _least_eigenvector((ck @ Hs).reshape(n, n))
+                    a = np.zeros(m)
+                    a[arrays["kinetic"]] = Hs @ np.outer(v, v).reshape(-1)
+                    # a little above ε, so rounding leaves the re-solved point admissible
+                    cuts.append((a, eps * (1 + 1e-6) if eps > 0 else 1e-12, s))
+        P = arrays["P"]
+        if P.shape[1]:
+            pw = P @ c[self.p:self.p + P.shape[1]]
+            s = int(np.argmin(pw))
+            tol = 1e-9 * float(np.abs(pw).max())
             if float(pw[s]) < -tol:
-                a = torch.zeros(m, dtype=coef.dtype, device=coef.device)
-                a[self.p:self.p + self.P.shape[1]] = self.P[s].to(coef.dtype)
+                a = np.zeros(m)
+                a[self.p:self.p + P.shape[1]] = P[s]
                 cuts.append((a, 0.0, None))
         return cuts

@@ -234,12 +234,13 @@ def t_statistics(problem: ScaledProblem, x: torch.Tensor, idx: torch.Tensor) -> 
         u = torch.einsum("gij,j->gi", Gg[:, idx][:, :, idx], x[idx]) - bg[:, idx]   # (g, k)
         g = u.shape[0]
         meat = u.T @ u * (g / max(g - 1, 1))
-        bread = torch.linalg.pinv(G)
+        bread = torch.linalg.pinv(G, hermitian=True)   # a Gram matrix: eigh, not SVD
         var = torch.diagonal(bread @ meat @ bread).clamp_min(0.0)
     else:
         k = idx.numel()
         s2 = problem.sigma(x) ** 2 * problem.rows / max(problem.rows - k, 1)
-        var = torch.diagonal(torch.linalg.pinv(G)).clamp_min(0.0) * s2 / problem.rows
+        var = (torch.diagonal(torch.linalg.pinv(G, hermitian=True)).clamp_min(0.0) * s2
+               / problem.rows)
     return x[idx] / torch.sqrt(var).clamp_min(torch.finfo(x.dtype).tiny)
 
 
