@@ -161,7 +161,7 @@ def _symmetric(upper: torch.Tensor, n: int) -> torch.Tensor:
 
 def _certified(upper: np.ndarray, n: int, level: float) -> bool:
     """Whether every matrix of ``upper`` ``(n(n+1)/2, S)`` (upper-triangle entries) has
-    λ_min ≥ ``level`` and > 0, without the eigenvalues for n ≤ 2: a 2 × 2 symmetric
+    λ_min ≥ ``level`` and > 0, without the eigenvalues for n = 2: a 2 × 2 symmetric
     [[a, b], [b, d]] has λ_min ≥ ℓ iff a ≥ ℓ, d ≥ ℓ and (a − ℓ)(d − ℓ) ≥ b² (the check of
     most refits finds nothing, so it is the one to make cheap)."""
     if n == 2:
@@ -374,10 +374,7 @@ class Admissibility:
                 return None
             x[idx] = torch.as_tensor(sol, dtype=x.dtype, device=x.device)
             coef = c0 + J @ x[idx]
-            # Any violated cut serves (the loop ends at the constrained minimiser whichever
-            # it adds), so the samples that gave cuts before are asked first: the scan of
-            # every sample is then mostly the final check only.
-            cuts = self._cuts(coef, eps, hot=True) or self._cuts(coef, eps)
+            cuts = self._cuts(coef, eps)
             if not cuts:
                 return x.clone()
             start = self._n_cuts
@@ -454,50 +451,63 @@ class Admissibility:
                 "kinetic": np.asarray(self.kinetic, dtype=np.int64), "hot": None}
         return cached
 
-    def _cuts(self, coef: torch.Tensor, eps: float, hot: bool = False
+    def _cuts(self, coef: torch.Tensor, eps: float
               ) -> list[tuple[np.ndarray, float, int | None]]:
-        """The violated cuts at ``coef``: the worst sample's mass direction and the worst
-        sample's power, as (a ``(m,)``, level, the mass cut's sample) meaning a·coef ≥
-        level; ``hot``: the mass matrix asked only at the samples that gave mass cuts
-        before (none when there are none yet); the power, a product with few columns, is
-        always asked at every sample."""
+        """The violated cuts at ``coef``, as (a ``(m,)``, level, the mass cut's sample)
+        meaning a·coef ≥ level: the least dissipated power's, and the mass matrix's at the
+        worst of the samples that gave mass cuts before. Any violated cut serves (the loop
+        ends at the constrained minimiser whichever it adds), so every sample's mass
+        matrix is asked only when neither finds one: mostly the refit's final check."""
         c = coef.numpy(force=True).astype(np.float64)
+        power = self._power_cut(c)
+        hot = self.__dict__.get("_hot_index")
+        mass = None if hot is None else self._mass_cut(c, eps, hot)
+        if mass is None and power is None:
+            mass = self._mass_cut(c, eps, None)
+        return [cut for cut in (mass, power) if cut is not None]
+
+    def _mass_cut(self, c: np.ndarray, eps: float, pick: torch.Tensor | None):
+        """The cut at the sample of least λ_min(M) below ε among the samples ``pick``
+        (None: all of them), or None."""
         arrays = self._numpy()
-        m = c.size
-        cuts = []
-        pick = self.__dict__.get("_hot_index") if hot else None
+        if not len(self.kinetic):
+            return None
+        ck = c[arrays["kinetic"]]
+        if pick is not None:
+            samples, rows = self._hot_rows(pick)
+            upper = rows @ ck                                   # (n(n+1)/2, h)
+        else:
+            samples = None
+            tri = self._entries()[0]
+            upper = (tri @ torch.from_numpy(ck).to(tri.dtype)).numpy(force=True).reshape(
+                -1, self.H.shape[0])
+        n = self.H.shape[-1]
         level = eps * (1 - 1e-9)
-        if len(self.kinetic) and (pick is not None or not hot):
-            ck = c[arrays["kinetic"]]
-            if pick is not None:
-                samples, rows = self._hot_rows(pick)
-                upper = rows @ ck                                   # (n(n+1)/2, h)
-            else:
-                samples = None
-                tri = self._entries()[0]
-                upper = (tri @ torch.from_numpy(ck).to(tri.dtype)).numpy(force=True).reshape(
-                    -1, self.H.shape[0])
-            n = self.H.shape[-1]
-            if not _certified(upper, n, level):
-                lam = _least_eigenvalues(upper, n)
-                s = int(np.argmin(lam))
-                low = float(lam[s])
-                if samples is not None:
-                    s = int(samples[s])
-                if not low >= level or not low > 0:
-                    Hs = arrays["H"][s].reshape(-1, n * n)          # (k, n²)
-                    v = _least_eigenvector((ck @ Hs).reshape(n, n))
-                    a = np.zeros(m)
-                    a[arrays["kinetic"]] = Hs @ np.outer(v, v).reshape(-1)
-                    # a little above ε, so rounding leaves the re-solved point admissible
-                    cuts.append((a, eps * (1 + 1e-6) if eps > 0 else 1e-12, s))
-        P = arrays["P"]
-        if P.shape[1]:
-            pw = P @ c[self.p:self.p + P.shape[1]]
-            s = int(np.argmin(pw))
-            tol = 1e-9 * float(np.abs(pw).max())
-            if float(pw[s]) < -tol:
-                a = np.zeros(m)
-                a[self.p:self.p + P.shape[1]] = P[s]
-                cuts.append((a, 0.0, None))
-        return cuts
+        if _certified(upper, n, level):
+            return None
+        lam = _least_eigenvalues(upper, n)
+        s = int(np.argmin(lam))
+        low = float(lam[s])
+        if samples is not None:
+            s = int(samples[s])
+        if low >= level and low > 0:
+            return None
+        Hs = arrays["H"][s].reshape(-1, n * n)                  # (k, n²)
+        v = _least_eigenvector((ck @ Hs).reshape(n, n))
+        a = np.zeros(c.size)
+        a[arrays["kinetic"]] = Hs @ np.outer(v, v).reshape(-1)
+        # a little above ε, so rounding leaves the re-solved point admissible
+        return a, eps * (1 + 1e-6) if eps > 0 else 1e-12, s
+
+    def _power_cut(self, c: np.ndarray):
+        """The cut at the sample of least dissipated power, when it is below 0, or None."""
+        P = self._numpy()["P"]
+        if not P.shape[1]:
+            return None
+        pw = P @ c[self.p:self.p + P.shape[1]]
+        s = int(np.argmin(pw))
+        if not float(pw[s]) < -1e-9 * float(np.abs(pw).max()):
+            return None
+        a = np.zeros(c.size)
+        a[self.p:self.p + P.shape[1]] = P[s]
+        return a, 0.0, None

@@ -52,12 +52,12 @@ def _memo(part: Library) -> OrderedDict:
 
 
 def _keep(memo: OrderedDict, key, value: torch.Tensor) -> None:
+    nbytes = lambda v: v.numel() * v.element_size()
+    if nbytes(value) > MAX_BYTES:
+        return  # kept, it would push out everything else and still not fit
     memo[key] = value
-    size = lambda: sum(v.numel() * v.element_size() for v in memo.values())
-    while len(memo) > 1 and (len(memo) > MAX_ENTRIES or size() > MAX_BYTES):
+    while len(memo) > MAX_ENTRIES or sum(nbytes(v) for v in memo.values()) > MAX_BYTES:
         memo.popitem(last=False)
-    if value.numel() * value.element_size() > MAX_BYTES:
-        memo.pop(key)
 
 
 def per_part(library: Library, what: str, fn: Callable[[Library], torch.Tensor],
