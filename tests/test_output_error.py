@@ -9,6 +9,8 @@ Gauss–Newton uncertainties of the right size.
 """
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
 import torch
@@ -457,6 +459,59 @@ def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypa
     torch.testing.assert_close(start[others], fitted["x"][others], rtol=0, atol=0)
     grad = problem.G @ start - problem.b
     assert abs(float(grad[add])) < 1e-9 * float(problem.b.abs().max())
+
+
+def _trial_set(names):
+    """Trials of every kind on the σ = 0.02 pendulum's fit from its true support: law swaps
+    (same terms), Lagrangian additions (each its own term: the union differs from every
+    trial's model), a pair drop with an addition, one repeated."""
+    swaps = [(names.index("theta_dot**2/2"), names.index(r))
+             for r in ("Abs(theta_dot)", "theta_dot**2*Abs(theta_dot)/3")]
+    adds = [(None, k) for k, n in enumerate(names)
+            if n in ("sin(theta)", "theta_dot**2*cos(theta)", "theta*theta_dot")]
+    pair = [([names.index("theta_dot**2/2"), names.index("cos(theta)")],
+             names.index("Abs(theta_dot)"))]
+    return swaps + adds + pair + swaps[:1]
+
+
+@pytest.mark.parametrize("joint_fails", [False, True])
+def test_trials_run_together_equal_each_run_alone(monkeypatch, joint_fails):
+    """``trial_fits`` runs its trials' simulations in joint batches (the union of their
+    terms, each member zero on the others' terms): each result equals ``trial_fit`` of
+    the trial alone, coefficients and cost to 1e-12 relative, the same iterations and
+    states; a joint simulation that raises is answered trial by trial, with the same
+    results."""
+    from lsindy_torch.identification import output_error as oe
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
+    x = support_least_squares(problem.G, problem.b, support, 0.0)
+    setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
+    z = setting.smoothed_states()
+    fitted = {**setting.run(x, z, None), "z": z}
+    trials = _trial_set(names)
+    alone = [oe.trial_fit(setting, fitted, d, a) for d, a in trials]
+    setting.trials.clear()
+    joint = []
+    bind = TermDynamics.bind
+
+    def spy(self, coef, members):
+        if any(f.function == "_answer_jointly" for f in inspect.stack(0)):
+            joint.append(members)
+            if joint_fails:
+                raise RuntimeError("joint simulation refused")
+        return bind(self, coef, members)
+    monkeypatch.setattr(TermDynamics, "bind", spy)
+    together = oe.trial_fits(setting, fitted, trials)
+    assert joint  # some simulations were joint (or tried to be)
+    assert len(together) == len(trials) == len(alone)
+    for (got, zg), (ref, zr) in zip(together, alone):
+        assert (got["x"] is None) == (ref["x"] is None)
+        if ref["x"] is None:
+            continue
+        torch.testing.assert_close(got["x"], ref["x"], rtol=1e-12, atol=0)
+        assert got["cost"] == pytest.approx(ref["cost"], rel=1e-12)
+        assert got["iterations"] == ref["iterations"]
+        for a, b in zip(zg, zr):
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("bad, field", [

@@ -106,7 +106,7 @@ class _MonomialPlan:
         self.A = A                # (K, J, E) constant weights
         self.factors = factors    # (J, L) indices into the power table (0: the constant 1)
         self.degree = degree      # the highest power of a base function
-        self.trig = trig          # sin q, cos q among the base functions
+        self.trig = trig          # (first, stop) of the coordinates whose sin, cos are used
         self.extra_fn = extra_fn  # (q, q̇) ↦ (B, n_extra) the other base functions
         self.n_extra = n_extra
 
@@ -168,7 +168,9 @@ class _MonomialPlan:
         for key, j in monomials.items():
             for m, (i, p) in enumerate(key):
                 factors[j, m] = 1 + (p - 1) * width + i
-        trig = any(n <= i < 4 * n for key in monomials for i, _ in key)
+        used = [(i - 2 * n) % n for key in monomials for i, _ in key if 2 * n <= i < 4 * n]
+        # the sines and cosines of only the coordinates used (one op on their rows)
+        trig = (min(used), max(used) + 1) if used else None
         extra_fn = _rows_function(extras, coordinates) if extras else None
         return cls(A, factors, degree, trig, extra_fn, len(extras))
 
@@ -199,9 +201,9 @@ class _MonomialPlan:
 
         def evaluate(z: torch.Tensor) -> torch.Tensor:
             z_v.copy_(z)
-            if trig:
-                torch.sin(q_v, out=sin_v)
-                torch.cos(q_v, out=cos_v)
+            if trig is not None:
+                torch.sin(q_v[trig[0]:trig[1]], out=sin_v[trig[0]:trig[1]])
+                torch.cos(q_v[trig[0]:trig[1]], out=cos_v[trig[0]:trig[1]])
             if extra_fn is not None:
                 extra_v.copy_(torch.stack(extra_fn(*z_v.unbind(0)), dim=0))
             for e in range(1, len(powers)):

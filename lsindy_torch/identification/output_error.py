@@ -45,6 +45,13 @@ and guards that stop on a singular mass matrix or a blow-up. Both integrate the 
 equations, M(q) q̈ = f(q, q̇) of the selected terms (``dynamics.terms.TermDynamics`` here,
 ``LagrangianModel`` there), and ``tests/test_output_error.py`` checks that both give the
 same M and f.
+
+The trials of one test (the rival laws of a rate, the candidate L terms) are independent
+fits on the same windows: :func:`trial_fits` runs them as generators of the simulations
+they need (:func:`_lm_steps`) and simulates a round of their requests as one batch of the
+union of their terms (:func:`_drive_together`). At a few hundred members a right-hand side
+costs mostly its ops' overhead, so a chunk of k trials costs little more than one; each
+trial's result is the one it gets alone, to rounding.
 """
 from __future__ import annotations
 
@@ -153,10 +160,12 @@ class _Batch:
 class _Problem:
     """The output-error problem over batches of windows: residuals and their Jacobians."""
 
-    def __init__(self, dyn, forces, coef_of, batches, sigma, n, angles, substeps, dz):
+    def __init__(self, dyn, forces, coef_of, batches, sigma, n, angles, substeps, dz,
+                 terms: tuple[int, ...] = ()):
         self.dyn, self.forces, self.coef_of, self.batches = dyn, forces, coef_of, batches
         self.sigma, self.n, self.angles, self.substeps, self.dz = (sigma, n, angles,
                                                                    substeps, dz)
+        self.terms = terms  # the model's terms (ascending), the columns of coef_of's value
         self.admissible = None  # xs ↦ bool, the constraint LM steps keep (see OutputErrorSetting)
 
     def simulate(self, b: _Batch, coef: torch.Tensor, z0: torch.Tensor, reps: int = 1):
@@ -192,13 +201,10 @@ class _Problem:
             total += v
         return total, sims
 
-    def linearise(self, xs: torch.Tensor, zs: Sequence[torch.Tensor], with_cost: bool = False):
-        """Gauss–Newton blocks at (xs, zs): H = JₓᵀJₓ ``(p, p)``, g = Jₓᵀr ``(p,)``, and per
-        batch (JzᵀJz ``(B, 2n, 2n)``, JzᵀJₓ ``(B, 2n, p)``, Jzᵀr ``(B, 2n)``). The p
-        coefficient directions and the 2n state directions (each applied to every window at
-        once: a window's residuals depend on its own state only) by central differences.
-        ``with_cost``: (cost, blocks, states) instead, the cost and the simulated states
-        those of the batch's unperturbed member (:meth:`cost_and_states` at (xs, zs))."""
+    def perturbations(self, xs: torch.Tensor):
+        """The central-difference members at ``xs`` ``(p,)``: their coefficients
+        ``(2T + 1, K)`` and state offsets ``(2T + 1, 2n)`` (member 0 unperturbed, then +
+        and − each of the T = p + 2n directions), and the steps ``(T,)``."""
         p, s2 = xs.numel(), 2 * self.n
         T = p + s2
         hx = 1e-5 * xs.abs().clamp_min(1e-3 * float(xs.abs().max().clamp_min(1e-12)))
@@ -209,33 +215,23 @@ class _Problem:
         for j in range(s2):
             dZ[1 + p + j, j], dZ[1 + T + p + j, j] = self.dz[j], -self.dz[j]
         coefs = torch.stack([self.coef_of(xs + d) for d in dX])           # (2T + 1, K)
-        H = torch.zeros(p, p, dtype=xs.dtype, device=xs.device)
-        g = torch.zeros(p, dtype=xs.dtype, device=xs.device)
-        blocks = []
-        steps = torch.cat([hx, self.dz])
-        total, sims = 0.0, []
+        return coefs, dZ, torch.cat([hx, self.dz])
+
+    def linearise(self, xs: torch.Tensor, zs: Sequence[torch.Tensor], with_cost: bool = False):
+        """Gauss–Newton blocks at (xs, zs): H = JₓᵀJₓ ``(p, p)``, g = Jₓᵀr ``(p,)``, and per
+        batch (JzᵀJz ``(B, 2n, 2n)``, JzᵀJₓ ``(B, 2n, p)``, Jzᵀr ``(B, 2n)``). The p
+        coefficient directions and the 2n state directions (each applied to every window at
+        once: a window's residuals depend on its own state only) by central differences.
+        ``with_cost``: (cost, blocks, states) instead, the cost and the simulated states
+        those of the batch's unperturbed member (:meth:`cost_and_states` at (xs, zs))."""
+        coefs, dZ, steps = self.perturbations(xs)
+        reps = coefs.shape[0]
+        sums = _GaussNewtonSums(xs.numel(), steps)
         for b, z in zip(self.batches, zs):
-            B = len(b)
-            reps = 2 * T + 1
-            z0 = (z[None] + dZ[:, None]).reshape(reps * B, s2)
+            z0 = (z[None] + dZ[:, None]).reshape(reps * len(b), -1)
             sim = self.simulate(b, coefs, z0, reps)
-            r = self.residuals(b, sim, reps)
-            if with_cost:
-                sims.append(sim[:B])
-                v = float((r[:B] ** 2).sum())
-                total = total + v if math.isfinite(v) else math.inf
-            r = r.reshape(reps, B, -1)
-            J = ((r[1:T + 1] - r[T + 1:]) / (2 * steps[:, None, None])).permute(1, 2, 0)
-            r0 = r[0]
-            Jx, Jz = J[..., :p], J[..., p:]                              # (B, R, ·)
-            H += torch.einsum("bri,brj->ij", Jx, Jx)
-            g += torch.einsum("bri,br->i", Jx, r0)
-            blocks.append((torch.einsum("bri,brj->bij", Jz, Jz),
-                           torch.einsum("bri,brj->bij", Jz, Jx),
-                           torch.einsum("bri,br->bi", Jz, r0)))
-        if with_cost:
-            return total, (H, g, blocks), sims
-        return H, g, blocks
+            sums.add(self.residuals(b, sim, reps), sim)
+        return sums.answer(with_cost)
 
     def states(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]):
         """The simulated states ``(B, S, 2n)`` of every batch."""
@@ -243,23 +239,80 @@ class _Problem:
         return [self.simulate(b, coef, z) for b, z in zip(self.batches, zs)]
 
 
-def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float,
-                         start: tuple[float, list] | None = None):
-    """(xs, zs, cost, iterations, last linearisation, simulated states) of LM from (xs, zs),
-    stopped when a step lowers the cost by less than ``rtol`` of it or by less than 0.01
-    (the residuals are in noise units: a change far below a standard error). ``start``:
-    the (cost, states) at (xs, zs) when known (:meth:`_Problem.cost_and_states`).
+class _GaussNewtonSums:
+    """The sums of :meth:`_Problem.linearise`, batch by batch: ``add`` the residuals
+    ``(reps·B, S, c)`` and states of one batch's 2T + 1 members (member 0 first)."""
+
+    def __init__(self, p: int, steps: torch.Tensor):
+        self.p, self.steps = p, steps
+        self.H = steps.new_zeros(p, p)
+        self.g = steps.new_zeros(p)
+        self.blocks, self.sims, self.cost = [], [], 0.0
+
+    def add(self, r: torch.Tensor, sim: torch.Tensor):
+        p, T = self.p, self.steps.numel()
+        B = r.shape[0] // (2 * T + 1)
+        self.sims.append(sim[:B])
+        v = float((r[:B] ** 2).sum())
+        self.cost = self.cost + v if math.isfinite(v) else math.inf
+        r = r.reshape(2 * T + 1, B, -1)
+        J = ((r[1:T + 1] - r[T + 1:]) / (2 * self.steps[:, None, None])).permute(1, 2, 0)
+        r0 = r[0]
+        Jx, Jz = J[..., :p], J[..., p:]                                  # (B, R, ·)
+        self.H += torch.einsum("bri,brj->ij", Jx, Jx)
+        self.g += torch.einsum("bri,br->i", Jx, r0)
+        self.blocks.append((torch.einsum("bri,brj->bij", Jz, Jz),
+                            torch.einsum("bri,brj->bij", Jz, Jx),
+                            torch.einsum("bri,br->bi", Jz, r0)))
+
+    def answer(self, with_cost: bool):
+        lin = (self.H, self.g, self.blocks)
+        return (self.cost, lin, self.sims) if with_cost else lin
+
+
+def _answer(prob: _Problem, kind: str, xs: torch.Tensor, zs):
+    """What a request of :func:`_lm_steps` asks: ``lin`` the linearisation at (xs, zs),
+    ``lin_cost`` it with the cost and states, ``cost`` (cost, states)."""
+    if kind == "cost":
+        return prob.cost_and_states(xs, zs)
+    return prob.linearise(xs, zs, with_cost=kind == "lin_cost")
+
+
+def _drive(steps):
+    """The value of the generator ``steps`` (:func:`_lm_steps`, :meth:`OutputErrorSetting.steps`),
+    its requests answered one at a time (an error raised into it)."""
+    answer, error = None, None
+    try:
+        while True:
+            request = steps.send(answer) if error is None else steps.throw(error)
+            try:
+                answer, error = _answer(*request), None
+            except (RuntimeError, torch.linalg.LinAlgError) as err:
+                answer, error = None, err
+    except StopIteration as stop:
+        return stop.value
+
+
+def _lm_steps(prob: _Problem, xs, zs, iters: int, rtol: float,
+              start: tuple[float, list] | None = None):
+    """Levenberg–Marquardt from (xs, zs), as a generator of requests ``(prob, kind, xs,
+    zs)`` (:func:`_answer`; :func:`_drive` answers them one by one, :func:`_drive_together`
+    several fits' at once); its value (xs, zs, cost, iterations, last linearisation,
+    simulated states). Stopped when a step lowers the cost by less than ``rtol`` of it or
+    by less than 0.01 (the residuals are in noise units: a change far below a standard
+    error). ``start``: the (cost, states) at (xs, zs) when known
+    (:meth:`_Problem.cost_and_states`).
 
     An iteration's first trial point is simulated with its difference members at once
-    (:meth:`_Problem.linearise` ``with_cost``): when the step is taken, as most are, that
-    is the next iteration's linearisation, and the trial's cost comes with it; a retried
-    step (larger damping) is simulated alone. Same steps, costs and linearisations as
-    linearising every iteration's point anew."""
-    c, sims = start if start is not None else prob.cost_and_states(xs, zs)
+    (``lin_cost``): when the step is taken, as most are, that is the next iteration's
+    linearisation, and the trial's cost comes with it; a retried step (larger damping) is
+    simulated alone. Same steps, costs and linearisations as linearising every
+    iteration's point anew."""
+    c, sims = start if start is not None else (yield (prob, "cost", xs, zs))
     mu, lin, it = 1e-3, None, 0
     ahead = None  # the linearisation at the current point, when the taken step made it
     for it in range(1, iters + 1):
-        H, g, blocks = lin = ahead if ahead is not None else prob.linearise(xs, zs)
+        H, g, blocks = lin = ahead if ahead is not None else (yield (prob, "lin", xs, zs))
         ahead = None
         taken, drop = False, 0.0
         tries = 0
@@ -268,9 +321,9 @@ def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float,
             x_try = xs + dx
             z_try = [z + dz for z, dz in zip(zs, dzs)]
             if tries == 0 and it < iters:
-                c_try, lin_try, sims_try = prob.linearise(x_try, z_try, with_cost=True)
+                c_try, lin_try, sims_try = yield (prob, "lin_cost", x_try, z_try)
             else:
-                (c_try, sims_try), lin_try = prob.cost_and_states(x_try, z_try), None
+                (c_try, sims_try), lin_try = (yield (prob, "cost", x_try, z_try)), None
             tries += 1
             # a step that leaves the admissible set is no step (admissibility.py)
             if c_try < c and (prob.admissible is None or prob.admissible(x_try)):
@@ -282,6 +335,111 @@ def _levenberg_marquardt(prob: _Problem, xs, zs, iters: int, rtol: float,
         if not taken or drop < rtol or drop * c < 0.01:
             break
     return xs, zs, c, it, lin, sims
+
+
+_JOINT_MEMBERS = 4096  # members simulated together (windows × difference members), at most
+
+
+def _drive_together(setting: "OutputErrorSetting", fits: list) -> list:
+    """The values of the generators ``fits`` (:meth:`OutputErrorSetting.steps`), their
+    requests answered together: at each round every fit still running asks one thing, and
+    those on the same windows are simulated as one batch of the union of their terms (each
+    member zero on the terms not its fit's), in chunks of at most ``_JOINT_MEMBERS``
+    members. A simulation is cheap per member and dear per step at a few hundred members
+    (the per-op cost of a right-hand side), so k small fits together cost little more than
+    one. Each fit's steps, costs and decisions are those :func:`_drive` gives it alone,
+    to rounding (a sum over more, zero, terms); an error in a joint simulation makes its
+    requests answered alone, raising into the fit that caused it."""
+    out: list = [None] * len(fits)
+    answers = {i: (None, None) for i in range(len(fits))}
+    while answers:
+        asked = {}
+        for i, (answer, error) in answers.items():
+            try:
+                asked[i] = (fits[i].send(answer) if error is None else fits[i].throw(error))
+            except StopIteration as stop:
+                out[i] = stop.value
+        answers = {}
+        groups: dict = {}
+        for i, request in asked.items():
+            prob = request[0]
+            groups.setdefault((id(prob.batches), prob.substeps), []).append(i)
+        for group in groups.values():
+            chunk, size = [], 0
+            for i in group:
+                prob, kind, xs, _ = asked[i]
+                n = (1 if kind == "cost" else 2 * (xs.numel() + 2 * prob.n) + 1) \
+                    * sum(map(len, prob.batches))
+                if chunk and size + n > _JOINT_MEMBERS:
+                    answers.update(_answer_chunk(setting, chunk, asked))
+                    chunk, size = [], 0
+                chunk.append(i)
+                size += n
+            answers.update(_answer_chunk(setting, chunk, asked))
+    return out
+
+
+def _answer_chunk(setting, chunk: list[int], asked: dict) -> dict:
+    """{i: (answer, error)} of the requests ``asked[i]``, i in ``chunk``: together
+    (:func:`_answer_jointly`) where there are several, else (or where that fails) alone."""
+    if len(chunk) > 1:
+        try:
+            return dict(zip(chunk, ((a, None) for a in
+                                    _answer_jointly(setting, [asked[i] for i in chunk]))))
+        except (RuntimeError, torch.linalg.LinAlgError):
+            pass
+    got = {}
+    for i in chunk:
+        try:
+            got[i] = (_answer(*asked[i]), None)
+        except (RuntimeError, torch.linalg.LinAlgError) as err:
+            got[i] = (None, err)
+    return got
+
+
+def _answer_jointly(setting, requests: list) -> list:
+    """:func:`_answer` of each request ``(prob, kind, xs, zs)`` (all on the same batches),
+    by one simulation per batch of every request's members: the coefficients of each
+    put into the columns of its terms among the union's, zero elsewhere."""
+    probs = [prob for prob, _, _, _ in requests]
+    first = probs[0]
+    terms = tuple(sorted(set().union(*(prob.terms for prob in probs))))
+    dyn, forces = setting.dynamics(terms)
+    column = {k: i for i, k in enumerate(terms)}
+    rows, parts = [], []
+    for prob, kind, xs, zs in requests:
+        if kind == "cost":
+            coefs, dZ, sums = prob.coef_of(xs)[None], None, None
+        else:
+            coefs, dZ, steps = prob.perturbations(xs)
+            sums = _GaussNewtonSums(xs.numel(), steps)
+        full = coefs.new_zeros(coefs.shape[0], len(terms))
+        full[:, torch.as_tensor([column[k] for k in prob.terms], dtype=torch.long)] = coefs
+        rows.append(full)
+        parts.append([coefs.shape[0], dZ, sums, 0.0, []])
+    coef = torch.cat(rows)
+    R = coef.shape[0]
+    rep = lambda v: None if v is None else v.repeat(R, *([1] * (v.dim() - 1)))
+    for j, b in enumerate(first.batches):
+        B = len(b)
+        z0 = torch.cat([(zs[j][None] + part[1][:, None]).reshape(-1, zs[j].shape[-1])
+                        if part[1] is not None else zs[j]
+                        for (_, _, _, zs), part in zip(requests, parts)])
+        sim = _simulate(dyn, forces, coef, z0, b.rel, rep(b.tau), rep(b.u), rep(b.t0),
+                        first.substeps)
+        r = first.residuals(b, sim, R)
+        start = 0
+        for part in parts:
+            stop = start + part[0] * B
+            if part[2] is None:
+                v = float((r[start:stop] ** 2).sum())
+                part[3] = part[3] + v if math.isfinite(v) else math.inf
+                part[4].append(sim[start:stop])
+            else:
+                part[2].add(r[start:stop], sim[start:stop])
+            start = stop
+    return [(part[3], part[4]) if kind == "cost" else part[2].answer(kind == "lin_cost")
+            for (_, kind, _, _), part in zip(requests, parts)]
 
 
 class OutputErrorSetting:
@@ -312,6 +470,8 @@ class OutputErrorSetting:
         self.top = min(longest, config.output_error.horizon_max or longest)
         self.dt = min(float(np.median(np.diff(s.t, axis=-1))) for s in self.segments)
         self.trials: dict = {}  # trial_fit's results by (fit, drop, add)
+        self._batches: dict = {}  # by horizon
+        self._dynamics: dict = {}  # by terms
 
     def smoothed_states(self) -> list[torch.Tensor]:
         return [torch.as_tensor(np.concatenate([s.q, s.qd], axis=-1), dtype=self.dtype,
@@ -319,10 +479,31 @@ class OutputErrorSetting:
                 for s in self.segments]
 
     def batches(self, horizon: float) -> list[_Batch]:
-        return [_Batch(i, seg, meas, w, self.use_qd, self.dtype, self.device)
+        """The windows of ``horizon`` seconds in batches (made once per horizon: the fits
+        on the same windows share them, and :func:`_drive_together` joins them by it)."""
+        if horizon not in self._batches:
+            self._batches[horizon] = [
+                _Batch(i, seg, meas, w, self.use_qd, self.dtype, self.device)
                 for i, (seg, meas) in enumerate(zip(self.segments, self.measured))
                 for w in rollout_windows(seg, range(seg.n_trajectories), horizon, 0.0,
                                          cover_end=True)]
+        return self._batches[horizon]
+
+    def dynamics(self, terms: tuple[int, ...]):
+        """(equations of motion, force library or None) of the problem's ``terms``
+        (ascending: Lagrangian, Rayleigh, then force terms), made once per set (sympy)."""
+        if terms not in self._dynamics:
+            problem = self.problem
+            m_l = len(problem.lagrangian)
+            h = len(problem.rayleigh) if problem.rayleigh is not None else 0
+            lag = [k for k in terms if k < m_l]
+            ray = [k - m_l for k in terms if m_l <= k < m_l + h]
+            frc = [k - m_l - h for k in terms if k >= m_l + h]
+            dyn = TermDynamics([problem.lagrangian.exprs[k] for k in lag],
+                               [problem.rayleigh.exprs[k] for k in ray],
+                               problem.lagrangian.coordinates)
+            self._dynamics[terms] = (dyn, problem.forces.subset(frc) if frc else None)
+        return self._dynamics[terms]
 
     def admissible(self, support: torch.Tensor):
         """``xs ↦ bool``: the model of coefficients ``xs`` on ``support`` is admissible on
@@ -338,28 +519,33 @@ class OutputErrorSetting:
         return check
 
     def model(self, x: torch.Tensor):
-        """(support, dynamics, force library, coefficient map) of the support ``x != 0``."""
+        """(support, dynamics, force library, coefficient map, terms) of the support
+        ``x != 0``."""
         problem = self.problem
         support = torch.nonzero(x != 0).flatten()
-        active = torch.nonzero(problem.coefficients(x) != 0).flatten()
-        m_l = len(problem.lagrangian)
-        h = len(problem.rayleigh) if problem.rayleigh is not None else 0
-        lag = [int(k) for k in active if k < m_l]
-        ray = [int(k) for k in active if m_l <= k < m_l + h]
-        frc = [int(k) for k in active if k >= m_l + h]
-        dyn = TermDynamics([problem.lagrangian.exprs[k] for k in lag],
-                           [problem.rayleigh.exprs[k - m_l] for k in ray],
-                           problem.lagrangian.coordinates)
-        forces = problem.forces.subset([k - m_l - h for k in frc]) if frc else None
-        order = torch.as_tensor(lag + ray + frc, device=x.device)
+        terms = tuple(int(k) for k in torch.nonzero(problem.coefficients(x) != 0).flatten())
+        dyn, forces = self.dynamics(terms)
+        order = torch.as_tensor(terms, dtype=torch.long, device=x.device)
         base = torch.zeros_like(x)
 
         def coef_of(xs: torch.Tensor) -> torch.Tensor:
             return problem.coefficients(base.index_put((support,), xs))[order]
-        return support, dyn, forces, coef_of
+        return support, dyn, forces, coef_of, terms
+
+    def problem_on(self, x: torch.Tensor, batches, substeps: int | None = None) -> "_Problem":
+        """The output-error problem of the support ``x != 0`` on ``batches``."""
+        support, dyn, forces, coef_of, terms = self.model(x)
+        return _Problem(dyn, forces, coef_of, batches, self.sigma, self.n, self.angles,
+                        substeps or self.config.output_error.substeps, self.dz, terms)
 
     def run(self, x: torch.Tensor, z_est: list[torch.Tensor], horizons: Sequence[float] | None,
             iters: int | None = None, substeps: int | None = None) -> dict:
+        """:meth:`steps`, its simulations run one at a time."""
+        return _drive(self.steps(x, z_est, horizons, iters, substeps))
+
+    def steps(self, x: torch.Tensor, z_est: list[torch.Tensor],
+              horizons: Sequence[float] | None, iters: int | None = None,
+              substeps: int | None = None):
         """Output-error fit of the support ``x != 0`` from ``x``, the windows starting from
         ``z_est`` (per segment ``(T, S, 2n)``, updated in place stage by stage); stages of
         ``horizons`` (None: doubling from ``output_error_horizon``, see the module doc);
@@ -369,9 +555,11 @@ class OutputErrorSetting:
         stage's result, on the windows of cost_start), iterations, lin, windows, s2, horizon, stages,
         first_horizon_halved?, reason?}; ``x`` None when nothing was kept. Where a first
         window does not integrate, the automatic first horizon is halved (down to
-        ``_MIN_SAMPLES`` intervals) until every one does."""
+        ``_MIN_SAMPLES`` intervals) until every one does. A generator of the simulations
+        it needs (:func:`_lm_steps`), the result its value: :meth:`run` answers them one
+        at a time, :func:`_drive_together` several fits' at once."""
         config, n = self.config, self.n
-        support, dyn, forces, coef_of = self.model(x)
+        support = torch.nonzero(x != 0).flatten()
         horizon = min(config.output_error.horizon, self.top) if horizons is None else horizons[0]
         xs = x[support].clone()
         out: dict = {"x": None, "stages": []}
@@ -380,13 +568,12 @@ class OutputErrorSetting:
             batches = self.batches(horizon)
             if not batches:
                 return {**out, "reason": "no window of two samples or more"}
-            prob = _Problem(dyn, forces, coef_of, batches, self.sigma, n, self.angles,
-                            substeps or config.output_error.substeps, self.dz)
+            prob = self.problem_on(x, batches, substeps)
             prob.admissible = self.admissible(support)
             zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
             n_res = sum(b.y.numel() for b in batches)
             try:
-                c0, sims0 = prob.cost_and_states(xs, zs)
+                c0, sims0 = yield (prob, "cost", xs, zs)
             except (RuntimeError, torch.linalg.LinAlgError) as err:
                 c0, why = math.inf, f"the selected model does not integrate: {err}"
             else:
@@ -408,7 +595,7 @@ class OutputErrorSetting:
             last = (horizon >= self.top - 1e-9 if horizons is None
                     else horizon == horizons[-1])
             # the shorter stages only bring the start into the optimum's basin
-            xs_new, zs_new, c, it, lin, sims = _levenberg_marquardt(
+            xs_new, zs_new, c, it, lin, sims = yield from _lm_steps(
                 prob, xs, zs, iters or config.output_error.iters, 1e-10 if last else 1e-3,
                 start=(c0, sims0))
             per = c / n_res
@@ -501,6 +688,12 @@ def _trial_key(fitted: dict, drop, add) -> tuple:
 
 
 def _trial_fit(setting, fitted: dict, drop, add) -> tuple[dict, list[torch.Tensor]]:
+    trial, z = _trial_start(setting, fitted, drop, add)
+    return setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS), z
+
+
+def _trial_start(setting, fitted: dict, drop, add) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """(the trial's start, a copy of the fit's window states): :func:`trial_fit`."""
     G, b = setting.problem.G, setting.problem.b
     trial = fitted["x"].clone()
     if drop is not None:
@@ -508,8 +701,24 @@ def _trial_fit(setting, fitted: dict, drop, add) -> tuple[dict, list[torch.Tenso
     for a in ([] if add is None else [add] if isinstance(add, int) else add):
         start = float((b[a] - G[a] @ trial) / G[a, a].clamp_min(1e-300))
         trial[a] = start if start != 0.0 else 1e-12  # nonzero: in the support
-    z = [v.clone() for v in fitted["z"]]
-    return setting.run(trial, z, [fitted["horizon"]], _RIVAL_ITERS), z
+    return trial, [v.clone() for v in fitted["z"]]
+
+
+def trial_fits(setting: "OutputErrorSetting", fitted: dict, trials: Sequence[tuple]
+               ) -> list[tuple[dict, list[torch.Tensor]]]:
+    """:func:`trial_fit` of each ``(drop, add)`` of ``trials``, those not made yet run
+    together (:func:`_drive_together`: their simulations in joint batches), each the
+    result :func:`trial_fit` gives it alone, to rounding."""
+    trials = [_hashable(t) for t in trials]
+    todo = [t for t in dict.fromkeys(trials) if _trial_key(fitted, *t) not in setting.trials]
+    if len(todo) > 1:
+        starts = [_trial_start(setting, fitted, drop, add) for drop, add in todo]
+        got = _drive_together(setting, [setting.steps(trial, z, [fitted["horizon"]],
+                                                      _RIVAL_ITERS) for trial, z in starts])
+        for (drop, add), (_, z), result in zip(todo, starts, got):
+            setting.trials[_trial_key(fitted, drop, add)] = (dict(result),
+                                                             [v.clone() for v in z])
+    return [trial_fit(setting, fitted, drop, add) for drop, add in trials]
 
 
 def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[int]]
@@ -528,12 +737,11 @@ def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[
     extra = sorted({int(a) for A in sets for a in A} - set(fitted["support"].tolist()))
     x = fitted["x"].clone()
     x[torch.as_tensor(extra, dtype=torch.long)] = 1e-12  # in the model, at (nearly) zero
-    support, dyn, forces, coef_of = setting.model(x)
+    support = torch.nonzero(x != 0).flatten()
     batches = setting.batches(fitted["horizon"])
     z_est = fitted["z"]
     zs = [torch.stack([z_est[b.seg][k, i0] for k, i0, _ in b.windows]) for b in batches]
-    prob = _Problem(dyn, forces, coef_of, batches, setting.sigma, setting.n, setting.angles,
-                    setting.config.output_error.substeps, setting.dz)
+    prob = setting.problem_on(x, batches)
     H, g, blocks = prob.linearise(x[support], zs)
     S, invs = _reduced(H, blocks, 0.0)
     for (_, Bm, gz), Ai in zip(blocks, invs):
@@ -552,6 +760,11 @@ def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[
             for A in sets]
 
 
+def _hashable(trial) -> tuple:
+    """(drop, add) with lists made tuples."""
+    return tuple(tuple(v) if isinstance(v, list) else v for v in trial)
+
+
 def _added(add) -> list[int]:
     return [] if add is None else [add] if isinstance(add, int) else list(add)
 
@@ -566,9 +779,10 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
     screen = setting.config.output_error.screen
     score = ([None] * len(trials) if screen is None or margin is None or not trials
              else scores(setting, fitted, [_added(add) for _, add in trials]))
-    for (drop, add), sc in zip(trials, score):
-        skip = sc is not None and screen > 0 and sc < screen * margin
-        got, z = ({"x": None}, None) if skip else trial_fit(setting, fitted, drop, add)
+    skip = [sc is not None and screen > 0 and sc < screen * margin for sc in score]
+    run = iter(trial_fits(setting, fitted, [t for t, s in zip(trials, skip) if not s]))
+    for (drop, add), sc, skip in zip(trials, score, skip):
+        got, z = ({"x": None}, None) if skip else next(run)
         if drop is None:
             entry = {"term": names[add]}
         elif isinstance(drop, int):
