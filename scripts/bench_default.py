@@ -13,8 +13,11 @@ run over the robustness grid; the Table 1 sweep, 24 runs serial, ≤ 2 min).
 * the Table 1 sweep (``--sweep``): ``lsindy-train -m`` over the four systems and six levels,
   noise on q and q̇, one seed, Hydra's basic launcher (serial, one process), wall time.
 
-Extra arguments are overrides for every run (e.g. the previous default's). The load average
-is recorded before and after: timings on a shared machine are only comparable at low load.
+Extra arguments are overrides for every run (e.g. the previous default's). ``--src DIR``
+runs the package found in DIR instead (on PYTHONPATH, ``python -m``), e.g. a ``git archive``
+of an earlier commit, for a comparison in the same sitting. The load average is recorded
+before and after, and the commit: timings on a shared machine are only comparable at low
+load.
 """
 from __future__ import annotations
 
@@ -34,9 +37,28 @@ COMMON = ["logger=none", "rollout_after_train=false", "threads=1", "anchor=mass"
 TARGETS = {"median_s": 3.0, "worst_s": 30.0, "sweep_s": 120.0}
 
 
+ROOT = Path(__file__).resolve().parents[1]
+SRC: Path | None = None  # --src
+
+
 def _exe() -> list[str]:
     exe = Path(sys.executable).parent / "lsindy-train"
-    return [str(exe)] if exe.exists() else [sys.executable, "-m", "lsindy_torch.cli.train"]
+    if SRC is None and exe.exists():
+        return [str(exe)]
+    return [sys.executable, "-m", "lsindy_torch.cli.train"]
+
+
+def _run(cmd: list[str]) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    if SRC is not None:
+        env["PYTHONPATH"] = str(SRC) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=SRC or ROOT)
+
+
+def _commit(where: Path) -> str | None:
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                         text=True, cwd=where)
+    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def cold_runs(seed: int, extra: list[str], only: list[str] | None) -> list[dict]:
@@ -51,7 +73,7 @@ def cold_runs(seed: int, extra: list[str], only: list[str] | None) -> list[dict]
                                     f"noise.sigma={sigma}", f"seed={seed}", *COMMON, *extra,
                                     f"hydra.run.dir={run_dir}"]
                     t0 = time.perf_counter()
-                    proc = subprocess.run(cmd, capture_output=True, text=True)
+                    proc = _run(cmd)
                     wall = time.perf_counter() - t0
                     rec = {"system": system, "on": on, "sigma": float(sigma), "wall_s": wall,
                            "returncode": proc.returncode}
@@ -73,7 +95,7 @@ def sweep(seed: int, extra: list[str]) -> dict:
                         f"seed={seed}", *COMMON, *extra, f"hydra.sweep.dir={tmp}",
                         "resume=false"]
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = _run(cmd)
         wall = time.perf_counter() - t0
         runs = len(list(Path(tmp).rglob("result.json")))
     return {"wall_s": wall, "runs": runs, "returncode": proc.returncode}
@@ -87,10 +109,15 @@ def main(argv=None) -> None:
     ap.add_argument("--sweep", action="store_true", help="also time the Table 1 sweep")
     ap.add_argument("--json", default=None, help="merge the record into this JSON file")
     ap.add_argument("--key", default="default", help="its key there")
+    ap.add_argument("--src", type=Path, default=None,
+                    help="run the package in this directory (e.g. a git archive)")
     args = ap.parse_args(argv)
+    global SRC
+    SRC = args.src.resolve() if args.src else None
     rec: dict = {"command": "python scripts/bench_default.py " + " ".join(
         (argv if argv is not None else sys.argv[1:])), "overrides": args.overrides,
-        "seed": args.seed, "load_before": os.getloadavg()}
+        "seed": args.seed, "load_before": os.getloadavg(),
+        "src": str(SRC) if SRC else None, "commit": None if SRC else _commit(ROOT)}
     runs = cold_runs(args.seed, args.overrides, args.systems)
     walls = sorted(r["wall_s"] for r in runs)
     rec["runs"] = runs
