@@ -1,6 +1,8 @@
-"""Shared by the reproduction scripts: print a report and, if asked, write it to a file."""
+"""Shared by the reproduction scripts: print a report and, if asked, write it to a file;
+merge a benchmark record into a JSON file."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 
@@ -10,3 +12,13 @@ def emit(text: str, out: str | None) -> None:
     if out:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(text)
+
+
+def merge_json(path: str | None, key: str, record: dict) -> None:
+    """With ``path``, set ``record`` under ``key`` in that JSON file (made if missing)."""
+    if not path:
+        return
+    p = Path(path)
+    data = json.loads(p.read_text()) if p.exists() else {}
+    data[key] = record
+    p.write_text(json.dumps(data, indent=1) + "\n")

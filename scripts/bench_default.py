@@ -31,6 +31,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _report import merge_json
+
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 SIGMAS = ("0", "1e-4", "1e-3", "2e-2", "6e-2", "1e-1")
 COMMON = ["logger=none", "rollout_after_train=false", "threads=1", "anchor=mass"]
@@ -131,11 +133,7 @@ def main(argv=None) -> None:
         rec["sweep"]["pass"] = rec["sweep"]["wall_s"] <= TARGETS["sweep_s"]
     rec["load_after"] = os.getloadavg()
     print(json.dumps({k: v for k, v in rec.items() if k != "runs"}, indent=1))
-    if args.json:
-        path = Path(args.json)
-        data = json.loads(path.read_text()) if path.exists() else {}
-        data[args.key] = rec
-        path.write_text(json.dumps(data, indent=1) + "\n")
+    merge_json(args.json, args.key, rec)
 
 
 if __name__ == "__main__":

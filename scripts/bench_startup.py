@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import compileall
-import json
 import os
 import statistics
 import subprocess
@@ -22,6 +21,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _report import merge_json
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = {
@@ -67,11 +68,7 @@ def main(argv=None) -> None:
     rec["load_after"] = os.getloadavg()
     for k, v in rec["median_s"].items():
         print(f"{k:22s} {v:6.2f} s")
-    if args.json:
-        path = Path(args.json)
-        data = json.loads(path.read_text()) if path.exists() else {}
-        data[args.key] = rec
-        path.write_text(json.dumps(data, indent=1) + "\n")
+    merge_json(args.json, args.key, rec)
 
 
 if __name__ == "__main__":
