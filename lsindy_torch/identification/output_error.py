@@ -338,6 +338,9 @@ def _lm_steps(prob: _Problem, xs, zs, iters: int, rtol: float,
 
 
 _JOINT_MEMBERS = 4096  # members simulated together (windows × difference members), at most
+# and states (members × samples, 2n each): 2²³ ≈ 270 MB of 2-DOF states, so that long
+# windows (a long record refit whole) join fewer trials
+_JOINT_STATES = 1 << 23
 
 
 def _drive_together(setting: "OutputErrorSetting", fits: list) -> list:
@@ -345,9 +348,9 @@ def _drive_together(setting: "OutputErrorSetting", fits: list) -> list:
     requests answered together: at each round every fit still running asks one thing, and
     those on the same windows are simulated as one batch of the union of their terms (each
     member zero on the terms not its fit's), in chunks of at most ``_JOINT_MEMBERS``
-    members. A simulation is cheap per member and dear per step at a few hundred members
-    (the per-op cost of a right-hand side), so k small fits together cost little more than
-    one. Each fit's steps, costs and decisions are those :func:`_drive` gives it alone,
+    members and ``_JOINT_STATES`` states. A simulation is cheap per member and dear per
+    step at a few hundred members (the per-op cost of a right-hand side), so k small fits
+    together cost little more than one. Each fit's steps, costs and decisions are those :func:`_drive` gives it alone,
     to rounding (a sum over more, zero, terms); an error in a joint simulation makes its
     requests answered alone, raising into the fit that caused it."""
     out: list = [None] * len(fits)
@@ -365,16 +368,17 @@ def _drive_together(setting: "OutputErrorSetting", fits: list) -> list:
             prob = request[0]
             groups.setdefault((id(prob.batches), prob.substeps), []).append(i)
         for group in groups.values():
-            chunk, size = [], 0
+            chunk, members, states = [], 0, 0
             for i in group:
                 prob, kind, xs, _ = asked[i]
-                n = (1 if kind == "cost" else 2 * (xs.numel() + 2 * prob.n) + 1) \
-                    * sum(map(len, prob.batches))
-                if chunk and size + n > _JOINT_MEMBERS:
+                reps = 1 if kind == "cost" else 2 * (xs.numel() + 2 * prob.n) + 1
+                m = reps * sum(map(len, prob.batches))
+                s = reps * sum(len(b) * len(b.rel) for b in prob.batches)
+                if chunk and (members + m > _JOINT_MEMBERS or states + s > _JOINT_STATES):
                     answers.update(_answer_chunk(setting, chunk, asked))
-                    chunk, size = [], 0
+                    chunk, members, states = [], 0, 0
                 chunk.append(i)
-                size += n
+                members, states = members + m, states + s
             answers.update(_answer_chunk(setting, chunk, asked))
     return out
 
