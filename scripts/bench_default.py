@@ -60,7 +60,9 @@ def _run(cmd: list[str]) -> subprocess.CompletedProcess:
 def _commit(where: Path) -> str | None:
     out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                          text=True, cwd=where)
-    return out.stdout.strip() or None if out.returncode == 0 else None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
 
 
 def cold_runs(seed: int, extra: list[str], only: list[str] | None) -> list[dict]:

@@ -161,7 +161,7 @@ class _Problem:
     """The output-error problem over batches of windows: residuals and their Jacobians."""
 
     def __init__(self, dyn, forces, coef_of, batches, sigma, n, angles, substeps, dz,
-                 terms: tuple[int, ...] = ()):
+                 terms: tuple[int, ...]):
         self.dyn, self.forces, self.coef_of, self.batches = dyn, forces, coef_of, batches
         self.sigma, self.n, self.angles, self.substeps, self.dz = (sigma, n, angles,
                                                                    substeps, dz)
@@ -224,14 +224,8 @@ class _Problem:
         once: a window's residuals depend on its own state only) by central differences.
         ``with_cost``: (cost, blocks, states) instead, the cost and the simulated states
         those of the batch's unperturbed member (:meth:`cost_and_states` at (xs, zs))."""
-        coefs, dZ, steps = self.perturbations(xs)
-        reps = coefs.shape[0]
-        sums = _GaussNewtonSums(xs.numel(), steps)
-        for b, z in zip(self.batches, zs):
-            z0 = (z[None] + dZ[:, None]).reshape(reps * len(b), -1)
-            sim = self.simulate(b, coefs, z0, reps)
-            sums.add(self.residuals(b, sim, reps), sim)
-        return sums.answer(with_cost)
+        kind = "lin_cost" if with_cost else "lin"
+        return _simulate_requests(self.dyn, self.forces, self.terms, [(self, kind, xs, zs)])[0]
 
     def states(self, xs: torch.Tensor, zs: Sequence[torch.Tensor]):
         """The simulated states ``(B, S, 2n)`` of every batch."""
@@ -241,20 +235,25 @@ class _Problem:
 
 class _GaussNewtonSums:
     """The sums of :meth:`_Problem.linearise`, batch by batch: ``add`` the residuals
-    ``(reps·B, S, c)`` and states of one batch's 2T + 1 members (member 0 first)."""
+    ``(reps·B, S, c)`` and states of one batch's 2T + 1 members (member 0 first); with
+    ``steps`` None, of one member: the cost and states only."""
 
-    def __init__(self, p: int, steps: torch.Tensor):
+    def __init__(self, p: int, steps: torch.Tensor | None):
         self.p, self.steps = p, steps
-        self.H = steps.new_zeros(p, p)
-        self.g = steps.new_zeros(p)
         self.blocks, self.sims, self.cost = [], [], 0.0
+        if steps is not None:
+            self.H = steps.new_zeros(p, p)
+            self.g = steps.new_zeros(p)
 
     def add(self, r: torch.Tensor, sim: torch.Tensor):
-        p, T = self.p, self.steps.numel()
+        T = 0 if self.steps is None else self.steps.numel()
         B = r.shape[0] // (2 * T + 1)
         self.sims.append(sim[:B])
         v = float((r[:B] ** 2).sum())
         self.cost = self.cost + v if math.isfinite(v) else math.inf
+        if self.steps is None:
+            return
+        p = self.p
         r = r.reshape(2 * T + 1, B, -1)
         J = ((r[1:T + 1] - r[T + 1:]) / (2 * self.steps[:, None, None])).permute(1, 2, 0)
         r0 = r[0]
@@ -265,9 +264,12 @@ class _GaussNewtonSums:
                             torch.einsum("bri,brj->bij", Jz, Jx),
                             torch.einsum("bri,br->bi", Jz, r0)))
 
-    def answer(self, with_cost: bool):
+    def answer(self, kind: str):
+        """As :func:`_answer` gives a request of ``kind``."""
+        if kind == "cost":
+            return self.cost, self.sims
         lin = (self.H, self.g, self.blocks)
-        return (self.cost, lin, self.sims) if with_cost else lin
+        return (self.cost, lin, self.sims) if kind == "lin_cost" else lin
 
 
 def _answer(prob: _Problem, kind: str, xs: torch.Tensor, zs):
@@ -350,9 +352,10 @@ def _drive_together(setting: "OutputErrorSetting", fits: list) -> list:
     member zero on the terms not its fit's), in chunks of at most ``_JOINT_MEMBERS``
     members and ``_JOINT_STATES`` states. A simulation is cheap per member and dear per
     step at a few hundred members (the per-op cost of a right-hand side), so k small fits
-    together cost little more than one. Each fit's steps, costs and decisions are those :func:`_drive` gives it alone,
-    to rounding (a sum over more, zero, terms); an error in a joint simulation makes its
-    requests answered alone, raising into the fit that caused it."""
+    together cost little more than one. Each fit's steps, costs and decisions are those
+    :func:`_drive` gives it alone, to rounding (a sum over more, zero, terms); an error in
+    a joint simulation makes its requests answered alone, raising into the fit that caused
+    it."""
     out: list = [None] * len(fits)
     answers = {i: (None, None) for i in range(len(fits))}
     while answers:
@@ -403,47 +406,44 @@ def _answer_chunk(setting, chunk: list[int], asked: dict) -> dict:
 
 def _answer_jointly(setting, requests: list) -> list:
     """:func:`_answer` of each request ``(prob, kind, xs, zs)`` (all on the same batches),
-    by one simulation per batch of every request's members: the coefficients of each
-    put into the columns of its terms among the union's, zero elsewhere."""
-    probs = [prob for prob, _, _, _ in requests]
-    first = probs[0]
-    terms = tuple(sorted(set().union(*(prob.terms for prob in probs))))
-    dyn, forces = setting.dynamics(terms)
+    simulated together with the equations of the union of their terms."""
+    terms = tuple(sorted(set().union(*(prob.terms for prob, _, _, _ in requests))))
+    return _simulate_requests(*setting.dynamics(terms), terms, requests)
+
+
+def _simulate_requests(dyn, forces, terms: tuple, requests: list) -> list:
+    """The answers (:func:`_answer`) of ``requests`` ``(prob, kind, xs, zs)`` on the same
+    batches, by one simulation per batch of every request's members with the equations
+    ``dyn`` (and ``forces``) of ``terms``, a superset of each request's: the coefficients
+    of each put into the columns of its terms, zero elsewhere."""
     column = {k: i for i, k in enumerate(terms)}
     rows, parts = [], []
-    for prob, kind, xs, zs in requests:
+    for prob, kind, xs, _ in requests:
         if kind == "cost":
-            coefs, dZ, sums = prob.coef_of(xs)[None], None, None
+            coefs, dZ, steps = prob.coef_of(xs)[None], None, None
         else:
             coefs, dZ, steps = prob.perturbations(xs)
-            sums = _GaussNewtonSums(xs.numel(), steps)
         full = coefs.new_zeros(coefs.shape[0], len(terms))
         full[:, torch.as_tensor([column[k] for k in prob.terms], dtype=torch.long)] = coefs
         rows.append(full)
-        parts.append([coefs.shape[0], dZ, sums, 0.0, []])
+        parts.append((coefs.shape[0], dZ, _GaussNewtonSums(xs.numel(), steps)))
     coef = torch.cat(rows)
     R = coef.shape[0]
+    first = requests[0][0]
     rep = lambda v: None if v is None else v.repeat(R, *([1] * (v.dim() - 1)))
     for j, b in enumerate(first.batches):
         B = len(b)
-        z0 = torch.cat([(zs[j][None] + part[1][:, None]).reshape(-1, zs[j].shape[-1])
-                        if part[1] is not None else zs[j]
-                        for (_, _, _, zs), part in zip(requests, parts)])
+        z0 = torch.cat([zs[j] if dZ is None else (zs[j][None] + dZ[:, None]).reshape(
+            reps * B, -1) for (_, _, _, zs), (reps, dZ, _) in zip(requests, parts)])
         sim = _simulate(dyn, forces, coef, z0, b.rel, rep(b.tau), rep(b.u), rep(b.t0),
                         first.substeps)
         r = first.residuals(b, sim, R)
         start = 0
-        for part in parts:
-            stop = start + part[0] * B
-            if part[2] is None:
-                v = float((r[start:stop] ** 2).sum())
-                part[3] = part[3] + v if math.isfinite(v) else math.inf
-                part[4].append(sim[start:stop])
-            else:
-                part[2].add(r[start:stop], sim[start:stop])
+        for reps, _, sums in parts:
+            stop = start + reps * B
+            sums.add(r[start:stop], sim[start:stop])
             start = stop
-    return [(part[3], part[4]) if kind == "cost" else part[2].answer(kind == "lin_cost")
-            for (_, kind, _, _), part in zip(requests, parts)]
+    return [sums.answer(kind) for (_, kind, _, _), (_, _, sums) in zip(requests, parts)]
 
 
 class OutputErrorSetting:
@@ -713,15 +713,17 @@ def trial_fits(setting: "OutputErrorSetting", fitted: dict, trials: Sequence[tup
     """:func:`trial_fit` of each ``(drop, add)`` of ``trials``, those not made yet run
     together (:func:`_drive_together`: their simulations in joint batches), each the
     result :func:`trial_fit` gives it alone, to rounding."""
-    trials = [_hashable(t) for t in trials]
-    todo = [t for t in dict.fromkeys(trials) if _trial_key(fitted, *t) not in setting.trials]
+    todo: dict = {}
+    for drop, add in trials:
+        key = _trial_key(fitted, drop, add)
+        if key not in setting.trials:
+            todo.setdefault(key, (drop, add))
     if len(todo) > 1:
-        starts = [_trial_start(setting, fitted, drop, add) for drop, add in todo]
+        starts = [_trial_start(setting, fitted, drop, add) for drop, add in todo.values()]
         got = _drive_together(setting, [setting.steps(trial, z, [fitted["horizon"]],
                                                       _RIVAL_ITERS) for trial, z in starts])
-        for (drop, add), (_, z), result in zip(todo, starts, got):
-            setting.trials[_trial_key(fitted, drop, add)] = (dict(result),
-                                                             [v.clone() for v in z])
+        for key, (_, z), result in zip(todo, starts, got):
+            setting.trials[key] = (dict(result), [v.clone() for v in z])
     return [trial_fit(setting, fitted, drop, add) for drop, add in trials]
 
 
@@ -762,11 +764,6 @@ def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[
     d0 = decrease(base)
     return [decrease(base + [where[int(a)] for a in A if int(a) not in base]) - d0
             for A in sets]
-
-
-def _hashable(trial) -> tuple:
-    """(drop, add) with lists made tuples."""
-    return tuple(tuple(v) if isinstance(v, list) else v for v in trial)
 
 
 def _added(add) -> list[int]:
