@@ -522,9 +522,10 @@ class OutputErrorSetting:
             return adm.report(coef).admissible
         return check
 
-    def model(self, x: torch.Tensor):
-        """(support, dynamics, force library, coefficient map, terms) of the support
-        ``x != 0``."""
+    def problem_on(self, x: torch.Tensor, batches, substeps: int | None = None) -> "_Problem":
+        """The output-error problem of the support ``x != 0`` on ``batches``: its equations
+        of motion (:meth:`dynamics`) and the map from the support's coefficients to those
+        of its terms."""
         problem = self.problem
         support = torch.nonzero(x != 0).flatten()
         terms = tuple(int(k) for k in torch.nonzero(problem.coefficients(x) != 0).flatten())
@@ -534,11 +535,6 @@ class OutputErrorSetting:
 
         def coef_of(xs: torch.Tensor) -> torch.Tensor:
             return problem.coefficients(base.index_put((support,), xs))[order]
-        return support, dyn, forces, coef_of, terms
-
-    def problem_on(self, x: torch.Tensor, batches, substeps: int | None = None) -> "_Problem":
-        """The output-error problem of the support ``x != 0`` on ``batches``."""
-        support, dyn, forces, coef_of, terms = self.model(x)
         return _Problem(dyn, forces, coef_of, batches, self.sigma, self.n, self.angles,
                         substeps or self.config.output_error.substeps, self.dz, terms)
 
