@@ -9,6 +9,20 @@
     python scripts/robustness_report.py default=outputs/multirun/robust_default \\
         masses=outputs/multirun/robust_masses regression=outputs/multirun/robust_regression \\
         --out docs/robustness.md --json docs/robustness.json
+    python scripts/robustness_report.py --from-json docs/robustness.json \\
+        --out docs/robustness.md                  # the page again from its record
+
+The options removed from the fit (``REMOVED_SECTION``), against the regression alone, at
+commit 0b403fd, the last that has them (``git archive 0b403fd``; run from that tree):
+
+    lsindy-train -m +experiment=robustness hydra/launcher=joblib cv_rollout=none eiv=none \\
+        output_error=none hydra.sweep.dir=outputs/multirun/removed_regression \\
+        [optimizer.penalty=scaled_lasso | optimizer.path_patience=2]  # removed_<option>
+    python scripts/robustness_report.py regression=outputs/multirun/removed_regression \\
+        scaled_lasso=outputs/multirun/removed_scaled_lasso \\
+        path_patience=outputs/multirun/removed_path_patience --no-removed \\
+        --title "The options removed from the fit, on the regression alone" \\
+        --note "..." --out docs/options_removed.md --json docs/options_removed.json
 
 Target, per system, noise setting (on q and q̇; on q only) and paper noise level σ ≤ 1e-1:
 the exact support in at least 9 of 10 seeds, and a median relative coefficient error (the
@@ -31,6 +45,7 @@ from _report import emit  # noqa: E402
 from lsindy_torch.identification.config import stage_groups
 from lsindy_torch.runs.paper import TABLE1, paper_median_error
 
+TITLE = "Robustness: issue 4's target on the four Table 1 systems"
 SIGMAS = (0.0, 1e-4, 1e-3, 2e-2, 6e-2, 1e-1)
 SUPPORT_FRACTION = 0.9
 
@@ -90,6 +105,12 @@ def describe(runs: dict) -> str:
     oe["add_lagrangian"] = any(stage_groups(c, warn=False)["output_error"].get("add_lagrangian")
                                for c in every)
     parts = [f"anchor={cfg.get('anchor')}", f"selection.t_test={sel.get('t_test', 'iid')}"]
+    opt = groups["optimizer"]
+    # options since removed (REMOVED), named where a sweep of an earlier commit set them
+    if opt.get("penalty", "path") != "path":
+        parts.append(f"optimizer.penalty={opt['penalty']}")
+    if opt.get("path_patience"):
+        parts.append(f"optimizer.path_patience={opt['path_patience']}")
     if eiv.get("draws"):
         parts.append(f"eiv.draws={eiv['draws']}")
     der = cfg.get("derivative") or {}
@@ -142,25 +163,66 @@ STAGE_CHANGES = {
 }
 
 
+# the options removed from the fit after commit 0b403fd (the last that has them), and why;
+# lsindy_torch.identification.config.REMOVED turns each into a one-line error naming this
+REMOVED_SECTION = [
+    "", "## Options removed", "",
+    "Three options of the fit were removed after commit 0b403fd, the last that has them. "
+    "None of the sweeps above sets them, so no number on this page depends on them; a run "
+    "config that sets one stops with a one-line error naming it and this section.", "",
+    "- `optimizer.penalty=scaled_lasso` (with `optimizer.scaled_lasso_iters`): one λ from "
+    "the scaled lasso of Sun & Zhang (2012) instead of the λ path with the BIC on its "
+    "refits. It was never the default and no result used it. On the regression alone over "
+    "this grid it meets 18 of 48 settings against the path's 31, and 28 of its 480 runs "
+    "stop with no admissible model, its one support being inadmissible where the path has "
+    "others ([options_removed.md](options_removed.md), swept at 0b403fd).",
+    "- `optimizer.path_patience`: stopped the λ path after that many consecutive candidates "
+    "refit to one support. It was off by default. It drops candidates from the path, so "
+    "the BIC chooses among fewer: set to 2, the regression alone meets 12 of 48 settings "
+    "against 31, with the exact support more often in 2 settings and less often in 22 "
+    "(the single pendulum in none; [options_removed.md](options_removed.md)). What it "
+    "saves is small: the regression is "
+    "a small part of a default run (the regression alone: 0.79 s median, against 7.94 s "
+    "for the default, in the table above).",
+    "- `output_error.screen=null`: a second way to say `output_error.screen=0` (every trial "
+    "runs; 0 also records each trial's score) with the same decisions "
+    "(`tests/test_output_error.py`).", "",
+    "Kept: the flat `optimizer.<key>` spellings of keys now in their groups (`RENAMED` in "
+    "`lsindy_torch/identification/config.py`: read with a deprecation warning for one "
+    "release; the commands of `docs/diagnosis/output_error/*/report.md` and "
+    "`docs/ensemble_table1.md` use them), and `ensemble.support` (the stability-selected "
+    "support as the final one: no gain in exact support, but 28 % fewer spurious terms for "
+    "13 % more missed ones, [docs/ensemble.md](ensemble.md); a trade a user may want).",
+]
+
+
 def _kept(r: dict, key: str) -> bool:
     entries = (r.get("output_error") or {}).get(key) or []
     return any(isinstance(e, dict) and e.get("kept") for e in entries)
 
 
-def stage_changes(runs: dict) -> list[str]:
-    """Per stage, the runs (per system) where it changed the support, and how many of those
-    ended with the exact support: what each stage of the fit does over the grid."""
+def stage_changes(runs: dict) -> dict:
+    """Per stage and system, [runs where the stage changed the support, of those the runs
+    that ended with the exact support]: what each stage of the fit does over the grid."""
     systems = [s for s in TABLE1 if any(k[0] == s for k in runs)]
-    rows = ["| stage: what it changed | " + " | ".join(systems) + " | all |",
-            "|---|" + "---|" * (len(systems) + 1)]
+    table = {}
     for what, changed in STAGE_CHANGES.items():
-        cells, total, total_exact = [], 0, 0
+        table[what] = {}
         for system in systems:
             rs = [r for k, v in runs.items() if k[0] == system for r in v if changed(r)]
-            exact = sum(bool(r["exact_support"]) for r in rs)
-            cells.append(f"{len(rs)} ({exact})")
-            total, total_exact = total + len(rs), total_exact + exact
-        rows.append(f"| {what} | " + " | ".join(cells) + f" | {total} ({total_exact}) |")
+            table[what][system] = [len(rs), sum(bool(r["exact_support"]) for r in rs)]
+    return table
+
+
+def stage_rows(table: dict) -> list[str]:
+    """:func:`stage_changes` as a markdown table, one row per stage, a total column."""
+    systems = list(next(iter(table.values())))
+    rows = ["| stage: what it changed | " + " | ".join(systems) + " | all |",
+            "|---|" + "---|" * (len(systems) + 1)]
+    for what, per in table.items():
+        n, exact = sum(c[0] for c in per.values()), sum(c[1] for c in per.values())
+        rows.append(f"| {what} | " + " | ".join(f"{c[0]} ({c[1]})" for c in per.values())
+                    + f" | {n} ({exact}) |")
     return rows
 
 
@@ -173,57 +235,62 @@ def cell(v: dict) -> str:
     return f" {v['exact_support']}/{v['runs']}, {v['median_error']:.2g}, {mark} |"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("runs", nargs="+", help="label=sweep_dir (the first label is the target)")
-    ap.add_argument("--out", default=None)
-    ap.add_argument("--json", default=None)
-    ap.add_argument("--note", default=None, help="a paragraph on how the sweeps were run")
-    args = ap.parse_args()
-    labelled = [tuple(a.split("=", 1)) if "=" in a else (Path(a).name, a) for a in args.runs]
-    data = {label: load(d) for label, d in labelled}
+def summarise(data: dict, command: str, note: str | None) -> dict:
+    """The record of the page (``--json``): per setting and variant the target's verdict,
+    per variant the counts, run times and stage changes; all :func:`render` needs."""
+    labels = list(data)
     settings = sorted({k for runs in data.values() for k in runs},
                       key=lambda k: (list(TABLE1).index(k[0]) if k[0] in TABLE1 else 99,
                                      k[1] != "q_qd", k[2]))
-    labels = [lab for lab, _ in labelled]
-    out: dict = {"command": "python scripts/robustness_report.py " + " ".join(args.runs),
+    out: dict = {"command": command, "note": note,
                  "variants": {lab: describe(data[lab]) for lab in labels}, "settings": []}
+    passed = {lab: 0 for lab in labels}
+    covered = {lab: 0 for lab in labels}
+    best = {"pass": 0, "support": 0, "settings": 0}
+    for key in settings:
+        system, on, sigma = key
+        row, verdicts = {"system": system, "noise_on": on, "sigma": sigma}, []
+        for lab in labels:
+            if data[lab].get(key):
+                v = row[lab] = verdict(data[lab][key], system, sigma)
+                verdicts.append(v)
+                covered[lab] += 1
+                passed[lab] += v["pass"]
+        best["settings"] += 1
+        best["pass"] += any(v["pass"] for v in verdicts)
+        best["support"] += any(_support_met(v) for v in verdicts)
+        out["settings"].append(row)
+    out.update(passed=passed, covered=covered, best=best,
+               run_time={lab: run_times(data[lab]) for lab in labels})
+    for lab in labels:
+        if any(f(r) for rs in data[lab].values() for r in rs for f in STAGE_CHANGES.values()):
+            out.setdefault("stage_changes", {})[lab] = {
+                what: sum(changed(r) for rs in data[lab].values() for r in rs)
+                for what, changed in STAGE_CHANGES.items()}
+            out.setdefault("stage_changes_by_system", {})[lab] = stage_changes(data[lab])
+    return out
+
+
+def _support_met(v: dict) -> bool:
+    return not any(m.startswith("support") for m in v["misses"])
+
+
+def render(out: dict, made_by: str, title: str = TITLE, removed: bool = True) -> str:
+    """The page from a :func:`summarise` record; ``made_by`` is the command named first;
+    ``removed``: end with the options removed from the fit (:data:`REMOVED_SECTION`)."""
+    labels = list(out["variants"])
     head = ["| system | noise on | σ | paper median error (limit: half) |"
             + "".join(f" {lab} |" for lab in labels),
             "|---|---|---|---|" + "---|" * len(labels)]
-    passed = {lab: 0 for lab in labels}
-    best = {"pass": 0, "support": 0, "settings": 0}
-    exact = {lab: 0 for lab in labels}
-    covered = {lab: 0 for lab in labels}
-    for key in settings:
-        system, on, sigma = key
-        row = {"system": system, "noise_on": on, "sigma": sigma}
-        paper = paper_median_error(system, sigma)
-        cells, verdicts = [], []
-        for lab in labels:
-            rs = data[lab].get(key)
-            if not rs:
-                cells.append(" — |")
-                continue
-            v = verdict(rs, system, sigma)
-            verdicts.append(v)
-            row[lab] = v
-            covered[lab] += 1
-            passed[lab] += v["pass"]
-            exact[lab] += not any(m.startswith("support") for m in v["misses"])
-            cells.append(cell(v))
-        best["settings"] += 1
-        best["pass"] += any(v["pass"] for v in verdicts)
-        best["support"] += any(not any(m.startswith("support") for m in v["misses"])
-                               for v in verdicts)
+    exact = {lab: sum(_support_met(row[lab]) for row in out["settings"] if lab in row)
+             for lab in labels}
+    for row in out["settings"]:
+        paper = paper_median_error(row["system"], row["sigma"])
         ptxt = "—" if paper is None else (
             "0 (exact)" if paper == 0 else f"{paper:.2g} ({0.5 * paper:.2g})")
-        head.append(f"| {system} | {on} | {sigma:g} | {ptxt} |" + "".join(cells))
-        out["settings"].append(row)
-    out["passed"] = passed
-    out["covered"] = covered
-    out["best"] = best
-    out["run_time"] = {lab: run_times(data[lab]) for lab in labels}
+        head.append(f"| {row['system']} | {row['noise_on']} | {row['sigma']:g} | {ptxt} |"
+                    + "".join(cell(row[lab]) if lab in row else " — |" for lab in labels))
+    passed, covered, best = out["passed"], out["covered"], out["best"]
     variants = ["| variant | settings | meet the target | exact support in ≥ 9/10 seeds "
                 "| run time [s]: median, 90 %, max |",
                 "|---|---|---|---|---|"]
@@ -235,8 +302,8 @@ def main() -> None:
                      f"{best['pass']}/{best['settings']} | {best['support']}/{best['settings']} "
                      "| |"]
     intro = [
-        "# Robustness: issue 4's target on the four Table 1 systems", "",
-        f"Made by `{out['command']}` from the sweeps named there: "
+        f"# {title}", "",
+        f"Made by {made_by} from the sweeps named there: "
         "`lsindy-train -m +experiment=robustness hydra/launcher=joblib "
         "hydra.sweep.dir=<dir>` with the overrides of each variant (480 runs each, two at a "
         "time on 2 cores; the sweeps' commands are in `scripts/robustness_report.py`). "
@@ -244,7 +311,8 @@ def main() -> None:
         "derivatives with the window chosen by GCV), Gaussian noise independent per channel "
         "and sample, on q and q̇ (`q_qd`) or on q only (`q`, q̇ estimated too), ten seeds "
         "per setting.", "",
-        "The variants. `default` is what `lsindy-train` runs with no flags: the scale "
+        "The variants."
+        + (" `default` is what `lsindy-train` runs with no flags: the scale "
         "anchored by one number (`anchor=mass`: the true mean ∂²L/∂q̇_i² over the data for "
         "the coordinate of the first kinetic term, as much prior knowledge as the paper's "
         "one known coefficient; `lsindy_torch/regression/anchor.py`), the regression with "
@@ -255,6 +323,7 @@ def main() -> None:
         "Lagrangian terms added where the fit still misfits, pruning; each trial screened "
         "by its score statistic, `output_error.screen=0.5`). "
         "[docs/guide/method.md](guide/method.md) describes each stage."
+           if "default" in labels else "")
         + (" `masses` anchors one mean mass per coordinate (more prior knowledge: one number "
            "per coordinate); the pivot terms (θ̇², ẋ², …) then follow from the constraints, "
            "so where a coordinate's mass is constant its coefficient is exact by "
@@ -274,24 +343,45 @@ def main() -> None:
         "correct spherical-pendulum model), only the support part applies. A miss says by how "
         "much: the support count, and the error as a multiple of the limit. Each cell: exact "
         "support (seeds), median error, verdict. The last summary row counts a setting as met "
-        "when any variant meets it there.", ""] + ([args.note, ""] if args.note else []) \
+        "when any variant meets it there.", ""] + ([out["note"], ""] if out.get("note") else []) \
         + variants + [""]
-    acting = [lab for lab in labels if any(
-        f(r) for rs in data[lab].values() for r in rs for f in STAGE_CHANGES.values())]
     tail = []
-    for lab in acting:
+    for lab, table in (out.get("stage_changes_by_system") or {}).items():
         tail += ["", f"## What each stage changed ({lab})", "",
                  f"Runs of the `{lab}` sweep (per system, of 120) in which a stage changed the "
                  "support, read from each run's stage reports in `result.json`; in brackets "
                  "those that ended with the exact support. A run counts once per stage "
                  "(whatever the number of terms); the errors-in-variables correction "
-                 "changes coefficients only and has no row.", ""] + stage_changes(data[lab])
-        out.setdefault("stage_changes", {})[lab] = {
-            what: sum(changed(r) for rs in data[lab].values() for r in rs)
-            for what, changed in STAGE_CHANGES.items()}
-    text = "\n".join(intro + head + tail) + "\n"
-    emit(text, args.out)
-    if args.json:
+                 "changes coefficients only and has no row.", ""] + stage_rows(table)
+    return "\n".join(intro + head + tail + (REMOVED_SECTION if removed else [])) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("runs", nargs="*", help="label=sweep_dir (the first label is the target)")
+    ap.add_argument("--from-json", default=None,
+                    help="render the page from a record this script wrote (--json) instead")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--note", default=None, help="a paragraph on how the sweeps were run")
+    ap.add_argument("--title", default=TITLE)
+    ap.add_argument("--no-removed", action="store_true",
+                    help="leave out the section on the options removed from the fit")
+    args = ap.parse_args()
+    if bool(args.runs) == bool(args.from_json):
+        ap.error("give label=sweep_dir arguments or --from-json, not both")
+    if args.from_json:
+        out = json.loads(Path(args.from_json).read_text())
+        made_by = (f"`python scripts/robustness_report.py --from-json {args.from_json}`, the "
+                   f"record written by `{out['command']}`,")
+    else:
+        labelled = [tuple(a.split("=", 1)) if "=" in a else (Path(a).name, a)
+                    for a in args.runs]
+        out = summarise({label: load(d) for label, d in labelled},
+                        "python scripts/robustness_report.py " + " ".join(args.runs), args.note)
+        made_by = f"`{out['command']}`"
+    emit(render(out, made_by, args.title, not args.no_removed), args.out)
+    if args.json and not args.from_json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 
 

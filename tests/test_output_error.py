@@ -414,14 +414,14 @@ def test_scores_are_the_cost_decrease_of_a_converged_refit_with_the_term():
 def test_the_screen_skips_the_trials_that_cannot_pass_and_changes_no_decision():
     """``output_error.screen`` (0.5 by default): from Coulomb friction where the data are viscous, the
     swap to the viscous law has a score far above the margin and is kept, as without the
-    screen, with the same coefficients; from the true support every rival law scores
+    screen (``screen=0``: every trial run), with the same coefficients; from the true support every rival law scores
     below half the margin, so no trial is run and the fit is the unscreened one."""
     import dataclasses
     from lsindy_torch.identification.config import OutputErrorConfig
     problem, raw, data, screened, names, support = _pendulum(sigma=0.02, swaps=True)
     assert screened.output_error.screen == 0.5  # the default
     config = dataclasses.replace(screened, output_error=OutputErrorConfig(
-        **{**dataclasses.asdict(screened.output_error), "screen": None}))
+        **{**dataclasses.asdict(screened.output_error), "screen": 0.0}))
     wrong = support.clone()
     wrong[names.index("theta_dot**2/2")] = False
     wrong[names.index("Abs(theta_dot)")] = True
@@ -432,7 +432,9 @@ def test_the_screen_skips_the_trials_that_cannot_pass_and_changes_no_decision():
         assert torch.equal(x_all, x_scr)
         run = [e for e in some["swaps"] if not e.get("skipped")]
         assert [e for e in all_trials["swaps"] if e.get("kept")] == \
-            [{k: v for k, v in e.items() if k != "score"} for e in run if e.get("kept")]
+            [e for e in run if e.get("kept")]
+        # screen=0 runs every trial and records the same scores the screen judged by
+        assert [e["score"] for e in all_trials["swaps"]] == [e["score"] for e in some["swaps"]]
         skipped = [e for e in some["swaps"] if e.get("skipped")]
         assert all(e["score"] < 0.5 * config.output_error.swap_margin for e in skipped)
         assert len(skipped) + len(run) == len(all_trials["swaps"])
@@ -523,7 +525,8 @@ def test_trials_run_together_equal_each_run_alone(monkeypatch, joint_fails):
     ({"enabled": True, "add_margin": -1.0}, "add_margin"),
     ({"enabled": True, "add_lagrangian_misfit": "high"}, "add_lagrangian_misfit"),
     ({"enabled": True, "prune_margin": -2.0}, "prune_margin"),
-    ({"horizon": 1.0, "horizon_max": 0.5}, "horizon_max"), ({"screen": -1.0}, "screen")])
+    ({"horizon": 1.0, "horizon_max": 0.5}, "horizon_max"), ({"screen": -1.0}, "screen"),
+    ({"screen": None}, "screen")])  # 0 runs every trial; null is no longer a second way
 def test_bad_settings_are_rejected(bad, field):
     with pytest.raises(ConfigError) as err:
         FitConfig(output_error=bad)

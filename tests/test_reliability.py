@@ -173,8 +173,12 @@ BAD = [  # (dotted field, value, message regex)
     ("optimizer.learning_rate", 0.1, r"^optimizer\.learning_rate is not an option; known: name, "),
     ("optimizer.seed", 3, r"^optimizer\.seed is not an option \(set at the top level of the "
                           r"config, not under optimizer\)"),
-    ("optimizer.penalty", "ridge", r"^optimizer\.penalty must be one of 'path', 'scaled_lasso', "
-                                   r"'fixed', got 'ridge'$"),
+    ("optimizer.penalty", "ridge", r"^optimizer\.penalty must be one of 'path', 'fixed', "
+                                   r"got 'ridge'$"),
+    ("optimizer.penalty", "scaled_lasso", r"^optimizer\.penalty = 'scaled_lasso' was removed "
+                                          r"\(docs/robustness\.md, 'Options removed'\): use "),
+    ("optimizer.path_patience", 2, r"^optimizer\.path_patience was removed \(docs/robustness"),
+    ("optimizer.scaled_lasso_iters", 8, r"^optimizer\.scaled_lasso_iters was removed"),
     ("optimizer.max_iter", 0, r"^optimizer\.max_iter must be an integer >= 1, got 0$"),
     ("selection.support_threshold", -1.0, r"^selection\.support_threshold must be a number "
                                           r">= 0, got -1\.0$"),

@@ -36,7 +36,7 @@ from ..optim import OPTIMIZERS
 
 __all__ = ["FitConfig", "OptimizerConfig", "RegressionConfig", "SelectionConfig",
            "CvRolloutConfig", "OutputErrorConfig", "EnsembleConfig", "UncertaintyConfig",
-           "RENAMED", "renamed_key", "stage_groups", "warn_renamed", "config_section"]
+           "RENAMED", "REMOVED", "renamed_key", "stage_groups", "warn_renamed", "config_section"]
 
 
 # ---- the rules a value is checked against ------------------------------------------------
@@ -105,14 +105,11 @@ class OptimizerConfig(_Part):
 
     GROUP: ClassVar[str] = "optimizer"
     name: str = "apgd"   # a key of lsindy_torch.optim.OPTIMIZERS
-    # "path" (λ grid + BIC on the refits), "scaled_lasso", or "fixed" (λ = ``lam``)
+    # "path" (λ grid + BIC on the refits) or "fixed" (λ = ``lam``)
     penalty: str = "path"
     lam: float | None = None
     lambda_floor: float = 1e-4
     path_length: int = 10
-    # stop the λ path once this many consecutive candidates refit to the same support (0: off)
-    path_patience: int = 0
-    scaled_lasso_iters: int = 8
     max_iter: int = 5000
     tol: float = 1e-6
     # finish each lasso solve with the exact active-set minimiser once the proximal
@@ -121,13 +118,15 @@ class OptimizerConfig(_Part):
 
     def validate(self) -> None:
         self._choice("name", sorted(OPTIMIZERS))
-        self._choice("penalty", ("path", "scaled_lasso", "fixed"))
+        if f"optimizer.penalty={self.penalty}" in REMOVED:
+            raise ConfigError("optimizer.penalty", f"= {self.penalty!r} was removed "
+                              "(docs/robustness.md, 'Options removed'): "
+                              f"{REMOVED[f'optimizer.penalty={self.penalty}']}")
+        self._choice("penalty", ("path", "fixed"))
         if self.penalty == "fixed" or self.lam is not None:
             self._number("lam", least=0, optional=self.penalty != "fixed")
         self._number("lambda_floor", least=0)
         self._int("path_length", 1)
-        self._int("path_patience", 0)
-        self._int("scaled_lasso_iters", 1)
         self._int("max_iter", 1)
         self._number("tol", above=0)
         self._bool("polish")
@@ -256,14 +255,14 @@ class OutputErrorConfig(_Part):
     # a selected term dropped when its removal raises the cost by less than the margin
     prune: bool = False
     prune_margin: float = 10.0
-    # the score screen of the swap and addition trials: null runs every trial; a number s
-    # runs a trial only where the Gauss–Newton decrease of the cost from adding its new
-    # term(s) to the current fit (a bound on the trial's own decrease, to first order) is
-    # at least s margins; 0 runs every trial and records that score beside its cost
-    screen: float | None = 0.5
+    # the score screen of the swap and addition trials: a trial runs only where the
+    # Gauss–Newton decrease of the cost from adding its new term(s) to the current fit (a
+    # bound on the trial's own decrease, to first order) is at least ``screen`` margins;
+    # 0 runs every trial and records that score beside its cost
+    screen: float = 0.5
 
     def validate(self) -> None:
-        self._number("screen", least=0, optional=True)
+        self._number("screen", least=0)
         self._bool("enabled", "swaps", "add", "add_lagrangian", "prune")
         for key in ("swaps", "add", "add_lagrangian", "prune"):
             self._needs(key, "enabled")
@@ -424,9 +423,25 @@ def config_section(cfg: Mapping, key: str) -> Mapping:
     return value
 
 
+# ---- options removed from the fit (docs/robustness.md, "Options removed"): key -> why ----
+REMOVED: dict[str, str] = {
+    "optimizer.path_patience": "the λ path always runs to its end (stopping early could only "
+                               "lose a support the BIC would choose)",
+    "optimizer.penalty=scaled_lasso": "use 'path' (the default: the λ grid with the BIC on "
+                                      "its refits) or 'fixed'",
+    "optimizer.scaled_lasso_iters": "it went with optimizer.penalty=scaled_lasso; the λ path "
+                                    "with the BIC on its refits chooses λ",
+}
+
+
 def _part_from(cls: type[_Part], values: Mapping) -> _Part:
     known = [f.name for f in fields(cls)]
     unknown = sorted(set(values) - set(known))
+    gone = [k for k in unknown if f"{cls.GROUP}.{k}" in REMOVED]
+    if gone:
+        raise ConfigError(f"{cls.GROUP}.{gone[0]}", "was removed (docs/robustness.md, "
+                                                   f"'Options removed'): "
+                                                   f"{REMOVED[f'{cls.GROUP}.{gone[0]}']}")
     if unknown:
         hint = (f" (set at the top level of the config, not under {cls.GROUP})"
                 if unknown[0] in ("seed", "device", "dtype") else "")

@@ -771,10 +771,10 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
     free-term index, a list of them, or None), each logged in ``tried``; None when none
     integrates. ``margin``: the decrease a trial must beat to be kept; with
     ``output_error.screen`` s, a trial whose score (:func:`scores`) is below s·margin is
-    logged as skipped and not run (None: every trial runs)."""
+    logged as skipped and not run (s = 0: every trial runs, its score recorded)."""
     best = None
     screen = setting.config.output_error.screen
-    score = ([None] * len(trials) if screen is None or margin is None or not trials
+    score = ([None] * len(trials) if margin is None or not trials
              else scores(setting, fitted, [_added(add) for _, add in trials]))
     skip = [sc is not None and screen > 0 and sc < screen * margin for sc in score]
     run = iter(trial_fits(setting, fitted, [t for t, s in zip(trials, skip) if not s]))

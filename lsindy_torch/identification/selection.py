@@ -5,8 +5,7 @@ phase gives candidate supports, each is refit and pruned, and the BIC picks one.
   scaled lasso gives candidate supports; the L1 weight is chosen from the data, never tuned
   per system. ``penalty="path"`` (default): a geometric λ grid from λ_max down to
   ``lambda_floor``·λ_max, warm-started, plus the λ = 0 end (least squares on every term).
-  ``penalty="scaled_lasso"``: the scaled lasso of Sun & Zhang (2012), alternating
-  λ = σ̂ λ₀ (λ₀ = √(2 log m / R)) and σ̂ = RMS residual. ``penalty="fixed"``.
+  ``penalty="fixed"``: one λ (``lam``).
 * **Refit and pruning** (:func:`prune_refit`). On each candidate support: least squares in
   physical units (optionally a light ridge, under the admissibility constraint), dropping
   terms whose contribution |x̃_k| is below ``support_threshold``·max(RMS(y), largest
@@ -163,20 +162,6 @@ def candidate_supports(problem: ScaledProblem, config: FitConfig, callback, hist
         history.append({"lam": float(config.optimizer.lam), "sigma": problem.sigma(x),
                         "iterations": info.iterations, "active": int((x != 0).sum())})
         yield {"support": x != 0, "lam": float(config.optimizer.lam), "info": info}
-    elif config.optimizer.penalty == "scaled_lasso":
-        lam0 = math.sqrt(2 * math.log(max(n, 2)) / problem.rows)
-        lam = max(problem.rms_y * lam0, floor)
-        for _ in range(config.optimizer.scaled_lasso_iters):
-            x, info = lasso(problem, lam, x, config, callback)
-            sigma = problem.sigma(x)
-            history.append({"lam": lam, "sigma": sigma, "iterations": info.iterations,
-                            "active": int((x != 0).sum())})
-            lam_new = max(sigma * lam0, floor)
-            done = abs(lam_new - lam) <= 1e-3 * lam
-            lam = lam_new
-            if done:
-                break
-        yield {"support": x != 0, "lam": history[-1]["lam"], "info": info}
     else:  # "path": a geometric λ grid from λ_max down to the floor, warm-started
         n_lam = max(2, config.optimizer.path_length)
         for lam in np.geomspace(lam_max, max(floor, 1e-300), n_lam)[1:]:
@@ -300,9 +285,8 @@ def select_support(problem: ScaledProblem, candidates, config: FitConfig, callba
             ) -> tuple[torch.Tensor, dict, list[dict]]:
     """Phase 2 on every candidate support; the refit with the lowest BIC wins (ties go to
     the earlier, sparser end of the path). A refit that fits exactly (to rounding) ends the
-    path: every later, larger support can only tie; so do ``path_patience`` consecutive
-    candidates that refit to one support (the path has settled)."""
-    best, seen, last, repeats = None, [], None, 0
+    path: every later, larger support can only tie."""
+    best, seen = None, []
     for cand in candidates:
         t0 = time.perf_counter()
         held: list[int] = []
@@ -325,11 +309,6 @@ def select_support(problem: ScaledProblem, candidates, config: FitConfig, callba
         if best is None or score < best[0] - 1e-9 * abs(best[0]):
             best = (score, x_c, cand)
         if problem.sigma(x_c) <= problem.exact_rms:
-            break
-        support = tuple(torch.nonzero(x_c).flatten().tolist())
-        repeats = repeats + 1 if support == last else 1
-        last = support
-        if config.optimizer.path_patience and repeats >= config.optimizer.path_patience:
             break
     if best is None:
         raise InadmissibleError(
