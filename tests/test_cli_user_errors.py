@@ -163,3 +163,27 @@ def test_wrapper_keeps_the_traceback_of_a_bug(monkeypatch, capsys):
         raise ZeroDivisionError("a bug")
     with pytest.raises(ZeroDivisionError):
         report_user_errors(bug)()
+
+
+@pytest.mark.parametrize("arg,named", [
+    ("optimizer.path_patience=2", "error: optimizer.path_patience was removed "),
+    ("+optimizer.scaled_lasso_iters=8", "error: optimizer.scaled_lasso_iters was removed "),
+    ("optimizer.penalty=scaled_lasso", "error: optimizer.penalty = 'scaled_lasso' was removed "),
+])
+def test_a_removed_option_is_named_with_why_before_hydra_runs(monkeypatch, capsys, arg, named):
+    """A removed option (``REMOVED``) on the command line is one line naming it and
+    docs/robustness.md, before Hydra (which would only say the key is not in its config);
+    a kept value of the same key goes through."""
+    from lsindy_torch.cli import report_user_errors
+
+    ran = []
+    monkeypatch.setattr(sys, "argv", ["prog", "logger=none", arg])
+    with pytest.raises(SystemExit) as exit_:
+        report_user_errors(lambda: ran.append(1))()
+    assert exit_.value.code == 2 and not ran
+    err = capsys.readouterr().err
+    assert err.startswith(named) and "(docs/robustness.md, 'Options removed')" in err
+    assert err.count("\n") == 1
+    monkeypatch.setattr(sys, "argv", ["prog", "optimizer.penalty=path"])
+    report_user_errors(lambda: ran.append(1))()
+    assert ran == [1]

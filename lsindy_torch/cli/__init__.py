@@ -112,6 +112,19 @@ def renamed_overrides(argv: list[str]) -> list[str]:
     return out
 
 
+def check_removed(argv: list[str]) -> None:
+    """An option removed from the fit (:data:`lsindy_torch.identification.config.REMOVED`)
+    named in an override: its :class:`ConfigError` (what was removed and why), where Hydra
+    would only say the key is not in its config."""
+    from ..identification.config import removed_error
+
+    for arg in argv:
+        key, eq, value = arg.lstrip("+~").partition("=")
+        gone = removed_error(key, value if eq else None)
+        if gone is not None:
+            raise gone
+
+
 class _WithoutJobFailureLine:
     """``sys.stderr`` without Hydra's "Error executing job with overrides: [...]" line (it
     writes it straight to stderr above a failed job's error): the one-line error, or the
@@ -161,6 +174,7 @@ def report_user_errors(main: Callable[[], Any], measured_by_path: bool = False
         full_error = os.environ.get("HYDRA_FULL_ERROR")
         os.environ["HYDRA_FULL_ERROR"] = "1"
         try:
+            check_removed(sys.argv[1:])
             return main(*args, **kwargs)
         except Exception as exc:  # noqa: BLE001 -- sorted into user errors and bugs
             if debug or not _is_user_error(exc):

@@ -36,7 +36,7 @@ from ..optim import OPTIMIZERS
 
 __all__ = ["FitConfig", "OptimizerConfig", "RegressionConfig", "SelectionConfig",
            "CvRolloutConfig", "OutputErrorConfig", "EnsembleConfig", "UncertaintyConfig",
-           "RENAMED", "REMOVED", "renamed_key", "stage_groups", "warn_renamed", "config_section"]
+           "RENAMED", "REMOVED", "removed_error", "renamed_key", "stage_groups", "warn_renamed", "config_section"]
 
 
 # ---- the rules a value is checked against ------------------------------------------------
@@ -118,10 +118,9 @@ class OptimizerConfig(_Part):
 
     def validate(self) -> None:
         self._choice("name", sorted(OPTIMIZERS))
-        if f"optimizer.penalty={self.penalty}" in REMOVED:
-            raise ConfigError("optimizer.penalty", f"= {self.penalty!r} was removed "
-                              "(docs/robustness.md, 'Options removed'): "
-                              f"{REMOVED[f'optimizer.penalty={self.penalty}']}")
+        gone = removed_error("optimizer.penalty", self.penalty)
+        if gone is not None:
+            raise gone
         self._choice("penalty", ("path", "fixed"))
         if self.penalty == "fixed" or self.lam is not None:
             self._number("lam", least=0, optional=self.penalty != "fixed")
@@ -425,23 +424,36 @@ def config_section(cfg: Mapping, key: str) -> Mapping:
 
 # ---- options removed from the fit (docs/robustness.md, "Options removed"): key -> why ----
 REMOVED: dict[str, str] = {
-    "optimizer.path_patience": "the λ path always runs to its end (stopping early could only "
-                               "lose a support the BIC would choose)",
+    "optimizer.path_patience": "the λ path always runs to its end (stopped after two "
+                               "repeated supports, the regression alone met 12 of the 48 "
+                               "robustness settings instead of 31)",
     "optimizer.penalty=scaled_lasso": "use 'path' (the default: the λ grid with the BIC on "
-                                      "its refits) or 'fixed'",
+                                      "its refits; the scaled lasso met 18 of the 48 "
+                                      "robustness settings, the path 31) or 'fixed'",
     "optimizer.scaled_lasso_iters": "it went with optimizer.penalty=scaled_lasso; the λ path "
                                     "with the BIC on its refits chooses λ",
 }
 
 
+def removed_error(key: str, value=None) -> ConfigError | None:
+    """The error for an option removed from the fit (:data:`REMOVED`): the dotted ``key``,
+    or the value ``key=value`` (one removed choice of a kept key); None when neither was."""
+    if value is not None and f"{key}={value}" in REMOVED:
+        return ConfigError(key, f"= {value!r} was removed (docs/robustness.md, 'Options "
+                                f"removed'): {REMOVED[f'{key}={value}']}")
+    if key in REMOVED:
+        return ConfigError(key, "was removed (docs/robustness.md, 'Options removed'): "
+                                f"{REMOVED[key]}")
+    return None
+
+
 def _part_from(cls: type[_Part], values: Mapping) -> _Part:
     known = [f.name for f in fields(cls)]
     unknown = sorted(set(values) - set(known))
-    gone = [k for k in unknown if f"{cls.GROUP}.{k}" in REMOVED]
-    if gone:
-        raise ConfigError(f"{cls.GROUP}.{gone[0]}", "was removed (docs/robustness.md, "
-                                                   f"'Options removed'): "
-                                                   f"{REMOVED[f'{cls.GROUP}.{gone[0]}']}")
+    for key in unknown:
+        gone = removed_error(f"{cls.GROUP}.{key}")
+        if gone is not None:
+            raise gone
     if unknown:
         hint = (f" (set at the top level of the config, not under {cls.GROUP})"
                 if unknown[0] in ("seed", "device", "dtype") else "")
