@@ -262,12 +262,12 @@ def summarise(data: dict, command: str, note: str | None) -> dict:
         out["settings"].append(row)
     out.update(passed=passed, covered=covered, best=best,
                run_time={lab: run_times(data[lab]) for lab in labels})
-    for lab in labels:
-        if any(f(r) for rs in data[lab].values() for r in rs for f in STAGE_CHANGES.values()):
+    for lab in labels:  # a variant where some stage changed a support: its table, totals
+        table = stage_changes(data[lab])
+        if any(c[0] for per in table.values() for c in per.values()):
             out.setdefault("stage_changes", {})[lab] = {
-                what: sum(changed(r) for rs in data[lab].values() for r in rs)
-                for what, changed in STAGE_CHANGES.items()}
-            out.setdefault("stage_changes_by_system", {})[lab] = stage_changes(data[lab])
+                what: sum(c[0] for c in per.values()) for what, per in table.items()}
+            out.setdefault("stage_changes_by_system", {})[lab] = table
     return out
 
 

@@ -116,13 +116,11 @@ def check_removed(argv: list[str]) -> None:
     """An option removed from the fit (:data:`lsindy_torch.identification.config.REMOVED`)
     named in an override: its :class:`ConfigError` (what was removed and why), where Hydra
     would only say the key is not in its config."""
-    from ..identification.config import removed_error
+    from ..identification.config import reject_removed
 
     for arg in argv:
         key, eq, value = arg.lstrip("+~").partition("=")
-        gone = removed_error(key, value if eq else None)
-        if gone is not None:
-            raise gone
+        reject_removed(key, value if eq else None)
 
 
 class _WithoutJobFailureLine:

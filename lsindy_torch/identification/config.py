@@ -36,7 +36,8 @@ from ..optim import OPTIMIZERS
 
 __all__ = ["FitConfig", "OptimizerConfig", "RegressionConfig", "SelectionConfig",
            "CvRolloutConfig", "OutputErrorConfig", "EnsembleConfig", "UncertaintyConfig",
-           "RENAMED", "REMOVED", "removed_error", "renamed_key", "stage_groups", "warn_renamed", "config_section"]
+           "RENAMED", "REMOVED", "reject_removed", "renamed_key", "stage_groups",
+           "warn_renamed", "config_section"]
 
 
 # ---- the rules a value is checked against ------------------------------------------------
@@ -118,9 +119,7 @@ class OptimizerConfig(_Part):
 
     def validate(self) -> None:
         self._choice("name", sorted(OPTIMIZERS))
-        gone = removed_error("optimizer.penalty", self.penalty)
-        if gone is not None:
-            raise gone
+        reject_removed("optimizer.penalty", self.penalty)
         self._choice("penalty", ("path", "fixed"))
         if self.penalty == "fixed" or self.lam is not None:
             self._number("lam", least=0, optional=self.penalty != "fixed")
@@ -435,25 +434,22 @@ REMOVED: dict[str, str] = {
 }
 
 
-def removed_error(key: str, value=None) -> ConfigError | None:
-    """The error for an option removed from the fit (:data:`REMOVED`): the dotted ``key``,
-    or the value ``key=value`` (one removed choice of a kept key); None when neither was."""
+def reject_removed(key: str, value=None) -> None:
+    """:class:`ConfigError` saying why, where the dotted ``key``, or the value ``key=value``
+    (one removed choice of a kept key), is an option removed from the fit (:data:`REMOVED`)."""
     if value is not None and f"{key}={value}" in REMOVED:
-        return ConfigError(key, f"= {value!r} was removed (docs/robustness.md, 'Options "
-                                f"removed'): {REMOVED[f'{key}={value}']}")
+        raise ConfigError(key, f"= {value!r} was removed (docs/robustness.md, 'Options "
+                               f"removed'): {REMOVED[f'{key}={value}']}")
     if key in REMOVED:
-        return ConfigError(key, "was removed (docs/robustness.md, 'Options removed'): "
-                                f"{REMOVED[key]}")
-    return None
+        raise ConfigError(key, "was removed (docs/robustness.md, 'Options removed'): "
+                               f"{REMOVED[key]}")
 
 
 def _part_from(cls: type[_Part], values: Mapping) -> _Part:
     known = [f.name for f in fields(cls)]
     unknown = sorted(set(values) - set(known))
     for key in unknown:
-        gone = removed_error(f"{cls.GROUP}.{key}")
-        if gone is not None:
-            raise gone
+        reject_removed(f"{cls.GROUP}.{key}")
     if unknown:
         hint = (f" (set at the top level of the config, not under {cls.GROUP})"
                 if unknown[0] in ("seed", "device", "dtype") else "")
