@@ -32,7 +32,7 @@ converges to a finite cost below the start's; the report says why not otherwise.
 coefficient uncertainties are then the Gauss–Newton ones, (JᵀJ)⁻¹ scaled by the residual variance per degree of freedom.
 
 Why a second integrator beside the torchdiffeq rollout (``dynamics/rollout.py``): the
-Jacobians here are central differences, every perturbed coefficient vector and window
+Jacobians here are forward differences, every perturbed coefficient vector and window
 state one member of a single batch with its own coefficients (``coef`` ``(B, K)``). That
 needs (1) one fixed step sequence for all members, on the grid of the measured samples:
 an adaptive controller would choose different steps for a perturbed member, and its step
@@ -133,6 +133,13 @@ def _simulate(dyn: TermDynamics, forces, coef: torch.Tensor, z0: torch.Tensor,
     return out.permute(2, 0, 1).contiguous()                            # (B, S, 2n)
 
 
+# the forward differences' step, relative to a coefficient's size and to a state's spread:
+# their truncation error (about this fraction of the Jacobian) is far below what a
+# Gauss–Newton step needs, their rounding (eps / step) too; central differences cost
+# twice the members for a Jacobian the steps do not need
+_REL_STEP = 1e-6
+
+
 class _Batch:
     """Windows on one relative grid: ``(segment, trajectory, start, stop)`` per window,
     targets ``y`` ``(B, S, c)``, inputs, start times."""
@@ -202,26 +209,26 @@ class _Problem:
         return total, sims
 
     def perturbations(self, xs: torch.Tensor):
-        """The central-difference members at ``xs`` ``(p,)``: their coefficients
-        ``(2T + 1, K)`` and state offsets ``(2T + 1, 2n)`` (member 0 unperturbed, then +
-        and − each of the T = p + 2n directions), and the steps ``(T,)``."""
+        """The forward-difference members at ``xs`` ``(p,)``: their coefficients
+        ``(T + 1, K)`` and state offsets ``(T + 1, 2n)`` (member 0 unperturbed, then one
+        step along each of the T = p + 2n directions), and the steps ``(T,)``."""
         p, s2 = xs.numel(), 2 * self.n
         T = p + s2
-        hx = 1e-5 * xs.abs().clamp_min(1e-3 * float(xs.abs().max().clamp_min(1e-12)))
-        dX = torch.zeros(2 * T + 1, p, dtype=xs.dtype, device=xs.device)
-        dZ = torch.zeros(2 * T + 1, s2, dtype=xs.dtype, device=xs.device)
-        for j in range(p):
-            dX[1 + j, j], dX[1 + T + j, j] = hx[j], -hx[j]
-        for j in range(s2):
-            dZ[1 + p + j, j], dZ[1 + T + p + j, j] = self.dz[j], -self.dz[j]
-        coefs = torch.stack([self.coef_of(xs + d) for d in dX])           # (2T + 1, K)
+        hx = _REL_STEP * xs.abs().clamp_min(1e-3 * float(xs.abs().max().clamp_min(1e-12)))
+        dX = torch.zeros(T + 1, p, dtype=xs.dtype, device=xs.device)
+        dZ = torch.zeros(T + 1, s2, dtype=xs.dtype, device=xs.device)
+        idx = torch.arange(p, device=xs.device)
+        dX[1 + idx, idx] = hx
+        jdx = torch.arange(s2, device=xs.device)
+        dZ[1 + p + jdx, jdx] = self.dz
+        coefs = torch.stack([self.coef_of(xs + d) for d in dX])           # (T + 1, K)
         return coefs, dZ, torch.cat([hx, self.dz])
 
     def linearise(self, xs: torch.Tensor, zs: Sequence[torch.Tensor], with_cost: bool = False):
         """Gauss–Newton blocks at (xs, zs): H = JₓᵀJₓ ``(p, p)``, g = Jₓᵀr ``(p,)``, and per
         batch (JzᵀJz ``(B, 2n, 2n)``, JzᵀJₓ ``(B, 2n, p)``, Jzᵀr ``(B, 2n)``). The p
         coefficient directions and the 2n state directions (each applied to every window at
-        once: a window's residuals depend on its own state only) by central differences.
+        once: a window's residuals depend on its own state only) by forward differences.
         ``with_cost``: (cost, blocks, states) instead, the cost and the simulated states
         those of the batch's unperturbed member (:meth:`cost_and_states` at (xs, zs))."""
         kind = "lin_cost" if with_cost else "lin"
@@ -235,7 +242,7 @@ class _Problem:
 
 class _GaussNewtonSums:
     """The sums of :meth:`_Problem.linearise`, batch by batch: ``add`` the residuals
-    ``(reps·B, S, c)`` and states of one batch's 2T + 1 members (member 0 first); with
+    ``(reps·B, S, c)`` and states of one batch's T + 1 members (member 0 first); with
     ``steps`` None, of one member: the cost and states only."""
 
     def __init__(self, p: int, steps: torch.Tensor | None):
@@ -247,15 +254,15 @@ class _GaussNewtonSums:
 
     def add(self, r: torch.Tensor, sim: torch.Tensor):
         T = 0 if self.steps is None else self.steps.numel()
-        B = r.shape[0] // (2 * T + 1)
+        B = r.shape[0] // (T + 1)
         self.sims.append(sim[:B])
         v = float((r[:B] ** 2).sum())
         self.cost = self.cost + v if math.isfinite(v) else math.inf
         if self.steps is None:
             return
         p = self.p
-        r = r.reshape(2 * T + 1, B, -1)
-        J = ((r[1:T + 1] - r[T + 1:]) / (2 * self.steps[:, None, None])).permute(1, 2, 0)
+        r = r.reshape(T + 1, B, -1)
+        J = ((r[1:] - r[:1]) / self.steps[:, None, None]).permute(1, 2, 0)
         r0 = r[0]
         Jx, Jz = J[..., :p], J[..., p:]                                  # (B, R, ·)
         self.H += torch.einsum("bri,brj->ij", Jx, Jx)
@@ -374,7 +381,7 @@ def _drive_together(setting: "OutputErrorSetting", fits: list) -> list:
             chunk, members, states = [], 0, 0
             for i in group:
                 prob, kind, xs, _ = asked[i]
-                reps = 1 if kind == "cost" else 2 * (xs.numel() + 2 * prob.n) + 1
+                reps = 1 if kind == "cost" else xs.numel() + 2 * prob.n + 1
                 m = reps * sum(map(len, prob.batches))
                 s = reps * sum(len(b) * len(b.rel) for b in prob.batches)
                 if chunk and (members + m > _JOINT_MEMBERS or states + s > _JOINT_STATES):
@@ -467,7 +474,7 @@ class OutputErrorSetting:
         self.sigma = torch.as_tensor(sig, dtype=dtype, device=self.device)
         spread = np.concatenate([np.concatenate([s.q, s.qd], axis=-1).reshape(-1, 2 * n)
                                  for s in self.segments]).std(axis=0)
-        self.dz = torch.as_tensor(1e-5 * np.maximum(spread, 1e-8), dtype=dtype,
+        self.dz = torch.as_tensor(_REL_STEP * np.maximum(spread, 1e-8), dtype=dtype,
                                   device=self.device)
         self.angles = getattr(problem.lagrangian, "angles", None)
         longest = max(float((s.t[:, -1] - s.t[:, 0]).max()) for s in self.segments)
