@@ -271,6 +271,35 @@ def summarise(data: dict, command: str, note: str | None) -> dict:
     return out
 
 
+def carry(out: dict, record: dict) -> dict:
+    """``out`` (:func:`summarise` of the sweeps given) with the variants of ``record`` (an
+    earlier record) that it lacks, their cells, counts, run times and stage changes as
+    recorded, and the best per setting over all: a variant swept again beside the others
+    as they were."""
+    rows = {(r["system"], r["noise_on"], r["sigma"]): r for r in record["settings"]}
+    for lab in record["variants"]:
+        if lab in out["variants"]:
+            continue
+        out["variants"][lab] = record["variants"][lab]
+        for key in ("passed", "covered", "run_time"):
+            out[key][lab] = record[key][lab]
+        for key in ("stage_changes", "stage_changes_by_system"):
+            if lab in record.get(key, {}):
+                out.setdefault(key, {})[lab] = record[key][lab]
+        for row in out["settings"]:
+            old = rows.get((row["system"], row["noise_on"], row["sigma"]), {})
+            if lab in old:
+                row[lab] = old[lab]
+    best = {"pass": 0, "support": 0, "settings": 0}
+    for row in out["settings"]:
+        verdicts = [row[lab] for lab in out["variants"] if lab in row]
+        best["settings"] += 1
+        best["pass"] += any(v["pass"] for v in verdicts)
+        best["support"] += any(_support_met(v) for v in verdicts)
+    out["best"] = best
+    return out
+
+
 def _support_met(v: dict) -> bool:
     return not any(m.startswith("support") for m in v["misses"])
 
@@ -364,6 +393,9 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     ap.add_argument("--json", default=None)
     ap.add_argument("--note", default=None, help="a paragraph on how the sweeps were run")
+    ap.add_argument("--carry", default=None, metavar="JSON",
+                    help="with label=sweep_dir arguments: the variants of this earlier record "
+                         "that they do not give, as recorded")
     ap.add_argument("--title", default=TITLE)
     ap.add_argument("--no-removed", action="store_true",
                     help="leave out the section on the options removed from the fit")
@@ -377,8 +409,12 @@ def main() -> None:
     else:
         labelled = [tuple(a.split("=", 1)) if "=" in a else (Path(a).name, a)
                     for a in args.runs]
-        out = summarise({label: load(d) for label, d in labelled},
-                        "python scripts/robustness_report.py " + " ".join(args.runs), args.note)
+        command = "python scripts/robustness_report.py " + " ".join(args.runs)
+        if args.carry:
+            command += f" --carry {args.carry}"
+        out = summarise({label: load(d) for label, d in labelled}, command, args.note)
+        if args.carry:
+            out = carry(out, json.loads(Path(args.carry).read_text()))
         made_by = f"`{out['command']}`"
     emit(render(out, made_by, args.title, not args.no_removed), args.out)
     if args.json and not args.from_json:

@@ -87,6 +87,24 @@ def test_term_dynamics_monomials_equal_the_compiled_entries(name):
     torch.testing.assert_close(entries[:, n * n:], f_ref, rtol=1e-12, atol=1e-12)
 
 
+def test_term_dynamics_base_functions_by_one_op_and_compiled_agree():
+    """Base functions other than q, q̇, sin q, cos q: |s| and sign(s) of a state are one op
+    on its row, any other (tanh q̇, cosh q here) one compiled function; mixed in one plan,
+    the entries equal one compiled function per entry."""
+    import sympy as sp
+    from lsindy_torch.library.symbols import coordinate_symbols
+    (th,), (w,) = coordinate_symbols(["theta"])
+    dyn = TermDynamics([w ** 2 / 2, sp.cos(th), sp.tanh(w) * w, sp.cosh(th) * w ** 2],
+                       [sp.Abs(w), w ** 2 * sp.Abs(w) / 3], ["theta"])
+    rng = np.random.default_rng(3)
+    q, qd = (torch.as_tensor(rng.normal(size=(40, 1))) for _ in range(2))
+    coef = torch.as_tensor(rng.normal(size=(40, 6)))
+    M, f = dyn(q, qd, coef)
+    M_ref, f_ref = dyn.reference(q, qd, coef)
+    torch.testing.assert_close(M, M_ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(f, f_ref, rtol=1e-12, atol=1e-12)
+
+
 def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, damping=0.18, rate=50.0, **cfg):
     system = make_system("single_pendulum", damping=damping)
     raw = simulate(system, n_trajectories=n_trajectories, duration=5.0, rate=rate, seed=seed)
@@ -323,7 +341,8 @@ def test_windows_that_cannot_be_lengthened_start_the_lagrangian_search(monkeypat
     setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
     searched = []
     monkeypatch.setattr(oe, "lagrangian_additions",
-                        lambda s, fitted, c: (searched.append(fitted["horizon"]) or fitted, []))
+                        lambda s, fitted, c, relaw=None: (searched.append(fitted["horizon"])
+                                                          or fitted, []))
     fits = {}
     for horizons in ([0.5], None):
         z = setting.smoothed_states()

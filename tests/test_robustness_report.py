@@ -53,3 +53,22 @@ def test_the_page_from_its_json_record_is_the_page_from_the_sweeps():
     for key in REMOVED:
         assert f"`{key}`" in page, key
     assert "## Options removed" not in report.render(record, "`made`", removed=False)
+
+
+def test_a_variant_swept_again_carries_the_others_from_the_record():
+    """``--carry``: the default swept again beside the other variants as recorded gives the
+    page of all the sweeps together: the same cells, counts and best per setting."""
+    report = load_script("robustness_report")
+    key, other = ("cart_pendulum", "q", 0.1), ("cart_pendulum", "q_qd", 0.0)
+    default = {key: _setting_runs([True] * 10, [0.01] * 10), other: _setting_runs(
+        [False] * 10, [0.9] * 10)}
+    regression = {key: _setting_runs([False] * 10, [0.9] * 10),
+                  other: _setting_runs([True] * 10, [1e-5] * 10)}
+    whole = report.summarise({"default": default, "regression": regression}, "c", None)
+    old = report.summarise({"default": {key: _setting_runs([False] * 10, [0.9] * 10)},
+                            "regression": regression}, "old", None)
+    again = report.carry(report.summarise({"default": default}, "c", None),
+                         json.loads(json.dumps(old)))
+    assert again["best"] == whole["best"] == {"pass": 2, "support": 2, "settings": 2}
+    assert again["settings"] == whole["settings"]
+    assert report.render(again, "`m`") == report.render(whole, "`m`")

@@ -11,6 +11,7 @@ systems M q̈ = f in elementwise ops.
 """
 from __future__ import annotations
 
+import functools
 from typing import Sequence
 
 import sympy as sp
@@ -39,26 +40,24 @@ class TermDynamics:
 
     def __init__(self, lagrangian_exprs: Sequence[sp.Expr], rayleigh_exprs: Sequence[sp.Expr],
                  coordinates: Sequence[str]):
-        n = self.n = len(coordinates)
+        self.n = len(coordinates)
         self.p, self.h = len(lagrangian_exprs), len(rayleigh_exprs)
-        mass, force = [], []
-        for e in lagrangian_exprs:
-            m, f = euler_lagrange_exprs(e, sp.Integer(0), coordinates)
-            mass, force = mass + m, force + f
-        for e in rayleigh_exprs:
-            force += euler_lagrange_exprs(sp.Integer(0), e, coordinates)[1]
-        self._mass_exprs, self._force_exprs = mass, force
         self.coordinates = tuple(coordinates)
-        # entries per term: the mass (n²) then the force (n) of each Lagrangian term, the
-        # force of each Rayleigh term
-        entries = [[*mass[k * n * n:(k + 1) * n * n], *force[k * n:(k + 1) * n]]
-                   for k in range(self.p)]
-        entries += [[sp.Integer(0)] * (n * n) + force[(self.p + j) * n:(self.p + j + 1) * n]
-                    for j in range(self.h)]
-        self._plan = _MonomialPlan.build(entries, coordinates)
+        # per term its entries: the mass (n²) then the force (n) of each Lagrangian term,
+        # zero mass and the force of each Rayleigh term
+        self._terms = ([(sp.sympify(e), False) for e in lagrangian_exprs]
+                       + [(sp.sympify(e), True) for e in rayleigh_exprs])
+        self._plan = _MonomialPlan.build(self._terms, self.coordinates)
         self._slow = None
         if self._plan is None:
-            self._slow = (_Compiled(mass, coordinates, n * n), _Compiled(force, coordinates, n))
+            self._slow = self._compiled()
+
+    def _compiled(self) -> "tuple[_Compiled, _Compiled]":
+        n = self.n
+        entries = [_term_entries(e, rayleigh, self.coordinates) for e, rayleigh in self._terms]
+        mass = [v for k, got in enumerate(entries) if k < self.p for v in got[:n * n]]
+        force = [v for got in entries for v in got[n * n:]]
+        return (_Compiled(mass, self.coordinates, n * n), _Compiled(force, self.coordinates, n))
 
     def reference(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor
                   ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -66,8 +65,7 @@ class TermDynamics:
         fallback; the tests' reference for the monomial plan)."""
         B, n = q.shape
         coef = coef.expand(B, -1)
-        mass, force = self._slow or (_Compiled(self._mass_exprs, self.coordinates, n * n),
-                                     _Compiled(self._force_exprs, self.coordinates, n))
+        mass, force = self._slow or self._compiled()
         M = mass.contract(q, qd, coef[:, :self.p]).reshape(B, n, n)
         return M, force.contract(q, qd, coef)
 
@@ -107,57 +105,48 @@ class _MonomialPlan:
         self.factors = factors    # (J, L) indices into the power table (0: the constant 1)
         self.degree = degree      # the highest power of a base function
         self.trig = trig          # (first, stop) of the coordinates whose sin, cos are used
-        self.extra_fn = extra_fn  # (q, q̇) ↦ (B, n_extra) the other base functions
+        # the other base functions: |s| and sign(s) of a coordinate or rate s as one op on
+        # its row (the damping laws' Coulomb and drag terms), the rest by one compiled
+        # function ((row indices, (q, q̇) rows ↦ their rows) or None)
+        self.direct, self.extra_fn = extra_fn
         self.n_extra = n_extra
 
     @classmethod
-    def build(cls, entries: list[list[sp.Expr]], coordinates: Sequence[str]
+    def build(cls, terms: Sequence[tuple[sp.Expr, bool]], coordinates: tuple[str, ...]
               ) -> "_MonomialPlan | None":
-        """The plan of ``entries`` (per term, its E slots), or None when some entry is not
-        a polynomial in base functions."""
+        """The plan of ``terms`` ((expression, is Rayleigh) each, its entries
+        :func:`_term_entries`), or None when some entry is not a polynomial in base
+        functions."""
         q, qd = coordinate_symbols(coordinates)
         n = len(q)
         column = {s: i for i, s in enumerate((*q, *qd))}
         extras: list[sp.Expr] = []
 
-        def base_index(b: sp.Expr) -> int | None:
+        def base_index(b: sp.Expr) -> int:
             # columns: q (n), q̇ (n), sin q (n), cos q (n), the others
             if b in column:
                 return column[b]
             if isinstance(b, (sp.sin, sp.cos)) and b.args[0] in column \
                     and column[b.args[0]] < n:
                 return (2 if isinstance(b, sp.sin) else 3) * n + column[b.args[0]]
-            if b.is_Add or b.is_Mul or b.is_Pow or b.is_number or not b.free_symbols:
-                return None
-            if not b.free_symbols <= set(column):
-                return None
             if b not in extras:
                 extras.append(b)
             return 4 * n + extras.index(b)
 
         monomials: dict[tuple, int] = {}
         weights: list[tuple[int, int, int, float]] = []
-        for k, slots in enumerate(entries):
-            for s, e in enumerate(slots):
-                e = sp.expand(sp.sympify(e))
-                if e == 0:
-                    continue
-                for term in sp.Add.make_args(e):
-                    c, rest = term.as_coeff_Mul()
-                    if not c.is_Number or not c.is_real:
-                        return None
-                    key = []
-                    for b, p in ({} if rest == 1 else rest.as_powers_dict()).items():
-                        i = base_index(b)
-                        if i is None or not (p.is_Integer and p > 0):
-                            return None
-                        key.append((i, int(p)))
-                    key = tuple(sorted(key))
-                    j = monomials.setdefault(key, len(monomials))
-                    weights.append((k, j, s, float(c)))
+        E = n * n + n
+        for k, (e, rayleigh) in enumerate(terms):
+            parsed = _term_monomials(e, rayleigh, coordinates)
+            if parsed is None:
+                return None
+            for s, c, factors in parsed:
+                key = tuple(sorted((base_index(b), p) for b, p in factors))
+                j = monomials.setdefault(key, len(monomials))
+                weights.append((k, j, s, c))
         if not monomials:
             monomials[()] = 0
-        K, E = len(entries), len(entries[0]) if entries else 0
+        K = len(terms)
         A = torch.zeros(K, len(monomials), E, dtype=torch.float64)
         for k, j, s, c in weights:
             A[k, j, s] += c
@@ -171,8 +160,14 @@ class _MonomialPlan:
         used = [(i - 2 * n) % n for key in monomials for i, _ in key if 2 * n <= i < 4 * n]
         # the sines and cosines of only the coordinates used (one op on their rows)
         trig = (min(used), max(used) + 1) if used else None
-        extra_fn = _rows_function(extras, coordinates) if extras else None
-        return cls(A, factors, degree, trig, extra_fn, len(extras))
+        state = {s: i for i, s in enumerate((*q, *qd))}
+        ops = {sp.Abs: torch.abs, sp.sign: torch.sign}
+        direct = [(j, ops[e.func], state[e.args[0]]) for j, e in enumerate(extras)
+                  if e.func in ops and e.args[0] in state]
+        rest = [j for j in range(len(extras)) if j not in {d[0] for d in direct}]
+        compiled = ((torch.as_tensor(rest, dtype=torch.long),
+                     _rows_function([extras[j] for j in rest], coordinates)) if rest else None)
+        return cls(A, factors, degree, trig, (direct, compiled), len(extras))
 
     def bind(self, coef: torch.Tensor, members: int, n: int):
         """:meth:`TermDynamics.bind`, in rows: the weights with the coefficients folded in
@@ -197,15 +192,19 @@ class _MonomialPlan:
         sin_v, cos_v = buf[1 + 2 * n:1 + 3 * n], buf[1 + 3 * n:1 + 4 * n]
         extra_v = buf[1 + 4 * n:1 + width]
         powers = [buf[1 + e * width:1 + (e + 1) * width] for e in range(self.degree)]
-        trig, extra_fn = self.trig, self.extra_fn
+        trig, direct = self.trig, self.direct
+        rest, extra_fn = self.extra_fn or (None, None)
+        rest = None if rest is None else rest.to(dev)
 
         def evaluate(z: torch.Tensor) -> torch.Tensor:
             z_v.copy_(z)
             if trig is not None:
                 torch.sin(q_v[trig[0]:trig[1]], out=sin_v[trig[0]:trig[1]])
                 torch.cos(q_v[trig[0]:trig[1]], out=cos_v[trig[0]:trig[1]])
+            for j, op, i in direct:
+                op(z_v[i], out=extra_v[j])
             if extra_fn is not None:
-                extra_v.copy_(torch.stack(extra_fn(*z_v.unbind(0)), dim=0))
+                extra_v.index_copy_(0, rest, torch.stack(extra_fn(*z_v.unbind(0)), dim=0))
             for e in range(1, len(powers)):
                 torch.mul(powers[e - 1], powers[0], out=powers[e])
             phi = buf.index_select(0, factors)
@@ -216,6 +215,51 @@ class _MonomialPlan:
             out = torch.bmm(WT, phi.view(J, R, per).transpose(0, 1))     # (R, E, per)
             return out.transpose(0, 1).reshape(E, members)
         return evaluate
+
+
+@functools.lru_cache(maxsize=None)
+def _term_entries(expr: sp.Expr, rayleigh: bool, coordinates: tuple[str, ...]
+                  ) -> tuple[sp.Expr, ...]:
+    """The n² + n entries of one term: M row-major then the force (a Rayleigh term: zero
+    mass). Cached per term: the output-error trials build the equations of many unions of
+    the same library's terms."""
+    n = len(coordinates)
+    if rayleigh:
+        return (sp.Integer(0),) * (n * n) + tuple(
+            euler_lagrange_exprs(sp.Integer(0), expr, coordinates)[1])
+    mass, force = euler_lagrange_exprs(expr, sp.Integer(0), coordinates)
+    return (*mass, *force)
+
+
+@functools.lru_cache(maxsize=None)
+def _term_monomials(expr: sp.Expr, rayleigh: bool, coordinates: tuple[str, ...]
+                    ) -> tuple[tuple[int, float, tuple[tuple[sp.Expr, int], ...]], ...] | None:
+    """One term's entries (:func:`_term_entries`) as sums of monomials in base functions:
+    (entry slot, weight, ((base function, power), ...)) per monomial; None when some entry
+    is not such a sum. A base function is a coordinate or rate, sin or cos of a
+    coordinate, or another function of the state alone (not a sum, product, power or
+    constant)."""
+    q, qd = coordinate_symbols(coordinates)
+    states = set(q) | set(qd)
+    out = []
+    for s, e in enumerate(_term_entries(expr, rayleigh, coordinates)):
+        e = sp.expand(e)
+        if e == 0:
+            continue
+        for term in sp.Add.make_args(e):
+            c, rest = term.as_coeff_Mul()
+            if not c.is_Number or not c.is_real:
+                return None
+            factors = []
+            for b, p in ({} if rest == 1 else rest.as_powers_dict()).items():
+                if not (p.is_Integer and p > 0):
+                    return None
+                if b not in states and (b.is_Add or b.is_Mul or b.is_Pow or b.is_number
+                                        or not b.free_symbols or not b.free_symbols <= states):
+                    return None
+                factors.append((b, int(p)))
+            out.append((s, float(c), tuple(factors)))
+    return tuple(out)
 
 
 def _rows_function(exprs: Sequence[sp.Expr], coordinates: Sequence[str]):

@@ -24,7 +24,7 @@ do, each comparing costs (noise units) with a margin: damping added on rates wit
 (``output_error_add``), damping laws swapped (``output_error_swaps``; a rate's several laws
 consolidated into one first), Lagrangian terms added where the fit still misfits
 (``output_error_add_lagrangian``, also where the windows could not be lengthened to whole
-trajectories; then the windows lengthened again and the damping tests repeated), terms dropped
+trajectories; the damping tests repeated after each term kept), terms dropped
 (``output_error_prune``), in that order. With ``output_error.screen`` a trial of a swap or
 an addition is run only where its score statistic (:func:`scores`, one linearisation for
 all the trials of a round) says it could pass its margin. The refinement is kept only when its first stage
@@ -908,29 +908,43 @@ def _damping_additions(setting: OutputErrorSetting, fitted: dict, config) -> tup
     return _forward(setting, fitted, config.output_error.add_margin, bare, None)
 
 
-def lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
+def lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config,
+                         relaw=None) -> tuple[dict, list]:
     """Forward selection of Lagrangian terms by likelihood: every excited L term not in the
     support added in turn (:func:`trial_fit`), the best kept when it lowers the cost by more
     than ``output_error_add_margin``, at most ``_LAGRANGIAN_PASSES`` times. At high noise the
     regression can settle on a wrong L that no one-term removal or damping test leads back
     from (the spherical pendulum at σ = 1e-1 with q̇ measured: no cos θ, φ̇ sin²θ, φ̇ cos θ
     and sin²θ in its place, cost 1.41 per sample over whole trajectories); with cos θ added
-    the cost falls by 3206 noise units (seed 3), and the pruning takes out the stand-ins."""
+    the cost falls by 3206 noise units (seed 3), and the pruning takes out the stand-ins.
+
+    After each term kept, ``relaw`` (fit ↦ fit: the damping tests) runs before the next
+    pass: the laws were chosen beside the L that lacked the term, and a wrong law leaves a
+    misfit that further L terms would only stand in for (the spherical pendulum at 2e-2
+    with q̇ measured, seed 0: with φ̇² sin²θ added, |θ̇| and φ̇²|φ̇|/3 give way to the
+    viscous laws, and no second L term is worth its margin). The search stops where the
+    fit no longer misfits (cost per sample at most ``output_error_add_lagrangian_misfit``)."""
     problem = setting.problem
     m_l = len(problem.lagrangian)
+    gate = config.output_error.add_lagrangian_misfit
 
     def excluded(fitted):
         return [i for i, k in enumerate(problem.free_idx)
                 if k < m_l and fitted["x"][i] == 0 and bool(problem.excited[i])]
+
+    def after(fitted):
+        fitted = fitted if relaw is None else relaw(fitted)
+        return fitted, not fitted["cost"] / fitted["n_res"] > gate
     return _forward(setting, fitted, config.output_error.add_margin, excluded,
-                    _LAGRANGIAN_PASSES)
+                    _LAGRANGIAN_PASSES, after)
 
 
 def _forward(setting: OutputErrorSetting, fitted: dict, margin: float, candidates,
-             passes: int | None) -> tuple[dict, list]:
+             passes: int | None, after=None) -> tuple[dict, list]:
     """Greedy forward selection: the best of ``candidates(fitted)`` (free-term indices)
     added while it lowers the cost by more than ``margin`` (at most ``passes`` additions;
-    None: until none does). Returns (fit, every trial's report entry)."""
+    None: until none does); ``after``: fit ↦ (fit, stop), applied to each fit kept.
+    Returns (fit, every trial's report entry)."""
     names = [setting.problem.names[k] for k in setting.problem.free_idx]
     tried: list[dict] = []
     done = 0
@@ -941,6 +955,10 @@ def _forward(setting: OutputErrorSetting, fitted: dict, margin: float, candidate
         if got is None:
             break
         fitted, done = got, done + 1
+        if after is not None:
+            fitted, stop = after(fitted)
+            if stop:
+                break
     return fitted, tried
 
 
@@ -980,13 +998,14 @@ def _kept(entries: list[dict]) -> bool:
     return any(e.get("kept") for e in entries)
 
 
-def where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, dict]:
+def where_it_misfits(setting: OutputErrorSetting, fitted: dict, config, relaw=None
+                     ) -> tuple[dict, dict]:
     """The tests that run only where the fit still misfits (:func:`misfit` above
     ``output_error_add_lagrangian_misfit``; the trials refit whole trajectories, and a
     right L leaves no misfit to explain): pair swaps of the laws (with
     ``output_error_swaps``: two wrong laws leave a misfit too, that L terms would stand in
-    for), then the Lagrangian additions (where one is kept, :func:`output_error_refit`
-    lengthens the windows again and repeats the damping tests). A fit whose windows could not be
+    for), then the Lagrangian additions (``relaw``, the damping tests, after each term
+    kept: :func:`lagrangian_additions`). A fit whose windows could not be
     lengthened to whole trajectories (a longer stage rejected) misfits too where its cost
     per sample on the next longer windows is above the gate (:func:`longer_misfit`), whatever
     it is on its own short windows, where each window's own initial state absorbs what the
@@ -1008,7 +1027,7 @@ def where_it_misfits(setting: OutputErrorSetting, fitted: dict, config) -> tuple
             report["misfit"] = misfit(setting, fitted, config)
             if not (report["misfit"] > gate or "short_horizon" in report):
                 return fitted, report
-    fitted, report["added_lagrangian"] = lagrangian_additions(setting, fitted, config)
+    fitted, report["added_lagrangian"] = lagrangian_additions(setting, fitted, config, relaw)
     return fitted, report
 
 
@@ -1134,8 +1153,17 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     for key, step, on in steps:
         if on:
             fitted, report[key] = step(setting, fitted, config)
+
+    def relaw(fitted: dict) -> dict:
+        # the laws were chosen beside the L that lacked a term (a law may have stood in
+        # for it, a weak one been left out) and on the windows it allowed: tested again
+        for key, step, on in steps:
+            if on:
+                fitted, again = step(setting, fitted, config)
+                report[key] += again
+        return fitted
     if config.output_error.add_lagrangian:
-        fitted, more = where_it_misfits(setting, fitted, config)
+        fitted, more = where_it_misfits(setting, fitted, config, relaw)
         report.update(more)
     changed = any(_kept(report.get(key, []))
                   for key in ("added", "swaps", "pair_swaps", "added_lagrangian"))
@@ -1145,14 +1173,10 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
         again = setting.run(fitted["x"], fitted["z"], None)
         report["stages_after_swaps"] = again["stages"]
         if again["x"] is not None:
+            longer = again["horizon"] > fitted["horizon"]
             fitted = {**again, "z": fitted["z"]}
-    if _kept(report.get("added_lagrangian", [])):
-        # the laws were chosen beside the L that lacked the term (a law may have stood in
-        # for it, a weak one been left out) and on the windows it allowed: tested again
-        for key, step, on in steps:
-            if on:
-                fitted, again = step(setting, fitted, config)
-                report[key] += again
+            if longer and _kept(report.get("added_lagrangian", [])):
+                fitted = relaw(fitted)
     if config.output_error.prune:
         fitted, report["pruned"] = _prune(setting, fitted, config)
     x_new = fitted["x"]
