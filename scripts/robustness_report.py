@@ -11,6 +11,11 @@
         --out docs/robustness.md --json docs/robustness.json
     python scripts/robustness_report.py --from-json docs/robustness.json \\
         --out docs/robustness.md                  # the page again from its record
+    python scripts/robustness_report.py default=outputs/multirun/robust_default_5a7d97c \\
+        masses=outputs/multirun/robust_masses_5a7d97c --carry docs/robustness.json \\
+        --note "..." --out docs/robustness.md --json docs/robustness.json
+        # the page as it is: default and masses swept again at 5a7d97c (from a git archive
+        # of it), regression carried over from the earlier record
 
 The options removed from the fit (``REMOVED_SECTION``), against the regression alone, at
 commit 0b403fd, the last that has them (``git archive 0b403fd``; run from that tree):
@@ -182,8 +187,8 @@ REMOVED_SECTION = [
     "against 31, with the exact support more often in 2 settings and less often in 22 "
     "(the single pendulum in none; [options_removed.md](options_removed.md)). What it "
     "saves is small: the regression is "
-    "a small part of a default run (the regression alone: 0.79 s median, against 7.94 s "
-    "for the default, in the table above).",
+    "a small part of a default run (the regression alone: {regression:.2f} s median, "
+    "against {default:.2f} s for the default, in the table above).",
     "- `output_error.screen=null`: a second way to say `output_error.screen=0` (every trial "
     "runs; 0 also records each trial's score) with the same decisions "
     "(`tests/test_output_error.py`).", "",
@@ -382,7 +387,10 @@ def render(out: dict, made_by: str, title: str = TITLE, removed: bool = True) ->
                  "those that ended with the exact support. A run counts once per stage "
                  "(whatever the number of terms); the errors-in-variables correction "
                  "changes coefficients only and has no row.", ""] + stage_rows(table)
-    return "\n".join(intro + head + tail + (REMOVED_SECTION if removed else [])) + "\n"
+    medians = {lab: out["run_time"].get(lab, {}).get("median", float("nan"))
+               for lab in ("default", "regression")}
+    section = [line.format(**medians) for line in REMOVED_SECTION] if removed else []
+    return "\n".join(intro + head + tail + section) + "\n"
 
 
 def main() -> None:

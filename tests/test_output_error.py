@@ -328,6 +328,51 @@ def test_lagrangian_addition_restores_a_dropped_potential():
     assert report["added_lagrangian"] == []
 
 
+@pytest.mark.parametrize("misfit_after, passes", [(0.99, 1), (1.2, 2)])
+def test_lagrangian_search_retests_the_laws_after_each_term_and_stops_without_misfit(
+        monkeypatch, misfit_after, passes):
+    """After each L term kept the damping tests (``relaw``) run before the next pass, and
+    the search stops where the fit then no longer misfits (cost per sample at most the
+    gate). The trials are stand-ins: adding term 1 lowers the cost by 100, term 2 by 50
+    (each beats the margin of 10)."""
+    from types import SimpleNamespace
+    from lsindy_torch.identification import output_error as oe
+    config = SimpleNamespace(output_error=SimpleNamespace(
+        add_margin=10.0, add_lagrangian_misfit=1.0, screen=0.5))
+    n_res = 1000
+
+    def fit(x, cost):
+        return {"x": x, "cost": cost, "n_res": n_res, "horizon": 1.0, "z": []}
+
+    def run(x, z, horizons, iters=None):  # a kept trial converged: the cost it reached
+        return fit(x, run.cost[tuple(x.tolist())])
+    setting = SimpleNamespace(config=config, run=run, problem=SimpleNamespace(
+        lagrangian=[0, 0, 0], free_idx=[0, 1, 2], excited=[True] * 3, names=["a", "b", "c"]))
+    calls = {"trials": 0, "relaw": 0}
+
+    def trial_fits(setting, fitted, trials):
+        calls["trials"] += bool(trials)
+        out = []
+        for _, add in trials:
+            x = fitted["x"].clone()
+            x[add] = 1.0
+            run.cost[tuple(x.tolist())] = fitted["cost"] - (100.0 if add == 1 else 50.0)
+            out.append((fit(x, run.cost[tuple(x.tolist())]), []))
+        return out
+    run.cost = {}
+    monkeypatch.setattr(oe, "trial_fits", trial_fits)
+    monkeypatch.setattr(oe, "scores", lambda setting, fitted, sets: [100.0] * len(sets))
+
+    def relaw(fitted):
+        calls["relaw"] += 1
+        return {**fitted, "cost": misfit_after * n_res}
+    start = fit(torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64), 1500.0)
+    fitted, tried = oe.lagrangian_additions(setting, start, config, relaw)
+    assert calls == {"trials": passes, "relaw": passes}
+    assert [e["term"] for e in tried if e.get("kept")] == ["b", "c"][:passes]
+    assert fitted["cost"] == misfit_after * n_res
+
+
 def test_windows_that_cannot_be_lengthened_start_the_lagrangian_search(monkeypatch):
     """The gate of the Lagrangian additions: a fit held to windows shorter than whole
     trajectories misfits where its cost per sample on the next longer windows (refit with
