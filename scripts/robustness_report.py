@@ -251,21 +251,16 @@ def summarise(data: dict, command: str, note: str | None) -> dict:
                  "variants": {lab: describe(data[lab]) for lab in labels}, "settings": []}
     passed = {lab: 0 for lab in labels}
     covered = {lab: 0 for lab in labels}
-    best = {"pass": 0, "support": 0, "settings": 0}
     for key in settings:
         system, on, sigma = key
-        row, verdicts = {"system": system, "noise_on": on, "sigma": sigma}, []
+        row = {"system": system, "noise_on": on, "sigma": sigma}
         for lab in labels:
             if data[lab].get(key):
                 v = row[lab] = verdict(data[lab][key], system, sigma)
-                verdicts.append(v)
                 covered[lab] += 1
                 passed[lab] += v["pass"]
-        best["settings"] += 1
-        best["pass"] += any(v["pass"] for v in verdicts)
-        best["support"] += any(_support_met(v) for v in verdicts)
         out["settings"].append(row)
-    out.update(passed=passed, covered=covered, best=best,
+    out.update(passed=passed, covered=covered, best=best_per_setting(out["settings"], labels),
                run_time={lab: run_times(data[lab]) for lab in labels})
     for lab in labels:  # a variant where some stage changed a support: its table, totals
         table = stage_changes(data[lab])
@@ -295,14 +290,18 @@ def carry(out: dict, record: dict) -> dict:
             old = rows.get((row["system"], row["noise_on"], row["sigma"]), {})
             if lab in old:
                 row[lab] = old[lab]
-    best = {"pass": 0, "support": 0, "settings": 0}
-    for row in out["settings"]:
-        verdicts = [row[lab] for lab in out["variants"] if lab in row]
-        best["settings"] += 1
+    out["best"] = best_per_setting(out["settings"], list(out["variants"]))
+    return out
+
+
+def best_per_setting(settings: list[dict], labels: list[str]) -> dict:
+    """The settings where any variant of ``labels`` meets the target, or its support part."""
+    best = {"pass": 0, "support": 0, "settings": len(settings)}
+    for row in settings:
+        verdicts = [row[lab] for lab in labels if lab in row]
         best["pass"] += any(v["pass"] for v in verdicts)
         best["support"] += any(_support_met(v) for v in verdicts)
-    out["best"] = best
-    return out
+    return best
 
 
 def _support_met(v: dict) -> bool:

@@ -100,15 +100,15 @@ class _MonomialPlan:
     of base functions: the coordinates q and rates q̇, sin q and cos q, and any other
     function of the state found (evaluated by one compiled function)."""
 
-    def __init__(self, A, factors, degree, trig, extra_fn, n_extra):
+    def __init__(self, A, factors, degree, trig, direct, compiled, n_extra):
         self.A = A                # (K, J, E) constant weights
         self.factors = factors    # (J, L) indices into the power table (0: the constant 1)
         self.degree = degree      # the highest power of a base function
         self.trig = trig          # (first, stop) of the coordinates whose sin, cos are used
         # the other base functions: |s| and sign(s) of a coordinate or rate s as one op on
-        # its row (the damping laws' Coulomb and drag terms), the rest by one compiled
-        # function ((row indices, (q, q̇) rows ↦ their rows) or None)
-        self.direct, self.extra_fn = extra_fn
+        # its row (the damping laws' Coulomb and drag terms): (row, op, state row) each;
+        # the rest by one compiled function: (their rows, (q, q̇) rows ↦ theirs) or None
+        self.direct, self.compiled = direct, compiled
         self.n_extra = n_extra
 
     @classmethod
@@ -160,14 +160,13 @@ class _MonomialPlan:
         used = [(i - 2 * n) % n for key in monomials for i, _ in key if 2 * n <= i < 4 * n]
         # the sines and cosines of only the coordinates used (one op on their rows)
         trig = (min(used), max(used) + 1) if used else None
-        state = {s: i for i, s in enumerate((*q, *qd))}
         ops = {sp.Abs: torch.abs, sp.sign: torch.sign}
-        direct = [(j, ops[e.func], state[e.args[0]]) for j, e in enumerate(extras)
-                  if e.func in ops and e.args[0] in state]
-        rest = [j for j in range(len(extras)) if j not in {d[0] for d in direct}]
+        direct = [(j, ops[e.func], column[e.args[0]]) for j, e in enumerate(extras)
+                  if e.func in ops and e.args[0] in column]
+        rest = sorted(set(range(len(extras))) - {j for j, _, _ in direct})
         compiled = ((torch.as_tensor(rest, dtype=torch.long),
                      _rows_function([extras[j] for j in rest], coordinates)) if rest else None)
-        return cls(A, factors, degree, trig, (direct, compiled), len(extras))
+        return cls(A, factors, degree, trig, direct, compiled, len(extras))
 
     def bind(self, coef: torch.Tensor, members: int, n: int):
         """:meth:`TermDynamics.bind`, in rows: the weights with the coefficients folded in
@@ -193,7 +192,7 @@ class _MonomialPlan:
         extra_v = buf[1 + 4 * n:1 + width]
         powers = [buf[1 + e * width:1 + (e + 1) * width] for e in range(self.degree)]
         trig, direct = self.trig, self.direct
-        rest, extra_fn = self.extra_fn or (None, None)
+        rest, extra_fn = self.compiled or (None, None)
         rest = None if rest is None else rest.to(dev)
 
         def evaluate(z: torch.Tensor) -> torch.Tensor:

@@ -1150,18 +1150,18 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     # the damping laws first: a wrong one leaves a misfit that L terms would stand in for
     steps = (("added", _damping_additions, config.output_error.add),
              ("swaps", _damping_swaps, config.output_error.swaps))
-    for key, step, on in steps:
-        if on:
-            fitted, report[key] = step(setting, fitted, config)
+    report.update({key: [] for key, _, on in steps if on})
 
     def relaw(fitted: dict) -> dict:
-        # the laws were chosen beside the L that lacked a term (a law may have stood in
-        # for it, a weak one been left out) and on the windows it allowed: tested again
+        # the damping tests; again after a Lagrangian term is kept, since the laws were
+        # chosen beside the L that lacked it (a law may have stood in for it, a weak one
+        # been left out) and on the windows it allowed
         for key, step, on in steps:
             if on:
                 fitted, again = step(setting, fitted, config)
                 report[key] += again
         return fitted
+    fitted = relaw(fitted)
     if config.output_error.add_lagrangian:
         fitted, more = where_it_misfits(setting, fitted, config, relaw)
         report.update(more)
