@@ -105,6 +105,47 @@ def test_term_dynamics_base_functions_by_one_op_and_compiled_agree():
     torch.testing.assert_close(f, f_ref, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("case", ["single", "spherical", "fallback"])
+def test_term_dynamics_into_one_buffer_equal_new_entries(case):
+    """``bind(..., out=buffer)``: every call writes the entries into the one buffer and
+    returns it, bit for bit the entries a bind without it returns, also where the state is
+    written into the plan's ``state`` (no copy) and where the plan falls back to compiled
+    entries (a square root of a sum: no monomial); :func:`spd_solve_columns` into given
+    rows equals it returning new ones."""
+    import sympy as sp
+    from lsindy_torch.dynamics.terms import spd_solve_columns
+    from lsindy_torch.library.symbols import coordinate_symbols
+    if case == "fallback":
+        (th,), (w,) = coordinate_symbols(["theta"])
+        dyn = TermDynamics([w ** 2 / 2, sp.cos(th), sp.sqrt(1 + w ** 2)], [w ** 2 / 2],
+                           ["theta"])
+    else:
+        system = make_system(f"{case}_pendulum")
+        lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2,
+                                    trig_order=2)
+        ray = RayleighLibrary(system.coordinates, powers=(0, 1, 2, 3))
+        dyn = TermDynamics(list(lag.exprs)[:14], list(ray.exprs), system.coordinates)
+    n, K = dyn.n, dyn.p + dyn.h
+    rng = np.random.default_rng(4)
+    coef = torch.as_tensor(rng.normal(size=(3, K)))               # 3 sets, 10 members each
+    buffer = torch.empty(n * n + n, 30, dtype=torch.float64)
+    fresh, into = dyn.bind(coef, 30), dyn.bind(coef, 30, out=buffer)
+    assert (into.state is None) == (case == "fallback")
+    for _ in range(2):
+        z = torch.as_tensor(rng.normal(size=(2 * n, 30)))
+        want = fresh(z)
+        assert into(z) is buffer and torch.equal(buffer, want)
+        if into.state is not None:
+            into.state.copy_(z)
+            assert torch.equal(into(into.state), want)
+        m = [1.0 + torch.as_tensor(rng.uniform(size=30)) for _ in range(n * n)]
+        m = [v + (2.0 * n if i % (n + 1) == 0 else 0.0) for i, v in enumerate(m)]
+        b = list(want[n * n:])
+        rows = torch.empty(n, 30, dtype=torch.float64)
+        spd_solve_columns(m, b, out=rows.unbind(0))
+        assert torch.equal(rows, torch.stack(spd_solve_columns(m, b)))
+
+
 def _pendulum(sigma=0.0, on="q", seed=0, n_trajectories=6, damping=0.18, rate=50.0, **cfg):
     system = make_system("single_pendulum", damping=damping)
     raw = simulate(system, n_trajectories=n_trajectories, duration=5.0, rate=rate, seed=seed)
@@ -559,12 +600,12 @@ def test_trials_run_together_equal_each_run_alone(monkeypatch, joint_fails):
     joint = []
     bind = TermDynamics.bind
 
-    def spy(self, coef, members):
+    def spy(self, coef, members, out=None):
         if any(f.function == "_answer_jointly" for f in inspect.stack(0)):
             joint.append(members)
             if joint_fails:
                 raise RuntimeError("joint simulation refused")
-        return bind(self, coef, members)
+        return bind(self, coef, members, out)
     monkeypatch.setattr(TermDynamics, "bind", spy)
     together = oe.trial_fits(setting, fitted, trials)
     assert joint  # some simulations were joint (or tried to be)

@@ -69,20 +69,25 @@ class TermDynamics:
         M = mass.contract(q, qd, coef[:, :self.p]).reshape(B, n, n)
         return M, force.contract(q, qd, coef)
 
-    def bind(self, coef: torch.Tensor, members: int):
+    def bind(self, coef: torch.Tensor, members: int, out: torch.Tensor | None = None):
         """``z ↦ entries``, in rows: ``z`` ``(2n, members)`` the states (q, then q̇, a row
         each), ``coef`` ``(R, p + h)`` one coefficient set per consecutive block of
         ``members // R`` members; the entries ``(n² + n, members)`` are M row-major, then
-        the force."""
+        the force. Where ``out`` (contiguous) is given, every call writes them there and
+        returns it (an integrator's one buffer, whose row views it makes once); else each
+        call's entries are a new tensor. The function's ``state``: a buffer ``(2n,
+        members)`` that a call on it reads in place, without a copy (None: none)."""
         n = self.n
         if self._plan is None:
             full = coef.repeat_interleave(members // coef.shape[0], dim=0)
 
             def slow(z):
                 M, f = self.reference(z[:n].T, z[n:].T, full)
-                return torch.cat([M.reshape(-1, n * n), f], dim=-1).T.contiguous()
+                got = torch.cat([M.reshape(-1, n * n), f], dim=-1).T
+                return got.contiguous() if out is None else out.copy_(got)
+            slow.state = None
             return slow
-        return self._plan.bind(coef, members, n)
+        return self._plan.bind(coef, members, n, out)
 
     def __call__(self, q: torch.Tensor, qd: torch.Tensor, coef: torch.Tensor
                  ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -168,7 +173,8 @@ class _MonomialPlan:
                      _rows_function([extras[j] for j in rest], coordinates)) if rest else None)
         return cls(A, factors, degree, trig, direct, compiled, len(extras))
 
-    def bind(self, coef: torch.Tensor, members: int, n: int):
+    def bind(self, coef: torch.Tensor, members: int, n: int,
+             out: torch.Tensor | None = None):
         """:meth:`TermDynamics.bind`, in rows: the weights with the coefficients folded in
         ``(R, E, J)``, and a buffer for the power table ``(1 + width · degree, members)``
         (the constant 1, then the base functions to the powers 1..degree, each block
@@ -191,28 +197,43 @@ class _MonomialPlan:
         sin_v, cos_v = buf[1 + 2 * n:1 + 3 * n], buf[1 + 3 * n:1 + 4 * n]
         extra_v = buf[1 + 4 * n:1 + width]
         powers = [buf[1 + e * width:1 + (e + 1) * width] for e in range(self.degree)]
-        trig, direct = self.trig, self.direct
+        # every view and buffer of a call made here: at a few hundred members a call
+        # costs mostly its ops' overhead, at thousands the memory it allocates
+        trig = None if self.trig is None else tuple(
+            v[self.trig[0]:self.trig[1]] for v in (q_v, sin_v, cos_v))
+        direct = [(op, z_v[i], extra_v[j]) for j, op, i in self.direct]
         rest, extra_fn = self.compiled or (None, None)
         rest = None if rest is None else rest.to(dev)
+        gathered = buf.new_empty(J * L, members)
+        phi = gathered if L == 1 else buf.new_empty(J, members)
+        by_factor = gathered.view(J, L, members)
+        blocks = None if R == 1 else buf.new_empty(R, E, per)
+        phi_blocks = phi.view(J, R, per).transpose(0, 1)                  # (R, J, per)
+        out_blocks = None if out is None else out.view(E, R, per).transpose(0, 1)
 
         def evaluate(z: torch.Tensor) -> torch.Tensor:
-            z_v.copy_(z)
+            if z is not z_v:
+                z_v.copy_(z)
             if trig is not None:
-                torch.sin(q_v[trig[0]:trig[1]], out=sin_v[trig[0]:trig[1]])
-                torch.cos(q_v[trig[0]:trig[1]], out=cos_v[trig[0]:trig[1]])
-            for j, op, i in direct:
-                op(z_v[i], out=extra_v[j])
+                torch.sin(trig[0], out=trig[1])
+                torch.cos(trig[0], out=trig[2])
+            for op, src, dst in direct:
+                op(src, out=dst)
             if extra_fn is not None:
                 extra_v.index_copy_(0, rest, torch.stack(extra_fn(*z_v.unbind(0)), dim=0))
             for e in range(1, len(powers)):
                 torch.mul(powers[e - 1], powers[0], out=powers[e])
-            phi = buf.index_select(0, factors)
+            torch.index_select(buf, 0, factors, out=gathered)
             if L > 1:
-                phi = phi.view(J, L, members).prod(1)
+                torch.prod(by_factor, 1, out=phi)
             if R == 1:
-                return WT0 @ phi
-            out = torch.bmm(WT, phi.view(J, R, per).transpose(0, 1))     # (R, E, per)
-            return out.transpose(0, 1).reshape(E, members)
+                return WT0 @ phi if out is None else torch.mm(WT0, phi, out=out)
+            torch.bmm(WT, phi_blocks, out=blocks)                         # (R, E, per)
+            if out is None:
+                return blocks.transpose(0, 1).reshape(E, members)
+            out_blocks.copy_(blocks)
+            return out
+        evaluate.state = z_v  # a state written here (an integrator's stage) is not copied
         return evaluate
 
 
@@ -302,17 +323,20 @@ class _Compiled:
         return out
 
 
-def spd_solve_columns(m: Sequence[torch.Tensor], b: Sequence[torch.Tensor]
-                       ) -> list[torch.Tensor]:
+def spd_solve_columns(m: Sequence[torch.Tensor], b: Sequence[torch.Tensor],
+                      out: Sequence[torch.Tensor] | None = None) -> list[torch.Tensor]:
     """M⁻¹ f for a mass matrix M (symmetric positive definite, so no pivoting) by Gaussian
     elimination in elementwise ops, on columns: ``m`` the n² entries of M row-major, ``b``
     the n of f, each ``(B,)``; returns the n columns of the solution. On the tiny batched
     systems of the integrator (2100 of 2 × 2 a call) ``torch.linalg.solve`` took about
     130 µs here, elementwise ops about 40 µs. ``addcmul`` does a multiply
-    and a subtraction in one op (the systems are small: the ops' count is the cost)."""
+    and a subtraction in one op (the systems are small: the ops' count is the cost).
+    ``out``: n rows ``(B,)`` the solution is written into (the last op of each)."""
     n = len(b)
+    div = (lambda u, v, i: u / v) if out is None else (
+        lambda u, v, i: torch.div(u, v, out=out[i]))
     if n == 1:
-        return [b[0] / m[0]]
+        return [div(b[0], m[0], 0)]
     A = [[m[i * n + j] for j in range(n)] for i in range(n)]
     b = list(b)
     for k in range(n):
@@ -326,5 +350,5 @@ def spd_solve_columns(m: Sequence[torch.Tensor], b: Sequence[torch.Tensor]
         acc = b[i]
         for j in range(i + 1, n):
             acc = torch.addcmul(acc, A[i][j], x[j], value=-1.0)
-        x[i] = acc / A[i][i]
+        x[i] = div(acc, A[i][i], i)
     return x

@@ -89,7 +89,16 @@ def _simulate(dyn: TermDynamics, forces, coef: torch.Tensor, z0: torch.Tensor,
     n = dyn.n
     lc = dyn.p + dyn.h
     B = z0.shape[0]
-    terms = dyn.bind(coef[:, :lc], B)  # the coefficients folded in once
+    # buffers made once, and their row views: the entries, and each RK4 stage's
+    # derivative (k1..k4 live together), q̇ copied into its first n rows and M⁻¹f
+    # written into the last n (at a few hundred members every op's overhead counts)
+    entries = z0.new_empty(n * n + n, B)
+    entry_rows = entries.unbind(0)
+    stages = [z0.new_empty(2 * n, B) for _ in range(4)]
+    stage_rows = [(k[:n], k.unbind(0)[n:]) for k in stages]
+    terms = dyn.bind(coef[:, :lc], B, out=entries)  # the coefficients folded in once
+    # the intermediate stages' states, where the equations read them without a copy
+    stage_z = terms.state if terms.state is not None else z0.new_empty(2 * n, B)
     F = (coef[:, lc:].repeat_interleave(B // coef.shape[0], dim=0)
          if forces is not None else None)
 
@@ -98,8 +107,8 @@ def _simulate(dyn: TermDynamics, forces, coef: torch.Tensor, z0: torch.Tensor,
     tau_t = None if tau is None else tau.permute(2, 0, 1)                # (n, B, S)
     u_t = None if u is None else u.permute(2, 0, 1)
 
-    def rhs(z, i, w, s):
-        entries = terms(z)                                              # (n² + n, B)
+    def rhs(z, i, w, s, stage):
+        terms(z)                                                # into entries (n² + n, B)
         ta = _interp_rows(tau_t, i, w)
         if ta is not None or forces is not None:
             f = entries[nn2:]
@@ -109,11 +118,13 @@ def _simulate(dyn: TermDynamics, forces, coef: torch.Tensor, z0: torch.Tensor,
                 f = f + forces.generalised_force(F, z[:n].T, z[n:].T,
                                                  _interp_rows(u_t, i, w).T if u is not None
                                                  else None, t0 + s).T
-            rows = (*entries[:nn2].unbind(0), *f.unbind(0))
+            rows = (*entry_rows[:nn2], *f.unbind(0))
         else:
-            rows = entries.unbind(0)
-        acc = spd_solve_columns(rows[:nn2], rows[nn2:])
-        return torch.stack([*z.unbind(0)[n:], *acc], dim=0)
+            rows = entry_rows
+        rates, acc = stage_rows[stage]
+        rates.copy_(z[n:])
+        spd_solve_columns(rows[:nn2], rows[nn2:], out=acc)
+        return stages[stage]
 
     out = z0.new_empty(len(rel), 2 * n, B)
     z = z0.T.contiguous()
@@ -123,10 +134,12 @@ def _simulate(dyn: TermDynamics, forces, coef: torch.Tensor, z0: torch.Tensor,
         for k in range(substeps):
             a = k / substeps
             s0 = rel[i] + k * h
-            k1 = rhs(z, i, a, s0)
-            k2 = rhs(torch.add(z, k1, alpha=0.5 * h), i, a + 0.5 / substeps, s0 + 0.5 * h)
-            k3 = rhs(torch.add(z, k2, alpha=0.5 * h), i, a + 0.5 / substeps, s0 + 0.5 * h)
-            k4 = rhs(torch.add(z, k3, alpha=h), i, a + 1.0 / substeps, s0 + h)
+            k1 = rhs(z, i, a, s0, 0)
+            k2 = rhs(torch.add(z, k1, alpha=0.5 * h, out=stage_z), i, a + 0.5 / substeps,
+                     s0 + 0.5 * h, 1)
+            k3 = rhs(torch.add(z, k2, alpha=0.5 * h, out=stage_z), i, a + 0.5 / substeps,
+                     s0 + 0.5 * h, 2)
+            k4 = rhs(torch.add(z, k3, alpha=h, out=stage_z), i, a + 1.0 / substeps, s0 + h, 3)
             # z + h/6 (k1 + 2 k2 + 2 k3 + k4), in four ops
             z = torch.add(z, torch.add(k1 + k4, k2 + k3, alpha=2.0), alpha=h / 6)
         out[i + 1] = z
