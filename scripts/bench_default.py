@@ -15,9 +15,15 @@ run over the robustness grid; the Table 1 sweep, 24 runs serial, ≤ 2 min).
 
 Extra arguments are overrides for every run (e.g. the previous default's). ``--src DIR``
 runs the package found in DIR instead (on PYTHONPATH, ``python -m``), e.g. a ``git archive``
-of an earlier commit, for a comparison in the same sitting. The load average is recorded
-before and after, and the commit: timings on a shared machine are only comparable at low
-load.
+of an earlier commit. ``--baseline DIR`` times such a package beside this one, interleaved:
+each setting's run of the baseline, then this one's, and the baseline's sweep, then this
+one's; its record goes under ``--baseline-key`` (``--baseline-label`` names it there, e.g.
+its commit). On a shared machine whose speed drifts over minutes, only interleaved timings
+compare two commits. The load average is recorded before and after, and the commit.
+
+    git archive 565a358 | tar -x -C /tmp/base
+    python scripts/bench_default.py --sweep --baseline /tmp/base --baseline-label 565a358 \
+        --json docs/benchmarks.json --key K --baseline-key K_565a358
 """
 from __future__ import annotations
 
@@ -40,21 +46,21 @@ TARGETS = {"median_s": 3.0, "worst_s": 30.0, "sweep_s": 120.0}
 
 
 ROOT = Path(__file__).resolve().parents[1]
-SRC: Path | None = None  # --src
 
 
-def _exe() -> list[str]:
+def _exe(src: Path | None) -> list[str]:
     exe = Path(sys.executable).parent / "lsindy-train"
-    if SRC is None and exe.exists():
+    if src is None and exe.exists():
         return [str(exe)]
     return [sys.executable, "-m", "lsindy_torch.cli.train"]
 
 
-def _run(cmd: list[str]) -> subprocess.CompletedProcess:
+def _run(cmd: list[str], src: Path | None) -> subprocess.CompletedProcess:
+    """``cmd`` with the package of ``src`` (None: the installed one)."""
     env = dict(os.environ)
-    if SRC is not None:
-        env["PYTHONPATH"] = str(SRC) + os.pathsep + env.get("PYTHONPATH", "")
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=SRC or ROOT)
+    if src is not None:
+        env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=src or ROOT)
 
 
 def _commit(where: Path) -> str | None:
@@ -65,44 +71,59 @@ def _commit(where: Path) -> str | None:
     return out.stdout.strip() or None
 
 
-def cold_runs(seed: int, extra: list[str], only: list[str] | None) -> list[dict]:
-    """One process per setting; each record {system, on, sigma, wall_s, total_s, exact}."""
-    out = []
+def cold_runs(seed: int, extra: list[str], only: list[str] | None,
+              srcs: list[Path | None]) -> list[list[dict]]:
+    """One process per setting and package (``srcs``, in turn at each setting); per package
+    its records {system, on, sigma, wall_s, total_s, exact}."""
+    out: list[list[dict]] = [[] for _ in srcs]
     with tempfile.TemporaryDirectory() as tmp:
         for system in only or SYSTEMS:
             for on in ("q_qd", "q"):
                 for sigma in SIGMAS:
-                    run_dir = Path(tmp) / f"{system}_{on}_{sigma}"
-                    cmd = _exe() + [f"system={system}", f"noise.on={on}",
-                                    f"noise.sigma={sigma}", f"seed={seed}", *COMMON, *extra,
-                                    f"hydra.run.dir={run_dir}"]
-                    t0 = time.perf_counter()
-                    proc = _run(cmd)
-                    wall = time.perf_counter() - t0
-                    rec = {"system": system, "on": on, "sigma": float(sigma), "wall_s": wall,
-                           "returncode": proc.returncode}
-                    result = run_dir / "result.json"
-                    if proc.returncode == 0 and result.exists():
-                        r = json.loads(result.read_text())
-                        rec.update(total_s=r["timings"]["total"],
-                                   exact=bool(r["exact_support"]))
-                    else:
-                        rec["error"] = proc.stderr.strip().splitlines()[-1:] or ["?"]
-                    print(f"{system:18s} {on:4s} σ={sigma:5s} {wall:7.2f} s", flush=True)
-                    out.append(rec)
+                    for k, src in enumerate(srcs):
+                        out[k].append(_cold_run(Path(tmp) / f"{k}_{system}_{on}_{sigma}",
+                                                src, system, on, sigma, seed, extra))
     return out
 
 
-def sweep(seed: int, extra: list[str]) -> dict:
+def _cold_run(run_dir: Path, src: Path | None, system: str, on: str, sigma: str, seed: int,
+              extra: list[str]) -> dict:
+    cmd = _exe(src) + [f"system={system}", f"noise.on={on}", f"noise.sigma={sigma}",
+                       f"seed={seed}", *COMMON, *extra, f"hydra.run.dir={run_dir}"]
+    t0 = time.perf_counter()
+    proc = _run(cmd, src)
+    wall = time.perf_counter() - t0
+    rec = {"system": system, "on": on, "sigma": float(sigma), "wall_s": wall,
+           "returncode": proc.returncode}
+    result = run_dir / "result.json"
+    if proc.returncode == 0 and result.exists():
+        r = json.loads(result.read_text())
+        rec.update(total_s=r["timings"]["total"], exact=bool(r["exact_support"]))
+    else:
+        rec["error"] = proc.stderr.strip().splitlines()[-1:] or ["?"]
+    print(f"{src or 'this':>18}  {system:18s} {on:4s} σ={sigma:5s} {wall:7.2f} s", flush=True)
+    return rec
+
+
+def sweep(seed: int, extra: list[str], src: Path | None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = _exe() + ["-m", f"system={','.join(SYSTEMS)}", f"noise.sigma={','.join(SIGMAS)}",
-                        f"seed={seed}", *COMMON, *extra, f"hydra.sweep.dir={tmp}",
-                        "resume=false"]
+        cmd = _exe(src) + ["-m", f"system={','.join(SYSTEMS)}",
+                           f"noise.sigma={','.join(SIGMAS)}", f"seed={seed}", *COMMON, *extra,
+                           f"hydra.sweep.dir={tmp}", "resume=false"]
         t0 = time.perf_counter()
-        proc = _run(cmd)
+        proc = _run(cmd, src)
         wall = time.perf_counter() - t0
         runs = len(list(Path(tmp).rglob("result.json")))
     return {"wall_s": wall, "runs": runs, "returncode": proc.returncode}
+
+
+def _summary(runs: list[dict]) -> dict:
+    walls = sorted(r["wall_s"] for r in runs)
+    cold = {"median_s": statistics.median(walls), "worst_s": walls[-1],
+            "failed": sum(r["returncode"] != 0 for r in runs),
+            "exact": sum(bool(r.get("exact")) for r in runs), "n": len(runs)}
+    cold["pass"] = cold["median_s"] <= TARGETS["median_s"] and cold["worst_s"] <= TARGETS["worst_s"]
+    return cold
 
 
 def main(argv=None) -> None:
@@ -115,27 +136,35 @@ def main(argv=None) -> None:
     ap.add_argument("--key", default="default", help="its key there")
     ap.add_argument("--src", type=Path, default=None,
                     help="run the package in this directory (e.g. a git archive)")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="also time the package in this directory, interleaved")
+    ap.add_argument("--baseline-key", default=None,
+                    help="the baseline's key in --json (default: KEY_baseline)")
+    ap.add_argument("--baseline-label", default=None,
+                    help="what the baseline is, for its record (e.g. its commit)")
     args = ap.parse_args(argv)
-    global SRC
-    SRC = args.src.resolve() if args.src else None
-    rec: dict = {"command": "python scripts/bench_default.py " + " ".join(
-        (argv if argv is not None else sys.argv[1:])), "overrides": args.overrides,
-        "seed": args.seed, "load_before": os.getloadavg(),
-        "src": str(SRC) if SRC else None, "commit": None if SRC else _commit(ROOT)}
-    runs = cold_runs(args.seed, args.overrides, args.systems)
-    walls = sorted(r["wall_s"] for r in runs)
-    rec["runs"] = runs
-    rec["cold"] = {"median_s": statistics.median(walls), "worst_s": walls[-1],
-                   "failed": sum(r["returncode"] != 0 for r in runs),
-                   "exact": sum(bool(r.get("exact")) for r in runs), "n": len(runs)}
-    rec["cold"]["pass"] = (rec["cold"]["median_s"] <= TARGETS["median_s"]
-                           and rec["cold"]["worst_s"] <= TARGETS["worst_s"])
+    src = args.src.resolve() if args.src else None
+    srcs = ([args.baseline.resolve()] if args.baseline else []) + [src]
+    command = "python scripts/bench_default.py " + " ".join(
+        argv if argv is not None else sys.argv[1:])
+    load_before = os.getloadavg()
+    runs = cold_runs(args.seed, args.overrides, args.systems, srcs)
+    recs = [{"command": command, "overrides": args.overrides, "seed": args.seed,
+             "load_before": load_before, "src": str(where) if where else None,
+             "commit": None if where else _commit(ROOT), "runs": got,
+             "cold": _summary(got)} for where, got in zip(srcs, runs)]
+    if args.baseline:
+        recs[0]["commit"] = args.baseline_label
+        recs[0]["baseline_of"] = args.key
     if args.sweep:
-        rec["sweep"] = sweep(args.seed, args.overrides)
-        rec["sweep"]["pass"] = rec["sweep"]["wall_s"] <= TARGETS["sweep_s"]
-    rec["load_after"] = os.getloadavg()
-    print(json.dumps({k: v for k, v in rec.items() if k != "runs"}, indent=1))
-    merge_json(args.json, args.key, rec)
+        for where, rec in zip(srcs, recs):
+            rec["sweep"] = sweep(args.seed, args.overrides, where)
+            rec["sweep"]["pass"] = rec["sweep"]["wall_s"] <= TARGETS["sweep_s"]
+    keys = ([args.baseline_key or f"{args.key}_baseline"] if args.baseline else []) + [args.key]
+    for key, rec in zip(keys, recs):
+        rec["load_after"] = os.getloadavg()
+        print(key, json.dumps({k: v for k, v in rec.items() if k != "runs"}, indent=1))
+        merge_json(args.json, key, rec)
 
 
 if __name__ == "__main__":
