@@ -101,7 +101,7 @@ def _cold_run(run_dir: Path, src: Path | None, system: str, on: str, sigma: str,
         rec.update(total_s=r["timings"]["total"], exact=bool(r["exact_support"]))
     else:
         rec["error"] = proc.stderr.strip().splitlines()[-1:] or ["?"]
-    print(f"{src or 'this':>18}  {system:18s} {on:4s} σ={sigma:5s} {wall:7.2f} s", flush=True)
+    print(f"{str(src or 'this'):>18}  {system:18s} {on:4s} σ={sigma:5s} {wall:7.2f} s", flush=True)
     return rec
 
 
