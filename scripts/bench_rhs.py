@@ -51,8 +51,9 @@ def capture(path: Path, overrides: list[str], run_dir: Path) -> None:
         B = z0.shape[0]
         for name, (lo, hi) in CASES.items():
             if name not in seen and lo <= B <= hi and forces is None:
-                seen[name] = {"lagrangian": [sp.srepr(e) for e, r in dyn._terms if not r],
-                              "rayleigh": [sp.srepr(e) for e, r in dyn._terms if r],
+                lagrangian, rayleigh = dyn.exprs
+                seen[name] = {"lagrangian": [sp.srepr(e) for e in lagrangian],
+                              "rayleigh": [sp.srepr(e) for e in rayleigh],
                               "coordinates": list(dyn.coordinates), "coef": coef.clone(),
                               "z0": z0.clone(), "rel": list(rel), "tau": tau, "u": u,
                               "t0": t0.clone(), "substeps": substeps}

@@ -119,6 +119,7 @@ def test_term_dynamics_into_one_buffer_equal_new_entries(case):
         (th,), (w,) = coordinate_symbols(["theta"])
         dyn = TermDynamics([w ** 2 / 2, sp.cos(th), sp.sqrt(1 + w ** 2)], [w ** 2 / 2],
                            ["theta"])
+        assert dyn.exprs == ([w ** 2 / 2, sp.cos(th), sp.sqrt(1 + w ** 2)], [w ** 2 / 2])
     else:
         system = make_system(f"{case}_pendulum")
         lag = PolynomialTrigLibrary(system.coordinates, system.angles, poly_order=2,

@@ -52,6 +52,12 @@ class TermDynamics:
         if self._plan is None:
             self._slow = self._compiled()
 
+    @property
+    def exprs(self) -> tuple[list[sp.Expr], list[sp.Expr]]:
+        """The Lagrangian and the Rayleigh terms, as given (sympified)."""
+        return ([e for e, rayleigh in self._terms if not rayleigh],
+                [e for e, rayleigh in self._terms if rayleigh])
+
     def _compiled(self) -> "tuple[_Compiled, _Compiled]":
         n = self.n
         entries = [_term_entries(e, rayleigh, self.coordinates) for e, rayleigh in self._terms]
