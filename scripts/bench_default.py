@@ -37,7 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _report import merge_json
+from _report import merge_json, package_env
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 SIGMAS = ("0", "1e-4", "1e-3", "2e-2", "6e-2", "1e-1")
@@ -57,9 +57,7 @@ def _exe(src: Path | None) -> list[str]:
 
 def _run(cmd: list[str], src: Path | None) -> subprocess.CompletedProcess:
     """``cmd`` with the package of ``src`` (None: the installed one)."""
-    env = dict(os.environ)
-    if src is not None:
-        env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    env = package_env(src)
     return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=src or ROOT)
 
 

@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _report import package_env
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGETS = {"1dof": 10.0, "2dof": 30.0, "long": 60.0}
@@ -87,9 +88,7 @@ def mujoco_csv(cache: Path) -> Path:
 
 def run_once(args: list[str], src: Path | None, timeout: float) -> dict:
     """One cold ``lsindy-diagnose`` process: wall time, its peak RSS, loads, outcome."""
-    env = dict(os.environ)
-    if src is not None:
-        env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    env = package_env(src)
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "lsindy_torch.cli.diagnose", *args,
                f"hydra.run.dir={tmp}/run"]

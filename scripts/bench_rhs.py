@@ -29,7 +29,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _report import merge_json
+from _report import merge_json, package_env
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ["system=spherical_pendulum", "noise.on=q", "noise.sigma=1e-1", "seed=0", "logger=none",
@@ -103,9 +103,7 @@ def time_cases(path: Path, out: Path, repeat: int) -> None:
 
 
 def _child(src: Path | None, args: list[str]) -> subprocess.CompletedProcess:
-    env = dict(os.environ)
-    if src is not None:
-        env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
+    env = package_env(src)
     return subprocess.run([sys.executable, __file__, *args], capture_output=True, text=True,
                           env=env, cwd=src or ROOT)
 

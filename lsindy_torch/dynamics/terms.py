@@ -339,10 +339,6 @@ def spd_solve_columns(m: Sequence[torch.Tensor], b: Sequence[torch.Tensor],
     and a subtraction in one op (the systems are small: the ops' count is the cost).
     ``out``: n rows ``(B,)`` the solution is written into (the last op of each)."""
     n = len(b)
-    div = (lambda u, v, i: u / v) if out is None else (
-        lambda u, v, i: torch.div(u, v, out=out[i]))
-    if n == 1:
-        return [div(b[0], m[0], 0)]
     A = [[m[i * n + j] for j in range(n)] for i in range(n)]
     b = list(b)
     for k in range(n):
@@ -356,5 +352,5 @@ def spd_solve_columns(m: Sequence[torch.Tensor], b: Sequence[torch.Tensor],
         acc = b[i]
         for j in range(i + 1, n):
             acc = torch.addcmul(acc, A[i][j], x[j], value=-1.0)
-        x[i] = div(acc, A[i][i], i)
+        x[i] = acc / A[i][i] if out is None else torch.div(acc, A[i][i], out=out[i])
     return x
