@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import logging
 import os
 import sys
 import warnings
@@ -186,3 +187,54 @@ def report_user_errors(main: Callable[[], Any], measured_by_path: bool = False
             else:
                 os.environ["HYDRA_FULL_ERROR"] = full_error
     return wrapped
+
+
+# ---- the console scripts' exit ---------------------------------------------------------
+# A process that imported torch, sympy, scipy and our pipeline spends about 1.3 s of a cold
+# run tearing them down at exit (BENCHMARKS.md, "The default fit's cost"): more than a
+# small system's fit. A single run has written and closed every output by then, so its
+# console script ends the process at once. A sweep exits as usual: its launcher's worker
+# processes (joblib) are shut down by the interpreter's exit handlers.
+_single_job = {"ran": False}
+
+
+def ran_single_job() -> None:
+    """Called by an entry point's job when Hydra runs it as a single run (not a sweep):
+    its console script may then end the process without the interpreter's teardown
+    (:func:`console_script`)."""
+    _single_job["ran"] = True
+
+
+def console_script(main: Callable[[], Any]) -> Callable[[], None]:
+    """The console script of ``main`` (an entry point, :func:`report_user_errors`): its
+    exit status is main's (``SystemExit``'s code; 0 on return), and where the process ran
+    a single job (:func:`ran_single_job`) it ends without the interpreter's teardown, after
+    flushing the standard streams and the logging handlers (Hydra's run log). An exception
+    that is not ``SystemExit`` (a bug) propagates with its traceback, as usual."""
+    @functools.wraps(main)
+    def script() -> None:
+        try:
+            main()
+            code: Any = 0
+        except SystemExit as exc:
+            code = exc.code
+        if not _single_job["ran"]:
+            sys.exit(code)
+        _exit_now(code)
+    return script
+
+
+def _exit_now(code: Any) -> None:
+    """``sys.exit(code)``'s status and message, without the interpreter's teardown."""
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
+            pass
+    logging.shutdown()
+    os._exit(code)

@@ -14,10 +14,11 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from ..diagnosis.report import write_diagnosis
-from . import apply_threads, report_user_errors
+from . import apply_threads, console_script, ran_single_job, report_user_errors
 from ..diagnosis.run import run_diagnosis
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -25,6 +26,8 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 @hydra.main(config_path=CONF_DIR, config_name="diagnose", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
+    if HydraConfig.get().mode == RunMode.RUN:
+        ran_single_job()
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     if container.get("threads") is None and "OMP_NUM_THREADS" not in os.environ:
         # The diagnosis is thousands of small torch ops (Gram matrices of tens of columns,
@@ -51,5 +54,8 @@ def hydra_main(cfg: DictConfig) -> None:
 # the console script: user errors as one line (see lsindy_torch.cli.report_user_errors)
 main = report_user_errors(hydra_main, measured_by_path=True)
 
+# what ``lsindy-diagnose`` and ``python -m lsindy_torch.cli.diagnose`` run
+console = console_script(main)
+
 if __name__ == "__main__":
-    main()
+    console()

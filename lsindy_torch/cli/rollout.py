@@ -8,16 +8,20 @@ from __future__ import annotations
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from ..runs.validation import format_summary, run_rollout
-from . import report_user_errors
+from . import console_script, ran_single_job, report_user_errors
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="rollout")
 def hydra_main(cfg: DictConfig) -> None:
+    if HydraConfig.get().mode == RunMode.RUN:
+        ran_single_job()
     payload = run_rollout(OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True))
     print(format_summary(payload))
 
@@ -25,5 +29,8 @@ def hydra_main(cfg: DictConfig) -> None:
 # the console script: user errors as one line (see lsindy_torch.cli.report_user_errors)
 main = report_user_errors(hydra_main)
 
+# what ``lsindy-rollout`` and ``python -m lsindy_torch.cli.rollout`` run
+console = console_script(main)
+
 if __name__ == "__main__":
-    main()
+    console()

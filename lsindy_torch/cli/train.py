@@ -24,7 +24,7 @@ from ..runs.result import RunResult, format_comparison, write_outputs
 from ..runs.summary import COMPLETE_MARKER
 from ..runs.tensorboard_logger import make_logger
 from ..runs.validation import run_rollout
-from . import apply_threads, report_user_errors
+from . import apply_threads, console_script, ran_single_job, report_user_errors
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -121,6 +121,8 @@ def rollout_after_train(container: dict, paths: dict, run: RunResult | None = No
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="train")
 def hydra_main(cfg: DictConfig) -> float | None:
     hc = HydraConfig.get()
+    if hc.mode == RunMode.RUN:
+        ran_single_job()
     run_dir = Path(hc.runtime.output_dir)
     container = OmegaConf.to_container(cfg, resolve=True)
     apply_threads(container)
@@ -157,5 +159,8 @@ def hydra_main(cfg: DictConfig) -> float | None:
 # the console script: user errors as one line (see lsindy_torch.cli.report_user_errors)
 main = report_user_errors(hydra_main, measured_by_path=True)
 
+# what ``lsindy-train`` and ``python -m lsindy_torch.cli.train`` run
+console = console_script(main)
+
 if __name__ == "__main__":
-    main()
+    console()
