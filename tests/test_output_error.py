@@ -403,7 +403,8 @@ def test_lagrangian_search_retests_the_laws_after_each_term_and_stops_without_mi
         return out
     run.cost = {}
     monkeypatch.setattr(oe, "trial_fits", trial_fits)
-    monkeypatch.setattr(oe, "scores", lambda setting, fitted, sets: [100.0] * len(sets))
+    monkeypatch.setattr(oe, "scores", lambda setting, fitted, sets, drops=None: (
+        [100.0] * len(sets), [None] * len(sets)))
 
     def relaw(fitted):
         calls["relaw"] += 1
@@ -523,6 +524,7 @@ def test_the_screen_skips_the_trials_that_cannot_pass_and_changes_no_decision():
     screen (``screen=0``: every trial run), with the same coefficients; from the true support every rival law scores
     below half the margin, so no trial is run and the fit is the unscreened one."""
     import dataclasses
+    from lsindy_torch.identification import output_error as oe
     from lsindy_torch.identification.config import OutputErrorConfig
     problem, raw, data, screened, names, support = _pendulum(sigma=0.02, swaps=True)
     assert screened.output_error.screen == 0.5  # the default
@@ -539,12 +541,52 @@ def test_the_screen_skips_the_trials_that_cannot_pass_and_changes_no_decision():
         run = [e for e in some["swaps"] if not e.get("skipped")]
         assert [e for e in all_trials["swaps"] if e.get("kept")] == \
             [e for e in run if e.get("kept")]
-        # screen=0 runs every trial and records the same scores the screen judged by
-        assert [e["score"] for e in all_trials["swaps"]] == [e["score"] for e in some["swaps"]]
+        # screen=0 runs every trial and records the same scores and predictions the
+        # screen judged by
+        for key in ("score", "predicted_change"):
+            assert [e[key] for e in all_trials["swaps"]] == [e[key] for e in some["swaps"]]
         skipped = [e for e in some["swaps"] if e.get("skipped")]
-        assert all(e["score"] < 0.5 * config.output_error.swap_margin for e in skipped)
+        assert all(e["score"] < 0.5 * config.output_error.swap_margin
+                   or e["predicted_change"] > oe._SWAP_SCREEN * e["cost_current"]
+                   for e in skipped)
         assert len(skipped) + len(run) == len(all_trials["swaps"])
     assert not run and skipped  # from the true support: nothing to run
+
+
+def test_a_swaps_predicted_change_is_its_converged_refits_and_a_hopeless_one_is_screened():
+    """The cost change :func:`scores` predicts for a swap (a law dropped, a rival added),
+    from one linearisation at the current fit, against its oracle: the output-error fit of
+    the swapped support, converged. From Coulomb friction where the data are viscous, the
+    swaps to the viscous and the drag law lower the cost by about 267 and 144 noise
+    units, as predicted to a few per cent; from the true support, the swap of the viscous
+    law to Coulomb friction raises it by 1000 times the current cost, which the prediction
+    says too (more than :data:`_SWAP_SCREEN` times it): the screen does not run it."""
+    from lsindy_torch.identification import output_error as oe
+    problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
+    wrong = support.clone()
+    wrong[names.index("theta_dot**2/2")] = False
+    wrong[names.index("Abs(theta_dot)")] = True
+    cases = [(wrong, "Abs(theta_dot)", ["theta_dot**2/2", "theta_dot**2*Abs(theta_dot)/3"]),
+             (support, "theta_dot**2/2", ["Abs(theta_dot)"])]
+    for start, law, rivals in cases:
+        x = support_least_squares(problem.G, problem.b, start, 0.0)
+        setting = oe.OutputErrorSetting(problem, [data], [raw], config, x.dtype)
+        z = setting.smoothed_states()
+        fitted = {**setting.run(x, z, None), "z": z}
+        j = names.index(law)
+        _, predicted = oe.scores(setting, fitted, [[names.index(r)] for r in rivals],
+                                 [[j]] * len(rivals))
+        for rival, pred in zip(rivals, predicted):
+            trial = fitted["x"].clone()
+            trial[j] = 0.0
+            trial[names.index(rival)] = 1e-12
+            refit = setting.run(trial, [v.clone() for v in fitted["z"]], [fitted["horizon"]])
+            change = refit["cost"] - fitted["cost"]
+            if start is wrong:
+                assert change < -100 and abs(pred - change) <= 0.05 * abs(change), rival
+            else:
+                assert change > 1000 * fitted["cost"], rival
+                assert pred > oe._SWAP_SCREEN * fitted["cost"], rival
 
 
 def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypatch):

@@ -15,4 +15,4 @@ add_lagrangian: true     # add the excluded Lagrangian term that lowers the cost
 add_lagrangian_misfit: 1.0  # ... only when the cost per sample (noise units) is above this; a right model has about 1
 prune: true              # drop selected terms whose removal raises the cost by less than the margin
 prune_margin: 10.0
-screen: 0.5              # a number s: a swap or addition trial runs only where its score (the Gauss–Newton cost decrease from adding its term(s)) is at least s margins; 0: every trial, its score recorded
+screen: 0.5              # a number s: a swap or addition trial runs only where its score (the Gauss–Newton cost decrease from adding its term(s)) is at least s margins, and a swap only where that model does not predict its cost to double; 0: every trial, score and prediction recorded

@@ -255,8 +255,9 @@ class OutputErrorConfig(_Part):
     prune_margin: float = 10.0
     # the score screen of the swap and addition trials: a trial runs only where the
     # Gauss–Newton decrease of the cost from adding its new term(s) to the current fit (a
-    # bound on the trial's own decrease, to first order) is at least ``screen`` margins;
-    # 0 runs every trial and records that score beside its cost
+    # bound on the trial's own decrease, to first order) is at least ``screen`` margins,
+    # and a swap only where that model does not predict its cost to double
+    # (output_error._SWAP_SCREEN); 0 runs every trial and records both beside its cost
     screen: float = 0.5
 
     def validate(self) -> None:

@@ -673,6 +673,15 @@ def _rate_groups(problem: "ScaledProblem") -> list[list[int]]:
 
 _MIN_SAMPLES = 4  # the shortest first windows, in sample intervals
 _RIVAL_ITERS = 6
+# a swap trial (support terms dropped, rivals added) is not run where the Gauss–Newton
+# model at the fit predicts its cost to rise by more than this times the current cost
+# (:func:`scores`): a swap that drops a law the data need, at low noise by 10⁵–10⁶ times
+# the cost (the double pendulum at 1e-4 with q̇ measured: six swaps, each ending 2e5–6e6
+# times above the current cost, 1.9 s of a 4.9 s fit). On 14 runs of the hardest
+# settings (docs/robustness.md) with swaps kept, the highest prediction of any trial that
+# did lower the cost was 0.69 times the current cost (a pair swap on the cart at 6e-2 on
+# q, seed 9, predicted +0.54, kept at -0.10)
+_SWAP_SCREEN = 1.0
 _SWAP_PASSES = 3
 _LAGRANGIAN_PASSES = 3
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
@@ -743,8 +752,9 @@ def trial_fits(setting: "OutputErrorSetting", fitted: dict, trials: Sequence[tup
     return [trial_fit(setting, fitted, drop, add) for drop, add in trials]
 
 
-def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[int]]
-           ) -> list[float]:
+def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[int]],
+           drops: Sequence[Sequence[int]] | None = None
+           ) -> list[float] | tuple[list[float], list[float | None]]:
     """The score (Rao) statistics of adding each set of free terms to the current fit: the
     Gauss–Newton decrease of the cost (noise units), with every window state free,
 
@@ -755,7 +765,14 @@ def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[
     set at zero; P the fit's support. Each is the first-order cost decrease from adding A,
     and a bound on that of a trial that adds A and drops support terms (the trial's model
     is nested in the one with A added), so a trial with a score far below its margin cannot
-    pass it (:func:`_best_trial` with ``output_error.screen``)."""
+    pass it (:func:`_best_trial` with ``output_error.screen``).
+
+    With ``drops`` (per set, the support terms the trial drops; empty: none), also the
+    cost change the same quadratic model predicts for each trial that drops some (a swap):
+    its least cost over U with the dropped terms at zero, less the current cost (None for
+    a trial that drops nothing). Not a bound (a swap moves far along the dropped terms),
+    but where it says the cost at least doubles the trial is hopeless: see
+    :data:`_SWAP_SCREEN`."""
     extra = sorted({int(a) for A in sets for a in A} - set(fitted["support"].tolist()))
     x = fitted["x"].clone()
     x[torch.as_tensor(extra, dtype=torch.long)] = 1e-12  # in the model, at (nearly) zero
@@ -778,8 +795,27 @@ def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[
         except torch.linalg.LinAlgError:
             return math.inf  # no bound
     d0 = decrease(base)
-    return [decrease(base + [where[int(a)] for a in A if int(a) not in base]) - d0
-            for A in sets]
+    got = [decrease(base + [where[int(a)] for a in A if int(a) not in base]) - d0
+           for A in sets]
+    if drops is None:
+        return got
+    xs = x[support]
+
+    def change(A, D) -> float | None:
+        # the quadratic model's least cost with the terms D at zero and A free, less the
+        # current cost: c(Δ) = c0 + 2gᵀΔ + ΔᵀSΔ over U = P ∪ A with Δ_D = −x_D fixed
+        if not D:
+            return None
+        drop = [where[int(k)] for k in D]
+        free = [i for i in base + [where[int(a)] for a in A] if i not in drop]
+        d = -xs[drop]
+        fixed = float(2 * g[drop] @ d + d @ S[drop][:, drop] @ d)
+        b = g[free] + S[free][:, drop] @ d
+        try:
+            return fixed - float(b @ torch.linalg.solve(S[free][:, free], b))
+        except torch.linalg.LinAlgError:
+            return None
+    return got, [change(A, D) for A, D in zip(sets, drops)]
 
 
 def _added(add) -> list[int]:
@@ -791,14 +827,20 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
     free-term index, a list of them, or None), each logged in ``tried``; None when none
     integrates. ``margin``: the decrease a trial must beat to be kept; with
     ``output_error.screen`` s, a trial whose score (:func:`scores`) is below s·margin is
-    logged as skipped and not run (s = 0: every trial runs, its score recorded)."""
+    logged as skipped and not run, as is a swap whose predicted cost change (:func:`scores`)
+    is above :data:`_SWAP_SCREEN` times the current cost (s = 0: every trial runs, its
+    score and prediction recorded)."""
     best = None
     screen = setting.config.output_error.screen
-    score = ([None] * len(trials) if margin is None or not trials
-             else scores(setting, fitted, [_added(add) for _, add in trials]))
-    skip = [sc is not None and screen > 0 and sc < screen * margin for sc in score]
+    score, predicted = [None] * len(trials), [None] * len(trials)
+    if margin is not None and trials:
+        score, predicted = scores(setting, fitted, [_added(add) for _, add in trials],
+                                  [_added(drop) for drop, _ in trials])
+    skip = [sc is not None and screen > 0 and (
+        sc < screen * margin or (pc is not None and pc > _SWAP_SCREEN * fitted["cost"]))
+        for sc, pc in zip(score, predicted)]
     run = iter(trial_fits(setting, fitted, [t for t, s in zip(trials, skip) if not s]))
-    for (drop, add), sc, skip in zip(trials, score, skip):
+    for (drop, add), sc, pc, skip in zip(trials, score, predicted, skip):
         got, z = ({"x": None}, None) if skip else next(run)
         if drop is None:
             entry = {"term": names[add]}
@@ -812,6 +854,8 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
         entry.update(cost=got.get("cost", math.inf), cost_current=fitted["cost"])
         if sc is not None:
             entry["score"] = sc
+        if pc is not None:
+            entry["predicted_change"] = pc
         if skip:
             entry["skipped"] = True
         tried.append(entry)
