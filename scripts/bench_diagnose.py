@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _report import package_env
+from _report import merge_json, package_env
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGETS = {"1dof": 10.0, "2dof": 30.0, "long": 60.0}
@@ -198,10 +198,7 @@ def main() -> None:
         "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
         "python": platform.python_version()},
         "src": str(a.src) if a.src else None, "repeat": a.repeat, "cases": results}
-    if a.json is not None:
-        doc = json.loads(a.json.read_text()) if a.json.exists() else {}
-        doc[a.key] = payload
-        a.json.write_text(json.dumps(doc, indent=2) + "\n")
+    merge_json(a.json and str(a.json), a.key, payload)
     print("| case | wall time (median) | CPU time | peak RSS | loop | load | target | result "
           "| outcome |")
     print("|---|---|---|---|---|---|---|---|---|")
