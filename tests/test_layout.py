@@ -22,8 +22,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "lsindy_torch"
 
-# namedtuple's public API is spelled with one underscore
-PUBLIC_UNDERSCORE = {"_replace", "_asdict", "_fields", "_make", "_field_defaults"}
+# public names that start with an underscore: namedtuple's API, and os._exit (the
+# documented exit without the interpreter's cleanup: cli/__init__.py ends a single run so)
+PUBLIC_UNDERSCORE = {"_replace", "_asdict", "_fields", "_make", "_field_defaults", "_exit"}
 # other libraries' private members that are used knowingly, with where and why
 THIRD_PARTY_PRIVATE = {
     "_version": "torch.Tensor's in-place version counter: optim/base.py notices a weight "

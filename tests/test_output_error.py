@@ -547,7 +547,7 @@ def test_the_screen_skips_the_trials_that_cannot_pass_and_changes_no_decision():
             assert [e[key] for e in all_trials["swaps"]] == [e[key] for e in some["swaps"]]
         skipped = [e for e in some["swaps"] if e.get("skipped")]
         assert all(e["score"] < 0.5 * config.output_error.swap_margin
-                   or e["predicted_change"] > oe._SWAP_SCREEN * e["cost_current"]
+                   or e["predicted_change"] > oe.SWAP_SCREEN * e["cost_current"]
                    for e in skipped)
         assert len(skipped) + len(run) == len(all_trials["swaps"])
     assert not run and skipped  # from the true support: nothing to run
@@ -560,7 +560,7 @@ def test_a_swaps_predicted_change_is_its_converged_refits_and_a_hopeless_one_is_
     swaps to the viscous and the drag law lower the cost by about 267 and 144 noise
     units, as predicted to a few per cent; from the true support, the swap of the viscous
     law to Coulomb friction raises it by 1000 times the current cost, which the prediction
-    says too (more than :data:`_SWAP_SCREEN` times it): the screen does not run it."""
+    says too (more than :data:`SWAP_SCREEN` times it): the screen does not run it."""
     from lsindy_torch.identification import output_error as oe
     problem, raw, data, config, names, support = _pendulum(sigma=0.02, swaps=True)
     wrong = support.clone()
@@ -586,7 +586,7 @@ def test_a_swaps_predicted_change_is_its_converged_refits_and_a_hopeless_one_is_
                 assert change < -100 and abs(pred - change) <= 0.05 * abs(change), rival
             else:
                 assert change > 1000 * fitted["cost"], rival
-                assert pred > oe._SWAP_SCREEN * fitted["cost"], rival
+                assert pred > oe.SWAP_SCREEN * fitted["cost"], rival
 
 
 def test_a_trial_starts_the_new_term_at_the_regressions_coordinate_step(monkeypatch):

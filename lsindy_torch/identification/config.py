@@ -257,7 +257,7 @@ class OutputErrorConfig(_Part):
     # Gauss–Newton decrease of the cost from adding its new term(s) to the current fit (a
     # bound on the trial's own decrease, to first order) is at least ``screen`` margins,
     # and a swap only where that model does not predict its cost to double
-    # (output_error._SWAP_SCREEN); 0 runs every trial and records both beside its cost
+    # (output_error.SWAP_SCREEN); 0 runs every trial and records both beside its cost
     screen: float = 0.5
 
     def validate(self) -> None:

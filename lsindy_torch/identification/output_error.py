@@ -681,7 +681,7 @@ _RIVAL_ITERS = 6
 # settings (docs/robustness.md) with swaps kept, the highest prediction of any trial that
 # did lower the cost was 0.69 times the current cost (a pair swap on the cart at 6e-2 on
 # q, seed 9, predicted +0.54, kept at -0.10)
-_SWAP_SCREEN = 1.0
+SWAP_SCREEN = 1.0
 _SWAP_PASSES = 3
 _LAGRANGIAN_PASSES = 3
 _PRUNE_ITERS = 3  # removing a weak term moves the optimum little
@@ -772,7 +772,7 @@ def scores(setting: "OutputErrorSetting", fitted: dict, sets: Sequence[Sequence[
     its least cost over U with the dropped terms at zero, less the current cost (None for
     a trial that drops nothing). Not a bound (a swap moves far along the dropped terms),
     but where it says the cost at least doubles the trial is hopeless: see
-    :data:`_SWAP_SCREEN`."""
+    :data:`SWAP_SCREEN`."""
     extra = sorted({int(a) for A in sets for a in A} - set(fitted["support"].tolist()))
     x = fitted["x"].clone()
     x[torch.as_tensor(extra, dtype=torch.long)] = 1e-12  # in the model, at (nearly) zero
@@ -828,7 +828,7 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
     integrates. ``margin``: the decrease a trial must beat to be kept; with
     ``output_error.screen`` s, a trial whose score (:func:`scores`) is below s·margin is
     logged as skipped and not run, as is a swap whose predicted cost change (:func:`scores`)
-    is above :data:`_SWAP_SCREEN` times the current cost (s = 0: every trial runs, its
+    is above :data:`SWAP_SCREEN` times the current cost (s = 0: every trial runs, its
     score and prediction recorded)."""
     best = None
     screen = setting.config.output_error.screen
@@ -837,7 +837,7 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
         score, predicted = scores(setting, fitted, [_added(add) for _, add in trials],
                                   [_added(drop) for drop, _ in trials])
     skip = [sc is not None and screen > 0 and (
-        sc < screen * margin or (pc is not None and pc > _SWAP_SCREEN * fitted["cost"]))
+        sc < screen * margin or (pc is not None and pc > SWAP_SCREEN * fitted["cost"]))
         for sc, pc in zip(score, predicted)]
     run = iter(trial_fits(setting, fitted, [t for t, s in zip(trials, skip) if not s]))
     for (drop, add), sc, pc, skip in zip(trials, score, predicted, skip):
