@@ -16,7 +16,7 @@ def emit(text: str, out: str | None) -> None:
         Path(out).write_text(text)
 
 
-def merge_json(path: str | None, key: str, record: dict) -> None:
+def merge_json(path: str | Path | None, key: str, record: dict) -> None:
     """With ``path``, set ``record`` under ``key`` in that JSON file (made if missing)."""
     if not path:
         return

@@ -198,7 +198,7 @@ def main() -> None:
         "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
         "python": platform.python_version()},
         "src": str(a.src) if a.src else None, "repeat": a.repeat, "cases": results}
-    merge_json(a.json and str(a.json), a.key, payload)
+    merge_json(a.json, a.key, payload)
     print("| case | wall time (median) | CPU time | peak RSS | loop | load | target | result "
           "| outcome |")
     print("|---|---|---|---|---|---|---|---|---|")

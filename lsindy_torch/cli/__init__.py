@@ -205,6 +205,16 @@ def ran_single_job() -> None:
     _single_job["ran"] = True
 
 
+def note_single_run() -> None:
+    """Called first by each entry point's Hydra job: :func:`ran_single_job` where Hydra
+    runs it as a single run (``RunMode.RUN``), nothing in a sweep."""
+    # imported here: the rest of this module is used without Hydra's config (tests, helpers)
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+    if HydraConfig.get().mode == RunMode.RUN:
+        ran_single_job()
+
+
 def console_script(main: Callable[[], Any]) -> Callable[[], None]:
     """The console script of ``main`` (an entry point, :func:`report_user_errors`): its
     exit status is main's (``SystemExit``'s code; 0 on return), and where the process ran

@@ -14,11 +14,10 @@ from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from ..diagnosis.report import write_diagnosis
-from . import apply_threads, console_script, ran_single_job, report_user_errors
+from . import apply_threads, console_script, note_single_run, report_user_errors
 from ..diagnosis.run import run_diagnosis
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -26,8 +25,7 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 @hydra.main(config_path=CONF_DIR, config_name="diagnose", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
-    if HydraConfig.get().mode == RunMode.RUN:
-        ran_single_job()
+    note_single_run()
     container = OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True)
     if container.get("threads") is None and "OMP_NUM_THREADS" not in os.environ:
         # The diagnosis is thousands of small torch ops (Gram matrices of tens of columns,

@@ -8,20 +8,17 @@ from __future__ import annotations
 from pathlib import Path
 
 import hydra
-from hydra.core.hydra_config import HydraConfig
-from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from ..runs.validation import format_summary, run_rollout
-from . import console_script, ran_single_job, report_user_errors
+from . import console_script, note_single_run, report_user_errors
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
 
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="rollout")
 def hydra_main(cfg: DictConfig) -> None:
-    if HydraConfig.get().mode == RunMode.RUN:
-        ran_single_job()
+    note_single_run()
     payload = run_rollout(OmegaConf.to_container(cfg, resolve=True, throw_on_missing=True))
     print(format_summary(payload))
 

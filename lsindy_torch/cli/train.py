@@ -24,7 +24,7 @@ from ..runs.result import RunResult, format_comparison, write_outputs
 from ..runs.summary import COMPLETE_MARKER
 from ..runs.tensorboard_logger import make_logger
 from ..runs.validation import run_rollout
-from . import apply_threads, console_script, ran_single_job, report_user_errors
+from . import apply_threads, console_script, note_single_run, report_user_errors
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -120,9 +120,8 @@ def rollout_after_train(container: dict, paths: dict, run: RunResult | None = No
 
 @hydra.main(version_base=None, config_path=CONF_DIR, config_name="train")
 def hydra_main(cfg: DictConfig) -> float | None:
+    note_single_run()
     hc = HydraConfig.get()
-    if hc.mode == RunMode.RUN:
-        ran_single_job()
     run_dir = Path(hc.runtime.output_dir)
     container = OmegaConf.to_container(cfg, resolve=True)
     apply_threads(container)
