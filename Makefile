@@ -8,6 +8,9 @@ PY := .venv/bin/python
 	test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[dev]"
+	# an editable install leaves our sources uncompiled, and where PYTHONDONTWRITEBYTECODE
+	# is set every process would compile them again (about 0.2 s a start)
+	$(PY) -m compileall -q lsindy_torch
 	touch $@
 
 venv: .venv/.installed

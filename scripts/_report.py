@@ -26,6 +26,20 @@ def merge_json(path: str | Path | None, key: str, record: dict) -> None:
     p.write_text(json.dumps(data, indent=1) + "\n")
 
 
+def compile_package(src: Path | None) -> str:
+    """Byte-compile the package that ``src`` holds (None: this checkout's) before cold
+    processes are timed, and say so for the record. Python caches a module's bytecode at its
+    first import, so a user's second run and any installed package start from it; a host
+    that sets ``PYTHONDONTWRITEBYTECODE`` (this one does) would otherwise have every timed
+    process compile our 18k lines again (about 0.2 s; ``bench_startup.py``). Stale files
+    are harmless: Python checks each against its source."""
+    import compileall
+    pkg = (src if src is not None else Path(__file__).resolve().parents[1]) / "lsindy_torch"
+    if not compileall.compile_dir(str(pkg), quiet=1):
+        raise SystemExit(f"error: {pkg}: compileall failed")
+    return "compiled beforehand (compileall)"
+
+
 def package_env(src: Path | None) -> dict:
     """This process's environment, with the package found in ``src`` (e.g. a ``git archive``
     of another commit) first on PYTHONPATH; None: unchanged (the installed package)."""

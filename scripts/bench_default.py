@@ -9,7 +9,8 @@ run over the robustness grid; the Table 1 sweep, 24 runs serial, ≤ 2 min).
   noise on q and q̇ or on q only, six levels: 48 settings) at one seed (``--seed``), one after
   another, each with ``logger=none rollout_after_train=false threads=1`` and its own run
   directory; the wall time of the process (interpreter start, imports, config, the run,
-  the outputs) and the run's own ``timings.total`` from its result.json.
+  the outputs) and the run's own ``timings.total`` from its result.json. Each package's
+  bytecode is compiled first (``_report.compile_package``: what a user's second run has).
 * the Table 1 sweep (``--sweep``): ``lsindy-train -m`` over the four systems and six levels,
   noise on q and q̇, one seed, Hydra's basic launcher (serial, one process), wall time.
 
@@ -37,7 +38,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _report import merge_json, package_env
+from _report import compile_package, merge_json, package_env
 
 SYSTEMS = ("single_pendulum", "cart_pendulum", "double_pendulum", "spherical_pendulum")
 SIGMAS = ("0", "1e-4", "1e-3", "2e-2", "6e-2", "1e-1")
@@ -145,12 +146,13 @@ def main(argv=None) -> None:
     srcs = ([args.baseline.resolve()] if args.baseline else []) + [src]
     command = "python scripts/bench_default.py " + " ".join(
         argv if argv is not None else sys.argv[1:])
+    bytecode = [compile_package(where) for where in srcs]
     load_before = os.getloadavg()
     runs = cold_runs(args.seed, args.overrides, args.systems, srcs)
     recs = [{"command": command, "overrides": args.overrides, "seed": args.seed,
              "load_before": load_before, "src": str(where) if where else None,
-             "commit": None if where else _commit(ROOT), "runs": got,
-             "cold": _summary(got)} for where, got in zip(srcs, runs)]
+             "commit": None if where else _commit(ROOT), "bytecode": code, "runs": got,
+             "cold": _summary(got)} for where, got, code in zip(srcs, runs, bytecode)]
     if args.baseline:
         recs[0]["commit"] = args.baseline_label
         recs[0]["baseline_of"] = args.key

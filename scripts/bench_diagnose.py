@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _report import merge_json, package_env
+from _report import compile_package, merge_json, package_env
 
 ROOT = Path(__file__).resolve().parent.parent
 TARGETS = {"1dof": 10.0, "2dof": 30.0, "long": 60.0}
@@ -171,6 +171,7 @@ def main() -> None:
                              f"{RATE:g} Hz", [*LONG, f"data.path={path}"], n))
         else:
             raise SystemExit(f"unknown case {case!r}")
+    bytecode = compile_package(a.src)
     results = {}
     for name, what, args, n in plan:
         runs = []
@@ -197,7 +198,8 @@ def main() -> None:
     payload = {"created": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": {
         "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
         "python": platform.python_version()},
-        "src": str(a.src) if a.src else None, "repeat": a.repeat, "cases": results}
+        "src": str(a.src) if a.src else None, "bytecode": bytecode, "repeat": a.repeat,
+        "cases": results}
     merge_json(a.json, a.key, payload)
     print("| case | wall time (median) | CPU time | peak RSS | loop | load | target | result "
           "| outcome |")
