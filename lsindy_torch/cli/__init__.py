@@ -1,13 +1,15 @@
 """Thin Hydra entry points (the only modules that import Hydra)."""
 from __future__ import annotations
 
+import contextlib
 import functools
+import gc
 import hashlib
 import logging
 import os
 import sys
 import warnings
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 from omegaconf import OmegaConf
 
@@ -187,6 +189,31 @@ def report_user_errors(main: Callable[[], Any], measured_by_path: bool = False
             else:
                 os.environ["HYDRA_FULL_ERROR"] = full_error
     return wrapped
+
+
+# ---- the console scripts' start ------------------------------------------------------
+# Importing torch, scipy, sympy, Hydra and the pipeline makes some 250 000 objects that the
+# cyclic garbage collector tracks and that live as long as the process; it traverses them
+# again and again while they are made (four full collections and some 600 young ones):
+# about 0.4 s of a 2 s import, a tenth of a small system's cold run (BENCHMARKS.md, "The
+# default fit's cost"). None of it is garbage, so an entry point imports its libraries with
+# the collector paused, and its console script then moves what was imported out of the
+# collector's sight (``gc.freeze``): later collections see only what the run itself makes.
+@contextlib.contextmanager
+def collector_paused(freeze: bool) -> Iterator[None]:
+    """The cyclic garbage collector off for the block (reference counting frees as usual),
+    then as it was. ``freeze``: before that, every object so far is moved to the permanent
+    generation, which no collection traverses; for a process's own start only (a console
+    script, ``python -m``), never for a module that a test or a user's program imports."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if freeze:
+            gc.freeze()
+        if enabled:
+            gc.enable()
 
 
 # ---- the console scripts' exit ---------------------------------------------------------

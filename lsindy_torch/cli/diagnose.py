@@ -12,13 +12,17 @@ import os
 import sys
 from pathlib import Path
 
-import hydra
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from . import (apply_threads, collector_paused, console_script, note_single_run,
+               report_user_errors)
 
-from ..diagnosis.report import write_diagnosis
-from . import apply_threads, console_script, note_single_run, report_user_errors
-from ..diagnosis.run import run_diagnosis
+# the libraries imported with the collector paused (lsindy_torch.cli.collector_paused)
+with collector_paused(freeze=__name__ == "__main__"):
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import DictConfig, OmegaConf
+
+    from ..diagnosis.report import write_diagnosis
+    from ..diagnosis.run import run_diagnosis
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 

@@ -7,11 +7,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import hydra
-from omegaconf import DictConfig, OmegaConf
+from . import collector_paused, console_script, note_single_run, report_user_errors
 
-from ..runs.validation import format_summary, run_rollout
-from . import console_script, note_single_run, report_user_errors
+# the libraries imported with the collector paused (lsindy_torch.cli.collector_paused)
+with collector_paused(freeze=__name__ == "__main__"):
+    import hydra
+    from omegaconf import DictConfig, OmegaConf
+
+    from ..runs.validation import format_summary, run_rollout
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 

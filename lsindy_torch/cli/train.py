@@ -13,18 +13,22 @@ import sys
 import traceback
 from pathlib import Path
 
-import hydra
-from hydra.core.hydra_config import HydraConfig
-from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from . import (apply_threads, collector_paused, console_script, note_single_run,
+               report_user_errors)
 
-from ..dynamics.checkpoint import atomic_write_bytes
-from ..runs.pipeline import identify
-from ..runs.result import RunResult, format_comparison, write_outputs
-from ..runs.summary import COMPLETE_MARKER
-from ..runs.tensorboard_logger import make_logger
-from ..runs.validation import run_rollout
-from . import apply_threads, console_script, note_single_run, report_user_errors
+# the libraries imported with the collector paused (lsindy_torch.cli.collector_paused)
+with collector_paused(freeze=__name__ == "__main__"):
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+    from omegaconf import DictConfig, OmegaConf
+
+    from ..dynamics.checkpoint import atomic_write_bytes
+    from ..runs.pipeline import identify
+    from ..runs.result import RunResult, format_comparison, write_outputs
+    from ..runs.summary import COMPLETE_MARKER
+    from ..runs.tensorboard_logger import make_logger
+    from ..runs.validation import run_rollout
 
 # Configs live at the project root (conf/), next to the package in a source checkout.
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
