@@ -8,7 +8,9 @@ libraries a simulated run needs, and our entry point, each a fresh process, medi
 Our entry point is timed twice: as this checkout runs it (with whatever bytecode the
 environment lets Python cache: ``PYTHONDONTWRITEBYTECODE=1`` makes every process compile
 our sources again), and from a copy with its bytecode compiled beforehand (``compileall``,
-what an installed package or any second run without that variable gets).
+what an installed package or any second run without that variable gets), and from that
+copy as the console scripts import it (``entry_point_launched``: the garbage collector
+paused, then what was imported frozen; ``lsindy_torch.cli.launch``).
 """
 from __future__ import annotations
 
@@ -31,6 +33,10 @@ STEPS = {
     "libraries": "import torch, numpy, scipy.integrate, scipy.optimize, sympy, omegaconf, hydra",
     "entry_point": "import lsindy_torch.cli.train",
 }
+# the entry point as its console script imports it (lsindy_torch.cli.launch): the garbage
+# collector paused, then what was imported frozen
+LAUNCHED = ("from lsindy_torch.cli import collector_paused\n"
+            "with collector_paused(freeze=True):\n    import lsindy_torch.cli.train")
 
 
 def timed(code: str, env: dict, cwd: Path, repeat: int) -> list[float]:
@@ -64,6 +70,7 @@ def main(argv=None) -> None:
         env_c = {**env, "PYTHONPATH": str(copy) + os.pathsep + env.get("PYTHONPATH", "")}
         rec["steps"]["entry_point_compiled"] = timed(STEPS["entry_point"], env_c, copy,
                                                      args.repeat)
+        rec["steps"]["entry_point_launched"] = timed(LAUNCHED, env_c, copy, args.repeat)
     rec["median_s"] = {k: statistics.median(v) for k, v in rec["steps"].items()}
     rec["load_after"] = os.getloadavg()
     for k, v in rec["median_s"].items():
