@@ -1,8 +1,9 @@
 """Shared by the reproduction scripts: print a report and, if asked, write it to a file;
-merge a benchmark record into a JSON file; the environment of a process that runs another
-copy of the package."""
+merge a benchmark record into a JSON file; byte-compile a copy of the package before its
+cold processes are timed; the environment of a process that runs another copy of it."""
 from __future__ import annotations
 
+import compileall
 import json
 import os
 from pathlib import Path
@@ -33,7 +34,6 @@ def compile_package(src: Path | None) -> str:
     that sets ``PYTHONDONTWRITEBYTECODE`` (this one does) would otherwise have every timed
     process compile our 18k lines again (about 0.2 s; ``bench_startup.py``). Stale files
     are harmless: Python checks each against its source."""
-    import compileall
     pkg = (src if src is not None else Path(__file__).resolve().parents[1]) / "lsindy_torch"
     if not compileall.compile_dir(str(pkg), quiet=1):
         raise SystemExit(f"error: {pkg}: compileall failed")

@@ -15,7 +15,6 @@ paused, then what was imported frozen; ``lsindy_torch.cli.launch``).
 from __future__ import annotations
 
 import argparse
-import compileall
 import os
 import statistics
 import subprocess
@@ -24,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _report import merge_json
+from _report import compile_package, merge_json
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = {
@@ -66,7 +65,7 @@ def main(argv=None) -> None:
                                  check=True, capture_output=True).stdout
         copy.mkdir()
         subprocess.run(["tar", "-x"], input=archive, cwd=copy, check=True)
-        compileall.compile_dir(copy / "lsindy_torch", quiet=1)
+        compile_package(copy)
         env_c = {**env, "PYTHONPATH": str(copy) + os.pathsep + env.get("PYTHONPATH", "")}
         rec["steps"]["entry_point_compiled"] = timed(STEPS["entry_point"], env_c, copy,
                                                      args.repeat)
