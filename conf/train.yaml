@@ -48,6 +48,9 @@ rollout_after_train: true
 # skip a run whose directory already holds its outputs for this same config (so a sweep
 # restarted with the same hydra.sweep.dir resumes); false reruns everything
 resume: true
+# a single run prints on stderr where it is, as it goes: its slow stages and the likelihood
+# tests of output error, with the time so far (a sweep does not); false: nothing
+progress: true
 # true: a user error (bad config, data or checkpoint) shows its traceback too (as does
 # HYDRA_FULL_ERROR=1); by default it is one line, error: <message>, with exit code 2
 debug: false

@@ -1,6 +1,7 @@
 """The Hydra entry point: every config composes and runs (tiny), overrides work, and a run
 writes model.pt and result.json with the documented fields; the checkpoint round-trips."""
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ from lsindy_torch.runs.pipeline import identify
 from lsindy_torch.runs.result import write_outputs
 
 TINY = ["data.n_trajectories=5", "data.duration=3.0"]
+PROGRESS = re.compile(r"^\[ *(\d+\.\d) s\] (.+)$")  # a progress line of lsindy-train
 RESULT_FIELDS = {"system", "noise_sigma", "seed", "lagrangian", "dissipation", "true_lagrangian",
                  "true_dissipation", "true_positives", "false_positives", "false_negatives",
                  "max_rel_coef_error", "residual_rms", "timings"}
@@ -110,6 +112,34 @@ def test_console_script_default_run(tmp_path):
     assert result["rollout"]["status"] == "ok", result["rollout"]
     assert set(result["rollout"]["rmse"]) == {"theta1", "theta2"}
     assert (tmp_path / "rollout.png").exists() and list((tmp_path / "tb").glob("events.*"))
+    # where the run was, on stderr as it went: the slow stages in order, the time so far
+    said = [PROGRESS.match(line) for line in out.stderr.splitlines()]
+    said = [(float(m[1]), m[2]) for m in said if m]
+    stages = [text.split(":")[0] for _, text in said]
+    # (exact data: no errors-in-variables draws)
+    assert [s for s in stages if s in ("eiv", "selection", "cv_rollout", "output_error")][:3] \
+        == ["selection", "cv_rollout", "output_error"], out.stderr[-2000:]
+    assert [t for t, _ in said] == sorted(t for t, _ in said)
+    assert not any(PROGRESS.match(line) for line in out.stdout.splitlines())
+
+
+def test_progress_false_says_nothing_nor_does_a_sweep(tmp_path):
+    exe = Path(sys.executable).parent / "lsindy-train"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "lsindy_torch.cli.train"]
+    quiet = [*TINY, "system=single_pendulum", "logger=none", "rollout_after_train=false"]
+    out = subprocess.run(cmd + [f"hydra.run.dir={tmp_path / 'one'}", "progress=false", *quiet],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "learned L =" in out.stdout
+    assert not any(PROGRESS.match(line) for line in out.stderr.splitlines()), out.stderr
+    # progress changes only what is shown: run again with it on, the run is finished
+    out = subprocess.run(cmd + [f"hydra.run.dir={tmp_path / 'one'}", *quiet],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.startswith("skipping"), out.stdout
+    out = subprocess.run(cmd + ["-m", f"hydra.sweep.dir={tmp_path / 'sweep'}", *quiet],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert not any(PROGRESS.match(line) for line in out.stderr.splitlines()), out.stderr
 
 
 def test_interrupted_sweep_resumes_and_skips_finished_runs(tmp_path):

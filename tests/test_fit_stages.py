@@ -63,6 +63,17 @@ def test_the_default_fit_runs_the_unconditional_stages_and_changes_no_input(pend
     assert result.model.lagrangian_terms()["cos(theta)"] == pytest.approx(9.81, rel=1e-4)
 
 
+def test_progress_is_told_each_slow_stage_as_it_starts_and_changes_nothing(pendulum):
+    data, lagrangian, rayleigh = pendulum
+    config = FitConfig(cv_rollout={"enabled": True}, uncertainty={"bootstrap": 0})
+    said: list[str] = []
+    told = fit(data, lagrangian, rayleigh, known=KNOWN, config=config, progress=said.append)
+    quiet = fit(data, lagrangian, rayleigh, known=KNOWN, config=config)
+    ran = [s for s in FIT_STAGES if s.name in told.stages and s.says is not None]
+    assert said == [s.says for s in ran] and [s.name for s in ran] == ["selection", "cv_rollout"]
+    assert torch.equal(told.model.C, quiet.model.C) and torch.equal(told.model.E, quiet.model.E)
+
+
 def test_libraries_cleaned_by_the_caller_are_not_cleaned_again(pendulum):
     data, lagrangian, rayleigh = pendulum
     config = FitConfig(uncertainty={"bootstrap": 0})

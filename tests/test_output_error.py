@@ -235,10 +235,17 @@ def test_damping_law_swap_puts_the_viscous_law_back():
     wrong[names.index("theta_dot**2/2")] = False
     wrong[names.index("Abs(theta_dot)")] = True
     x = support_least_squares(problem.G, problem.b, wrong, 0.0)
-    x_new, report = output_error_refit(problem, x, [data], [raw], config)
+    said: list[str] = []
+    x_new, report = output_error_refit(problem, x, [data], [raw], config, progress=said.append)
     kept = [s for s in report["swaps"] if s.get("kept")]
     assert [(s["term"], s["rival"]) for s in kept] == [("Abs(theta_dot)", "theta_dot**2/2")]
     assert kept[0]["cost"] < kept[0]["cost_current"] - 100
+    # the progress lines: the test as it starts, and the change it kept with its costs
+    # (the swap's refit converged: its cost is the entry's final one)
+    assert any(line.startswith("output_error: damping swaps of Abs(theta_dot): ")
+               for line in said), said
+    assert (f"output_error: kept Abs(theta_dot) -> theta_dot**2/2 (cost "
+            f"{kept[0]['cost_current']:.6g} -> {kept[0]['cost']:.6g})") in said, said
     assert torch.equal(x_new != 0, support)
     assert max(abs(e) for e in _errors(problem, x_new).values()) < 0.02
     x_true = support_least_squares(problem.G, problem.b, support, 0.0)
@@ -388,7 +395,7 @@ def test_lagrangian_search_retests_the_laws_after_each_term_and_stops_without_mi
 
     def run(x, z, horizons, iters=None):  # a kept trial converged: the cost it reached
         return fit(x, run.cost[tuple(x.tolist())])
-    setting = SimpleNamespace(config=config, run=run, problem=SimpleNamespace(
+    setting = SimpleNamespace(config=config, run=run, say=lambda line: None, problem=SimpleNamespace(
         lagrangian=[0, 0, 0], free_idx=[0, 1, 2], excited=[True] * 3, names=["a", "b", "c"]))
     calls = {"trials": 0, "relaw": 0}
 

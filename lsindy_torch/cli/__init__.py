@@ -8,8 +8,9 @@ import hashlib
 import logging
 import os
 import sys
+import time
 import warnings
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping, TextIO
 
 from omegaconf import OmegaConf
 
@@ -223,6 +224,16 @@ def collector_paused(freeze: bool) -> Iterator[None]:
 # console script ends the process at once. A sweep exits as usual: its launcher's worker
 # processes (joblib) are shut down by the interpreter's exit handlers.
 _single_job = {"ran": False}
+
+
+def timed_lines(stream: TextIO) -> Callable[[str], None]:
+    """``line ↦ None``: the line on ``stream`` as ``[   t s] line``, t the seconds since
+    this was made, flushed at once (the progress of a long run, shown as it happens)."""
+    t0 = time.perf_counter()
+
+    def say(line: str) -> None:
+        print(f"[{time.perf_counter() - t0:6.1f} s] {line}", file=stream, flush=True)
+    return say
 
 
 def ran_single_job() -> None:

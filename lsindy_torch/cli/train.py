@@ -14,7 +14,7 @@ import traceback
 from pathlib import Path
 
 from . import (apply_threads, collector_paused, console_script, note_single_run,
-               report_user_errors)
+               report_user_errors, timed_lines)
 
 # the libraries imported with the collector paused (lsindy_torch.cli.collector_paused)
 with collector_paused(freeze=__name__ == "__main__"):
@@ -54,8 +54,9 @@ def finished_run(run_dir: Path, container: dict) -> bool:
 
 
 def _same_run(stored: dict, container: dict) -> bool:
-    """The same composed config, ``debug`` aside (it only changes how errors are shown)."""
-    strip = lambda c: {k: v for k, v in c.items() if k != "debug"}
+    """The same composed config, ``debug`` and ``progress`` aside (they only change what is
+    shown)."""
+    strip = lambda c: {k: v for k, v in c.items() if k not in ("debug", "progress")}
     return strip(stored) == strip(container)
 
 
@@ -137,7 +138,10 @@ def hydra_main(cfg: DictConfig) -> float | None:
     logger = None
     try:
         logger = make_logger(container.get("logger"), run_dir)
-        run = identify(container, callback=logger)
+        # a single run says where it is on stderr; in a sweep Hydra names each job instead
+        progress = (timed_lines(sys.stderr)
+                    if container.get("progress", True) and hc.mode == RunMode.RUN else None)
+        run = identify(container, callback=logger, progress=progress)
         print(format_comparison(run))
         paths = write_outputs(run, run_dir)
         figure = None

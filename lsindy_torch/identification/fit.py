@@ -80,6 +80,7 @@ class FitInputs:
     corrected: NormalEquations | None = None
     measured: Trajectories | Sequence[Trajectories] | None = None
     cleaned: HygieneReport | None = None
+    progress: Callable[[str], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -240,7 +241,7 @@ def stage_output_error(state: FitState) -> tuple[FitState, RefinementReport]:
     measured = state.inputs.measured
     x, outcome = output_error_refit(state.problem, state.x, state.segments,
                                     None if measured is None else as_segments(measured),
-                                    state.config)
+                                    state.config, progress=state.inputs.progress)
     return _refined(state, "output_error", x, outcome,
                     {"output_error": time.perf_counter() - t0})
 
@@ -289,11 +290,14 @@ def stage_uncertainty(state: FitState) -> tuple[FitState, UncertaintyReport]:
 
 @dataclass(frozen=True)
 class Stage:
-    """One step of :func:`fit`: ``run`` when ``when(inputs)`` (always, without one)."""
+    """One step of :func:`fit`: ``run`` when ``when(inputs)`` (always, without one);
+    ``says``: the line :func:`fit`'s ``progress`` is given as it starts (None: none, a
+    stage too quick to announce)."""
 
     name: str
     run: Callable[[FitState], tuple[FitState, StageReport]]
     when: Callable[[FitInputs], bool] | None = None
+    says: str | None = None
 
 
 #: The stages of :func:`fit`, in order (see the module docstring).
@@ -301,12 +305,16 @@ FIT_STAGES: tuple[Stage, ...] = (
     Stage("validate", stage_validate),
     Stage("hygiene", stage_hygiene),
     Stage("problem", stage_problem),
-    Stage("selection", stage_selection),
-    Stage("cv_rollout", stage_cv_rollout, when=lambda inputs: inputs.config.cv_rollout.enabled),
+    Stage("selection", stage_selection, says="selection: the λ path, a refit per support"),
+    Stage("cv_rollout", stage_cv_rollout, when=lambda inputs: inputs.config.cv_rollout.enabled,
+          says="cv_rollout: dropped terms offered back by cross-validated rollouts"),
     Stage("eiv", stage_eiv, when=lambda inputs: inputs.corrected is not None),
-    Stage("output_error", stage_output_error, when=lambda inputs: inputs.config.output_error.enabled),
+    Stage("output_error", stage_output_error,
+          when=lambda inputs: inputs.config.output_error.enabled,
+          says="output_error: the model's trajectories fitted to the data"),
     Stage("unscale", stage_unscale),
-    Stage("ensemble", stage_ensemble, when=lambda inputs: bool(inputs.config.ensemble.models)),
+    Stage("ensemble", stage_ensemble, when=lambda inputs: bool(inputs.config.ensemble.models),
+          says="ensemble: the selection bagged over bootstrap draws"),
     Stage("uncertainty", stage_uncertainty),
 )
 
@@ -368,7 +376,8 @@ def fit(data: Trajectories | Sequence[Trajectories], lagrangian: Library,
         anchor: MassAnchor | Sequence[MassAnchor] | None = None,
         corrected: NormalEquations | None = None,
         measured: Trajectories | Sequence[Trajectories] | None = None,
-        cleaned: HygieneReport | None = None) -> FitResult:
+        cleaned: HygieneReport | None = None,
+        progress: Callable[[str], None] | None = None) -> FitResult:
     """Identify L and D from trajectories with estimated (or exact) q̇, q̈.
 
     Args:
@@ -401,16 +410,21 @@ def fit(data: Trajectories | Sequence[Trajectories], lagrangian: Library,
             solver iteration with ``info`` = {iteration, lam, lr, data_loss, penalty, objective,
             active, coefficients (physical, all terms, ``(m,)``), names}; phase 2 after each
             candidate refit with {candidate, lam, data_loss, active, bic, coefficients, names}.
+        progress: called with a line as each slow stage starts (:attr:`Stage.says`) and, in
+            the output-error refinement, as each likelihood test starts (its trials) and
+            when one keeps a change: where a long fit is (``lsindy-train`` prints them).
     """
     t_start = time.perf_counter()
     state = FitState(FitInputs(
         data=data, lagrangian=lagrangian, rayleigh=rayleigh, known=dict(known or {}),
         config=config or FitConfig(), unpenalized=tuple(unpenalized), callback=callback,
         forces=forces, anchor=anchor, corrected=corrected, measured=measured,
-        cleaned=cleaned))
+        cleaned=cleaned, progress=progress))
     reports: dict[str, StageReport] = {}
     for stage in FIT_STAGES:
         if stage.when is None or stage.when(state.inputs):
+            if progress is not None and stage.says is not None:
+                progress(stage.says)
             state, reports[stage.name] = stage.run(state)
     return fit_result(state, reports, time.perf_counter() - t_start)
 

@@ -56,7 +56,7 @@ trial's result is the one it gets alone, to rounding.
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -470,8 +470,11 @@ class OutputErrorSetting:
     """What every output-error fit of one data set shares: targets, noise levels,
     difference steps, horizons."""
 
-    def __init__(self, problem, segments, measured, config, dtype):
+    def __init__(self, problem, segments, measured, config, dtype,
+                 progress: Callable[[str], None] | None = None):
         self.problem, self.config, self.dtype = problem, config, dtype
+        # where the tests are (output_error_refit's ``progress``): a line each
+        self.say = progress or (lambda line: None)
         self.segments = list(segments)
         self.use_qd = measured is not None and all(m.qd is not None for m in measured)
         self.measured = self.segments if measured is None else list(measured)
@@ -822,10 +825,11 @@ def _added(add) -> list[int]:
     return [] if add is None else [add] if isinstance(add, int) else list(add)
 
 
-def _best_trial(setting, fitted, trials, names, tried: list, margin: float | None = None):
+def _best_trial(setting, fitted, trials, names, tried: list, margin: float | None = None,
+                what: str = "trials"):
     """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)] (each a
     free-term index, a list of them, or None), each logged in ``tried``; None when none
-    integrates. ``margin``: the decrease a trial must beat to be kept; with
+    integrates. ``what`` names the test in the progress line (``setting.say``). ``margin``: the decrease a trial must beat to be kept; with
     ``output_error.screen`` s, a trial whose score (:func:`scores`) is below s·margin is
     logged as skipped and not run, as is a swap whose predicted cost change (:func:`scores`)
     is above :data:`SWAP_SCREEN` times the current cost (s = 0: every trial runs, its
@@ -839,7 +843,14 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
     skip = [sc is not None and screen > 0 and (
         sc < screen * margin or (pc is not None and pc > SWAP_SCREEN * fitted["cost"]))
         for sc, pc in zip(score, predicted)]
-    run = iter(trial_fits(setting, fitted, [t for t, s in zip(trials, skip) if not s]))
+    todo = [t for t, s in zip(trials, skip) if not s]
+    if trials:
+        screened = len(trials) - len(todo)
+        setting.say(f"output_error: {what}: " + (
+            f"all {screened} screened out" if not todo else
+            f"{len(todo)} trial fit{'s' * (len(todo) != 1)}"
+            + (f" ({screened} screened out)" if screened else "")))
+    run = iter(trial_fits(setting, fitted, todo))
     for (drop, add), sc, pc, skip in zip(trials, score, predicted, skip):
         got, z = ({"x": None}, None) if skip else next(run)
         if drop is None:
@@ -874,7 +885,19 @@ def _accepted(setting, best, margin: float, current: float, key: str) -> dict | 
     if done["x"] is not None:
         got = done
     entry[key], entry["cost"] = True, got["cost"]
+    setting.say(f"output_error: {key} {_entry_change(entry)} (cost {current:.6g} -> "
+                f"{got['cost']:.6g})")
     return {**got, "z": z}
+
+
+def _entry_change(entry: dict) -> str:
+    """A trial's report entry as a change: ``term``, ``a -> b`` (a swap), or the lists."""
+    old = entry.get("terms") or entry.get("term")
+    new = entry.get("rivals") or entry.get("rival")
+    text = lambda v: " + ".join(v) if isinstance(v, list) else str(v)
+    if "terms" not in entry and "rival" not in entry:
+        return text(old)  # an addition
+    return f"{text(old)} -> {text(new) if new is not None else 'none'}"
 
 
 def _damping_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, list]:
@@ -897,7 +920,7 @@ def _damping_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[d
                 alts = [r for r in group if fitted["x"][r] == 0]
                 margin = config.output_error.swap_margin
                 best = _best_trial(setting, fitted, [(j, r) for r in alts], names, tried,
-                                   margin)
+                                   margin, f"damping swaps of {names[j]}")
                 got = _accepted(setting, best, margin, fitted["cost"], "kept")
                 if got is not None:
                     fitted, swapped = got, True
@@ -921,7 +944,8 @@ def pair_swaps(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict,
                   for i, (g1, j1) in enumerate(single) for g2, j2 in single[i + 1:]
                   for r1 in g1 if r1 != j1 for r2 in g2 if r2 != j2]
         margin = config.output_error.swap_margin
-        got = _accepted(setting, _best_trial(setting, fitted, trials, names, tried, margin),
+        got = _accepted(setting, _best_trial(setting, fitted, trials, names, tried, margin,
+                                             "pair swaps of the damping laws"),
                         margin, fitted["cost"], "kept")
         if got is None:
             break
@@ -949,7 +973,8 @@ def _consolidated(setting: OutputErrorSetting, fitted: dict, group: list[int], c
     allowed = (config.output_error.prune_margin * (len(selected) - 1)
                - config.output_error.swap_margin)
     trials = [(selected, r) for r in group if r not in selected]
-    best = _best_trial(setting, fitted, trials, names, tried)
+    best = _best_trial(setting, fitted, trials, names, tried,
+                       what=f"one law for {' + '.join(names[k] for k in selected)}")
     return _accepted(setting, best, -allowed, fitted["cost"], "kept")
 
 
@@ -962,7 +987,8 @@ def _damping_additions(setting: OutputErrorSetting, fitted: dict, config) -> tup
     def bare(fitted):
         return [r for group in _rate_groups(setting.problem)
                 if not any(fitted["x"][k] != 0 for k in group) for r in group]
-    return _forward(setting, fitted, config.output_error.add_margin, bare, None)
+    return _forward(setting, fitted, config.output_error.add_margin, bare, None,
+                    what="damping additions")
 
 
 def lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config,
@@ -993,21 +1019,22 @@ def lagrangian_additions(setting: OutputErrorSetting, fitted: dict, config,
         fitted = fitted if relaw is None else relaw(fitted)
         return fitted, not fitted["cost"] / fitted["n_res"] > gate
     return _forward(setting, fitted, config.output_error.add_margin, excluded,
-                    _LAGRANGIAN_PASSES, after)
+                    _LAGRANGIAN_PASSES, after, what="Lagrangian additions")
 
 
 def _forward(setting: OutputErrorSetting, fitted: dict, margin: float, candidates,
-             passes: int | None, after=None) -> tuple[dict, list]:
+             passes: int | None, after=None, what: str = "additions") -> tuple[dict, list]:
     """Greedy forward selection: the best of ``candidates(fitted)`` (free-term indices)
     added while it lowers the cost by more than ``margin`` (at most ``passes`` additions;
-    None: until none does); ``after``: fit ↦ (fit, stop), applied to each fit kept.
-    Returns (fit, every trial's report entry)."""
+    None: until none does); ``after``: fit ↦ (fit, stop), applied to each fit kept;
+    ``what``: the test's name in the progress lines. Returns (fit, every trial's report
+    entry)."""
     names = [setting.problem.names[k] for k in setting.problem.free_idx]
     tried: list[dict] = []
     done = 0
     while passes is None or done < passes:
         best = _best_trial(setting, fitted, [(None, r) for r in candidates(fitted)], names,
-                           tried, margin)
+                           tried, margin, what)
         got = _accepted(setting, best, margin, fitted["cost"], "kept")
         if got is None:
             break
@@ -1078,6 +1105,9 @@ def where_it_misfits(setting: OutputErrorSetting, fitted: dict, config, relaw=No
             report["short_horizon"] = fitted["horizon"]
     if not (report["misfit"] > gate or "short_horizon" in report):
         return fitted, report
+    setting.say("output_error: the fit misfits (" + (
+        f"{report['longer_misfit']:.3g} per sample on longer windows" if "short_horizon"
+        in report else f"{report['misfit']:.3g} per sample") + "): the search for what it lacks")
     if config.output_error.swaps:
         fitted, report["pair_swaps"] = pair_swaps(setting, fitted, config)
         if _kept(report["pair_swaps"]):
@@ -1132,6 +1162,8 @@ def _prune(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, lis
             tried.append(entry)
             if got["x"] is not None and got["cost"] < fitted["cost"] + margin:
                 entry["kept_out"] = True
+                setting.say(f"output_error: kept out {names[j]} (cost {fitted['cost']:.6g} "
+                            f"-> {got['cost']:.6g})")
                 fitted = {**got, "z": z}
                 removed = True
             break  # the next term has a larger |t|: after a rejection, stop
@@ -1169,13 +1201,16 @@ def _prune_group(setting: OutputErrorSetting, fitted: dict, margin: float, names
     tried.append(entry)
     if got["x"] is not None and got["cost"] < fitted["cost"] + margin * len(weak):
         entry["kept_out"] = True
+        setting.say(f"output_error: kept out {entry['term']} (cost {fitted['cost']:.6g} -> "
+                    f"{got['cost']:.6g})")
         return {**got, "z": z}
     return fitted
 
 
 def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
                        segments: Sequence[Trajectories],
-                       measured: Sequence[Trajectories] | None, config: "FitConfig"
+                       measured: Sequence[Trajectories] | None, config: "FitConfig",
+                       progress: Callable[[str], None] | None = None
                        ) -> tuple[torch.Tensor, dict]:
     """The selected fit ``x`` ``(f,)`` (scaled free terms, support ``x != 0``) refined as
     the module docstring says, and a report {applied, reason?, cost_start, cost,
@@ -1189,11 +1224,12 @@ def output_error_refit(problem: "ScaledProblem", x: torch.Tensor,
     t, cost, cost_current, kept_out?}], noise_q,
     noise_qd, change, std}. ``segments``: the fit's data (their smoothed q, q̇ start the
     first windows); ``measured``: the measured signals of the same trajectories (the
-    targets, q̇ included where measured; None: ``segments``' q)."""
+    targets, q̇ included where measured; None: ``segments``' q); ``progress``: called with
+    a line as each likelihood test starts (its trial fits) and when one keeps a change."""
     report: dict = {"applied": False}
     if not bool((x != 0).any()):
         return x, {**report, "reason": "empty support"}
-    setting = OutputErrorSetting(problem, segments, measured, config, x.dtype)
+    setting = OutputErrorSetting(problem, segments, measured, config, x.dtype, progress)
     z_est = setting.smoothed_states()
     fitted = setting.run(x, z_est, None)
     report["stages"] = fitted["stages"]

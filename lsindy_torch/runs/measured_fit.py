@@ -25,7 +25,7 @@ from ..library.forces import ForceLibrary
 from ..regression.anchor import MassAnchor, mass_anchors_from
 from .result import RunResult
 from ..identification.config import FitConfig
-from .setup import add_fit_timings, cleaned_libraries, run_seeds
+from .setup import add_fit_timings, cleaned_libraries, run_seeds, say_eiv
 
 __all__ = ["measured_segments", "differentiate", "input_forces", "measured_anchor",
            "missing_anchor_error", "identify_measured", "measured_system"]
@@ -127,10 +127,11 @@ def measured_anchor(anchor, known: dict, lagrangian, coordinates, forces, inputs
     raise missing_anchor_error(lagrangian, coordinates, inputs)
 
 
-def identify_measured(cfg: Mapping, config: FitConfig, callback=None):
+def identify_measured(cfg: Mapping, config: FitConfig, callback=None, progress=None):
     """:func:`lsindy_torch.runs.pipeline.identify` for ``data.kind: measured``: a
     :class:`~lsindy_torch.runs.result.RunResult` without truth, ``source`` describing the
-    data; ``config``: the run's fit settings (from :func:`~.config_checks.check_config`)."""
+    data; ``config``: the run's fit settings (from :func:`~.config_checks.check_config`);
+    ``callback``, ``progress``: as ``identify`` takes them."""
     timings: dict[str, float] = {}
     t_all = t0 = time.perf_counter()
     md = measured_segments(cfg)
@@ -162,13 +163,15 @@ def identify_measured(cfg: Mapping, config: FitConfig, callback=None):
     elif eiv_cfg.draws:
         # the segments' signals re-noised together (one noise level for the recording)
         t0 = time.perf_counter()
+        say_eiv(progress, eiv_cfg)
         corrected, eiv = simex_normal_equations(
             raw, diff, lambda d: normal_equations([d], lagrangian, rayleigh, forces, config),
             eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"])
         timings["eiv"] = time.perf_counter() - t0
     result = fit(train, lagrangian, rayleigh, known=known, config=config, callback=callback,
                  forces=forces, anchor=mass_anchor, unpenalized=unpenalized, corrected=corrected,
-                 measured=raw if any(s.qdd is None for s in raw) else None, cleaned=report)
+                 measured=raw if any(s.qdd is None for s in raw) else None, cleaned=report,
+                 progress=progress)
     eiv.update(result.eiv)
     add_fit_timings(timings, result, t_all)
     return RunResult(config=dict(cfg), system=system, data=train, fit=result, truth=None,

@@ -48,7 +48,7 @@ from .measured_fit import identify_measured
 from .metrics import TruthInLibrary, express_in_library
 from .result import RunResult
 from .setup import (add_fit_timings, build_system, cleaned_libraries,
-                    kinetic_anchor, run_seeds)
+                    kinetic_anchor, run_seeds, say_eiv)
 
 __all__ = ["identify"]
 
@@ -85,15 +85,17 @@ def _true_mass_anchors(truth: TruthInLibrary, lagrangian, data, config: FitConfi
     return anchors
 
 
-def identify(cfg: Mapping, callback=None) -> RunResult:
+def identify(cfg: Mapping, callback=None, progress=None) -> RunResult:
     """Run one identification as configured (see the module docstring).
 
     ``callback(phase, info)`` is passed to :func:`~lsindy_torch.identification.fit.fit` for
-    monitoring (a :class:`~.tensorboard_logger.TensorBoardLogger`, say).
+    monitoring (a :class:`~.tensorboard_logger.TensorBoardLogger`, say); ``progress``, a
+    ``line ↦ None``, is told where a long run is: the errors-in-variables draws, then the
+    fit's slow stages and tests (:func:`~lsindy_torch.identification.fit.fit`).
     """
     config = check_config(cfg)
     if (cfg.get("data") or {}).get("kind") == "measured":
-        return identify_measured(cfg, config, callback=callback)
+        return identify_measured(cfg, config, callback=callback, progress=progress)
     timings: dict[str, float] = {}
     t_all = time.perf_counter()
     seeds = run_seeds(int(cfg.get("seed", 0)))
@@ -150,6 +152,7 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     corrected, eiv = None, {}
     if eiv_cfg.draws and differentiator is not None:
         t0 = time.perf_counter()
+        say_eiv(progress, eiv_cfg)
         corrected, eiv = simex_normal_equations(
             raw, differentiator,
             lambda d: normal_equations([d], lagrangian, rayleigh, None, config), eiv_cfg,
@@ -158,7 +161,7 @@ def identify(cfg: Mapping, callback=None) -> RunResult:
     # the libraries are cleaned already: fit records the report and does not clean again
     result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=callback,
                  anchor=mass_anchor, corrected=corrected,
-                 measured=raw if raw is not data else None, cleaned=report)
+                 measured=raw if raw is not data else None, cleaned=report, progress=progress)
     eiv.update(result.eiv)
     add_fit_timings(timings, result, t_all)
     return RunResult(config=dict(cfg), system=system, data=data, fit=result, truth=truth,
