@@ -829,11 +829,12 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
                 what: str = "trials"):
     """The lowest-cost (run, states, report entry) of ``trials`` [(drop, add)] (each a
     free-term index, a list of them, or None), each logged in ``tried``; None when none
-    integrates. ``what`` names the test in the progress line (``setting.say``). ``margin``: the decrease a trial must beat to be kept; with
+    integrates. ``margin``: the decrease a trial must beat to be kept; with
     ``output_error.screen`` s, a trial whose score (:func:`scores`) is below s·margin is
     logged as skipped and not run, as is a swap whose predicted cost change (:func:`scores`)
     is above :data:`SWAP_SCREEN` times the current cost (s = 0: every trial runs, its
-    score and prediction recorded)."""
+    score and prediction recorded). ``what`` names the test in its progress line
+    (``setting.say``)."""
     best = None
     screen = setting.config.output_error.screen
     score, predicted = [None] * len(trials), [None] * len(trials)
