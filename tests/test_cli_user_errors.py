@@ -107,9 +107,10 @@ def test_missing_anchor_lists_the_choices(files, tmp_path):
     ("lsindy-train", ["optimizer.nope=1", "logger=none"], ["optimizer.nope"]),
     pytest.param("lsindy-train", ["noise.sigma=-0.1", "logger=none"], ["noise.sigma", "-0.1"],
                  marks=pytest.mark.slow),
+    ("lsindy-train", ["progress=no", "logger=none"], ["progress", "true or false", "'no'"]),
     ("lsindy-diagnose", ["derivative.name=nope"], ["derivative.name", "'nope'"]),
     ("lsindy-rollout", ["checkpoint=x.pt", "rollout.method=nope"], ["rollout.method"]),
-], ids=["unknown_key", "bad_value", "diagnose_bad_value", "rollout_bad_value"])
+], ids=["unknown_key", "bad_value", "bad_switch", "diagnose_bad_value", "rollout_bad_value"])
 def test_bad_config(tmp_path, script, args, named):
     out = _run(script, *args, f"hydra.run.dir={tmp_path}")
     _assert_user_error(out, *named)

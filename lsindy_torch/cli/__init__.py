@@ -14,6 +14,8 @@ from typing import Any, Callable, Iterator, Mapping, TextIO
 
 from omegaconf import OmegaConf
 
+from ..errors import ConfigError
+
 # A file name may have 255 bytes on common file systems; a sweep with many overrides makes
 # a longer ``override_dirname``, so the run directory is capped (see ``capped_dirname``).
 DIRNAME_MAX = 200
@@ -224,6 +226,16 @@ def collector_paused(freeze: bool) -> Iterator[None]:
 # console script ends the process at once. A sweep exits as usual: its launcher's worker
 # processes (joblib) are shut down by the interpreter's exit handlers.
 _single_job = {"ran": False}
+
+
+def switch(container: Mapping, key: str, default: bool) -> bool:
+    """The on/off key ``key`` of a run config (``default`` where absent); a
+    :class:`~lsindy_torch.errors.ConfigError` naming it for anything but true or false
+    (``progress=no`` is the string 'no' to Hydra, which would read as on)."""
+    value = container.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(key, f"must be true or false, got {value!r}")
+    return value
 
 
 def timed_lines(stream: TextIO) -> Callable[[str], None]:

@@ -14,7 +14,7 @@ import traceback
 from pathlib import Path
 
 from . import (apply_threads, collector_paused, console_script, note_single_run,
-               report_user_errors, timed_lines)
+               report_user_errors, switch, timed_lines)
 
 # the libraries imported with the collector paused (lsindy_torch.cli.collector_paused)
 with collector_paused(freeze=__name__ == "__main__"):
@@ -130,7 +130,9 @@ def hydra_main(cfg: DictConfig) -> float | None:
     run_dir = Path(hc.runtime.output_dir)
     container = OmegaConf.to_container(cfg, resolve=True)
     apply_threads(container)
-    if container.get("resume", True) and finished_run(run_dir, container):
+    resume, progress_on = switch(container, "resume", True), switch(container, "progress", True)
+    after_train = switch(container, "rollout_after_train", False)
+    if resume and finished_run(run_dir, container):
         print(f"skipping {run_dir}: already finished with this config (resume=false reruns)")
         return None
     # a rerun in place is unfinished until it writes the marker again
@@ -140,12 +142,12 @@ def hydra_main(cfg: DictConfig) -> float | None:
         logger = make_logger(container.get("logger"), run_dir)
         # a single run says where it is on stderr; in a sweep Hydra names each job instead
         progress = (timed_lines(sys.stderr)
-                    if container.get("progress", True) and hc.mode == RunMode.RUN else None)
+                    if progress_on and hc.mode == RunMode.RUN else None)
         run = identify(container, callback=logger, progress=progress)
         print(format_comparison(run))
         paths = write_outputs(run, run_dir)
         figure = None
-        if container.get("rollout_after_train", False):
+        if after_train:
             figure = rollout_after_train(container, paths, run)
         if logger is not None:
             logger.log_run(run, figure=figure)
