@@ -845,12 +845,10 @@ def _best_trial(setting, fitted, trials, names, tried: list, margin: float | Non
         sc < screen * margin or (pc is not None and pc > SWAP_SCREEN * fitted["cost"]))
         for sc, pc in zip(score, predicted)]
     todo = [t for t, s in zip(trials, skip) if not s]
-    if trials:
+    if todo:  # a test whose trials the screen all skipped takes no time: no line
         screened = len(trials) - len(todo)
-        setting.say(f"output_error: {what}: " + (
-            f"all {screened} screened out" if not todo else
-            f"{len(todo)} trial fit{'s' * (len(todo) != 1)}"
-            + (f" ({screened} screened out)" if screened else "")))
+        setting.say(f"output_error: {what}: {len(todo)} trial fit{'s' * (len(todo) != 1)}"
+                    + (f" ({screened} screened out)" if screened else ""))
     run = iter(trial_fits(setting, fitted, todo))
     for (drop, add), sc, pc, skip in zip(trials, score, predicted, skip):
         got, z = ({"x": None}, None) if skip else next(run)
