@@ -8,7 +8,6 @@ import hashlib
 import logging
 import os
 import sys
-import time
 import warnings
 from typing import Any, Callable, Iterator, Mapping, TextIO
 
@@ -238,14 +237,10 @@ def switch(container: Mapping, key: str, default: bool) -> bool:
     return value
 
 
-def timed_lines(stream: TextIO) -> Callable[[str], None]:
-    """``line ↦ None``: the line on ``stream`` as ``[   t s] line``, t the seconds since
-    this was made, flushed at once (the progress of a long run, shown as it happens)."""
-    t0 = time.perf_counter()
-
-    def say(line: str) -> None:
-        print(f"[{time.perf_counter() - t0:6.1f} s] {line}", file=stream, flush=True)
-    return say
+def printed_lines(stream: TextIO) -> Callable[[str], None]:
+    """``line ↦ None``: the line on ``stream``, flushed at once (the progress of a long
+    run, shown as it happens)."""
+    return lambda line: print(line, file=stream, flush=True)
 
 
 def ran_single_job() -> None:

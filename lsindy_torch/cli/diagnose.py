@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from . import (apply_threads, collector_paused, console_script, note_single_run,
-               report_user_errors)
+               printed_lines, report_user_errors)
 
 # the libraries imported with the collector paused (lsindy_torch.cli.collector_paused)
 with collector_paused(freeze=__name__ == "__main__"):
@@ -41,8 +41,7 @@ def hydra_main(cfg: DictConfig) -> None:
     apply_threads(container)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     # long runs (a 1e5-sample recording, degenerate screens) say where they are
-    run = run_diagnosis(container, progress=lambda line: print(line, file=sys.stderr,
-                                                                flush=True))
+    run = run_diagnosis(container, progress=printed_lines(sys.stderr))
     command = "lsindy-diagnose " + " ".join(HydraConfig.get().overrides.task)
     paths = write_diagnosis(run, run_dir, command=command)
     d = run.diagnosis

@@ -14,7 +14,7 @@ import traceback
 from pathlib import Path
 
 from . import (apply_threads, collector_paused, console_script, note_single_run,
-               report_user_errors, switch, timed_lines)
+               printed_lines, report_user_errors, switch)
 
 # the libraries imported with the collector paused (lsindy_torch.cli.collector_paused)
 with collector_paused(freeze=__name__ == "__main__"):
@@ -24,6 +24,7 @@ with collector_paused(freeze=__name__ == "__main__"):
     from omegaconf import DictConfig, OmegaConf
 
     from ..dynamics.checkpoint import atomic_write_bytes
+    from ..identification.fit import with_elapsed
     from ..runs.pipeline import identify
     from ..runs.result import RunResult, format_comparison, write_outputs
     from ..runs.summary import COMPLETE_MARKER
@@ -141,7 +142,7 @@ def hydra_main(cfg: DictConfig) -> float | None:
     try:
         logger = make_logger(container.get("logger"), run_dir)
         # a single run says where it is on stderr; in a sweep Hydra names each job instead
-        progress = (timed_lines(sys.stderr)
+        progress = (with_elapsed(printed_lines(sys.stderr))
                     if progress_on and hc.mode == RunMode.RUN else None)
         run = identify(container, callback=logger, progress=progress)
         print(format_comparison(run))

@@ -18,7 +18,7 @@ from ..data.trajectories import Trajectories
 from ..regression.anchor import MassAnchor
 from ..identification.eiv import SimexCopies
 from ..identification.config import FitConfig
-from ..identification.fit import FitResult, fit
+from ..identification.fit import FitResult, fit, with_elapsed
 from ..identification.selection import InadmissibleError
 from ..regression.normal_equations import normal_equations
 from ..library import ExpressionLibrary, RayleighLibrary
@@ -669,8 +669,7 @@ def diagnose(train: Sequence[Trajectories], validation: Sequence[Trajectories],
                          "data they were not fitted to")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    say = ((lambda msg: progress(f"[{time.perf_counter() - t0:6.1f} s] {msg}"))
-           if progress is not None else (lambda msg: None))
+    say = with_elapsed(progress) if progress is not None else (lambda msg: None)
     delays = config.delays if input_coordinates else ()
     train = add_input_delays(train, delays)
     validation = add_input_delays(validation, delays)

@@ -55,7 +55,8 @@ from .output_error import output_error_refit
 from .problem import ScaledProblem, as_segments, build_problem, model_from_coefficients
 from .selection import candidate_supports, select_support, support_spread
 
-__all__ = ["FitResult", "fit", "fit_result", "FIT_STAGES", "Stage", "FitInputs", "FitState",
+__all__ = ["FitResult", "fit", "fit_result", "with_elapsed", "FIT_STAGES", "Stage", "FitInputs",
+           "FitState",
            "StageReport", "ValidationReport", "HygieneStageReport", "ProblemReport",
            "SelectionReport", "RefinementReport", "UnscaleReport", "EnsembleReport",
            "UncertaintyReport", "stage_validate", "stage_hygiene", "stage_problem",
@@ -427,6 +428,13 @@ def fit(data: Trajectories | Sequence[Trajectories], lagrangian: Library,
                 progress(stage.says)
             state, reports[stage.name] = stage.run(state)
     return fit_result(state, reports, time.perf_counter() - t_start)
+
+
+def with_elapsed(progress: Callable[[str], None]) -> Callable[[str], None]:
+    """``progress`` with each line led by the seconds since this call, ``[   t s] line``:
+    how ``lsindy-train`` and the diagnosis loop show where a long run is."""
+    t0 = time.perf_counter()
+    return lambda line: progress(f"[{time.perf_counter() - t0:6.1f} s] {line}")
 
 
 def fit_result(state: FitState, reports: Mapping[str, StageReport], total: float
