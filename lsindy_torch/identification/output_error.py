@@ -884,9 +884,13 @@ def _accepted(setting, best, margin: float, current: float, key: str) -> dict | 
     if done["x"] is not None:
         got = done
     entry[key], entry["cost"] = True, got["cost"]
-    setting.say(f"output_error: {key} {_entry_change(entry)} (cost {current:.6g} -> "
-                f"{got['cost']:.6g})")
+    _say_change(setting, f"{key} {_entry_change(entry)}", current, got["cost"])
     return {**got, "z": z}
+
+
+def _say_change(setting, change: str, before: float, after: float) -> None:
+    """The progress line of a change a test kept, with the cost before and after it."""
+    setting.say(f"output_error: {change} (cost {before:.6g} -> {after:.6g})")
 
 
 def _entry_change(entry: dict) -> str:
@@ -1161,8 +1165,7 @@ def _prune(setting: OutputErrorSetting, fitted: dict, config) -> tuple[dict, lis
             tried.append(entry)
             if got["x"] is not None and got["cost"] < fitted["cost"] + margin:
                 entry["kept_out"] = True
-                setting.say(f"output_error: kept out {names[j]} (cost {fitted['cost']:.6g} "
-                            f"-> {got['cost']:.6g})")
+                _say_change(setting, f"kept out {names[j]}", fitted["cost"], got["cost"])
                 fitted = {**got, "z": z}
                 removed = True
             break  # the next term has a larger |t|: after a rejection, stop
@@ -1200,8 +1203,7 @@ def _prune_group(setting: OutputErrorSetting, fitted: dict, margin: float, names
     tried.append(entry)
     if got["x"] is not None and got["cost"] < fitted["cost"] + margin * len(weak):
         entry["kept_out"] = True
-        setting.say(f"output_error: kept out {entry['term']} (cost {fitted['cost']:.6g} -> "
-                    f"{got['cost']:.6g})")
+        _say_change(setting, f"kept out {entry['term']}", fitted["cost"], got["cost"])
         return {**got, "z": z}
     return fitted
 
