@@ -90,14 +90,19 @@ def test_simex_removes_the_noise_gram():
 def test_segments_are_one_container_split():
     """Measured data come as segments: the copies of [A, B] are those of the container A+B
     split (same draws, in the same order, for noise on q only at a given level), so the
-    corrected statistics are the same; the estimated level pools the segments."""
+    corrected statistics are the same; the estimated level pools the segments. The draws
+    tell ``progress`` one line and change nothing by it."""
     t, q, _ = _smooth(T=4, S=600)
     rng = np.random.default_rng(5)
     raw = Trajectories(t=t, q=q + 0.03 * rng.standard_normal(q.shape))
     a, b = raw.select([0, 1]), raw.select([2, 3])
     cfg = EIVConfig(draws=4, sigma_q=0.03)
     fixed = SavitzkyGolay(window=21)
-    one, _ = simex_normal_equations(raw, fixed, _raw_gram, cfg, seed=7)
+    lines = []
+    one, _ = simex_normal_equations(raw, fixed, _raw_gram, cfg, seed=7, progress=lines.append)
+    assert lines == ["eiv: 4 re-noised copies of the data and their normal equations"]
+    quiet, _ = simex_normal_equations(raw, fixed, _raw_gram, cfg, seed=7)
+    assert torch.equal(quiet.gram, one.gram) and torch.equal(quiet.rhs, one.rhs)
     two = simex_copies([a, b], fixed, cfg, seed=7)
     assert len(two.copies) == 4 and len(two.copies[0]) == 2
     split = two.corrected(_raw_gram)

@@ -173,14 +173,19 @@ def simex_copies(raw: "Trajectories | Sequence[Trajectories]", differentiator: D
 
 def simex_normal_equations(raw: Trajectories, differentiator: Differentiator,
                            build: Callable[[Trajectories], NormalEquations], config: EIVConfig,
-                           seed: int) -> tuple[NormalEquations, dict]:
+                           seed: int, progress: Callable[[str], None] | None = None
+                           ) -> tuple[NormalEquations, dict]:
     """The noise-corrected normal equations 2 NE(σ²) − mean_b NE_b(2σ²) of the measured
     signals (see the module doc), and what was used: {sigma_q, sigma_qd, draws, signals}.
 
     ``raw``: the trajectories as measured (noisy q, q̇ if measured, no estimated fields);
     ``build``: Trajectories → their normal equations (the fit's libraries and form);
-    ``seed``: the re-noising draws' generator seed.
+    ``seed``: the re-noising draws' generator seed;
+    ``progress``: told one line as the draws start (None: nothing is told).
     """
+    if progress is not None:
+        progress(f"eiv: {config.draws} re-noised copies of the data and their normal "
+                 f"equations")
     copies = simex_copies(raw, differentiator, config, seed)
     return copies.corrected(build), copies.info
 

@@ -25,7 +25,7 @@ from ..library.forces import ForceLibrary
 from ..regression.anchor import MassAnchor, mass_anchors_from
 from .result import RunResult
 from ..identification.config import FitConfig
-from .setup import add_fit_timings, cleaned_libraries, run_seeds, say_eiv
+from .setup import add_fit_timings, cleaned_libraries, run_seeds
 
 __all__ = ["measured_segments", "differentiate", "input_forces", "measured_anchor",
            "missing_anchor_error", "identify_measured", "measured_system"]
@@ -163,10 +163,9 @@ def identify_measured(cfg: Mapping, config: FitConfig, callback=None, progress=N
     elif eiv_cfg.draws:
         # the segments' signals re-noised together (one noise level for the recording)
         t0 = time.perf_counter()
-        say_eiv(progress, eiv_cfg)
         corrected, eiv = simex_normal_equations(
             raw, diff, lambda d: normal_equations([d], lagrangian, rayleigh, forces, config),
-            eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"])
+            eiv_cfg, run_seeds(int(cfg.get("seed", 0)))["eiv"], progress)
         timings["eiv"] = time.perf_counter() - t0
     result = fit(train, lagrangian, rayleigh, known=known, config=config, callback=callback,
                  forces=forces, anchor=mass_anchor, unpenalized=unpenalized, corrected=corrected,

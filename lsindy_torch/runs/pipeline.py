@@ -48,7 +48,7 @@ from .measured_fit import identify_measured
 from .metrics import TruthInLibrary, express_in_library
 from .result import RunResult
 from .setup import (add_fit_timings, build_system, cleaned_libraries,
-                    kinetic_anchor, run_seeds, say_eiv)
+                    kinetic_anchor, run_seeds)
 
 __all__ = ["identify"]
 
@@ -152,11 +152,10 @@ def identify(cfg: Mapping, callback=None, progress=None) -> RunResult:
     corrected, eiv = None, {}
     if eiv_cfg.draws and differentiator is not None:
         t0 = time.perf_counter()
-        say_eiv(progress, eiv_cfg)
         corrected, eiv = simex_normal_equations(
             raw, differentiator,
             lambda d: normal_equations([d], lagrangian, rayleigh, None, config), eiv_cfg,
-            seeds["eiv"])
+            seeds["eiv"], progress)
         timings["eiv"] = time.perf_counter() - t0
     # the libraries are cleaned already: fit records the report and does not clean again
     result = fit(data, lagrangian, rayleigh, known=known, config=config, callback=callback,

@@ -18,7 +18,7 @@ from ..systems import MechanicalSystem, make_system
 from .metrics import TruthInLibrary
 
 __all__ = ["build_system", "build_libraries", "cleaned_libraries", "kinetic_anchor",
-           "run_seeds", "add_fit_timings", "say_eiv"]
+           "run_seeds", "add_fit_timings"]
 
 
 def build_system(cfg: Mapping) -> MechanicalSystem:
@@ -79,13 +79,6 @@ def run_seeds(seed: int) -> dict[str, int]:
     children = np.random.SeedSequence(int(seed)).spawn(4)
     return {k: int(c.generate_state(1)[0])
             for k, c in zip(("simulate", "noise", "validate", "eiv"), children)}
-
-
-def say_eiv(progress, eiv_cfg) -> None:
-    """The progress line of the errors-in-variables draws (``progress`` None: none)."""
-    if progress is not None:
-        progress(f"eiv: {eiv_cfg.draws} re-noised copies of the data and their normal "
-                 f"equations")
 
 
 def add_fit_timings(timings: dict, result: FitResult, t_all: float) -> None:
