@@ -395,8 +395,10 @@ def test_lagrangian_search_retests_the_laws_after_each_term_and_stops_without_mi
 
     def run(x, z, horizons, iters=None):  # a kept trial converged: the cost it reached
         return fit(x, run.cost[tuple(x.tolist())])
-    setting = SimpleNamespace(config=config, run=run, say=lambda line: None, problem=SimpleNamespace(
-        lagrangian=[0, 0, 0], free_idx=[0, 1, 2], excited=[True] * 3, names=["a", "b", "c"]))
+    setting = SimpleNamespace(
+        config=config, run=run, say=lambda line: None,
+        problem=SimpleNamespace(lagrangian=[0, 0, 0], free_idx=[0, 1, 2], excited=[True] * 3,
+                                names=["a", "b", "c"]))
     calls = {"trials": 0, "relaw": 0}
 
     def trial_fits(setting, fitted, trials):

@@ -55,9 +55,8 @@ from .output_error import output_error_refit
 from .problem import ScaledProblem, as_segments, build_problem, model_from_coefficients
 from .selection import candidate_supports, select_support, support_spread
 
-__all__ = ["FitResult", "fit", "fit_result", "with_elapsed", "FIT_STAGES", "Stage", "FitInputs",
-           "FitState",
-           "StageReport", "ValidationReport", "HygieneStageReport", "ProblemReport",
+__all__ = ["FitResult", "fit", "fit_result", "with_elapsed", "FIT_STAGES", "Stage",
+           "FitInputs", "FitState", "StageReport", "ValidationReport", "HygieneStageReport", "ProblemReport",
            "SelectionReport", "RefinementReport", "UnscaleReport", "EnsembleReport",
            "UncertaintyReport", "stage_validate", "stage_hygiene", "stage_problem",
            "stage_selection", "stage_cv_rollout", "stage_eiv", "stage_output_error",
